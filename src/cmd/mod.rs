@@ -1,0 +1,3 @@
+pub mod eval;
+pub mod register;
+pub mod simulate;

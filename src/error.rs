@@ -1,0 +1,56 @@
+//! Crate-wide error type. Every variant that concerns a file names it, and where it makes
+//! sense the line, so a user can find and fix the bad input.
+
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file whose content does not have the expected shape.
+    #[error("{}{}: {msg}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
+    Format {
+        path: PathBuf,
+        /// 1-based line number, when the format is line oriented.
+        line: Option<usize>,
+        msg: String,
+    },
+    /// A configuration key that is unknown, missing or out of range.
+    #[error("{}: config key `{key}`: {msg}", path.display())]
+    Config {
+        path: PathBuf,
+        key: String,
+        msg: String,
+    },
+    /// Two inputs that must agree do not (e.g. pose counts in `eval`).
+    #[error("{0}")]
+    Mismatch(String),
+    /// Bad input that is not tied to a file (an empty sweep, wrong arguments).
+    #[error("{0}")]
+    Input(String),
+    /// Shared-memory transport failures.
+    #[error("ipc: {0}")]
+    Ipc(String),
+}
+
+impl Error {
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+    pub fn format(path: impl Into<PathBuf>, line: Option<usize>, msg: impl Into<String>) -> Self {
+        Error::Format {
+            path: path.into(),
+            line,
+            msg: msg.into(),
+        }
+    }
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -1,0 +1,1 @@
+//! TODO(owner): see module map in README.

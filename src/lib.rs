@@ -1,0 +1,38 @@
+//! houghlo: LiDAR odometry by sparse 6D Hough voting.
+//!
+//! Data flow of one sweep (see `README.md` and the module docs):
+//! `kitti`/`sim`/`ipc` produce a sweep (`&[[f32; 4]]`, x y z reflectance) ->
+//! [`odometry::Odometry::push`] -> `registration` (`cloud` voxel grid + normals ->
+//! `features` FPFH -> `matching` correspondences -> `hough` triplet voting -> re-fit -> `icp`)
+//! -> a chained pose -> poses file / iceoryx2 pose stream / `eval` metric.
+
+pub mod cloud;
+pub mod config;
+pub mod error;
+pub mod eval;
+pub mod features;
+pub mod geometry;
+pub mod hough;
+pub mod icp;
+pub mod ipc;
+pub mod kitti;
+pub mod matching;
+pub mod odometry;
+pub mod registration;
+pub mod sim;
+
+pub use config::Config;
+pub use error::{Error, Result};
+
+/// One LiDAR return: x, y, z in metres (sensor frame), reflectance. Same layout as a KITTI
+/// `.bin` record and as the iceoryx2 sweep payload, so a sweep can be used where it lies.
+pub type RawPoint = [f32; 4];
+
+/// A sweep as the odometry sees it: borrowed points (a file buffer, a simulator buffer or a
+/// shared-memory sample) plus its identity.
+#[derive(Clone, Copy, Debug)]
+pub struct Sweep<'a> {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub points: &'a [RawPoint],
+}
