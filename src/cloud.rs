@@ -1,1 +1,545 @@
-//! TODO(owner): see module map in README.
+//! Point clouds after preprocessing: range crop, voxel grid, normals, and the 3-D
+//! neighbour grid they (and FPFH, and prior-gated matching) search with.
+//!
+//! Points are `nalgebra::Point3<f32>` (12 bytes, `repr(C)`, the same layout as `[f32; 3]`):
+//! f32 halves memory traffic against f64 and is ample for metres at LiDAR range (1e-5 m at
+//! 100 m); nalgebra gives the arithmetic (`p - q`, `dot`, `cross`) without hand-rolled
+//! helpers. Geometry that accumulates (Procrustes, ICP normal equations) should widen to
+//! f64 itself.
+//!
+//! Neighbour search: kiddo 6 only builds trees through `new_from_*` constructors that
+//! allocate a fresh tree (no rebuild into existing storage) and its radius queries return a
+//! `Vec`, so the per-sweep path cannot use it without allocating. [`NeighbourGrid`] is a
+//! hashed uniform grid (as KISS-ICP's `VoxelHashMap`) rebuilt into preallocated storage by a
+//! counting sort; with one point per voxel and radii of a few voxels it visits few points.
+
+use nalgebra::{Matrix3, Point3, Vector3};
+use rayon::prelude::*;
+
+use crate::{Config, RawPoint};
+
+/// A 3-D point (m).
+pub type Point = Point3<f32>;
+/// A unit normal.
+pub type Normal = Vector3<f32>;
+
+/// A voxelised cloud with one normal per point. Capacity is fixed at construction
+/// ([`Preprocessor::new_cloud`]: `capacity.max_voxels`) and never grown.
+#[derive(Clone, Debug)]
+pub struct Cloud {
+    pub points: Vec<Point>,
+    /// Unit normals oriented towards the sensor (the origin of the sweep's frame); filled by
+    /// [`Preprocessor::estimate_normals`], same length as `points`.
+    pub normals: Vec<Normal>,
+}
+
+impl Cloud {
+    /// An empty cloud that can hold `capacity` points without allocating.
+    pub fn with_capacity(capacity: usize) -> Cloud {
+        Cloud {
+            points: Vec::with_capacity(capacity),
+            normals: Vec::with_capacity(capacity),
+        }
+    }
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+    pub fn capacity(&self) -> usize {
+        self.points.capacity().min(self.normals.capacity())
+    }
+    pub fn clear(&mut self) {
+        self.points.clear();
+        self.normals.clear();
+    }
+}
+
+/// What preprocessing kept and dropped, per sweep.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct PreprocessStats {
+    /// Raw points offered.
+    pub input: usize,
+    /// Raw points beyond `capacity.max_points` (the first `max_points` are used).
+    pub truncated: usize,
+    /// Points outside `[min_range, max_range]` or non-finite.
+    pub cropped: usize,
+    /// Points dropped because their voxel was new while the cloud was full
+    /// (`capacity.max_voxels`): voxels are created in input order until the cloud is full,
+    /// later new voxels are not created; points of existing voxels still count.
+    pub voxel_overflow_points: usize,
+    /// Voxelised points produced.
+    pub voxels: usize,
+    /// Points whose neighbourhood was too small or degenerate for a PCA normal; they get
+    /// the unit vector towards the sensor instead.
+    pub normal_fallbacks: usize,
+}
+
+/// Crop + voxel grid + normals, with every buffer sized once from the config.
+///
+/// Representative point of a voxel: the centroid of its points. It is one pass (no second
+/// hash lookup per raw point, as "nearest to the centroid" needs), independent of the point
+/// order, averages the range noise (~2 cm on an HDL-64E), which steadies normals and FPFH,
+/// and it is what Open3D's `voxel_down_sample` (the FPFH + RANSAC baseline) does. Its cost:
+/// on a crease the centroid lies up to v/2 off both surfaces, which ICP tolerates.
+pub struct Preprocessor {
+    min_r2: f32,
+    max_r2: f32,
+    inv_voxel: f32,
+    max_points: usize,
+    normal_radius: f32,
+    voxels: CellTable,
+    sums: Vec<[f64; 3]>,
+    counts: Vec<u32>,
+    grid: NeighbourGrid,
+}
+
+impl Preprocessor {
+    pub fn new(cfg: &Config) -> Preprocessor {
+        let p = &cfg.preprocess;
+        let max_voxels = cfg.capacity.max_voxels;
+        Preprocessor {
+            min_r2: (p.min_range * p.min_range) as f32,
+            max_r2: (p.max_range * p.max_range) as f32,
+            inv_voxel: (1.0 / p.voxel_size) as f32,
+            max_points: cfg.capacity.max_points,
+            normal_radius: (cfg.features.normal_radius * p.voxel_size) as f32,
+            voxels: CellTable::new(max_voxels),
+            sums: Vec::with_capacity(max_voxels),
+            counts: Vec::with_capacity(max_voxels),
+            grid: NeighbourGrid::new(max_voxels),
+        }
+    }
+
+    /// A cloud with capacity `capacity.max_voxels`.
+    pub fn new_cloud(&self) -> Cloud {
+        Cloud::with_capacity(self.voxels.max_entries)
+    }
+
+    /// Crop + voxel grid + normals: `raw` -> `out` (cleared first). Allocates nothing.
+    pub fn run(&mut self, raw: &[RawPoint], out: &mut Cloud) -> PreprocessStats {
+        let mut stats = self.voxelize(raw, out);
+        stats.normal_fallbacks = self.estimate_normals(out);
+        stats
+    }
+
+    /// Crop + voxel grid only (`out.normals` left empty). Voxels are emitted in the order
+    /// of their first point in `raw`, so the output is deterministic.
+    pub fn voxelize(&mut self, raw: &[RawPoint], out: &mut Cloud) -> PreprocessStats {
+        out.clear();
+        self.voxels.clear();
+        self.sums.clear();
+        self.counts.clear();
+        let take = raw.len().min(self.max_points);
+        let mut stats = PreprocessStats {
+            input: raw.len(),
+            truncated: raw.len() - take,
+            ..Default::default()
+        };
+        // Never more voxels than the output cloud can hold (a caller-made cloud may be
+        // smaller than `capacity.max_voxels`).
+        let limit = self.voxels.max_entries.min(out.capacity());
+        for p in &raw[..take] {
+            let (x, y, z) = (p[0], p[1], p[2]);
+            let r2 = x * x + y * y + z * z;
+            // Written so that NaN fails the test and is cropped.
+            if !(r2 >= self.min_r2 && r2 <= self.max_r2) {
+                stats.cropped += 1;
+                continue;
+            }
+            let key = pack(
+                (x * self.inv_voxel).floor() as i32,
+                (y * self.inv_voxel).floor() as i32,
+                (z * self.inv_voxel).floor() as i32,
+            );
+            let next = self.sums.len() as u32;
+            let id = match self.voxels.get(key) {
+                Some(id) => id,
+                None if (next as usize) < limit => {
+                    self.voxels.insert_new(key, next);
+                    self.sums.push([0.0; 3]);
+                    self.counts.push(0);
+                    next
+                }
+                None => {
+                    stats.voxel_overflow_points += 1;
+                    continue;
+                }
+            } as usize;
+            let s = &mut self.sums[id];
+            s[0] += x as f64;
+            s[1] += y as f64;
+            s[2] += z as f64;
+            self.counts[id] += 1;
+        }
+        for (s, &c) in self.sums.iter().zip(&self.counts) {
+            let inv = 1.0 / c as f64;
+            out.points.push(Point::new(
+                (s[0] * inv) as f32,
+                (s[1] * inv) as f32,
+                (s[2] * inv) as f32,
+            ));
+        }
+        stats.voxels = out.len();
+        stats
+    }
+
+    /// PCA normals for `cloud.points` into `cloud.normals` (all neighbours within
+    /// `features.normal_radius * v`, the point itself included, as Open3D), oriented towards
+    /// the sensor at the origin. Returns the number of fallback normals. Uses the current
+    /// rayon pool; allocates nothing.
+    pub fn estimate_normals(&mut self, cloud: &mut Cloud) -> usize {
+        let n = cloud.points.len();
+        let r = self.normal_radius;
+        self.grid.build(&cloud.points, r);
+        cloud.normals.clear();
+        cloud.normals.resize(n, Normal::zeros());
+        let grid = &self.grid;
+        let points = &cloud.points;
+        cloud
+            .normals
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(256)
+            .map(|(i, out)| {
+                let p = points[i];
+                // Moments of the offsets from p (not of absolute coordinates: no
+                // cancellation at 100 m).
+                let mut cnt = 0u32;
+                let mut s = Vector3::<f64>::zeros();
+                let mut ss = [0.0f64; 6];
+                grid.for_each_within(&p, r, |j, _| {
+                    let d = (points[j as usize] - p).cast::<f64>();
+                    cnt += 1;
+                    s += d;
+                    ss[0] += d.x * d.x;
+                    ss[1] += d.x * d.y;
+                    ss[2] += d.x * d.z;
+                    ss[3] += d.y * d.y;
+                    ss[4] += d.y * d.z;
+                    ss[5] += d.z * d.z;
+                });
+                let normal = if cnt >= 3 {
+                    let k = 1.0 / cnt as f64;
+                    let m = s * k;
+                    let cov = Matrix3::new(
+                        ss[0] * k - m.x * m.x,
+                        ss[1] * k - m.x * m.y,
+                        ss[2] * k - m.x * m.z,
+                        ss[1] * k - m.x * m.y,
+                        ss[3] * k - m.y * m.y,
+                        ss[4] * k - m.y * m.z,
+                        ss[2] * k - m.x * m.z,
+                        ss[4] * k - m.y * m.z,
+                        ss[5] * k - m.z * m.z,
+                    );
+                    smallest_eigenvector(&cov)
+                } else {
+                    None
+                };
+                let towards_sensor = -p.coords;
+                match normal {
+                    Some(nrm) => {
+                        let nrm = nrm.cast::<f32>();
+                        *out = if nrm.dot(&towards_sensor) < 0.0 {
+                            -nrm
+                        } else {
+                            nrm
+                        };
+                        0usize
+                    }
+                    None => {
+                        *out = towards_sensor
+                            .try_normalize(1e-12)
+                            .unwrap_or_else(Normal::z);
+                        1
+                    }
+                }
+            })
+            .sum()
+    }
+}
+
+/// Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix, in closed form:
+/// eigenvalues by the trigonometric method (Smith 1961), the eigenvector as the largest
+/// cross product of two rows of `A - lambda I`. About 10x cheaper than nalgebra's iterative
+/// `SymmetricEigen` (see `benches/frontend.rs`) and agrees with it to ~1e-9 on PCA
+/// matrices. `None` when the matrix is zero, non-finite, or the smallest eigenvalue is
+/// (near) repeated, so the direction is undefined (a line or a single point).
+pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Option<Vector3<f64>> {
+    let scale = a.abs().max();
+    if !(scale > 0.0) || !scale.is_finite() {
+        return None;
+    }
+    let a = a / scale;
+    let p1 = a[(0, 1)].powi(2) + a[(0, 2)].powi(2) + a[(1, 2)].powi(2);
+    let lambda = if p1 == 0.0 {
+        a[(0, 0)].min(a[(1, 1)]).min(a[(2, 2)])
+    } else {
+        let q = a.trace() / 3.0;
+        let p2 = (a[(0, 0)] - q).powi(2)
+            + (a[(1, 1)] - q).powi(2)
+            + (a[(2, 2)] - q).powi(2)
+            + 2.0 * p1;
+        let p = (p2 / 6.0).sqrt();
+        let b = (a - Matrix3::identity() * q) / p;
+        let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
+        let phi = r.acos() / 3.0;
+        q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos()
+    };
+    let m = a - Matrix3::identity() * lambda;
+    let (r0, r1, r2) = (
+        m.row(0).transpose(),
+        m.row(1).transpose(),
+        m.row(2).transpose(),
+    );
+    let c = [r0.cross(&r1), r0.cross(&r2), r1.cross(&r2)];
+    let best = c
+        .iter()
+        .max_by(|x, y| x.norm_squared().total_cmp(&y.norm_squared()))?;
+    // The rows of a unit-scale matrix: a cross product this small means rank <= 1 of
+    // A - lambda I, i.e. a repeated smallest eigenvalue.
+    if best.norm_squared() < 1e-18 {
+        return None;
+    }
+    Some(best.normalize())
+}
+
+const EMPTY: u64 = u64::MAX;
+
+/// Packs integer cell coordinates into a u64 (21 bits each, offset 2^20; bit 63 stays 0,
+/// so no key equals `EMPTY`). Coordinates beyond +-2^20 cells wrap: cropped clouds never
+/// get there (max_range / voxel_size <= 1e6), and grid queries check distances anyway.
+#[inline]
+fn pack(x: i32, y: i32, z: i32) -> u64 {
+    const OFF: i32 = 1 << 20;
+    const M: u64 = (1 << 21) - 1;
+    ((x.wrapping_add(OFF) as u64 & M) << 42)
+        | ((y.wrapping_add(OFF) as u64 & M) << 21)
+        | (z.wrapping_add(OFF) as u64 & M)
+}
+
+/// Open-addressing hash table cell key -> u32 with a fixed number of entries, at most half
+/// full (linear probing stays short). Cleared by resetting only the used slots.
+struct CellTable {
+    keys: Vec<u64>,
+    vals: Vec<u32>,
+    used: Vec<u32>,
+    shift: u32,
+    mask: usize,
+    max_entries: usize,
+}
+
+impl CellTable {
+    fn new(max_entries: usize) -> CellTable {
+        let size = (2 * max_entries).next_power_of_two().max(16);
+        CellTable {
+            keys: vec![EMPTY; size],
+            vals: vec![0; size],
+            used: Vec::with_capacity(max_entries),
+            shift: 64 - size.trailing_zeros(),
+            mask: size - 1,
+            max_entries,
+        }
+    }
+
+    fn clear(&mut self) {
+        for &s in &self.used {
+            self.keys[s as usize] = EMPTY;
+        }
+        self.used.clear();
+    }
+
+    fn len(&self) -> usize {
+        self.used.len()
+    }
+
+    #[inline]
+    fn home(&self, key: u64) -> usize {
+        // Fibonacci hashing: the top bits of key * 2^64 / phi.
+        (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> self.shift) as usize
+    }
+
+    #[inline]
+    fn get(&self, key: u64) -> Option<u32> {
+        let mut s = self.home(key);
+        loop {
+            let k = self.keys[s];
+            if k == key {
+                return Some(self.vals[s]);
+            }
+            if k == EMPTY {
+                return None;
+            }
+            s = (s + 1) & self.mask;
+        }
+    }
+
+    /// Inserts a key known to be absent; the caller keeps `len() < max_entries`.
+    #[inline]
+    fn insert_new(&mut self, key: u64, val: u32) {
+        debug_assert!(self.len() < self.max_entries);
+        let mut s = self.home(key);
+        while self.keys[s] != EMPTY {
+            s = (s + 1) & self.mask;
+        }
+        self.keys[s] = key;
+        self.vals[s] = val;
+        self.used.push(s as u32);
+    }
+}
+
+/// Fixed-capacity 3-D neighbour grid (a hashed uniform grid, cell = search radius, points
+/// sorted by cell). Rebuilt per cloud into the same storage; queries visit the 27 cells
+/// around the query point.
+pub struct NeighbourGrid {
+    cells: CellTable,
+    cell_of: Vec<u32>,
+    start: Vec<u32>,
+    fill: Vec<u32>,
+    sorted: Vec<Point>,
+    sorted_idx: Vec<u32>,
+    inv_cell: f32,
+    max_points: usize,
+}
+
+impl NeighbourGrid {
+    /// Storage for up to `max_points` points.
+    pub fn new(max_points: usize) -> NeighbourGrid {
+        NeighbourGrid {
+            cells: CellTable::new(max_points),
+            cell_of: Vec::with_capacity(max_points),
+            start: Vec::with_capacity(max_points + 1),
+            fill: Vec::with_capacity(max_points + 1),
+            sorted: Vec::with_capacity(max_points),
+            sorted_idx: Vec::with_capacity(max_points),
+            inv_cell: 1.0,
+            max_points,
+        }
+    }
+
+    /// Points indexed by the last [`build`](Self::build).
+    pub fn len(&self) -> usize {
+        self.sorted.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.sorted.is_empty()
+    }
+
+    #[inline]
+    fn key(&self, q: &Point) -> (i32, i32, i32) {
+        (
+            (q.x * self.inv_cell).floor() as i32,
+            (q.y * self.inv_cell).floor() as i32,
+            (q.z * self.inv_cell).floor() as i32,
+        )
+    }
+
+    /// Indexes `points` (at most `max_points`; extra points are ignored) with cell edge
+    /// `cell` (m); radius queries are exact for radii <= `cell`. Allocates nothing.
+    pub fn build(&mut self, points: &[Point], cell: f32) {
+        let n = points.len().min(self.max_points);
+        self.inv_cell = 1.0 / cell;
+        self.cells.clear();
+        self.cell_of.clear();
+        self.start.clear();
+        for p in &points[..n] {
+            let (x, y, z) = self.key(p);
+            let key = pack(x, y, z);
+            let c = match self.cells.get(key) {
+                Some(c) => c,
+                None => {
+                    // At most n <= max_points cells: always fits.
+                    let c = self.start.len() as u32;
+                    self.cells.insert_new(key, c);
+                    self.start.push(0);
+                    c
+                }
+            };
+            self.cell_of.push(c);
+            self.start[c as usize] += 1;
+        }
+        // Exclusive prefix sum: start[c] = first slot of cell c, start[ncells] = n.
+        let mut acc = 0u32;
+        for s in self.start.iter_mut() {
+            let c = *s;
+            *s = acc;
+            acc += c;
+        }
+        self.start.push(acc);
+        self.fill.clear();
+        self.fill.extend_from_slice(&self.start);
+        self.sorted.clear();
+        self.sorted.resize(n, Point::origin());
+        self.sorted_idx.clear();
+        self.sorted_idx.resize(n, 0);
+        for (i, p) in points[..n].iter().enumerate() {
+            let c = self.cell_of[i] as usize;
+            let slot = self.fill[c] as usize;
+            self.fill[c] += 1;
+            self.sorted[slot] = *p;
+            self.sorted_idx[slot] = i as u32;
+        }
+    }
+
+    /// Calls `f(index, squared_distance)` for every indexed point within `radius` of `q`
+    /// (`radius <= cell`), in no particular order.
+    #[inline]
+    pub fn for_each_within(&self, q: &Point, radius: f32, mut f: impl FnMut(u32, f32)) {
+        if self.sorted.is_empty() {
+            return;
+        }
+        let r2 = radius * radius;
+        let (cx, cy, cz) = self.key(q);
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let key = pack(
+                        cx.wrapping_add(dx),
+                        cy.wrapping_add(dy),
+                        cz.wrapping_add(dz),
+                    );
+                    if let Some(c) = self.cells.get(key) {
+                        let (a, b) = (
+                            self.start[c as usize] as usize,
+                            self.start[c as usize + 1] as usize,
+                        );
+                        for k in a..b {
+                            let d2 = (self.sorted[k] - q).norm_squared();
+                            if d2 <= r2 {
+                                f(self.sorted_idx[k], d2);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Number of non-empty cells of the last build.
+    pub fn cell_count(&self) -> usize {
+        self.start.len().saturating_sub(1)
+    }
+
+    /// The points of cell `c` (`c < cell_count()`, in order of each cell's first point in
+    /// the input) and their input indices (in input order): a grid built with cell edge `e`
+    /// is also a voxel grid of edge `e` over the input.
+    pub fn cell(&self, c: usize) -> (&[Point], &[u32]) {
+        let (a, b) = (self.start[c] as usize, self.start[c + 1] as usize);
+        (&self.sorted[a..b], &self.sorted_idx[a..b])
+    }
+
+    /// The nearest indexed point within `radius` (<= cell) of `q`: (index, squared
+    /// distance); ties go to the lower index.
+    pub fn nearest(&self, q: &Point, radius: f32) -> Option<(u32, f32)> {
+        let mut best: Option<(u32, f32)> = None;
+        self.for_each_within(q, radius, |i, d2| {
+            if best.is_none_or(|(bi, bd)| d2 < bd || (d2 == bd && i < bi)) {
+                best = Some((i, d2));
+            }
+        });
+        best
+    }
+}

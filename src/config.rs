@@ -18,6 +18,12 @@ pub struct Config {
     pub capacity: Capacity,
     pub preprocess: Preprocess,
     pub hough: Hough,
+    pub refine: Refine,
+    pub icp: Icp,
+    pub odometry: Odometry,
+    pub ipc: Ipc,
+    pub features: Features,
+    pub matching: Matching,
 }
 
 /// Fixed capacities. What happens when each is exceeded is documented on the field and in
@@ -86,6 +92,22 @@ pub struct Hough {
     pub threads: usize,
     /// Seed of the triplet sampler (runs are deterministic).
     pub seed: u64,
+    /// Triplets drawn per pair (at most `capacity.max_triplets`).
+    pub triplets: usize,
+    /// Tuple test: edge lengths must agree within this (x v); the paper's 3 v.
+    pub tuple_tolerance: f64,
+    /// Triangles with an edge shorter than this (x v) in either cloud are rejected.
+    pub min_edge: f64,
+    /// Gaussian smoothing of the table over the 3^6 neighbourhood before the peak.
+    pub smooth: bool,
+    /// Standard deviation of the smoothing kernel (bins).
+    pub smooth_sigma: f64,
+    /// Bins (most raw votes first) on which the smoothed score is evaluated.
+    pub smooth_candidates: usize,
+    /// Triplets voting within this many bins (Chebyshev) of the peak feed the re-fit.
+    pub inlier_radius: usize,
+    /// The second peak is the best bin farther than this many bins from the peak.
+    pub second_peak_radius: usize,
 }
 
 impl Default for Hough {
@@ -95,6 +117,231 @@ impl Default for Hough {
             trans_bin: 0.1,
             threads: 2,
             seed: 0x5eed,
+            triplets: 100_000,
+            tuple_tolerance: 3.0,
+            min_edge: 1.5,
+            smooth: true,
+            smooth_sigma: 1.0,
+            smooth_candidates: 1024,
+            inlier_radius: 2,
+            second_peak_radius: 5,
+        }
+    }
+}
+
+/// Refinement stages after the Hough peak (each can be switched off for the ablation:
+/// bin centre only / + re-fit / + ICP).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Refine {
+    /// Re-estimate the transform by weighted Procrustes on the correspondences of the
+    /// triplets that voted near the peak, then on the consensus set.
+    pub refit: bool,
+    /// Consensus rounds after the first re-fit: correspondences within `refit_threshold`
+    /// (x v) of the current estimate are re-fitted.
+    pub refit_iterations: usize,
+    pub refit_threshold: f64,
+    /// Point-to-plane ICP polish on the voxelised clouds.
+    pub icp: bool,
+}
+
+impl Default for Refine {
+    fn default() -> Self {
+        Refine {
+            refit: true,
+            refit_iterations: 3,
+            refit_threshold: 2.0,
+            icp: true,
+        }
+    }
+}
+
+/// Point-to-plane ICP (pair polish; also the odometry's scan-to-map ICP).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Icp {
+    pub max_iterations: usize,
+    /// Association radius (m); also the voxel edge of the ICP target map.
+    pub max_distance: f64,
+    /// Geman-McClure kernel scale (m).
+    pub kernel: f64,
+    /// Converged when an update is below both steps (rad, m).
+    pub min_rot_step: f64,
+    pub min_trans_step: f64,
+    /// Source points used per iteration (an even stride over the voxelised cloud).
+    pub max_points: usize,
+    /// Points kept per voxel of the ICP target map.
+    pub points_per_voxel: usize,
+}
+
+impl Default for Icp {
+    fn default() -> Self {
+        Icp {
+            max_iterations: 30,
+            max_distance: 1.0,
+            kernel: 0.1,
+            min_rot_step: 1e-5,
+            min_trans_step: 1e-4,
+            max_points: 10_000,
+            points_per_voxel: 10,
+        }
+    }
+}
+
+/// Streaming odometry: motion prior, health thresholds, local map.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Odometry {
+    /// Sweeps with fewer voxelised points than this are `degenerate`: the motion prior is
+    /// kept and the map is not updated.
+    pub min_points: usize,
+    /// A prior-centred vote whose peak has fewer votes than this is weak: retry globally.
+    pub min_peak_votes: u32,
+    /// ICP inlier fraction (matched / source points) below which the sweep is suspect.
+    pub min_icp_inlier_ratio: f64,
+    /// ICP RMS point-to-plane residual (m) above which the sweep is suspect.
+    pub max_icp_residual: f64,
+    /// A registered motion differing from the constant-velocity prediction by more than this
+    /// (m) while no global vote confirms it is not trusted.
+    pub max_prior_deviation: f64,
+    /// Map voxels farther than this (m) from the current pose are evicted.
+    pub map_radius: f64,
+    /// Points stored per map voxel.
+    pub map_points_per_voxel: usize,
+    /// Edge of a map voxel (m); also bounds the ICP association radius.
+    pub map_voxel_size: f64,
+    /// Scan-to-map ICP: association radius (m, at most `map_voxel_size`), Geman-McClure
+    /// scale (m), iterations, source points used (an even stride over the sweep).
+    pub icp_max_distance: f64,
+    pub icp_kernel: f64,
+    pub icp_max_iterations: usize,
+    pub icp_max_points: usize,
+    /// Sweeps whose ICP information has a smallest eigenvalue below this fraction of the
+    /// largest are geometrically degenerate (e.g. a tunnel): the motion prior is kept along
+    /// the degenerate direction and the sweep is flagged.
+    pub degeneracy_ratio: f64,
+}
+
+impl Default for Odometry {
+    fn default() -> Self {
+        Odometry {
+            min_points: 100,
+            min_peak_votes: 8,
+            min_icp_inlier_ratio: 0.3,
+            max_icp_residual: 0.3,
+            max_prior_deviation: 2.0,
+            map_radius: 100.0,
+            map_points_per_voxel: 20,
+            map_voxel_size: 1.0,
+            icp_max_distance: 1.0,
+            icp_kernel: 0.2,
+            icp_max_iterations: 20,
+            icp_max_points: 20_000,
+            degeneracy_ratio: 0.01,
+        }
+    }
+}
+
+/// Which voxelised points get an FPFH descriptor (`features.keypoints`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum KeypointMode {
+    /// Every voxelised point (the paper's setting; slow for odometry budgets).
+    All,
+    /// `keypoint_count` points drawn with a seeded RNG; FPFH support is the full cloud.
+    Random,
+    /// One point per coarser voxel of edge `keypoint_voxel * v`; FPFH is computed on that
+    /// coarser cloud (support = keypoints), as if it had been voxelised at that size.
+    Grid,
+}
+
+/// Normals and FPFH. Radii are multiples of `preprocess.voxel_size` (v).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Features {
+    /// PCA normal radius (x v); every neighbour within it enters the PCA.
+    pub normal_radius: f64,
+    /// FPFH radius (x v); every neighbour within it enters the histogram. (Open3D's hybrid
+    /// search also caps the count; at one point per voxel and 5 v the cap of 100 is not
+    /// reached on surfaces, and no cap means no per-query buffer.)
+    pub fpfh_radius: f64,
+    pub keypoints: KeypointMode,
+    /// Edge of the keypoint grid for `keypoints = "grid"` (x v).
+    pub keypoint_voxel: f64,
+    /// Number of keypoints for `keypoints = "random"`.
+    pub keypoint_count: usize,
+    /// Seed of the random keypoint sampler.
+    pub seed: u64,
+}
+
+impl Default for Features {
+    fn default() -> Self {
+        Features {
+            normal_radius: 3.0,
+            fpfh_radius: 5.0,
+            keypoints: KeypointMode::Grid,
+            keypoint_voxel: 2.0,
+            keypoint_count: 5000,
+            seed: 7,
+        }
+    }
+}
+
+/// Feature correspondences.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Matching {
+    /// Keep only mutual nearest neighbours (else the union of both directions).
+    pub mutual: bool,
+    /// Prior-gated mode: candidates lie within this radius (x v) of the predicted position.
+    pub prior_radius: f64,
+}
+
+impl Default for Matching {
+    fn default() -> Self {
+        Matching {
+            mutual: false,
+            prior_radius: 5.0,
+        }
+    }
+}
+
+/// iceoryx2 transport (`houghlo publish` / `track` / `poses`). The largest sweep is
+/// `capacity.max_points` points. Shared memory per sweep publisher is about
+/// `max_subscribers * (subscriber_buffer + 1) + publisher_loans` chunks of
+/// `16 * capacity.max_points` bytes (all sides must use the same values).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ipc {
+    /// Service name prefix: `<prefix>/sweeps`, `<prefix>/poses` (+ `/event`). Different
+    /// prefixes are fully isolated.
+    pub prefix: String,
+    /// Sweeps queued for the tracker. When it is full the oldest queued sweep is replaced
+    /// (safe overflow: the newest wins, the LiDAR process never blocks); 1 = lowest latency.
+    pub subscriber_buffer: usize,
+    /// Sweep subscribers (tracker + taps) a sweep service accepts.
+    pub max_subscribers: usize,
+    /// Sweep publishers at once (2 lets a restarted LiDAR process join before the dead one
+    /// is reaped).
+    pub max_publishers: usize,
+    /// Sweeps a publisher may fill at once.
+    pub publisher_loans: usize,
+    /// Poses queued per pose subscriber (the oldest is replaced when full).
+    pub pose_buffer: usize,
+    /// Pose subscribers a pose service accepts.
+    pub max_pose_subscribers: usize,
+}
+
+impl Default for Ipc {
+    fn default() -> Self {
+        Ipc {
+            prefix: "houghlo/v1".to_string(),
+            subscriber_buffer: 1,
+            max_subscribers: 2,
+            max_publishers: 2,
+            publisher_loans: 2,
+            pose_buffer: 64,
+            max_pose_subscribers: 8,
         }
     }
 }
@@ -170,6 +417,57 @@ impl Config {
         v.range("hough.rot_bin", h.rot_bin, 1e-5, 1.0)?;
         v.range("hough.trans_bin", h.trans_bin, 1e-4, 10.0)?;
         v.range("hough.threads", h.threads as f64, 1.0, 256.0)?;
+        v.range("hough.triplets", h.triplets as f64, 0.0, c.max_triplets as f64)?;
+        v.range("hough.tuple_tolerance", h.tuple_tolerance, 0.01, 100.0)?;
+        v.range("hough.min_edge", h.min_edge, 0.0, 1000.0)?;
+        v.range("hough.smooth_sigma", h.smooth_sigma, 0.05, 10.0)?;
+        v.range("hough.smooth_candidates", h.smooth_candidates as f64, 1.0, c.hough_bins as f64)?;
+        v.range("hough.inlier_radius", h.inlier_radius as f64, 0.0, 100.0)?;
+        v.range("hough.second_peak_radius", h.second_peak_radius as f64, 1.0, 100.0)?;
+        let r = &self.refine;
+        v.range("refine.refit_iterations", r.refit_iterations as f64, 0.0, 100.0)?;
+        v.range("refine.refit_threshold", r.refit_threshold, 0.01, 100.0)?;
+        let i = &self.icp;
+        v.range("icp.max_iterations", i.max_iterations as f64, 1.0, 1000.0)?;
+        v.range("icp.max_distance", i.max_distance, 0.01, 100.0)?;
+        v.range("icp.kernel", i.kernel, 1e-4, 100.0)?;
+        v.range("icp.min_rot_step", i.min_rot_step, 0.0, 1.0)?;
+        v.range("icp.min_trans_step", i.min_trans_step, 0.0, 10.0)?;
+        v.range("icp.max_points", i.max_points as f64, 6.0, 16e6)?;
+        v.range("icp.points_per_voxel", i.points_per_voxel as f64, 1.0, 1000.0)?;
+        let f = &self.features;
+        v.range("features.normal_radius", f.normal_radius, 0.5, 20.0)?;
+        v.range("features.fpfh_radius", f.fpfh_radius, 0.5, 50.0)?;
+        v.range("features.keypoint_voxel", f.keypoint_voxel, 1.0, 50.0)?;
+        v.range("features.keypoint_count", f.keypoint_count as f64, 3.0, 4e6)?;
+        let m = &self.matching;
+        v.range("matching.prior_radius", m.prior_radius, 0.5, 1000.0)?;
+        let o = &self.odometry;
+        v.range("odometry.min_points", o.min_points as f64, 3.0, 16e6)?;
+        v.range("odometry.min_peak_votes", o.min_peak_votes as f64, 1.0, 1e9)?;
+        v.range("odometry.min_icp_inlier_ratio", o.min_icp_inlier_ratio, 0.0, 1.0)?;
+        v.range("odometry.max_icp_residual", o.max_icp_residual, 1e-4, 100.0)?;
+        v.range("odometry.max_prior_deviation", o.max_prior_deviation, 1e-3, 1e3)?;
+        v.range("odometry.map_radius", o.map_radius, 1.0, 1e4)?;
+        v.range("odometry.map_points_per_voxel", o.map_points_per_voxel as f64, 1.0, 1e4)?;
+        v.range("odometry.map_voxel_size", o.map_voxel_size, 0.01, 100.0)?;
+        v.range("odometry.icp_max_distance", o.icp_max_distance, 1e-3, 100.0)?;
+        v.range("odometry.icp_kernel", o.icp_kernel, 1e-4, 100.0)?;
+        v.range("odometry.icp_max_iterations", o.icp_max_iterations as f64, 1.0, 1e4)?;
+        v.range("odometry.icp_max_points", o.icp_max_points as f64, 6.0, 16e6)?;
+        v.range("odometry.degeneracy_ratio", o.degeneracy_ratio, 0.0, 1.0)?;
+        let i = &self.ipc;
+        v.check(
+            "ipc.prefix",
+            !i.prefix.is_empty() && i.prefix.len() <= 200 && !i.prefix.ends_with('/'),
+            "must be 1-200 characters, not ending in `/`",
+        )?;
+        v.range("ipc.subscriber_buffer", i.subscriber_buffer as f64, 1.0, 64.0)?;
+        v.range("ipc.max_subscribers", i.max_subscribers as f64, 1.0, 64.0)?;
+        v.range("ipc.max_publishers", i.max_publishers as f64, 1.0, 64.0)?;
+        v.range("ipc.publisher_loans", i.publisher_loans as f64, 1.0, 64.0)?;
+        v.range("ipc.pose_buffer", i.pose_buffer as f64, 1.0, 65536.0)?;
+        v.range("ipc.max_pose_subscribers", i.max_pose_subscribers as f64, 1.0, 64.0)?;
         Ok(())
     }
 }

@@ -1,1 +1,439 @@
-//! TODO(owner): see module map in README.
+//! Trajectory evaluation: the KITTI odometry devkit metric, ATE and RPE.
+//!
+//! - **KITTI devkit metric** (`evaluate_odometry.cpp`, paraphrased in
+//!   `../shared/data/kitti-trajectories/METRIC.md`): segments of 100..800 m of ground-truth
+//!   path, a start every 10th frame, the end frame the first with `dist > dist[f] + L`,
+//!   `E = inv(inv(EST_f) EST_l) * inv(GT_f) GT_l`, translational error `|t(E)| / L` and
+//!   rotational error `acos(clamp((tr R(E) - 1) / 2)) / L`, mean over all segments pooled
+//!   (across sequences too). Reported as % and deg/100 m.
+//! - **Short variant** (NON-STANDARD): the same with L = 10..80 m, for sequences under
+//!   100 m where the devkit metric has no segment at all. Always labelled non-standard.
+//! - **ATE**: RMSE of positions after the least-squares rigid (SE(3), no scale) alignment of
+//!   the estimated positions onto the ground-truth positions (Kabsch/Umeyama).
+//! - **RPE**: mean error of the relative pose between consecutive frames.
+//!
+//! Poses are camera-frame (KITTI) 4x4 matrices; like the devkit, nothing is assumed
+//! orthonormal and inverses are full inverses.
+//!
+//! Use [`evaluate`] (or [`evaluate_files`]) for one sequence and [`Accumulator`] to pool
+//! several sequences into one [`Metrics`]. A metric without any sample (0 segments,
+//! fewer than 2 frames for RPE) is `None` and serialises as JSON `null`, never NaN.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use nalgebra::{Matrix3, Matrix4, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// Segment lengths (m) of the official KITTI devkit metric.
+pub const KITTI_LENGTHS: [f64; 8] = [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0];
+/// Segment lengths (m) of the non-standard short variant.
+pub const SHORT_LENGTHS: [f64; 8] = [10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0];
+/// Frames between segment starts (devkit `step_size`).
+pub const START_STEP: usize = 10;
+/// Label carried by every output of the short variant.
+pub const SHORT_NOTE: &str = "non-standard: segments 10..80 m";
+
+/// Sums of per-segment errors and their count: add these across sequences to get the
+/// devkit's pooled mean (a mean over all segments, not a mean of per-sequence means).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SegmentErrors {
+    /// Sum of `|t(E)| / L` (dimensionless).
+    pub t_sum: f64,
+    /// Sum of `angle(E) / L` (rad/m).
+    pub r_sum: f64,
+    /// Number of (start frame, length) segments kept.
+    pub segments: usize,
+}
+
+impl std::ops::AddAssign for SegmentErrors {
+    fn add_assign(&mut self, o: Self) {
+        self.t_sum += o.t_sum;
+        self.r_sum += o.r_sum;
+        self.segments += o.segments;
+    }
+}
+
+impl SegmentErrors {
+    /// Mean translational error in % (devkit `mean_t_err * 100`), `None` without segments.
+    pub fn t_err_pct(&self) -> Option<f64> {
+        (self.segments > 0).then(|| self.t_sum / self.segments as f64 * 100.0)
+    }
+
+    /// Mean rotational error in deg/100 m, `None` without segments.
+    pub fn r_err_deg_per_100m(&self) -> Option<f64> {
+        (self.segments > 0).then(|| (self.r_sum / self.segments as f64).to_degrees() * 100.0)
+    }
+
+    fn summary(&self, note: Option<&str>) -> SegmentMetric {
+        SegmentMetric {
+            t_err_pct: self.t_err_pct(),
+            r_err_deg_per_100m: self.r_err_deg_per_100m(),
+            segments: self.segments,
+            note: note.map(str::to_string),
+        }
+    }
+}
+
+/// One devkit-style segment metric as reported (JSON object `kitti` / `kitti_short`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SegmentMetric {
+    /// Mean translational error, %; `null` when there are 0 segments.
+    pub t_err_pct: Option<f64>,
+    /// Mean rotational error, deg/100 m; `null` when there are 0 segments.
+    pub r_err_deg_per_100m: Option<f64>,
+    pub segments: usize,
+    /// Present (and only present) on the non-standard short variant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+}
+
+/// Mean relative pose error between consecutive frames (JSON object `rpe`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Rpe {
+    /// Mean translation error per frame pair, m; `null` with fewer than 2 frames.
+    pub t_m: Option<f64>,
+    /// Mean rotation error per frame pair, deg; `null` with fewer than 2 frames.
+    pub r_deg: Option<f64>,
+}
+
+/// Everything `houghlo eval` reports; its JSON form is the contract later tools parse:
+/// `{"frames", "kitti": {"t_err_pct", "r_err_deg_per_100m", "segments"},
+///   "kitti_short": {..., "note"}, "ate_rmse_m", "rpe": {"t_m", "r_deg"}}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Frames evaluated (summed over sequences when pooled).
+    pub frames: usize,
+    /// Official KITTI devkit metric (100..800 m).
+    pub kitti: SegmentMetric,
+    /// Non-standard short variant (10..80 m), carries `note`.
+    pub kitti_short: SegmentMetric,
+    /// RMSE of positions after rigid alignment, m (pooled: over all frames, each sequence
+    /// aligned on its own).
+    pub ate_rmse_m: f64,
+    pub rpe: Rpe,
+}
+
+/// Pools the metrics of several sequences: segment errors and squared ATE residuals are
+/// summed, so the result is the devkit's pooled mean (and the RMSE over all frames).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Accumulator {
+    pub kitti: SegmentErrors,
+    pub short: SegmentErrors,
+    pub frames: usize,
+    /// Sum of squared position residuals after per-sequence alignment, m^2.
+    pub ate_sq_sum: f64,
+    pub rpe_t_sum: f64,
+    /// Sum of per-pair rotation errors, rad.
+    pub rpe_r_sum: f64,
+    pub rpe_pairs: usize,
+}
+
+impl Accumulator {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one sequence. Errors (and adds nothing) when the counts differ, the sequence is
+    /// empty or a pose is singular.
+    pub fn add(&mut self, gt: &[Matrix4<f64>], est: &[Matrix4<f64>]) -> Result<()> {
+        check_counts(gt.len(), est.len(), "ground truth", "estimate")?;
+        let gt_inv = inverses(gt, "ground-truth")?;
+        let est_inv = inverses(est, "estimated")?;
+        let dist = trajectory_distances(gt);
+        self.kitti += segments_with(gt, est, &gt_inv, &est_inv, &dist, &KITTI_LENGTHS);
+        self.short += segments_with(gt, est, &gt_inv, &est_inv, &dist, &SHORT_LENGTHS);
+        self.frames += gt.len();
+        self.ate_sq_sum += ate_sq_sum(gt, est);
+        for i in 1..gt.len() {
+            // Same error as a one-frame segment: inv(inv(EST_i-1) EST_i) * inv(GT_i-1) GT_i.
+            let e = (est_inv[i] * est[i - 1]) * (gt_inv[i - 1] * gt[i]);
+            self.rpe_t_sum += translation_norm(&e);
+            self.rpe_r_sum += rotation_angle(&e);
+            self.rpe_pairs += 1;
+        }
+        Ok(())
+    }
+
+    pub fn metrics(&self) -> Metrics {
+        let pairs = (self.rpe_pairs > 0).then_some(self.rpe_pairs as f64);
+        Metrics {
+            frames: self.frames,
+            kitti: self.kitti.summary(None),
+            kitti_short: self.short.summary(Some(SHORT_NOTE)),
+            ate_rmse_m: if self.frames > 0 {
+                (self.ate_sq_sum / self.frames as f64).sqrt()
+            } else {
+                0.0
+            },
+            rpe: Rpe {
+                t_m: pairs.map(|n| self.rpe_t_sum / n),
+                r_deg: pairs.map(|n| (self.rpe_r_sum / n).to_degrees()),
+            },
+        }
+    }
+}
+
+/// All metrics of one sequence. `gt` and `est` must have the same length (one estimate per
+/// ground-truth frame, same indexing), as the devkit requires.
+pub fn evaluate(gt: &[Matrix4<f64>], est: &[Matrix4<f64>]) -> Result<Metrics> {
+    let mut acc = Accumulator::new();
+    acc.add(gt, est)?;
+    Ok(acc.metrics())
+}
+
+/// Reads two KITTI pose files and evaluates them; errors name the files.
+pub fn evaluate_files(gt_path: &Path, est_path: &Path) -> Result<Metrics> {
+    let (gt, est) = read_pair(gt_path, est_path)?;
+    evaluate(&gt, &est)
+}
+
+/// Reads ground truth and estimate, checking that the counts match and that every pose is
+/// invertible (errors name the file and, for a singular pose, its line).
+pub fn read_pair(
+    gt_path: &Path,
+    est_path: &Path,
+) -> Result<(Vec<Matrix4<f64>>, Vec<Matrix4<f64>>)> {
+    let gt = crate::kitti::read_poses(gt_path)?;
+    let est = crate::kitti::read_poses(est_path)?;
+    check_counts(
+        gt.len(),
+        est.len(),
+        &gt_path.display().to_string(),
+        &est_path.display().to_string(),
+    )?;
+    for (path, poses) in [(gt_path, &gt), (est_path, &est)] {
+        if let Some(i) = poses.iter().position(|p| p.try_inverse().is_none()) {
+            return Err(Error::format(
+                path,
+                Some(i + 1),
+                "pose is singular (not invertible)",
+            ));
+        }
+    }
+    Ok((gt, est))
+}
+
+fn check_counts(n_gt: usize, n_est: usize, gt: &str, est: &str) -> Result<()> {
+    if n_gt != n_est {
+        return Err(Error::Mismatch(format!(
+            "pose counts differ: {gt} has {n_gt} poses, {est} has {n_est}; the metric needs \
+             exactly one estimated pose per ground-truth frame (no truncation)"
+        )));
+    }
+    if n_gt == 0 {
+        return Err(Error::Input(format!("{gt} and {est} hold no poses")));
+    }
+    Ok(())
+}
+
+fn inverses(poses: &[Matrix4<f64>], what: &str) -> Result<Vec<Matrix4<f64>>> {
+    poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            p.try_inverse()
+                .ok_or_else(|| Error::Input(format!("{what} pose {i} is singular")))
+        })
+        .collect()
+}
+
+/// Cumulative path length of the positions (translation column), `dist[0] = 0`.
+pub fn trajectory_distances(poses: &[Matrix4<f64>]) -> Vec<f64> {
+    let mut dist = Vec::with_capacity(poses.len());
+    let mut d = 0.0;
+    for (i, p) in poses.iter().enumerate() {
+        if i > 0 {
+            d += (position(p) - position(&poses[i - 1])).norm();
+        }
+        dist.push(d);
+    }
+    dist
+}
+
+/// Devkit segment errors of one sequence for the given segment lengths (m), e.g.
+/// [`KITTI_LENGTHS`]. Add the results of several sequences to pool them.
+pub fn segment_errors(
+    gt: &[Matrix4<f64>],
+    est: &[Matrix4<f64>],
+    lengths: &[f64],
+) -> Result<SegmentErrors> {
+    check_counts(gt.len(), est.len(), "ground truth", "estimate")?;
+    let gt_inv = inverses(gt, "ground-truth")?;
+    let est_inv = inverses(est, "estimated")?;
+    let dist = trajectory_distances(gt);
+    Ok(segments_with(gt, est, &gt_inv, &est_inv, &dist, lengths))
+}
+
+fn segments_with(
+    gt: &[Matrix4<f64>],
+    est: &[Matrix4<f64>],
+    gt_inv: &[Matrix4<f64>],
+    est_inv: &[Matrix4<f64>],
+    dist: &[f64],
+    lengths: &[f64],
+) -> SegmentErrors {
+    let mut acc = SegmentErrors::default();
+    for f in (0..gt.len()).step_by(START_STEP) {
+        for &len in lengths {
+            // `dist` is non-decreasing, so the devkit's linear scan for the first frame with
+            // dist > dist[f] + len is a binary search.
+            let target = dist[f] + len;
+            let l = dist.partition_point(|&d| d <= target);
+            if l >= dist.len() {
+                continue;
+            }
+            // As the devkit: E = inv(dEst) * dGT with dGT = inv(GT_f) GT_l and
+            // dEst = inv(EST_f) EST_l, so inv(dEst) = inv(EST_l) EST_f (full inverses:
+            // KITTI rotations are not exactly orthonormal).
+            let d_gt = gt_inv[f] * gt[l];
+            let inv_d_est = est_inv[l] * est[f];
+            let e = inv_d_est * d_gt;
+            acc.t_sum += translation_norm(&e) / len;
+            acc.r_sum += devkit_rotation_error(&e) / len;
+            acc.segments += 1;
+        }
+    }
+    acc
+}
+
+fn position(p: &Matrix4<f64>) -> Vector3<f64> {
+    Vector3::new(p[(0, 3)], p[(1, 3)], p[(2, 3)])
+}
+
+fn translation_norm(e: &Matrix4<f64>) -> f64 {
+    position(e).norm()
+}
+
+/// The devkit's `rotationError`: `acos(clamp(0.5 * (trace - 1), -1, 1))`, rad.
+fn devkit_rotation_error(e: &Matrix4<f64>) -> f64 {
+    let d = 0.5 * (e[(0, 0)] + e[(1, 1)] + e[(2, 2)] - 1.0);
+    d.clamp(-1.0, 1.0).acos()
+}
+
+/// Rotation angle of the 3x3 block, rad. `atan2(|skew|, cos)` stays accurate for the
+/// small per-frame angles of RPE, where `acos` of the trace loses half the digits.
+fn rotation_angle(e: &Matrix4<f64>) -> f64 {
+    let cos = 0.5 * (e[(0, 0)] + e[(1, 1)] + e[(2, 2)] - 1.0);
+    let sin = 0.5
+        * Vector3::new(
+            e[(2, 1)] - e[(1, 2)],
+            e[(0, 2)] - e[(2, 0)],
+            e[(1, 0)] - e[(0, 1)],
+        )
+        .norm();
+    sin.atan2(cos)
+}
+
+/// Least-squares rigid transform (R, t) minimising `sum |dst_i - (R src_i + t)|^2`
+/// (Kabsch / Umeyama without scale). Points are centred first, so large coordinates keep
+/// their precision. With fewer than 3 non-collinear points the rotation is one of the
+/// minimisers.
+pub fn align_rigid(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> (Matrix3<f64>, Vector3<f64>) {
+    assert_eq!(src.len(), dst.len(), "align_rigid needs paired points");
+    if src.is_empty() {
+        return (Matrix3::identity(), Vector3::zeros());
+    }
+    let n = src.len() as f64;
+    let mu_s = src.iter().sum::<Vector3<f64>>() / n;
+    let mu_d = dst.iter().sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    for (s, d) in src.iter().zip(dst) {
+        h += (s - mu_s) * (d - mu_d).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u.expect("svd u"), svd.v_t.expect("svd v_t"));
+    let v = v_t.transpose();
+    let mut dm = Matrix3::identity();
+    if (v * u.transpose()).determinant() < 0.0 {
+        // Reflection: flip the axis of the smallest singular value.
+        dm[(2, 2)] = -1.0;
+    }
+    let r = v * dm * u.transpose();
+    (r, mu_d - r * mu_s)
+}
+
+fn ate_sq_sum(gt: &[Matrix4<f64>], est: &[Matrix4<f64>]) -> f64 {
+    let g: Vec<Vector3<f64>> = gt.iter().map(position).collect();
+    let e: Vec<Vector3<f64>> = est.iter().map(position).collect();
+    let (r, t) = align_rigid(&e, &g);
+    e.iter()
+        .zip(&g)
+        .map(|(e, g)| (g - (r * e + t)).norm_squared())
+        .sum()
+}
+
+/// ATE RMSE (m) of one sequence after rigid alignment of the estimated positions onto the
+/// ground truth.
+pub fn ate_rmse(gt: &[Matrix4<f64>], est: &[Matrix4<f64>]) -> Result<f64> {
+    check_counts(gt.len(), est.len(), "ground truth", "estimate")?;
+    Ok((ate_sq_sum(gt, est) / gt.len() as f64).sqrt())
+}
+
+fn fmt_opt(v: Option<f64>, prec: usize) -> String {
+    v.map_or_else(|| "n/a".to_string(), |v| format!("{v:.prec$}"))
+}
+
+impl Metrics {
+    /// Human-readable table (what `houghlo eval` prints without `--json`).
+    pub fn table(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(s, "frames: {}", self.frames);
+        let _ = writeln!(
+            s,
+            "{:<38} {:>9} {:>15} {:>9}",
+            "metric", "t_err %", "r_err deg/100m", "segments"
+        );
+        for (name, m) in [
+            ("KITTI devkit (100..800 m)", &self.kitti),
+            ("KITTI short (10..80 m, NON-STANDARD)", &self.kitti_short),
+        ] {
+            let _ = writeln!(
+                s,
+                "{name:<38} {:>9} {:>15} {:>9}",
+                fmt_opt(m.t_err_pct, 3),
+                fmt_opt(m.r_err_deg_per_100m, 4),
+                m.segments
+            );
+        }
+        let _ = writeln!(
+            s,
+            "{:<38} {:.3} m",
+            "ATE RMSE (rigid SE(3) alignment)", self.ate_rmse_m
+        );
+        let _ = writeln!(
+            s,
+            "{:<38} {} m, {} deg",
+            "RPE (mean, consecutive frames)",
+            fmt_opt(self.rpe.t_m, 4),
+            fmt_opt(self.rpe.r_deg, 4)
+        );
+        if self.kitti.segments == 0 {
+            let _ = writeln!(
+                s,
+                "note: no segment of 100 m or more (path too short): the devkit metric is n/a; \
+                 the short variant is {SHORT_NOTE}"
+            );
+        }
+        s
+    }
+
+    /// One line for plot titles and logs: the devkit metric, or the short variant (labelled
+    /// non-standard) when the path is too short for it, plus ATE.
+    pub fn headline(&self) -> String {
+        let (m, label) = if self.kitti.segments > 0 {
+            (&self.kitti, "KITTI")
+        } else {
+            (&self.kitti_short, "KITTI short (non-standard)")
+        };
+        format!(
+            "{label}: t_err {} %, r_err {} deg/100m ({} seg) | ATE {:.3} m",
+            fmt_opt(m.t_err_pct, 2),
+            fmt_opt(m.r_err_deg_per_100m, 3),
+            m.segments,
+            self.ate_rmse_m
+        )
+    }
+}

@@ -1,1 +1,632 @@
-//! TODO(owner): see module map in README.
+//! Sparse 6-D Hough voting (DHVR): seeded random triplets of correspondences, the tuple
+//! test, a closed-form transform per triplet, one vote into a bounded sparse table keyed by
+//! `floor(r / b_r), floor(t / b_t)`, optional Gaussian smoothing, peak and second peak.
+//!
+//! Bounded by construction:
+//! - the table of each worker holds at most `capacity.hough_bins` bins (open addressing with
+//!   2x as many slots, so the load factor never exceeds 1/2). A vote for a new bin when the
+//!   table is full is dropped and counted (`dropped`); the table never grows. Worker tables
+//!   are merged into worker 0's table with the same rule.
+//! - the key packs three 11-bit rotation fields and three 10-bit translation fields into a
+//!   u64 (`|r| / b_r < 1023`, `|t| / b_t < 511`; with the KITTI bins: all rotations and
+//!   +-51 m, and relative to a prior the offset from the prediction). A vote outside that
+//!   range is dropped and counted (`out_of_range`).
+//!
+//! Determinism: triplets are drawn in fixed chunks of [`CHUNK`] with one RNG per chunk seeded
+//! from `(seed, chunk index)`, so the drawn triplets do not depend on the thread count or on
+//! scheduling; workers own contiguous chunk ranges, and tables merge in worker order.
+//!
+//! With a prior `P` (source -> target prediction) a triplet's transform `T` is voted as
+//! `D = P^-1 T` (the correction in the source frame), so the table only needs to cover the
+//! region around the prediction. Without a prior the vote is `T` itself (global mode): a
+//! rotation near pi may split its votes between `r` and `-r` (the same rotation); the peak
+//! is found in either half.
+//!
+//! Smoothing (the paper's non-learned refinement): the score of a bin is the Gaussian-weighted
+//! sum of the votes in its 3^6 neighbourhood. It is evaluated on the `smooth_candidates` bins
+//! with the most raw votes (exact 729 lookups each), not on every bin: that keeps it to a few
+//! milliseconds, and a smoothed maximum away from every well-voted bin cannot be a real peak.
+
+use nalgebra::{Translation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+use crate::cloud::Point;
+use crate::geometry::{Pose, from_rotvec, rotvec, triplet_transform};
+
+/// Triplets per RNG chunk (the unit of work distribution).
+pub const CHUNK: usize = 1024;
+const EMPTY: u64 = u64::MAX;
+const ROT_BITS: u32 = 11;
+const TRANS_BITS: u32 = 10;
+const SHIFTS: [u32; 6] = [0, 11, 22, 33, 43, 53];
+const BITS: [u32; 6] = [
+    ROT_BITS, ROT_BITS, ROT_BITS, TRANS_BITS, TRANS_BITS, TRANS_BITS,
+];
+
+/// Parameters of the voting, derived from the config (see `Config`'s `[hough]` section).
+#[derive(Clone, Debug)]
+pub struct HoughParams {
+    /// Rotation bin width (rad on the axis-angle vector).
+    pub rot_bin: f64,
+    /// Translation bin width (m).
+    pub trans_bin: f64,
+    /// Tuple test: every edge length must agree between the clouds within this (m), 3 v.
+    pub tuple_tol: f32,
+    /// No edge may be shorter than this (m) in either cloud, 1.5 v.
+    pub min_edge: f32,
+    /// Triplets drawn per vote (at most the capacity given to [`Hough::new`]).
+    pub triplets: usize,
+    pub seed: u64,
+    /// Gaussian smoothing over the 3^6 neighbourhood before taking the peak.
+    pub smooth: bool,
+    /// Standard deviation of the smoothing kernel (bins).
+    pub smooth_sigma: f64,
+    /// Bins (most raw votes first) on which the smoothed score is evaluated.
+    pub smooth_candidates: usize,
+    /// Triplets voting within this Chebyshev distance (bins) of the peak are its inliers.
+    pub inlier_radius: i32,
+    /// The second peak is the best bin farther than this (bins, Chebyshev) from the peak.
+    pub second_peak_radius: i32,
+}
+
+/// Outcome of one vote.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct HoughSummary {
+    /// Bin centre of the peak as an absolute transform (source -> target); `None` when no
+    /// triplet passed the tuple test.
+    pub peak: Option<Pose>,
+    /// Raw votes in the peak bin.
+    pub peak_votes: u32,
+    /// (Smoothed) score of the peak, and of the best bin outside its neighbourhood.
+    pub peak_score: f64,
+    pub second_score: f64,
+    /// Raw votes of the second peak bin.
+    pub second_votes: u32,
+    /// Triplets voting within `inlier_radius` of the peak.
+    pub neighbourhood_votes: u32,
+    /// Triplets drawn / passing the tuple test (= votes cast).
+    pub tested: u32,
+    pub passed: u32,
+    /// Votes dropped because a table was full (new bin), and votes outside the key range.
+    pub dropped: u32,
+    pub out_of_range: u32,
+    /// Occupied bins after merging.
+    pub bins: u32,
+}
+
+/// Fixed-capacity open-addressing table: packed 6-D key -> votes. Linear probing, at most
+/// `max_bins` entries in `>= 2 * max_bins` slots; the occupied slots are listed so clearing
+/// and iteration cost O(bins), not O(slots).
+struct BinTable {
+    keys: Vec<u64>,
+    counts: Vec<u32>,
+    used: Vec<u32>,
+    mask: usize,
+    max_bins: usize,
+}
+
+#[inline]
+fn hash(key: u64) -> u64 {
+    // Fibonacci hashing of a SplitMix-style mix (keys differ in low bits of every field).
+    let mut x = key ^ (key >> 31);
+    x = x.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    x ^ (x >> 29)
+}
+
+impl BinTable {
+    fn new(max_bins: usize) -> BinTable {
+        let slots = (2 * max_bins).next_power_of_two();
+        BinTable {
+            keys: vec![EMPTY; slots],
+            counts: vec![0; slots],
+            used: Vec::with_capacity(max_bins),
+            mask: slots - 1,
+            max_bins,
+        }
+    }
+
+    /// Adds `n` votes; false (nothing stored) when the key is new and the table is full.
+    #[inline]
+    fn add(&mut self, key: u64, n: u32) -> bool {
+        let mut s = hash(key) as usize & self.mask;
+        loop {
+            let k = self.keys[s];
+            if k == key {
+                self.counts[s] += n;
+                return true;
+            }
+            if k == EMPTY {
+                if self.used.len() >= self.max_bins {
+                    return false;
+                }
+                self.keys[s] = key;
+                self.counts[s] = n;
+                self.used.push(s as u32);
+                return true;
+            }
+            s = (s + 1) & self.mask;
+        }
+    }
+
+    #[inline]
+    fn get(&self, key: u64) -> u32 {
+        let mut s = hash(key) as usize & self.mask;
+        loop {
+            let k = self.keys[s];
+            if k == key {
+                return self.counts[s];
+            }
+            if k == EMPTY {
+                return 0;
+            }
+            s = (s + 1) & self.mask;
+        }
+    }
+
+    fn clear(&mut self) {
+        for &s in &self.used {
+            self.keys[s as usize] = EMPTY;
+            self.counts[s as usize] = 0;
+        }
+        self.used.clear();
+    }
+
+    fn len(&self) -> usize {
+        self.used.len()
+    }
+
+    fn entries(&self) -> impl Iterator<Item = (u64, u32)> + '_ {
+        self.used
+            .iter()
+            .map(|&s| (self.keys[s as usize], self.counts[s as usize]))
+    }
+}
+
+/// Packs 6 bin indices; `None` when a field is out of range. Field values are kept in
+/// `[1, 2^bits - 2]` so a +-1 neighbour never leaves its field, which lets neighbours be
+/// formed by adding a signed packed offset.
+#[inline]
+fn pack(idx: [i64; 6]) -> Option<u64> {
+    let mut key = 0u64;
+    for d in 0..6 {
+        let half = 1i64 << (BITS[d] - 1);
+        let v = idx[d] + half;
+        if v < 1 || v > (1i64 << BITS[d]) - 2 {
+            return None;
+        }
+        key |= (v as u64) << SHIFTS[d];
+    }
+    Some(key)
+}
+
+#[inline]
+fn unpack(key: u64) -> [i32; 6] {
+    let mut out = [0; 6];
+    for d in 0..6 {
+        let half = 1i64 << (BITS[d] - 1);
+        let v = (key >> SHIFTS[d]) & ((1u64 << BITS[d]) - 1);
+        out[d] = (v as i64 - half) as i32;
+    }
+    out
+}
+
+#[inline]
+fn chebyshev(a: &[i32; 6], b: &[i32; 6]) -> i32 {
+    (0..6).map(|d| (a[d] - b[d]).abs()).max().unwrap_or(0)
+}
+
+/// One worker's state: its table and counters.
+struct Worker {
+    table: BinTable,
+    dropped: u32,
+    out_of_range: u32,
+    passed: u32,
+}
+
+/// Inputs shared by the workers of one vote.
+struct VoteInput<'a> {
+    src: &'a [Point],
+    tgt: &'a [Point],
+    pairs: &'a [(u32, u32)],
+    prior_inv: Option<Pose>,
+    p: &'a HoughParams,
+}
+
+/// The voting workspace: worker tables, per-triplet records, smoothing scratch. Sized once.
+pub struct Hough {
+    workers: Vec<Worker>,
+    /// Key voted by each drawn triplet (`EMPTY` when it failed the test or was dropped).
+    rec_keys: Vec<u64>,
+    /// Correspondence indices of each drawn triplet.
+    rec_tri: Vec<[u32; 3]>,
+    /// (raw votes, key) of the bins considered for the peak.
+    cand: Vec<(u32, u64)>,
+    /// (Smoothed) score of each candidate.
+    scores: Vec<f64>,
+    /// Smoothing kernel: packed key offset and weight for the 3^6 neighbourhood.
+    kernel: Vec<(i64, f64)>,
+    kernel_sigma: f64,
+    max_triplets: usize,
+    peak_key: u64,
+    prior: Option<Pose>,
+}
+
+impl Hough {
+    /// A workspace for `threads` workers with `max_bins` bins each and up to `max_triplets`
+    /// triplets per vote.
+    pub fn new(
+        threads: usize,
+        max_bins: usize,
+        max_triplets: usize,
+        max_candidates: usize,
+    ) -> Hough {
+        let threads = threads.max(1);
+        Hough {
+            workers: (0..threads)
+                .map(|_| Worker {
+                    table: BinTable::new(max_bins),
+                    dropped: 0,
+                    out_of_range: 0,
+                    passed: 0,
+                })
+                .collect(),
+            rec_keys: vec![EMPTY; max_triplets],
+            rec_tri: vec![[0; 3]; max_triplets],
+            cand: Vec::with_capacity(max_bins),
+            scores: Vec::with_capacity(max_candidates.min(max_bins)),
+            kernel: Vec::with_capacity(729),
+            kernel_sigma: f64::NAN,
+            max_triplets,
+            peak_key: EMPTY,
+            prior: None,
+        }
+    }
+
+    fn build_kernel(&mut self, sigma: f64) {
+        if self.kernel_sigma == sigma {
+            return;
+        }
+        self.kernel.clear();
+        for code in 0..729usize {
+            let mut c = code;
+            let mut off = 0i64;
+            let mut r2 = 0.0;
+            for &shift in &SHIFTS {
+                let d = (c % 3) as i64 - 1;
+                c /= 3;
+                off += d << shift;
+                r2 += (d * d) as f64;
+            }
+            self.kernel.push((off, (-r2 / (2.0 * sigma * sigma)).exp()));
+        }
+        self.kernel_sigma = sigma;
+    }
+
+    /// Votes with the triplets of `pairs` (indices into `src` / `tgt`), optionally relative
+    /// to `prior` (source -> target). Uses the current rayon pool (one task per worker).
+    pub fn vote(
+        &mut self,
+        src: &[Point],
+        tgt: &[Point],
+        pairs: &[(u32, u32)],
+        prior: Option<&Pose>,
+        p: &HoughParams,
+    ) -> HoughSummary {
+        self.peak_key = EMPTY;
+        self.prior = prior.copied();
+        for w in &mut self.workers {
+            w.table.clear();
+            w.dropped = 0;
+            w.out_of_range = 0;
+            w.passed = 0;
+        }
+        let n_tri = if pairs.len() < 3 {
+            0
+        } else {
+            p.triplets.min(self.max_triplets)
+        };
+        let mut summary = HoughSummary {
+            tested: n_tri as u32,
+            ..Default::default()
+        };
+        self.rec_keys[..n_tri].fill(EMPTY);
+        if n_tri == 0 {
+            return summary;
+        }
+        let input = VoteInput {
+            src,
+            tgt,
+            pairs,
+            prior_inv: prior.map(|x| x.inverse()),
+            p,
+        };
+        // Contiguous chunk ranges per worker.
+        let chunks = n_tri.div_ceil(CHUNK);
+        let nw = self.workers.len();
+        let bounds = |w: usize| ((w * chunks / nw) * CHUNK).min(n_tri);
+        run_workers(
+            &mut self.workers,
+            &mut self.rec_keys[..n_tri],
+            &mut self.rec_tri[..n_tri],
+            0,
+            &bounds,
+            &input,
+        );
+        // Merge into worker 0 (worker order: deterministic).
+        let (first, rest) = self.workers.split_at_mut(1);
+        let base = &mut first[0];
+        for w in rest.iter() {
+            for (k, c) in w.table.entries() {
+                if !base.table.add(k, c) {
+                    base.dropped += c;
+                }
+            }
+            base.dropped += w.dropped;
+            base.out_of_range += w.out_of_range;
+            base.passed += w.passed;
+        }
+        summary.dropped = base.dropped;
+        summary.out_of_range = base.out_of_range;
+        summary.passed = base.passed;
+        summary.bins = base.table.len() as u32;
+        if base.table.len() == 0 {
+            return summary;
+        }
+        self.find_peak(p, &mut summary);
+        summary
+    }
+
+    fn find_peak(&mut self, p: &HoughParams, summary: &mut HoughSummary) {
+        if p.smooth {
+            self.build_kernel(p.smooth_sigma);
+        }
+        let table = &self.workers[0].table;
+        self.cand.clear();
+        self.cand.extend(table.entries().map(|(k, c)| (c, k)));
+        // Most votes first, ties by key: deterministic.
+        let order = |a: &(u32, u64), b: &(u32, u64)| b.0.cmp(&a.0).then(a.1.cmp(&b.1));
+        let k = p
+            .smooth_candidates
+            .min(self.scores.capacity())
+            .clamp(1, self.cand.len());
+        if self.cand.len() > k {
+            self.cand.select_nth_unstable_by(k - 1, order);
+            self.cand.truncate(k);
+        }
+        let score = |key: u64, raw: u32| -> f64 {
+            if !p.smooth {
+                return raw as f64;
+            }
+            let mut s = 0.0;
+            for &(off, w) in &self.kernel {
+                let nk = (key as i64 + off) as u64;
+                let c = table.get(nk);
+                if c > 0 {
+                    s += w * c as f64;
+                }
+            }
+            s
+        };
+        self.scores.clear();
+        let mut best = (f64::MIN, EMPTY, 0u32);
+        let better = |s: f64, k: u64, b: &(f64, u64, u32)| s > b.0 || (s == b.0 && k < b.1);
+        for &(raw, key) in &self.cand {
+            let s = score(key, raw);
+            self.scores.push(s);
+            if better(s, key, &best) {
+                best = (s, key, raw);
+            }
+        }
+        let peak_idx = unpack(best.1);
+        let mut second = (0.0f64, EMPTY, 0u32);
+        for (&(raw, key), &s) in self.cand.iter().zip(&self.scores) {
+            if chebyshev(&unpack(key), &peak_idx) > p.second_peak_radius && better(s, key, &second)
+            {
+                second = (s, key, raw);
+            }
+        }
+        self.peak_key = best.1;
+        summary.peak_score = best.0;
+        summary.peak_votes = best.2;
+        summary.second_score = second.0;
+        summary.second_votes = second.2;
+        summary.peak = Some(self.bin_centre(best.1, p));
+        // Triplets near the peak.
+        let r = p.inlier_radius;
+        summary.neighbourhood_votes = self
+            .rec_keys
+            .iter()
+            .take(summary.tested as usize)
+            .filter(|&&k| k != EMPTY && chebyshev(&unpack(k), &peak_idx) <= r)
+            .count() as u32;
+    }
+
+    fn bin_centre(&self, key: u64, p: &HoughParams) -> Pose {
+        let i = unpack(key);
+        let r = Vector3::new(i[0] as f64 + 0.5, i[1] as f64 + 0.5, i[2] as f64 + 0.5) * p.rot_bin;
+        let t = Vector3::new(i[3] as f64 + 0.5, i[4] as f64 + 0.5, i[5] as f64 + 0.5) * p.trans_bin;
+        let d = Pose::from_parts(Translation3::from(t), from_rotvec(&r));
+        match &self.prior {
+            Some(prior) => prior * d,
+            None => d,
+        }
+    }
+
+    /// Calls `f(triplet correspondences)` for every triplet of the last vote whose bin lies
+    /// within `radius` bins (Chebyshev) of the peak.
+    pub fn for_each_peak_triplet(&self, radius: i32, tested: usize, mut f: impl FnMut(&[u32; 3])) {
+        if self.peak_key == EMPTY {
+            return;
+        }
+        let peak = unpack(self.peak_key);
+        for (k, tri) in self.rec_keys[..tested].iter().zip(&self.rec_tri[..tested]) {
+            if *k != EMPTY && chebyshev(&unpack(*k), &peak) <= radius {
+                f(tri);
+            }
+        }
+    }
+}
+
+/// Splits workers and their triplet ranges in halves and runs them with `rayon::join`
+/// (no heap allocation, unlike `scope`/`spawn`).
+fn run_workers(
+    workers: &mut [Worker],
+    keys: &mut [u64],
+    tris: &mut [[u32; 3]],
+    first_worker: usize,
+    bounds: &(dyn Fn(usize) -> usize + Sync),
+    input: &VoteInput,
+) {
+    if workers.len() == 1 {
+        let start = bounds(first_worker);
+        vote_range(&mut workers[0], keys, tris, start, input);
+        return;
+    }
+    let mid = workers.len() / 2;
+    let split = bounds(first_worker + mid) - bounds(first_worker);
+    let (wa, wb) = workers.split_at_mut(mid);
+    let (ka, kb) = keys.split_at_mut(split);
+    let (ta, tb) = tris.split_at_mut(split);
+    rayon::join(
+        || run_workers(wa, ka, ta, first_worker, bounds, input),
+        || run_workers(wb, kb, tb, first_worker + mid, bounds, input),
+    );
+}
+
+#[inline]
+fn below(rng: &mut Pcg64Mcg, n: usize) -> usize {
+    // Lemire's multiply-shift: unbiased enough for n << 2^64.
+    ((rng.next_u64() as u128 * n as u128) >> 64) as usize
+}
+
+fn chunk_rng(seed: u64, chunk: usize) -> Pcg64Mcg {
+    let mut z = seed ^ (chunk as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    Pcg64Mcg::seed_from_u64(z ^ (z >> 31))
+}
+
+/// Draws, tests and votes the triplets `start .. start + keys.len()` (global indices).
+fn vote_range(
+    w: &mut Worker,
+    keys: &mut [u64],
+    tris: &mut [[u32; 3]],
+    start: usize,
+    inp: &VoteInput,
+) {
+    let n = inp.pairs.len();
+    let p = inp.p;
+    let mut rng = chunk_rng(p.seed, start / CHUNK);
+    for (i, (key_out, tri_out)) in keys.iter_mut().zip(tris.iter_mut()).enumerate() {
+        let g = start + i;
+        if g % CHUNK == 0 && i > 0 {
+            rng = chunk_rng(p.seed, g / CHUNK);
+        }
+        // With replacement across triplets, distinct within one (rejecting repeats).
+        let a = below(&mut rng, n);
+        let mut b = below(&mut rng, n);
+        while b == a {
+            b = below(&mut rng, n);
+        }
+        let mut c = below(&mut rng, n);
+        while c == a || c == b {
+            c = below(&mut rng, n);
+        }
+        *tri_out = [a as u32, b as u32, c as u32];
+        let (pa, qa) = inp.pairs[a];
+        let (pb, qb) = inp.pairs[b];
+        let (pc, qc) = inp.pairs[c];
+        let ps = [
+            inp.src[pa as usize],
+            inp.src[pb as usize],
+            inp.src[pc as usize],
+        ];
+        let qs = [
+            inp.tgt[qa as usize],
+            inp.tgt[qb as usize],
+            inp.tgt[qc as usize],
+        ];
+        if !tuple_test(&ps, &qs, p.tuple_tol, p.min_edge) {
+            continue;
+        }
+        let t = triplet_transform(&ps, &qs);
+        let d = match &inp.prior_inv {
+            Some(pi) => pi * t,
+            None => t,
+        };
+        let r = rotvec(&d.rotation);
+        let tv = d.translation.vector;
+        let idx = [
+            (r.x / p.rot_bin).floor() as i64,
+            (r.y / p.rot_bin).floor() as i64,
+            (r.z / p.rot_bin).floor() as i64,
+            (tv.x / p.trans_bin).floor() as i64,
+            (tv.y / p.trans_bin).floor() as i64,
+            (tv.z / p.trans_bin).floor() as i64,
+        ];
+        w.passed += 1;
+        match pack(idx) {
+            None => w.out_of_range += 1,
+            Some(k) => {
+                if w.table.add(k, 1) {
+                    *key_out = k;
+                } else {
+                    w.dropped += 1;
+                }
+            }
+        }
+    }
+}
+
+/// The paper's tuple test plus the degenerate-triangle rule.
+#[inline]
+pub fn tuple_test(p: &[Point; 3], q: &[Point; 3], tol: f32, min_edge: f32) -> bool {
+    for (i, j) in [(0usize, 1usize), (1, 2), (0, 2)] {
+        let dp = (p[i] - p[j]).norm();
+        let dq = (q[i] - q[j]).norm();
+        if dp < min_edge || dq < min_edge || (dp - dq).abs() >= tol {
+            return false;
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pack_round_trip_and_neighbour_offsets() {
+        let idx = [-5i64, 0, 1000, -510, 3, 509];
+        let k = pack(idx).unwrap();
+        assert_eq!(unpack(k), idx.map(|v| v as i32));
+        assert!(pack([1023, 0, 0, 0, 0, 0]).is_none());
+        assert!(pack([0, 0, 0, 0, 0, 511]).is_none());
+        // Packed offsets give the neighbour's key.
+        let mut h = Hough::new(1, 16, 16, 16);
+        h.build_kernel(1.0);
+        for &(off, _) in &h.kernel {
+            let nk = (k as i64 + off) as u64;
+            let a = unpack(nk);
+            let b = unpack(k);
+            assert_eq!(chebyshev(&a, &b) <= 1, true);
+        }
+    }
+
+    #[test]
+    fn table_is_bounded_and_counts() {
+        let mut t = BinTable::new(4);
+        for k in 0..4u64 {
+            assert!(t.add(k * 7, 1));
+        }
+        assert!(t.add(7, 2));
+        assert!(!t.add(1000, 1));
+        assert_eq!(t.get(7), 3);
+        assert_eq!(t.get(1000), 0);
+        assert_eq!(t.len(), 4);
+        t.clear();
+        assert_eq!(t.len(), 0);
+        assert_eq!(t.get(7), 0);
+    }
+}

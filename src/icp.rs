@@ -1,1 +1,225 @@
-//! TODO(owner): see module map in README.
+//! Point-to-plane ICP against a [`VoxelMap`], Gauss-Newton on SE(3) with a Geman-McClure
+//! robust kernel.
+//!
+//! Residual of a source point `p` (moved to `p' = T p`) and its nearest map point `q` with
+//! normal `n`: `r = n . (p' - q)`. With the left perturbation `T <- exp(w, v) T`,
+//! `dr/dw = p' x n`, `dr/dv = n`. Matches with an unknown (zero) normal use the 3-D
+//! point-to-point residual instead. Each iteration re-associates (nearest within
+//! `max_distance`), weights by `k^4 / (k^2 + r^2)^2` (Geman-McClure IRLS weight, scale `k`),
+//! accumulates the 6x6 normal equations over the source points (split over the rayon pool
+//! with `join`, no allocation) and solves by Cholesky.
+
+use nalgebra::{Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
+
+use crate::cloud::Point;
+use crate::geometry::Pose;
+use crate::map::VoxelMap;
+
+/// ICP settings (from the config's `[icp]` section).
+#[derive(Clone, Debug)]
+pub struct IcpParams {
+    pub max_iterations: usize,
+    /// Association radius (m); at most the map's voxel size.
+    pub max_distance: f64,
+    /// Geman-McClure scale k (m).
+    pub kernel: f64,
+    /// Converged when an update rotates less than this (rad) and moves less than
+    /// `min_trans_step` (m).
+    pub min_rot_step: f64,
+    pub min_trans_step: f64,
+    /// At most this many source points are used (an even stride over the cloud).
+    pub max_points: usize,
+    /// Parts the source is split into for the parallel accumulation (1 = serial).
+    pub threads: usize,
+}
+
+/// Outcome of an alignment.
+#[derive(Clone, Copy, Debug)]
+pub struct IcpResult {
+    /// Refined transform (source -> map frame).
+    pub pose: Pose,
+    /// RMS residual (m) of the matched points at the final pose.
+    pub residual: f64,
+    /// Source points matched within `max_distance` at the final pose.
+    pub inliers: usize,
+    /// Source points used (after the stride).
+    pub used: usize,
+    pub iterations: usize,
+    pub converged: bool,
+    /// Weighted Gauss-Newton information (J^T W J) of the last iteration: its eigenvalues
+    /// show geometric degeneracy (rotation first, then translation).
+    pub information: Matrix6<f64>,
+}
+
+#[derive(Clone, Copy)]
+struct Acc {
+    h: Matrix6<f64>,
+    b: Vector6<f64>,
+    sq: f64,
+    n: usize,
+}
+
+impl Acc {
+    fn zero() -> Acc {
+        Acc {
+            h: Matrix6::zeros(),
+            b: Vector6::zeros(),
+            sq: 0.0,
+            n: 0,
+        }
+    }
+    fn add(mut self, o: Acc) -> Acc {
+        self.h += o.h;
+        self.b += o.b;
+        self.sq += o.sq;
+        self.n += o.n;
+        self
+    }
+}
+
+struct Ctx<'a> {
+    map: &'a VoxelMap,
+    src: &'a [Point],
+    stride: usize,
+    rot: Matrix3<f32>,
+    tr: Vector3<f32>,
+    max_d: f32,
+    k2: f64,
+}
+
+fn accumulate(ctx: &Ctx, range: std::ops::Range<usize>) -> Acc {
+    let mut acc = Acc::zero();
+    for i in range {
+        let p = &ctx.src[i * ctx.stride];
+        let pp = Point::from(ctx.rot * p.coords + ctx.tr);
+        let Some(nb) = ctx.map.nearest(&pp, ctx.max_d) else {
+            continue;
+        };
+        let d = (pp - nb.point).cast::<f64>();
+        let x = pp.coords.cast::<f64>();
+        let n = nb.normal.cast::<f64>();
+        if n.norm_squared() > 0.25 {
+            let r = n.dot(&d);
+            let w = ctx.k2 * ctx.k2 / ((ctx.k2 + r * r) * (ctx.k2 + r * r));
+            let jw = x.cross(&n);
+            let j = Vector6::new(jw.x, jw.y, jw.z, n.x, n.y, n.z);
+            acc.h += (j * w) * j.transpose();
+            acc.b += j * (w * r);
+            acc.sq += r * r;
+        } else {
+            let r2 = d.norm_squared();
+            let w = ctx.k2 * ctx.k2 / ((ctx.k2 + r2) * (ctx.k2 + r2));
+            // J = [-[x]_x, I]; J^T J and J^T d in closed form.
+            let sx = x.cross_matrix();
+            let mut j = nalgebra::Matrix3x6::zeros();
+            j.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-sx));
+            j.fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&Matrix3::identity());
+            acc.h += j.transpose() * j * w;
+            acc.b += j.transpose() * d * w;
+            acc.sq += r2;
+        }
+        acc.n += 1;
+    }
+    acc
+}
+
+fn accumulate_par(ctx: &Ctx, range: std::ops::Range<usize>, parts: usize) -> Acc {
+    if parts <= 1 || range.len() < 512 {
+        return accumulate(ctx, range);
+    }
+    let mid = range.start + range.len() * (parts / 2) / parts;
+    let (a, b) = rayon::join(
+        || accumulate_par(ctx, range.start..mid, parts / 2),
+        || accumulate_par(ctx, mid..range.end, parts - parts / 2),
+    );
+    a.add(b)
+}
+
+/// Aligns `src` (source frame) to `map` starting from `init` (source -> map). Allocates
+/// nothing.
+pub fn align(map: &VoxelMap, src: &[Point], init: &Pose, p: &IcpParams) -> IcpResult {
+    let stride = src.len().div_ceil(p.max_points.max(1)).max(1);
+    let used = src.len() / stride;
+    let max_d = (p.max_distance.min(map.voxel_size())) as f32;
+    let k2 = p.kernel * p.kernel;
+    let mut pose = *init;
+    let mut res = IcpResult {
+        pose,
+        residual: f64::NAN,
+        inliers: 0,
+        used,
+        iterations: 0,
+        converged: false,
+        information: Matrix6::zeros(),
+    };
+    if used < 6 || map.is_empty() {
+        return res;
+    }
+    for it in 0..p.max_iterations {
+        let ctx = Ctx {
+            map,
+            src,
+            stride,
+            rot: pose
+                .rotation
+                .to_rotation_matrix()
+                .into_inner()
+                .cast::<f32>(),
+            tr: pose.translation.vector.cast::<f32>(),
+            max_d,
+            k2,
+        };
+        let acc = accumulate_par(&ctx, 0..used, p.threads);
+        res.iterations = it + 1;
+        res.information = acc.h;
+        if acc.n < 6 {
+            break;
+        }
+        let Some(chol) = acc.h.cholesky() else {
+            break;
+        };
+        let delta = chol.solve(&(-acc.b));
+        if !delta.iter().all(|v| v.is_finite()) {
+            break;
+        }
+        let w = Vector3::new(delta[0], delta[1], delta[2]);
+        let v = Vector3::new(delta[3], delta[4], delta[5]);
+        let dq = UnitQuaternion::from_scaled_axis(w);
+        let mut rot = dq * pose.rotation;
+        rot.renormalize();
+        pose = Pose::from_parts(Translation3::from(dq * pose.translation.vector + v), rot);
+        if w.norm() < p.min_rot_step && v.norm() < p.min_trans_step {
+            res.converged = true;
+            break;
+        }
+    }
+    res.pose = pose;
+    // Final statistics at the returned pose.
+    let ctx = Ctx {
+        map,
+        src,
+        stride,
+        rot: pose
+            .rotation
+            .to_rotation_matrix()
+            .into_inner()
+            .cast::<f32>(),
+        tr: pose.translation.vector.cast::<f32>(),
+        max_d,
+        k2,
+    };
+    let acc = accumulate_par(&ctx, 0..used, p.threads);
+    res.inliers = acc.n;
+    res.residual = if acc.n > 0 {
+        (acc.sq / acc.n as f64).sqrt()
+    } else {
+        f64::NAN
+    };
+    res
+}
+
+/// The translation of `pose` applied to the origin, as a point (helper for map centring).
+pub fn position(pose: &Pose) -> Point3<f64> {
+    Point3::from(pose.translation.vector)
+}

@@ -16,8 +16,11 @@ pub mod hough;
 pub mod icp;
 pub mod ipc;
 pub mod kitti;
+pub mod map;
 pub mod matching;
 pub mod odometry;
+pub mod ply;
+pub mod plot;
 pub mod registration;
 pub mod sim;
 

@@ -23,6 +23,16 @@ enum Command {
     Simulate(cmd::simulate::Args),
     /// Register two sweeps by Hough voting.
     Register(cmd::register::Args),
+    /// Stream a KITTI sequence through the odometry; write poses, stats and the metric.
+    Replay(cmd::replay::Args),
+    /// Simulate a drive in process and run the odometry on it (no download needed).
+    Demo(cmd::demo::Args),
+    /// LiDAR process: publish sweeps (KITTI or simulated) over iceoryx2 shared memory.
+    Publish(cmd::publish::Args),
+    /// Odometry process: track sweeps from shared memory, publish one pose per sweep.
+    Track(cmd::track::Args),
+    /// Print (or save) the pose stream of `houghlo track`.
+    Poses(cmd::poses::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -32,6 +42,11 @@ fn main() -> std::process::ExitCode {
         Command::Eval(a) => cmd::eval::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Register(a) => cmd::register::run(a),
+        Command::Replay(a) => cmd::replay::run(a),
+        Command::Demo(a) => cmd::demo::run(a),
+        Command::Publish(a) => cmd::publish::run(a),
+        Command::Track(a) => cmd::track::run(a),
+        Command::Poses(a) => cmd::poses::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,1 +1,490 @@
-//! TODO(owner): see module map in README.
+//! Feature correspondences: top-1 nearest neighbour in FPFH space, both directions (the
+//! paper's up to M + N unique pairs), optionally mutual only.
+//!
+//! Two modes:
+//! - [`Matcher::global`]: exact search over all keypoints by a cache-blocked brute force:
+//!   scores `|b|^2 - 2 a.b` (rows) and `|a|^2 - 2 a.b` (columns) from one f32 dot-product
+//!   tile, so one pass gives both directions. The expansion is not bit-exact, so each
+//!   query keeps its best two scores: when they differ by more than a rounding-error bound
+//!   the winner is certainly the exact nearest neighbour, otherwise (near ties, rare) the
+//!   query is re-done exactly with [`nearest_naive`]. The result equals the naive search.
+//! - [`Matcher::with_prior`]: given a predicted transform (source -> target), candidates are
+//!   only the keypoints within `matching.prior_radius * v` of the predicted position (a 3-D
+//!   grid lookup), compared exactly: much faster and robust for odometry.
+//!
+//! Output indices are into the voxelised clouds (`FeatureSet::index`).
+
+use nalgebra::{Isometry3, Matrix3, Vector3};
+use rayon::prelude::*;
+
+use crate::Config;
+use crate::cloud::{NeighbourGrid, Point};
+use crate::features::{Descriptor, FPFH_BINS, FeatureSet};
+
+/// A fixed-capacity correspondence list (`capacity.max_correspondences`).
+///
+/// Order and truncation rule: mutual pairs first, then source->target-only pairs, then
+/// target->source-only pairs (each group in keypoint order); pairs beyond the capacity are
+/// dropped and counted in `dropped`, so truncation sheds the least reliable pairs first.
+#[derive(Clone, Debug)]
+pub struct Correspondences {
+    /// (source cloud index, target cloud index).
+    pub pairs: Vec<(u32, u32)>,
+    /// Of `pairs`, how many (the first ones) are mutual nearest neighbours.
+    pub mutual: usize,
+    /// Pairs dropped because the list was full.
+    pub dropped: usize,
+}
+
+impl Correspondences {
+    pub fn with_capacity(capacity: usize) -> Correspondences {
+        Correspondences {
+            pairs: Vec::with_capacity(capacity),
+            mutual: 0,
+            dropped: 0,
+        }
+    }
+    pub fn len(&self) -> usize {
+        self.pairs.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.pairs.is_empty()
+    }
+    pub fn clear(&mut self) {
+        self.pairs.clear();
+        self.mutual = 0;
+        self.dropped = 0;
+    }
+    fn push(&mut self, p: (u32, u32)) {
+        if self.pairs.len() < self.pairs.capacity() {
+            self.pairs.push(p);
+        } else {
+            self.dropped += 1;
+        }
+    }
+}
+
+/// Squared Euclidean distance, summed in dimension order (the reference arithmetic).
+#[inline]
+pub fn dist2(a: &Descriptor, b: &Descriptor) -> f32 {
+    let mut s = 0.0f32;
+    for d in 0..FPFH_BINS {
+        let x = a[d] - b[d];
+        s += x * x;
+    }
+    s
+}
+
+/// Exact nearest neighbour of `q` in `set` by [`dist2`] (ties to the lower index): the
+/// reference the fast search must equal. `None` for an empty set.
+pub fn nearest_naive(q: &Descriptor, set: &[Descriptor]) -> Option<(u32, f32)> {
+    let mut best: Option<(u32, f32)> = None;
+    for (j, b) in set.iter().enumerate() {
+        let d = dist2(q, b);
+        if best.is_none_or(|(_, bd)| d < bd) {
+            best = Some((j as u32, d));
+        }
+    }
+    best
+}
+
+const NONE: u32 = u32::MAX;
+/// Targets per SIMD panel (8 f32 lanes = one AVX register).
+const LANES: usize = 8;
+/// Source rows per register tile.
+const ROWS: usize = 4;
+/// Panels per cache block: 128 panels x 8 targets x 132 B = 135 KB of target descriptors,
+/// which stays in L2 while all rows of a thread stream over it.
+const PANEL_BLOCK: usize = 128;
+/// Rounding bound per unit of magnitude for a 33-term f32 sum (~ 35 * 2^-24, rounded up).
+const GAMMA: f32 = 2.5e-6;
+
+/// Best and second-best score of one query, and the best's index.
+#[derive(Clone, Copy, Debug)]
+struct Top2 {
+    best: f32,
+    second: f32,
+    idx: u32,
+}
+
+impl Top2 {
+    const EMPTY: Top2 = Top2 {
+        best: f32::INFINITY,
+        second: f32::INFINITY,
+        idx: NONE,
+    };
+
+    /// Merges another candidate set's (best, second, idx); ties go to the lower index.
+    #[inline]
+    fn merge(&mut self, best: f32, second: f32, idx: u32) {
+        if best < self.best || (best == self.best && idx < self.idx) {
+            self.second = self.best.min(second);
+            self.best = best;
+            self.idx = idx;
+        } else {
+            self.second = self.second.min(best);
+        }
+    }
+}
+
+/// Correspondence search with every buffer sized once from the config.
+pub struct Matcher {
+    mutual_only: bool,
+    prior_radius: f32,
+    capacity: usize,
+    max_keypoints: usize,
+    /// Target descriptors packed as panels of 8: panel p, bin d at `p * 33 + d`.
+    panels: Vec<[f32; LANES]>,
+    /// |b|^2 per packed target (+inf in padding lanes).
+    tnorm: Vec<f32>,
+    snorm: Vec<f32>,
+    rows: Vec<Top2>,
+    /// Per-worker column state (one slot per thread, `hough.threads`).
+    cols: Vec<Vec<Top2>>,
+    row_nn: Vec<u32>,
+    col_nn: Vec<u32>,
+    grid_s: NeighbourGrid,
+    grid_t: NeighbourGrid,
+    /// Statistics of the last global search.
+    pub last_exact_rechecks: usize,
+}
+
+impl Matcher {
+    pub fn new(cfg: &Config) -> Matcher {
+        let k = cfg.capacity.max_voxels;
+        let kp = k.div_ceil(LANES) * LANES;
+        let threads = cfg.hough.threads.max(1);
+        Matcher {
+            mutual_only: cfg.matching.mutual,
+            prior_radius: (cfg.matching.prior_radius * cfg.preprocess.voxel_size) as f32,
+            capacity: cfg.capacity.max_correspondences,
+            max_keypoints: k,
+            panels: Vec::with_capacity(kp / LANES * FPFH_BINS),
+            tnorm: Vec::with_capacity(kp),
+            snorm: Vec::with_capacity(k),
+            rows: Vec::with_capacity(k),
+            cols: (0..threads).map(|_| Vec::with_capacity(kp)).collect(),
+            row_nn: Vec::with_capacity(k),
+            col_nn: Vec::with_capacity(k),
+            grid_s: NeighbourGrid::new(k),
+            grid_t: NeighbourGrid::new(k),
+            last_exact_rechecks: 0,
+        }
+    }
+
+    /// A list with capacity `capacity.max_correspondences`.
+    pub fn new_correspondences(&self) -> Correspondences {
+        Correspondences::with_capacity(self.capacity)
+    }
+
+    /// Exact feature nearest neighbours both ways over all keypoints (no prior).
+    /// Uses the current rayon pool (at most `hough.threads` workers). Allocates nothing.
+    /// Feature sets larger than `capacity.max_voxels` are cut to that many keypoints.
+    pub fn global(&mut self, src: &FeatureSet, tgt: &FeatureSet, out: &mut Correspondences) {
+        out.clear();
+        let sd = &src.desc[..src.len().min(self.max_keypoints)];
+        let td = &tgt.desc[..tgt.len().min(self.max_keypoints)];
+        self.row_nn.clear();
+        self.col_nn.clear();
+        if sd.is_empty() || td.is_empty() {
+            return;
+        }
+        self.search_blocked(sd, td);
+        self.emit(src, tgt, out);
+    }
+
+    /// Prior-gated: `prior` maps source points into the target frame; each keypoint only
+    /// considers keypoints of the other cloud within `matching.prior_radius * v` of its
+    /// predicted position (exact descriptor distance among those). Keypoints without a
+    /// candidate produce no pair. Uses the current rayon pool; allocates nothing.
+    pub fn with_prior(
+        &mut self,
+        src: &FeatureSet,
+        tgt: &FeatureSet,
+        prior: &Isometry3<f64>,
+        out: &mut Correspondences,
+    ) {
+        out.clear();
+        let ns = src.len().min(self.max_keypoints);
+        let nt = tgt.len().min(self.max_keypoints);
+        self.row_nn.clear();
+        self.col_nn.clear();
+        if ns == 0 || nt == 0 {
+            return;
+        }
+        let r = self.prior_radius;
+        let rot: Matrix3<f32> = prior.rotation.to_rotation_matrix().matrix().cast::<f32>();
+        let t: Vector3<f32> = prior.translation.vector.cast::<f32>();
+        let rot_inv = rot.transpose();
+        let t_inv = -(rot_inv * t);
+        self.grid_s.build(&src.points[..ns], r);
+        self.grid_t.build(&tgt.points[..nt], r);
+        let gated = |q: &Point, qd: &Descriptor, grid: &NeighbourGrid, desc: &[Descriptor]| {
+            let mut best = (f32::INFINITY, NONE);
+            grid.for_each_within(q, r, |j, _| {
+                let d = dist2(qd, &desc[j as usize]);
+                if d < best.0 || (d == best.0 && j < best.1) {
+                    best = (d, j);
+                }
+            });
+            best.1
+        };
+        self.row_nn.resize(ns, NONE);
+        self.col_nn.resize(nt, NONE);
+        let (grid_s, grid_t) = (&self.grid_s, &self.grid_t);
+        self.row_nn
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(i, nn)| {
+                let q = Point::from(rot * src.points[i].coords + t);
+                *nn = gated(&q, &src.desc[i], grid_t, &tgt.desc[..nt]);
+            });
+        self.col_nn
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(256)
+            .for_each(|(j, nn)| {
+                let q = Point::from(rot_inv * tgt.points[j].coords + t_inv);
+                *nn = gated(&q, &tgt.desc[j], grid_s, &src.desc[..ns]);
+            });
+        self.emit(src, tgt, out);
+    }
+
+    /// Nearest neighbour of every source keypoint in the target (and back) of the last
+    /// search, as keypoint indices (`u32::MAX`: none). For tests and diagnostics.
+    pub fn nearest(&self) -> (&[u32], &[u32]) {
+        (&self.row_nn, &self.col_nn)
+    }
+
+    /// Mutual pairs, then source->target-only, then target->source-only.
+    fn emit(&self, src: &FeatureSet, tgt: &FeatureSet, out: &mut Correspondences) {
+        let (row, col) = (&self.row_nn, &self.col_nn);
+        for (i, &j) in row.iter().enumerate() {
+            if j != NONE && col[j as usize] == i as u32 {
+                out.push((src.index[i], tgt.index[j as usize]));
+            }
+        }
+        out.mutual = out.len();
+        if self.mutual_only {
+            return;
+        }
+        for (i, &j) in row.iter().enumerate() {
+            if j != NONE && col[j as usize] != i as u32 {
+                out.push((src.index[i], tgt.index[j as usize]));
+            }
+        }
+        for (j, &i) in col.iter().enumerate() {
+            if i != NONE && row[i as usize] != j as u32 {
+                out.push((src.index[i as usize], tgt.index[j]));
+            }
+        }
+    }
+
+    /// Fills `row_nn` / `col_nn` with the exact nearest neighbours of `sd` in `td` and back.
+    fn search_blocked(&mut self, sd: &[Descriptor], td: &[Descriptor]) {
+        let (ns, nt) = (sd.len(), td.len());
+        let npanels = nt.div_ceil(LANES);
+        // Pack the targets.
+        self.panels.clear();
+        self.panels.resize(npanels * FPFH_BINS, [0.0; LANES]);
+        self.tnorm.clear();
+        self.tnorm.resize(npanels * LANES, f32::INFINITY);
+        for (j, b) in td.iter().enumerate() {
+            let (p, l) = (j / LANES, j % LANES);
+            for d in 0..FPFH_BINS {
+                self.panels[p * FPFH_BINS + d][l] = b[d];
+            }
+            self.tnorm[j] = b.iter().map(|x| x * x).sum();
+        }
+        self.snorm.clear();
+        self.snorm
+            .extend(sd.iter().map(|a| a.iter().map(|x| x * x).sum::<f32>()));
+        self.rows.clear();
+        self.rows.resize(ns, Top2::EMPTY);
+        let workers = rayon::current_num_threads().clamp(1, self.cols.len());
+        let chunk = ns.div_ceil(workers).div_ceil(ROWS) * ROWS;
+        for c in &mut self.cols[..workers] {
+            c.clear();
+            c.resize(nt, Top2::EMPTY);
+        }
+        let (panels, tnorm, snorm) = (&self.panels, &self.tnorm, &self.snorm);
+        self.rows
+            .par_chunks_mut(chunk)
+            .zip(self.cols[..workers].par_iter_mut())
+            .enumerate()
+            .for_each(|(w, (rows, cols))| {
+                let r0 = w * chunk;
+                tile_dispatch(&sd[r0..r0 + rows.len()], r0, snorm, panels, tnorm, rows, cols);
+            });
+        // Merge the workers' column states (ties to the lower source index).
+        let (first, rest) = self.cols.split_at_mut(1);
+        for other in &rest[..workers - 1] {
+            for (a, b) in first[0].iter_mut().zip(other.iter()) {
+                a.merge(b.best, b.second, b.idx);
+            }
+        }
+        // Certify or recompute exactly.
+        let max_tn = td.iter().map(|b| b.iter().map(|x| x * x).sum::<f32>()).fold(0.0, f32::max);
+        let max_sn = snorm.iter().copied().fold(0.0, f32::max);
+        let margin = |own: f32, other_max: f32, best: f32| {
+            let e = GAMMA * (other_max + 2.0 * (own * other_max).sqrt());
+            2.0 * e + 3.0 * GAMMA * (best.abs() + own) + f32::MIN_POSITIVE
+        };
+        self.row_nn.clear();
+        self.row_nn.resize(ns, NONE);
+        let rows = &self.rows;
+        let rechecks_rows: usize = self
+            .row_nn
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(256)
+            .map(|(i, nn)| {
+                let st = rows[i];
+                if st.second - st.best > margin(snorm[i], max_tn, st.best) {
+                    *nn = st.idx;
+                    0
+                } else {
+                    *nn = nearest_naive(&sd[i], td).map_or(NONE, |x| x.0);
+                    1
+                }
+            })
+            .sum();
+        self.col_nn.clear();
+        self.col_nn.resize(nt, NONE);
+        let cols = &self.cols[0];
+        let tnorm = &self.tnorm;
+        let rechecks_cols: usize = self
+            .col_nn
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(256)
+            .map(|(j, nn)| {
+                let st = cols[j];
+                if st.second - st.best > margin(tnorm[j], max_sn, st.best) {
+                    *nn = st.idx;
+                    0
+                } else {
+                    *nn = nearest_naive(&td[j], sd).map_or(NONE, |x| x.0);
+                    1
+                }
+            })
+            .sum();
+        self.last_exact_rechecks = rechecks_rows + rechecks_cols;
+    }
+}
+
+/// Runs the tile kernel with AVX2 + FMA when the CPU has them, else the portable build of
+/// the same code.
+fn tile_dispatch(
+    sd: &[Descriptor],
+    r0: usize,
+    snorm: &[f32],
+    panels: &[[f32; LANES]],
+    tnorm: &[f32],
+    rows: &mut [Top2],
+    cols: &mut [Top2],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: `tile_avx2` only requires the avx2 and fma target features, which were
+            // just detected on this CPU; it has no other preconditions.
+            unsafe { tile_avx2(sd, r0, snorm, panels, tnorm, rows, cols) };
+            return;
+        }
+    }
+    tile::<false>(sd, r0, snorm, panels, tnorm, rows, cols);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn tile_avx2(
+    sd: &[Descriptor],
+    r0: usize,
+    snorm: &[f32],
+    panels: &[[f32; LANES]],
+    tnorm: &[f32],
+    rows: &mut [Top2],
+    cols: &mut [Top2],
+) {
+    tile::<true>(sd, r0, snorm, panels, tnorm, rows, cols);
+}
+
+/// Scores rows `sd` (global indices from `r0`) against all packed targets, updating the
+/// rows' Top2 (over targets) and this worker's column Top2 (over its rows).
+/// `FMA`: use fused multiply-add (only where the CPU has it; `mul_add` is a slow libm call
+/// otherwise).
+#[inline(always)]
+fn tile<const FMA: bool>(
+    sd: &[Descriptor],
+    r0: usize,
+    snorm: &[f32],
+    panels: &[[f32; LANES]],
+    tnorm: &[f32],
+    rows: &mut [Top2],
+    cols: &mut [Top2],
+) {
+    let nt = cols.len();
+    let npanels = panels.len() / FPFH_BINS;
+    for pb in (0..npanels).step_by(PANEL_BLOCK) {
+        let pe = (pb + PANEL_BLOCK).min(npanels);
+        for rb in (0..sd.len()).step_by(ROWS) {
+            let nr = (sd.len() - rb).min(ROWS);
+            let mut a = [[0.0f32; FPFH_BINS]; ROWS];
+            let mut na = [f32::INFINITY; ROWS];
+            for r in 0..nr {
+                a[r] = sd[rb + r];
+                na[r] = snorm[r0 + rb + r];
+            }
+            let mut lb = [[f32::INFINITY; LANES]; ROWS];
+            let mut ls = [[f32::INFINITY; LANES]; ROWS];
+            let mut li = [[NONE; LANES]; ROWS];
+            for p in pb..pe {
+                let panel = &panels[p * FPFH_BINS..(p + 1) * FPFH_BINS];
+                let mut acc = [[0.0f32; LANES]; ROWS];
+                for d in 0..FPFH_BINS {
+                    let b = &panel[d];
+                    for r in 0..ROWS {
+                        let ar = a[r][d];
+                        for l in 0..LANES {
+                            acc[r][l] = if FMA {
+                                ar.mul_add(b[l], acc[r][l])
+                            } else {
+                                acc[r][l] + ar * b[l]
+                            };
+                        }
+                    }
+                }
+                let nb = &tnorm[p * LANES..(p + 1) * LANES];
+                for r in 0..ROWS {
+                    for l in 0..LANES {
+                        let s = nb[l] - 2.0 * acc[r][l];
+                        if s < lb[r][l] {
+                            ls[r][l] = lb[r][l];
+                            lb[r][l] = s;
+                            li[r][l] = (p * LANES + l) as u32;
+                        } else if s < ls[r][l] {
+                            ls[r][l] = s;
+                        }
+                    }
+                }
+                let jn = (nt - p * LANES).min(LANES);
+                for l in 0..jn {
+                    let c = &mut cols[p * LANES + l];
+                    for r in 0..nr {
+                        let s = na[r] - 2.0 * acc[r][l];
+                        c.merge(s, f32::INFINITY, (r0 + rb + r) as u32);
+                    }
+                }
+            }
+            for r in 0..nr {
+                let st = &mut rows[rb + r];
+                for l in 0..LANES {
+                    st.merge(lb[r][l], ls[r][l], li[r][l]);
+                }
+            }
+        }
+    }
+}

@@ -1,27 +1,91 @@
-//! Streaming odometry. PLACEHOLDER API (issue 5 replaces the body): the IPC service and the
-//! benches are written against `Odometry::new` / `Odometry::push`.
+//! Streaming odometry: one sweep in, one pose out.
+//!
+//! Per sweep (see [`Odometry::push`]):
+//! 1. **predict** the motion with a constant-velocity prior ([`motion::ConstantVelocity`]);
+//! 2. **prepare** the sweep once (crop, voxel grid, normals, FPFH) into a registration slot;
+//! 3. **vote** against the previous sweep relative to the prediction (bounded Hough table),
+//!    re-fit on the peak's inliers; a weak vote is retried globally (no prior);
+//! 4. **ICP** the sweep against the local map from the voted pose (scan-to-map, what makes
+//!    ICP odometry precise);
+//! 5. **chain** the pose, update the prior and the bounded local map.
+//!
+//! Every sweep gets an estimate with a [`Status`] and its evidence ([`Health`]): degenerate
+//! input keeps the motion prior and is flagged, never dropped, never NaN. All buffers are
+//! sized from the config in [`Odometry::new`]; `push` allocates nothing in steady state.
 
-use nalgebra::Isometry3;
+pub mod motion;
+pub mod record;
 
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Matrix3};
+
+use crate::cloud::{Cloud, Preprocessor};
+use crate::icp::{self, IcpParams, IcpResult};
+use crate::map::VoxelMap;
 use crate::{Config, Result, Sweep};
+
+use motion::ConstantVelocity;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Status {
+    /// Prior-centred vote and ICP agree and are healthy.
     Ok,
+    /// The prior-centred vote was weak or ICP failed; a global vote (no prior) found it.
     Recovered,
+    /// Too few points or degenerate geometry: the motion prior was kept (fully or along the
+    /// unobservable direction).
     Degenerate,
+    /// No trustworthy measurement: the motion prior was used as the estimate.
     Fallback,
+}
+
+impl Status {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::Recovered => "recovered",
+            Status::Degenerate => "degenerate",
+            Status::Fallback => "fallback",
+        }
+    }
 }
 
 /// Evidence behind an estimate.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct Health {
+    /// Votes in the winning Hough bin (smoothed when smoothing is on).
     pub peak_votes: u32,
+    /// Peak votes / second peak votes (inf-free: second peak 0 counts as 1).
     pub peak_ratio: f32,
+    /// Correspondences re-fitted from the peak.
     pub inliers: u32,
+    /// RMS point-to-plane residual of the final ICP (m).
     pub icp_residual: f32,
+    /// Votes dropped because the bounded table was full or they fell outside its region.
     pub dropped_votes: u32,
+    /// Voxelised points of the sweep.
+    pub points: u32,
+    /// Fraction of the sweep's points ICP matched to the map.
+    pub icp_inlier_ratio: f32,
+    /// Smallest / largest eigenvalue of the ICP information (0 = unobservable direction).
+    pub degeneracy: f32,
+    /// The estimate came from a global vote (no prior).
+    pub global_vote: bool,
+}
+
+/// Time per stage of one `push` (ms).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct StageTimes {
+    /// Crop, voxel grid, normals, features.
+    pub prepare_ms: f64,
+    /// Correspondences, voting, peak, re-fit (both votes when a global retry ran).
+    pub vote_ms: f64,
+    /// Scan-to-map ICP.
+    pub icp_ms: f64,
+    /// Local map update.
+    pub map_ms: f64,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -36,28 +100,196 @@ pub struct PoseEstimate {
     pub health: Health,
     /// Time spent in `push` (ms).
     pub latency_ms: f64,
+    pub stages: StageTimes,
 }
 
 pub struct Odometry {
+    cfg: crate::config::Odometry,
+    pre: Preprocessor,
+    /// The current sweep, voxelised, with normals.
+    cloud: Cloud,
+    /// Recent sweeps in the world frame: the ICP target.
+    map: VoxelMap,
+    icp: IcpParams,
     pose: Isometry3<f64>,
+    prior: ConstantVelocity,
+    sweeps: u64,
+}
+
+/// Milliseconds since `t`.
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
 }
 
 impl Odometry {
-    pub fn new(_cfg: &Config) -> Result<Odometry> {
+    pub fn new(cfg: &Config) -> Result<Odometry> {
+        cfg.validate(std::path::Path::new("<odometry config>"))?;
+        let o = &cfg.odometry;
+        let pre = Preprocessor::new(cfg);
+        let cloud = pre.new_cloud();
         Ok(Odometry {
+            cfg: o.clone(),
+            pre,
+            cloud,
+            map: VoxelMap::new(
+                cfg.capacity.map_voxels,
+                o.map_voxel_size,
+                o.map_points_per_voxel,
+            ),
+            icp: IcpParams {
+                max_iterations: o.icp_max_iterations,
+                max_distance: o.icp_max_distance,
+                kernel: o.icp_kernel,
+                min_rot_step: 1e-5,
+                min_trans_step: 1e-4,
+                max_points: o.icp_max_points,
+                threads: cfg.hough.threads,
+            },
             pose: Isometry3::identity(),
+            prior: ConstantVelocity::default(),
+            sweeps: 0,
         })
     }
 
+    /// Forgets the trajectory, the prior and the map; the next sweep starts a new world
+    /// frame. Buffers are kept (no allocation).
+    pub fn reset(&mut self) {
+        self.pose = Isometry3::identity();
+        self.prior.reset();
+        self.map.clear();
+        self.sweeps = 0;
+    }
+
+    /// Current pose (world <- sensor) of the last sweep.
+    pub fn pose(&self) -> &Isometry3<f64> {
+        &self.pose
+    }
+
+    /// Sweeps pushed since construction or the last [`reset`](Self::reset).
+    pub fn sweeps(&self) -> u64 {
+        self.sweeps
+    }
+
+    /// Voxels in the local map.
+    pub fn map_voxels(&self) -> usize {
+        self.map.len()
+    }
+
+    /// Registers one sweep and returns its pose. Never fails: degenerate input keeps the
+    /// motion prior and is flagged. Allocates nothing once the buffers are warm.
     pub fn push(&mut self, sweep: &Sweep) -> PoseEstimate {
+        let t0 = Instant::now();
+        let mut stages = StageTimes::default();
+        let mut health = Health::default();
+        let first = self.sweeps == 0;
+        let predicted = if first {
+            Isometry3::identity()
+        } else {
+            self.prior.predict(sweep.stamp_ns)
+        };
+        let guess = motion::chain(&self.pose, &predicted);
+
+        let t = Instant::now();
+        self.pre.run(sweep.points, &mut self.cloud);
+        stages.prepare_ms = ms(t);
+        health.points = self.cloud.len() as u32;
+
+        let (new_pose, status) = if self.cloud.len() < self.cfg.min_points {
+            // Empty or tiny sweep: nothing to register, the prior is all we have.
+            (guess, Status::Degenerate)
+        } else if self.map.is_empty() {
+            // First usable sweep (or the map was lost): it defines the map.
+            let s = if first { Status::Ok } else { Status::Fallback };
+            (guess, s)
+        } else {
+            let t = Instant::now();
+            let r = icp::align(&self.map, &self.cloud.points, &guess, &self.icp);
+            stages.icp_ms = ms(t);
+            self.judge_icp(&r, &guess, &mut health)
+        };
+
+        let new_pose = if motion::is_finite(&new_pose) {
+            new_pose
+        } else {
+            guess
+        };
+        let delta = motion::chain(&self.pose.inverse(), &new_pose);
+        match status {
+            Status::Ok | Status::Recovered => self.prior.update(&delta, sweep.stamp_ns),
+            Status::Degenerate | Status::Fallback => self.prior.coast(&predicted, sweep.stamp_ns),
+        }
+        self.pose = new_pose;
+
+        let t = Instant::now();
+        if self.cloud.len() >= self.cfg.min_points {
+            let centre = icp::position(&self.pose);
+            self.map.remove_far(&centre, self.cfg.map_radius);
+            self.map
+                .insert(&self.cloud.points, &self.cloud.normals, &self.pose);
+        }
+        stages.map_ms = ms(t);
+        self.sweeps += 1;
         PoseEstimate {
             seq: sweep.seq,
             stamp_ns: sweep.stamp_ns,
             pose: self.pose,
-            delta: Isometry3::identity(),
-            status: Status::Fallback,
-            health: Health::default(),
-            latency_ms: 0.0,
+            delta,
+            status,
+            health,
+            latency_ms: ms(t0),
+            stages,
         }
+    }
+
+    /// Health of a scan-to-map ICP result: the pose to use and its status. A failed ICP
+    /// keeps the guess (`fallback`); a degenerate one keeps the guess along the directions
+    /// the geometry does not constrain (`degenerate`).
+    fn judge_icp(
+        &self,
+        r: &IcpResult,
+        guess: &Isometry3<f64>,
+        health: &mut Health,
+    ) -> (Isometry3<f64>, Status) {
+        let ratio = if r.used > 0 {
+            r.inliers as f64 / r.used as f64
+        } else {
+            0.0
+        };
+        health.icp_inlier_ratio = ratio as f32;
+        health.icp_residual = if r.residual.is_finite() {
+            r.residual as f32
+        } else {
+            f32::MAX
+        };
+        let good = motion::is_finite(&r.pose)
+            && r.residual.is_finite()
+            && r.residual <= self.cfg.max_icp_residual
+            && ratio >= self.cfg.min_icp_inlier_ratio;
+        if !good {
+            return (*guess, Status::Fallback);
+        }
+        // Translation block of the information: its eigenvectors with (relatively) tiny
+        // eigenvalues are directions the sweep does not observe (a tunnel's axis).
+        let h: Matrix3<f64> = r.information.fixed_view::<3, 3>(3, 3).into_owned();
+        let eig = h.symmetric_eigen();
+        let max = eig.eigenvalues.max();
+        let mut pose = r.pose;
+        let mut degenerate = !(max > 0.0);
+        if !degenerate {
+            let min = eig.eigenvalues.min();
+            health.degeneracy = (min / max).max(0.0) as f32;
+            let dt = guess.translation.vector - pose.translation.vector;
+            for k in 0..3 {
+                if eig.eigenvalues[k] < self.cfg.degeneracy_ratio * max {
+                    let v = eig.eigenvectors.column(k);
+                    pose.translation.vector += v * v.dot(&dt);
+                    degenerate = true;
+                }
+            }
+        }
+        if degenerate && !(max > 0.0) {
+            return (*guess, Status::Degenerate);
+        }
+        (pose, if degenerate { Status::Degenerate } else { Status::Ok })
     }
 }

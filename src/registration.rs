@@ -1,1 +1,440 @@
-//! TODO(owner): see module map in README.
+//! Pairwise registration: prepare each sweep once (crop, voxel grid, normals, FPFH), then
+//! correspondences -> Hough vote -> re-fit on the peak's inliers -> ICP polish.
+//!
+//! ```text
+//! prepare(raw, slot)            cloud::Preprocessor + features::FpfhExtractor
+//! register(source, target, prior)
+//!   matching   Matcher::global, or Matcher::with_prior when a prior is given
+//!   voting     hough::Hough::vote (relative to the prior when given)
+//!   refit      weighted Procrustes on the peak triplets' correspondences, then consensus
+//!   icp        icp::align of the source cloud against the target's VoxelMap
+//! ```
+//!
+//! Every buffer lives in [`Registration`] or a [`Prepared`] slot and is sized once from the
+//! [`Config`]; a pair allocates nothing after warm-up. All parallel work runs on the
+//! workspace's own rayon pool (`hough.threads` threads). A [`Prepared`] slot is independent
+//! of the pair, so the odometry prepares each sweep once and swaps slots: the previous
+//! sweep's cloud and features are reused as the next target.
+//!
+//! The transform maps SOURCE points into the TARGET frame. Input that cannot be registered
+//! (too few points, no correspondences, no triplet passing the test) gives a result with
+//! `success = false`, a reason, and the prior (or identity) as transform — never a panic or
+//! a NaN. Over-capacity input is truncated by the documented rules of each stage
+//! (`capacity.*` in the config) and reported in the stats.
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::cloud::{Cloud, PreprocessStats, Preprocessor};
+use crate::config::Config;
+use crate::features::{FeatureSet, FpfhExtractor};
+use crate::geometry::{Pose, weighted_procrustes};
+use crate::hough::{Hough, HoughParams};
+use crate::icp::{IcpParams, IcpResult, align};
+use crate::map::VoxelMap;
+use crate::matching::{Correspondences, Matcher};
+use crate::{RawPoint, Result};
+
+/// Fewest voxelised points a cloud needs to be registered.
+pub const MIN_POINTS: usize = 10;
+
+/// A sweep prepared for registration (reusable storage, sized from the config).
+pub struct Prepared {
+    pub cloud: Cloud,
+    pub features: FeatureSet,
+    pub stats: PreprocessStats,
+    /// Time spent preparing (ms).
+    pub prepare_ms: f64,
+}
+
+/// Wall time per stage (ms).
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct StageTimes {
+    /// Preparing the source / target inside this call (0 when prepared beforehand).
+    pub prepare_source: f64,
+    pub prepare_target: f64,
+    pub matching: f64,
+    pub voting: f64,
+    pub refit: f64,
+    pub icp: f64,
+    pub total: f64,
+}
+
+/// Outcome of registering one pair.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct RegistrationResult {
+    /// Source -> target. The prior (or identity) when `success` is false.
+    #[serde(skip)]
+    pub transform: Pose,
+    pub success: bool,
+    /// Why the pair could not be registered (`None` on success).
+    pub failure: Option<&'static str>,
+    /// Raw votes in the peak bin, and of the second peak.
+    pub votes: u32,
+    pub second_votes: u32,
+    /// Smoothed scores of the peak and the second peak, and their ratio (>= 1; infinite
+    /// when there is no second peak).
+    pub peak_score: f64,
+    pub second_score: f64,
+    pub peak_ratio: f64,
+    /// Triplets that voted within `hough.inlier_radius` of the peak.
+    pub peak_triplets: u32,
+    pub correspondences: usize,
+    pub correspondences_dropped: usize,
+    pub triplets_tested: u32,
+    pub triplets_passed: u32,
+    /// Votes dropped because a table was full, and votes outside the key range.
+    pub dropped_votes: u32,
+    pub out_of_range_votes: u32,
+    pub bins: u32,
+    /// Correspondences within `refine.refit_threshold x v` of the re-fitted transform.
+    pub inliers: usize,
+    /// ICP: RMS residual (m), matched points, iterations (NaN / 0 when ICP is off).
+    pub icp_residual: f64,
+    pub icp_inliers: usize,
+    pub icp_iterations: usize,
+    pub icp_converged: bool,
+    /// Intermediate estimates for the ablation: the peak's bin centre and the re-fit.
+    #[serde(skip)]
+    pub bin_centre: Pose,
+    #[serde(skip)]
+    pub refit: Pose,
+    pub time_ms: StageTimes,
+}
+
+impl RegistrationResult {
+    fn failed(prior: Option<&Pose>, why: &'static str) -> RegistrationResult {
+        let t = prior.copied().unwrap_or_else(Pose::identity);
+        RegistrationResult {
+            transform: t,
+            success: false,
+            failure: Some(why),
+            votes: 0,
+            second_votes: 0,
+            peak_score: 0.0,
+            second_score: 0.0,
+            peak_ratio: 0.0,
+            peak_triplets: 0,
+            correspondences: 0,
+            correspondences_dropped: 0,
+            triplets_tested: 0,
+            triplets_passed: 0,
+            dropped_votes: 0,
+            out_of_range_votes: 0,
+            bins: 0,
+            inliers: 0,
+            icp_residual: f64::NAN,
+            icp_inliers: 0,
+            icp_iterations: 0,
+            icp_converged: false,
+            bin_centre: t,
+            refit: t,
+            time_ms: StageTimes::default(),
+        }
+    }
+}
+
+/// Everything but the thread pool (so the pool can run a closure borrowing the rest).
+struct Workspace {
+    voxel: f64,
+    refine: crate::config::Refine,
+    hp: HoughParams,
+    ip: IcpParams,
+    pre: Preprocessor,
+    fpfh: FpfhExtractor,
+    matcher: Matcher,
+    corr: Correspondences,
+    hough: Hough,
+    /// Votes of the peak triplets per correspondence (re-fit weights).
+    weights: Vec<u32>,
+    map: VoxelMap,
+}
+
+/// The registration workspace. See the module documentation.
+pub struct Registration {
+    pool: rayon::ThreadPool,
+    ws: Workspace,
+    slots: [Prepared; 2],
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+impl Registration {
+    /// Builds the workspace: every buffer sized from `cfg`, and a rayon pool of
+    /// `hough.threads` threads.
+    pub fn new(cfg: &Config) -> Result<Registration> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.hough.threads)
+            .thread_name(|i| format!("houghlo-reg-{i}"))
+            .build()
+            .map_err(|e| {
+                crate::Error::Input(format!("cannot start the registration thread pool: {e}"))
+            })?;
+        let v = cfg.preprocess.voxel_size;
+        let h = &cfg.hough;
+        let hp = HoughParams {
+            rot_bin: h.rot_bin,
+            trans_bin: h.trans_bin,
+            tuple_tol: (h.tuple_tolerance * v) as f32,
+            min_edge: (h.min_edge * v) as f32,
+            triplets: h.triplets.min(cfg.capacity.max_triplets),
+            seed: h.seed,
+            smooth: h.smooth,
+            smooth_sigma: h.smooth_sigma,
+            smooth_candidates: h.smooth_candidates,
+            inlier_radius: h.inlier_radius as i32,
+            second_peak_radius: h.second_peak_radius as i32,
+        };
+        let i = &cfg.icp;
+        let ip = IcpParams {
+            max_iterations: i.max_iterations,
+            max_distance: i.max_distance,
+            kernel: i.kernel,
+            min_rot_step: i.min_rot_step,
+            min_trans_step: i.min_trans_step,
+            max_points: i.max_points,
+            threads: h.threads,
+        };
+        let pre = Preprocessor::new(cfg);
+        let fpfh = FpfhExtractor::new(cfg);
+        let matcher = Matcher::new(cfg);
+        let corr = matcher.new_correspondences();
+        let slot = |pre: &Preprocessor, f: &FpfhExtractor| Prepared {
+            cloud: pre.new_cloud(),
+            features: f.new_features(),
+            stats: PreprocessStats::default(),
+            prepare_ms: 0.0,
+        };
+        let slots = [slot(&pre, &fpfh), slot(&pre, &fpfh)];
+        let ws = Workspace {
+            voxel: v,
+            refine: cfg.refine.clone(),
+            hough: Hough::new(
+                h.threads,
+                cfg.capacity.hough_bins,
+                cfg.capacity.max_triplets,
+                h.smooth_candidates,
+            ),
+            weights: vec![0; cfg.capacity.max_correspondences],
+            map: VoxelMap::new(cfg.capacity.max_voxels, i.max_distance, i.points_per_voxel),
+            hp,
+            ip,
+            pre,
+            fpfh,
+            matcher,
+            corr,
+        };
+        Ok(Registration { pool, ws, slots })
+    }
+
+    /// A new prepared-sweep slot (allocates; do it at start-up).
+    pub fn new_prepared(&self) -> Prepared {
+        Prepared {
+            cloud: self.ws.pre.new_cloud(),
+            features: self.ws.fpfh.new_features(),
+            stats: PreprocessStats::default(),
+            prepare_ms: 0.0,
+        }
+    }
+
+    /// The ICP settings (for the odometry's scan-to-map ICP with its own [`VoxelMap`]).
+    pub fn icp_params(&self) -> &IcpParams {
+        &self.ws.ip
+    }
+
+    /// The workspace's thread pool (run other parallel work of the same sweep on it).
+    pub fn pool(&self) -> &rayon::ThreadPool {
+        &self.pool
+    }
+
+    /// Crop, voxelise, normals and features of `raw` into `out`. Allocates nothing.
+    pub fn prepare(&mut self, raw: &[RawPoint], out: &mut Prepared) {
+        let ws = &mut self.ws;
+        self.pool.install(|| ws.prepare(raw, out));
+    }
+
+    /// Registers `source` to `target` (transform: source -> target). With a `prior`
+    /// (predicted source -> target), correspondences are gated around the prediction and
+    /// votes are binned relative to it. Allocates nothing.
+    pub fn register(
+        &mut self,
+        source: &Prepared,
+        target: &Prepared,
+        prior: Option<&Pose>,
+    ) -> RegistrationResult {
+        let ws = &mut self.ws;
+        self.pool.install(|| ws.register(source, target, prior))
+    }
+
+    /// Prepares both raw sweeps into internal slots and registers them.
+    pub fn register_raw(
+        &mut self,
+        source: &[RawPoint],
+        target: &[RawPoint],
+        prior: Option<&Pose>,
+    ) -> RegistrationResult {
+        let ws = &mut self.ws;
+        let [s, t] = &mut self.slots;
+        self.pool.install(|| {
+            let t0 = Instant::now();
+            ws.prepare(source, s);
+            ws.prepare(target, t);
+            let mut r = ws.register(s, t, prior);
+            r.time_ms.prepare_source = s.prepare_ms;
+            r.time_ms.prepare_target = t.prepare_ms;
+            r.time_ms.total = ms(t0);
+            r
+        })
+    }
+
+    /// The internal slots filled by the last [`Registration::register_raw`] (source,
+    /// target).
+    pub fn last_prepared(&self) -> (&Prepared, &Prepared) {
+        (&self.slots[0], &self.slots[1])
+    }
+}
+
+impl Workspace {
+    fn prepare(&mut self, raw: &[RawPoint], out: &mut Prepared) {
+        let t0 = Instant::now();
+        out.stats = self.pre.run(raw, &mut out.cloud);
+        if out.cloud.len() >= MIN_POINTS {
+            self.fpfh.compute(&out.cloud, &mut out.features);
+        } else {
+            out.features.clear();
+        }
+        out.prepare_ms = ms(t0);
+    }
+
+    fn register(
+        &mut self,
+        src: &Prepared,
+        tgt: &Prepared,
+        prior: Option<&Pose>,
+    ) -> RegistrationResult {
+        let t0 = Instant::now();
+        let mut times = StageTimes::default();
+        if src.cloud.len() < MIN_POINTS || tgt.cloud.len() < MIN_POINTS {
+            let mut r = RegistrationResult::failed(prior, "too few points after preprocessing");
+            r.time_ms.total = ms(t0);
+            return r;
+        }
+        // Correspondences.
+        let t = Instant::now();
+        match prior {
+            Some(p) => self
+                .matcher
+                .with_prior(&src.features, &tgt.features, p, &mut self.corr),
+            None => self
+                .matcher
+                .global(&src.features, &tgt.features, &mut self.corr),
+        }
+        times.matching = ms(t);
+        let pairs = &self.corr.pairs;
+        // Voting.
+        let t = Instant::now();
+        let hs = self
+            .hough
+            .vote(&src.cloud.points, &tgt.cloud.points, pairs, prior, &self.hp);
+        times.voting = ms(t);
+        let mut r = RegistrationResult::failed(prior, "");
+        r.correspondences = pairs.len();
+        r.correspondences_dropped = self.corr.dropped;
+        r.triplets_tested = hs.tested;
+        r.triplets_passed = hs.passed;
+        r.dropped_votes = hs.dropped;
+        r.out_of_range_votes = hs.out_of_range;
+        r.bins = hs.bins;
+        let Some(centre) = hs.peak else {
+            r.failure = Some(if pairs.len() < 3 {
+                "fewer than 3 correspondences"
+            } else {
+                "no triplet passed the tuple test"
+            });
+            r.time_ms = times;
+            r.time_ms.total = ms(t0);
+            return r;
+        };
+        r.votes = hs.peak_votes;
+        r.second_votes = hs.second_votes;
+        r.peak_score = hs.peak_score;
+        r.second_score = hs.second_score;
+        r.peak_ratio = if hs.second_score > 0.0 {
+            hs.peak_score / hs.second_score
+        } else {
+            f64::INFINITY
+        };
+        r.peak_triplets = hs.neighbourhood_votes;
+        r.bin_centre = centre;
+        let mut est = centre;
+        // Re-fit.
+        let t = Instant::now();
+        let thr2 = ((self.refine.refit_threshold * self.voxel) as f32).powi(2);
+        let (sp, tp) = (&src.cloud.points, &tgt.cloud.points);
+        if self.refine.refit {
+            let w = &mut self.weights[..pairs.len()];
+            w.fill(0);
+            self.hough
+                .for_each_peak_triplet(self.hp.inlier_radius, hs.tested as usize, |tri| {
+                    for &c in tri {
+                        w[c as usize] += 1;
+                    }
+                });
+            let it = pairs
+                .iter()
+                .zip(w.iter())
+                .map(|(&(a, b), &w)| (sp[a as usize], tp[b as usize], w as f64));
+            if let Some(p) = weighted_procrustes(it) {
+                est = p;
+            }
+            for _ in 0..self.refine.refit_iterations {
+                let e32 = est.cast::<f32>();
+                let it = pairs.iter().map(|&(a, b)| {
+                    let (p, q) = (sp[a as usize], tp[b as usize]);
+                    let w = if (e32 * p - q).norm_squared() < thr2 {
+                        1.0
+                    } else {
+                        0.0
+                    };
+                    (p, q, w)
+                });
+                match weighted_procrustes(it) {
+                    Some(p) => est = p,
+                    None => break,
+                }
+            }
+        }
+        let e32 = est.cast::<f32>();
+        r.inliers = pairs
+            .iter()
+            .filter(|&&(a, b)| (e32 * sp[a as usize] - tp[b as usize]).norm_squared() < thr2)
+            .count();
+        r.refit = est;
+        times.refit = ms(t);
+        // ICP polish against the target cloud.
+        if self.refine.icp {
+            let t = Instant::now();
+            self.map.clear();
+            self.map
+                .insert(&tgt.cloud.points, &tgt.cloud.normals, &Pose::identity());
+            let ir: IcpResult = align(&self.map, sp, &est, &self.ip);
+            if ir.inliers >= 6 && ir.pose.translation.vector.iter().all(|v| v.is_finite()) {
+                est = ir.pose;
+            }
+            r.icp_residual = ir.residual;
+            r.icp_inliers = ir.inliers;
+            r.icp_iterations = ir.iterations;
+            r.icp_converged = ir.converged;
+            times.icp = ms(t);
+        }
+        r.transform = est;
+        r.success = true;
+        r.failure = None;
+        r.time_ms = times;
+        r.time_ms.total = ms(t0);
+        r
+    }
+}

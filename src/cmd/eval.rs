@@ -1,8 +1,46 @@
-//! `houghlo eval` (work in progress).
+//! `houghlo eval --gt GT.txt --est EST.txt [--json] [--plot out.png]`: the KITTI devkit
+//! metric, its non-standard short variant, ATE and RPE of an estimated trajectory.
+
+use std::path::PathBuf;
+
+use houghlo::{eval, plot};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Ground-truth poses, KITTI format (12 numbers a line, 3x4 row-major, camera frame).
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Estimated poses, same format and exactly one per ground-truth frame.
+    #[arg(long)]
+    pub est: PathBuf,
+    /// Print exactly one JSON object on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also draw a top-down (x-z) plot of both trajectories into this PNG.
+    #[arg(long, value_name = "PNG")]
+    pub plot: Option<PathBuf>,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`houghlo eval` is not implemented yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let (gt, est) = eval::read_pair(&args.gt, &args.est)?;
+    let metrics = eval::evaluate(&gt, &est)?;
+    if let Some(png) = &args.plot {
+        let title = format!(
+            "{} vs {}\n{}",
+            args.est.display(),
+            args.gt.display(),
+            metrics.headline()
+        );
+        plot::trajectory_png(png, &gt, &est, &title)?;
+        tracing::info!("plot written to {}", png.display());
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&metrics)?);
+    } else {
+        print!("{}", metrics.table());
+        if let Some(png) = &args.plot {
+            println!("plot: {}", png.display());
+        }
+    }
+    Ok(())
 }

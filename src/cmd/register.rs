@@ -1,8 +1,143 @@
-//! `houghlo register` (work in progress).
+//! `houghlo register SOURCE TARGET`: registers two sweeps (KITTI `.bin` or `.ply`) by Hough
+//! voting and prints the transform mapping SOURCE points into the TARGET frame.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use houghlo::geometry::{from_row_major, rotvec, to_row_major};
+use houghlo::registration::Registration;
+use houghlo::{Config, RawPoint};
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Source sweep (.bin KITTI velodyne, or .ply).
+    source: PathBuf,
+    /// Target sweep (.bin or .ply).
+    target: PathBuf,
+    /// Configuration file (default: the built-in KITTI values = configs/kitti.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Predicted source -> target transform: 16 numbers, row-major 4x4.
+    #[arg(long, num_args = 16, value_name = "F", allow_negative_numbers = true)]
+    prior: Option<Vec<f64>>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`houghlo register` is not implemented yet")
+fn read_points(path: &Path) -> anyhow::Result<Vec<RawPoint>> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("ply") => Ok(houghlo::ply::read_ply(path)?),
+        Some("bin") => Ok(houghlo::kitti::read_bin(path)?.0),
+        _ => anyhow::bail!(
+            "{}: unknown sweep format (expected a .bin KITTI velodyne file or a .ply file)",
+            path.display()
+        ),
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let cfg = Config::load(args.config.as_deref())?;
+    let prior = match &args.prior {
+        None => None,
+        Some(v) => {
+            let a: [f64; 16] = v
+                .as_slice()
+                .try_into()
+                .context("--prior needs exactly 16 numbers (row-major 4x4)")?;
+            Some(from_row_major(&a).context(
+                "--prior is not a rigid transform (rotation block must be orthonormal with det +1, last row 0 0 0 1)",
+            )?)
+        }
+    };
+    let src = read_points(&args.source)?;
+    let tgt = read_points(&args.target)?;
+    let mut reg = Registration::new(&cfg)?;
+    let r = reg.register_raw(&src, &tgt, prior.as_ref());
+    let (ps, pt) = reg.last_prepared();
+    if args.json {
+        let mut v = serde_json::to_value(r)?;
+        let o = v.as_object_mut().expect("a struct serialises to an object");
+        o.insert(
+            "transform".into(),
+            serde_json::json!(to_row_major(&r.transform)),
+        );
+        o.insert(
+            "bin_centre".into(),
+            serde_json::json!(to_row_major(&r.bin_centre)),
+        );
+        o.insert("refit".into(), serde_json::json!(to_row_major(&r.refit)));
+        o.insert("source_stats".into(), serde_json::to_value(ps.stats)?);
+        o.insert("target_stats".into(), serde_json::to_value(pt.stats)?);
+        o.insert("source_features".into(), ps.features.len().into());
+        o.insert("target_features".into(), pt.features.len().into());
+        println!("{}", serde_json::to_string(&v)?);
+    } else {
+        let m = to_row_major(&r.transform);
+        let rv = rotvec(&r.transform.rotation).map(f64::to_degrees);
+        if r.success {
+            println!(
+                "registered {} -> {}",
+                args.source.display(),
+                args.target.display()
+            );
+        } else {
+            println!("FAILED: {}", r.failure.unwrap_or("unknown"));
+        }
+        println!("transform (source -> target), row-major 4x4:");
+        for row in m.chunks(4) {
+            println!(
+                "  {:>12.6} {:>12.6} {:>12.6} {:>12.6}",
+                row[0], row[1], row[2], row[3]
+            );
+        }
+        let t = r.transform.translation.vector;
+        println!(
+            "t = ({:.4}, {:.4}, {:.4}) m, rotvec = ({:.4}, {:.4}, {:.4}) deg",
+            t.x, t.y, t.z, rv.x, rv.y, rv.z
+        );
+        println!(
+            "points {} / {} voxels {} / {} features {} / {} correspondences {}",
+            ps.stats.input,
+            pt.stats.input,
+            ps.stats.voxels,
+            pt.stats.voxels,
+            ps.features.len(),
+            pt.features.len(),
+            r.correspondences
+        );
+        println!(
+            "votes {} (second {}, ratio {:.2}), triplets {} / {} passed, dropped votes {}, inliers {}",
+            r.votes,
+            r.second_votes,
+            r.peak_ratio,
+            r.triplets_passed,
+            r.triplets_tested,
+            r.dropped_votes,
+            r.inliers
+        );
+        println!(
+            "icp residual {:.4} m, {} matched, {} iterations",
+            r.icp_residual, r.icp_inliers, r.icp_iterations
+        );
+        let tm = r.time_ms;
+        println!(
+            "time ms: total {:.1} (prepare {:.1} + {:.1}, matching {:.1}, voting {:.1}, refit {:.1}, icp {:.1})",
+            tm.total,
+            tm.prepare_source,
+            tm.prepare_target,
+            tm.matching,
+            tm.voting,
+            tm.refit,
+            tm.icp
+        );
+    }
+    if !r.success {
+        anyhow::bail!("registration failed: {}", r.failure.unwrap_or("unknown"));
+    }
+    Ok(())
 }

@@ -1,0 +1,115 @@
+//! `houghlo poses`: prints the pose stream of `houghlo track` (one line per pose) or writes
+//! it as a KITTI poses file.
+
+use std::path::PathBuf;
+
+use houghlo::ipc::Endpoints;
+use houghlo::ipc::messages::{PoseMsg, Reject, status_name, wall_ns};
+use houghlo::kitti;
+use iceoryx2::prelude::*;
+
+use super::publish::{ipc_config, node_name};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Config file (defaults = configs/kitti.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Service prefix (overrides ipc.prefix).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Write the received poses here (KITTI format, cam0) instead of printing them.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// calib.txt whose Tr converts to cam0 for --out (default: KITTI seq 00-02).
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Exit after this many poses (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub count: Option<u64>,
+}
+
+/// One human-readable line: identity, position (m, segment world frame, velodyne axes),
+/// status and health.
+pub fn format_line(p: &PoseMsg, now_ns: u64) -> String {
+    let m = p.matrix();
+    let yaw = m[(1, 0)].atan2(m[(0, 0)]).to_degrees();
+    let mut s = format!(
+        "seq {} seg {} t {:.3} {} x {:.3} y {:.3} z {:.3} yaw {:.2} points {} votes {} \
+         inliers {} residual {:.3} skipped {} rejected {} odo_ms {:.1} e2e_ms {:.2}",
+        p.seq,
+        p.segment,
+        p.stamp_ns as f64 * 1e-9,
+        status_name(p.status),
+        m[(0, 3)],
+        m[(1, 3)],
+        m[(2, 3)],
+        yaw,
+        p.points,
+        p.peak_votes,
+        p.inliers,
+        p.icp_residual,
+        p.skipped_total,
+        p.rejected_total,
+        p.odometry_ms,
+        now_ns.saturating_sub(p.sweep_sent_ns) as f64 * 1e-6,
+    );
+    if p.reject != 0 {
+        s.push_str(&format!(" reason {}", Reject::name(p.reject)));
+    }
+    s
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = ipc_config(a.config.as_deref(), a.prefix.as_deref())?;
+    let tr = match &a.calib {
+        Some(p) => kitti::read_calib_tr(p)?,
+        None => kitti::default_tr(),
+    };
+    let ep = Endpoints::open(&node_name("poses"), &cfg)?;
+    let subscriber = ep.pose_subscriber()?;
+    let listener = ep.pose_listener()?;
+    let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
+    let guard = waitset.attach_notification(&listener)?;
+    eprintln!("poses: ready: listening on `{}`", ep.names.poses);
+    let mut got = 0u64;
+    let mut poses = Vec::new();
+    let mut failure = None;
+    let on_wake = |id: WaitSetAttachmentId<ipc::Service>| {
+        if id.has_event_from(&guard) {
+            let _ = listener.try_wait(|_| {});
+            loop {
+                match subscriber.receive() {
+                    Ok(Some(s)) => {
+                        let p = *s.payload();
+                        if a.out.is_some() {
+                            poses.push(kitti::velo_to_cam(&p.matrix(), &tr));
+                        } else {
+                            println!("{}", format_line(&p, wall_ns()));
+                        }
+                        got += 1;
+                        if a.count.is_some_and(|n| got >= n) {
+                            return CallbackProgression::Stop;
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(e) => {
+                        failure = Some(anyhow::anyhow!("receive pose: {e:?}"));
+                        return CallbackProgression::Stop;
+                    }
+                }
+            }
+        }
+        CallbackProgression::Continue
+    };
+    let run = waitset.wait_and_process(on_wake);
+    if let Some(out) = &a.out {
+        kitti::write_poses(out, &poses)?;
+        eprintln!("poses: wrote {} poses to {}", poses.len(), out.display());
+    }
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    run?;
+    Ok(())
+}

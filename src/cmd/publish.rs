@@ -1,0 +1,130 @@
+//! `houghlo publish`: the LiDAR process. Streams a KITTI sequence or simulated sweeps into
+//! shared memory (iceoryx2) for `houghlo track`.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use houghlo::ipc::Endpoints;
+use houghlo::ipc::lidar::{self, KittiSource, PublishOptions, SimSource, SweepSource};
+use houghlo::odometry::record::Percentiles;
+use houghlo::sim::{ScenePreset, SimSpec, Simulator};
+use houghlo::{Config, kitti};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// KITTI odometry root (holds `sequences/XX/`); each `.bin` is read straight into the
+    /// shared-memory sample.
+    #[arg(long, required_unless_present = "sim", conflicts_with = "sim")]
+    pub kitti: Option<PathBuf>,
+    /// Sequence name with --kitti, e.g. 00.
+    #[arg(long, requires = "kitti")]
+    pub seq: Option<String>,
+    /// Publish simulated sweeps (built-in route) instead of a KITTI sequence.
+    #[arg(long)]
+    pub sim: bool,
+    /// Scene preset of --sim.
+    #[arg(long, value_enum, requires = "sim")]
+    pub scene: Option<ScenePreset>,
+    /// Seed of --sim.
+    #[arg(long, default_value_t = 0, requires = "sim")]
+    pub seed: u64,
+    /// First frame.
+    #[arg(long, default_value_t = 0)]
+    pub start: usize,
+    /// At most this many frames (per pass with --loop).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Sweeps per second; 0 = as fast as the tracker keeps up (each sweep is sent when the
+    /// pose of the previous one arrived; the next is read meanwhile).
+    #[arg(long, default_value_t = 10.0)]
+    pub rate: f64,
+    /// Start over after the last frame (each pass is a new track segment).
+    #[arg(long = "loop")]
+    pub looping: bool,
+    /// Do not wait for a subscriber before the first sweep.
+    #[arg(long)]
+    pub no_wait: bool,
+    /// Config file (defaults = configs/kitti.toml): [ipc] and capacity.max_points.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Service prefix (overrides ipc.prefix).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Sensor id written into each sweep header.
+    #[arg(long, default_value_t = 0)]
+    pub sensor_id: u32,
+    /// Rate 0: longest wait (ms) for the previous sweep's pose before sending anyway.
+    #[arg(long, default_value_t = 2000)]
+    pub pose_timeout_ms: u64,
+}
+
+/// Loads the config and applies `--prefix`.
+pub(crate) fn ipc_config(config: Option<&std::path::Path>, prefix: Option<&str>) -> anyhow::Result<Config> {
+    let mut cfg = Config::load(config)?;
+    if let Some(p) = prefix {
+        cfg.ipc.prefix = p.to_string();
+        cfg.validate(std::path::Path::new("--prefix"))?;
+    }
+    Ok(cfg)
+}
+
+/// A node name that tells `iox2 node list` users which process this is.
+pub(crate) fn node_name(role: &str) -> String {
+    format!("houghlo-{role}-{}", std::process::id())
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.rate.is_finite() && a.rate >= 0.0,
+        "--rate must be >= 0 (0 = as fast as the tracker keeps up), got {}",
+        a.rate
+    );
+    let cfg = ipc_config(a.config.as_deref(), a.prefix.as_deref())?;
+    let mut source: Box<dyn SweepSource> = if let Some(root) = &a.kitti {
+        let seq = a.seq.as_deref().context("--kitti needs --seq XX")?;
+        let ds = kitti::Dataset::open(root, seq)?;
+        Box::new(KittiSource::new(ds, a.start, a.frames))
+    } else {
+        let spec = SimSpec {
+            start: a.start,
+            frames: a.frames,
+            seed: a.seed,
+            ..SimSpec::preset(a.scene.unwrap_or(ScenePreset::Urban))
+        };
+        Box::new(SimSource::new(Simulator::new(&spec)?))
+    };
+    anyhow::ensure!(!source.is_empty(), "no frames selected (--start {} is past the end)", a.start);
+    let ep = Endpoints::open(&node_name("publish"), &cfg)?;
+    let opts = PublishOptions {
+        rate_hz: a.rate,
+        looping: a.looping,
+        wait_for_subscriber: !a.no_wait,
+        pose_timeout: Duration::from_millis(a.pose_timeout_ms),
+        sensor_id: a.sensor_id,
+        max_sweeps: None,
+    };
+    let t0 = Instant::now();
+    let r = lidar::publish(&ep, source.as_mut(), &opts, &mut |e| eprintln!("publish: {e}"))?;
+    let secs = t0.elapsed().as_secs_f64();
+    let lat = Percentiles::of(&r.latency_ms);
+    println!(
+        "publish: sent {} sweeps in {:.2} s ({:.1} Hz){}; {} poses back, tracker skipped {}; \
+         sweep->pose latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms; longest send+notify {:.3} ms; \
+         truncated {}, cleaned {}, pose timeouts {}",
+        r.sent,
+        secs,
+        r.sent as f64 / secs.max(1e-9),
+        if r.interrupted { " (interrupted)" } else { "" },
+        r.poses,
+        r.skipped_by_tracker,
+        lat.p50,
+        lat.p99,
+        lat.max,
+        r.max_send_ms,
+        r.truncated,
+        r.cleaned,
+        r.pose_timeouts
+    );
+    Ok(())
+}

@@ -1,0 +1,81 @@
+//! `houghlo track`: the odometry process. Receives sweeps over iceoryx2, runs the odometry
+//! on each sample in shared memory and publishes one pose per sweep.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use houghlo::ipc::Endpoints;
+use houghlo::ipc::tracker::{TrackOptions, Tracker};
+use houghlo::kitti;
+
+use super::publish::{ipc_config, node_name};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Config file (defaults = configs/kitti.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Service prefix (overrides ipc.prefix).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Write the trajectory here on exit: `poses.txt` (first segment, KITTI cam0 format),
+    /// `poses_segN.txt` for later segments, `track.json` (counts).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// calib.txt whose Tr converts velodyne poses to cam0 (default: KITTI seq 00-02).
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Exit after this many poses (default: until SIGINT/SIGTERM).
+    #[arg(long)]
+    pub count: Option<u64>,
+    /// Testing: hold each sample this long after the odometry (a slow odometry).
+    #[arg(long, hide = true, default_value_t = 0)]
+    pub delay_ms: u64,
+    /// How often dead peers are reaped and publishers counted (ms).
+    #[arg(long, hide = true, default_value_t = 1000)]
+    pub reap_ms: u64,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = ipc_config(a.config.as_deref(), a.prefix.as_deref())?;
+    let tr = match &a.calib {
+        Some(p) => kitti::read_calib_tr(p)?,
+        None => kitti::default_tr(),
+    };
+    if let Some(out) = &a.out {
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    }
+    let mut tracker = Tracker::new(&cfg, a.out.is_some())?;
+    let ep = Endpoints::open(&node_name("track"), &cfg)?;
+    let opts = TrackOptions {
+        count: a.count,
+        delay: Duration::from_millis(a.delay_ms),
+        reap_interval: Duration::from_millis(a.reap_ms.max(10)),
+        record: a.out.is_some(),
+    };
+    let result = tracker.run(&ep, &opts, &mut |e| eprintln!("track: {e}"));
+    // Write what was tracked even when the loop failed.
+    if let Some(out) = &a.out {
+        for seg in &tracker.segments {
+            let name = if seg.id == 0 {
+                "poses.txt".to_string()
+            } else {
+                format!("poses_seg{}.txt", seg.id)
+            };
+            let cam: Vec<_> = seg.poses.iter().map(|p| kitti::velo_to_cam(p, &tr)).collect();
+            kitti::write_poses(&out.join(&name), &cam)?;
+        }
+        let json = out.join("track.json");
+        let text = serde_json::to_string_pretty(&tracker.counts)?;
+        std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
+    }
+    result?;
+    let c = &tracker.counts;
+    println!(
+        "track: {} poses ({} tracked, {} rejected), {} skipped, {} non-finite points cleaned, \
+         {} segment(s), {} publisher(s) lost",
+        c.poses, c.accepted, c.rejected, c.skipped, c.cleaned_points, c.segments, c.publishers_lost
+    );
+    Ok(())
+}

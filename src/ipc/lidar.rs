@@ -1,0 +1,402 @@
+//! The LiDAR side (`houghlo publish`): fills each sweep straight into a loaned
+//! shared-memory sample, sends it, notifies the sweep event, and paces the stream.
+//!
+//! Pacing (`PublishOptions::rate_hz`):
+//! - `> 0`: one sweep every `1 / rate` s (deadline based; when late it sends at once and
+//!   does not burst to catch up). The publisher never waits for the tracker: when the
+//!   tracker is slower, the newest sweep replaces the queued one (safe overflow) and the
+//!   tracker counts the gap.
+//! - `0`: as fast as the tracker keeps up, with an in-flight window of one sweep: the next
+//!   sweep is read into its sample while the tracker works, then sent as soon as the pose
+//!   of the previous sweep arrives (event wake-up, no polling). Nothing is skipped. When no
+//!   tracker is connected, or no pose comes within `pose_timeout`, it sends anyway.
+//!
+//! Poses arriving meanwhile give the end-to-end latency (sweep sent -> pose received).
+
+use std::time::{Duration, Instant};
+
+use super::channel::Endpoints;
+use super::ipc_err;
+use super::messages::*;
+use crate::kitti::{self, Dataset};
+use crate::{RawPoint, Result};
+
+/// Where sweeps come from. Frames are indexed `0..len()` within one pass.
+pub trait SweepSource {
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Points frame `i` holds before cleaning (sizes the loan).
+    fn points_in(&mut self, i: usize) -> Result<usize>;
+    /// Writes frame `i` into `buf` (at most `buf.len()` points); returns the points kept
+    /// at the front of `buf` and whether some were dropped as non-finite.
+    fn fill(&mut self, i: usize, buf: &mut [RawPoint]) -> Result<Filled>;
+    fn stamp_ns(&self, i: usize) -> u64;
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Filled {
+    pub kept: usize,
+    pub cleaned: bool,
+}
+
+/// Frames of a KITTI sequence, each `.bin` read directly into the sample.
+pub struct KittiSource {
+    pub dataset: Dataset,
+    pub frames: Vec<usize>,
+}
+
+impl KittiSource {
+    pub fn new(dataset: Dataset, start: usize, frames: Option<usize>) -> KittiSource {
+        let frames = dataset.frame_indices(start, frames, 1);
+        KittiSource { dataset, frames }
+    }
+}
+
+impl SweepSource for KittiSource {
+    fn len(&self) -> usize {
+        self.frames.len()
+    }
+    fn points_in(&mut self, i: usize) -> Result<usize> {
+        kitti::bin_len(&self.dataset.scans[self.frames[i]])
+    }
+    fn fill(&mut self, i: usize, buf: &mut [RawPoint]) -> Result<Filled> {
+        let s = kitti::read_bin_into(&self.dataset.scans[self.frames[i]], buf)?;
+        Ok(Filled {
+            kept: s.kept,
+            cleaned: s.non_finite > 0,
+        })
+    }
+    fn stamp_ns(&self, i: usize) -> u64 {
+        self.dataset.stamp_ns(self.frames[i])
+    }
+}
+
+/// Simulated sweeps. The simulator renders into its own buffer (its API takes a `Vec`),
+/// which is then copied into the sample: one 2 MB copy (~0.2 ms) per sweep that a real
+/// driver or the KITTI source does not need.
+pub struct SimSource {
+    pub sim: crate::sim::Simulator,
+    buf: Vec<RawPoint>,
+    rendered: Option<usize>,
+}
+
+impl SimSource {
+    pub fn new(sim: crate::sim::Simulator) -> SimSource {
+        let buf = Vec::with_capacity(sim.max_points());
+        SimSource {
+            sim,
+            buf,
+            rendered: None,
+        }
+    }
+}
+
+impl SweepSource for SimSource {
+    fn len(&self) -> usize {
+        self.sim.len()
+    }
+    fn points_in(&mut self, i: usize) -> Result<usize> {
+        if self.rendered != Some(i) {
+            self.sim.sweep_into(i, &mut self.buf);
+            self.rendered = Some(i);
+        }
+        Ok(self.buf.len())
+    }
+    fn fill(&mut self, i: usize, buf: &mut [RawPoint]) -> Result<Filled> {
+        self.points_in(i)?;
+        let n = self.buf.len().min(buf.len());
+        buf[..n].copy_from_slice(&self.buf[..n]);
+        Ok(Filled {
+            kept: n,
+            cleaned: false,
+        })
+    }
+    fn stamp_ns(&self, i: usize) -> u64 {
+        self.sim.stamp_ns(i)
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct PublishOptions {
+    /// Sweeps per second; 0 = as fast as the tracker keeps up (see module docs).
+    pub rate_hz: f64,
+    /// Start over after the last frame (the first sweep of each pass is flagged
+    /// `SWEEP_DISCONTINUITY`: a new track segment).
+    pub looping: bool,
+    /// Wait until a sweep subscriber is connected before the first sweep.
+    pub wait_for_subscriber: bool,
+    /// Rate 0: longest wait for the previous sweep's pose.
+    pub pose_timeout: Duration,
+    pub sensor_id: u32,
+    /// Stop after this many sweeps in total (with `looping`, across passes).
+    pub max_sweeps: Option<u64>,
+}
+
+impl Default for PublishOptions {
+    fn default() -> Self {
+        PublishOptions {
+            rate_hz: 10.0,
+            looping: false,
+            wait_for_subscriber: true,
+            pose_timeout: Duration::from_secs(2),
+            sensor_id: 0,
+            max_sweeps: None,
+        }
+    }
+}
+
+/// What a publishing run did.
+#[derive(Clone, Debug, Default)]
+pub struct PublishReport {
+    pub sent: u64,
+    pub passes: u64,
+    /// Sweeps with more points than `capacity.max_points` (truncated).
+    pub truncated: u64,
+    /// Sweeps from which non-finite points were dropped.
+    pub cleaned: u64,
+    /// Rate 0: sends that went ahead without the previous pose (timeout).
+    pub pose_timeouts: u64,
+    /// Poses received for this run's sweeps.
+    pub poses: u64,
+    /// Sweep -> pose latency of each received pose (ms).
+    pub latency_ms: Vec<f64>,
+    /// Highest sweep seq the tracker reported as skipped in total.
+    pub skipped_by_tracker: u64,
+    /// Time spent waiting in `send` + `notify` (ms), max over the run: shows that the
+    /// publisher never blocks on a slow tracker.
+    pub max_send_ms: f64,
+    /// The run ended on SIGINT/SIGTERM.
+    pub interrupted: bool,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum PublishEvent {
+    WaitingForSubscriber { service: String },
+    Ready { shm_bytes: usize },
+    Truncated { seq: u64, points: usize },
+    PoseTimeout { seq: u64 },
+}
+
+impl std::fmt::Display for PublishEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PublishEvent::WaitingForSubscriber { service } => {
+                write!(f, "waiting for a subscriber on `{service}` (--no-wait to skip)")
+            }
+            PublishEvent::Ready { shm_bytes } => write!(
+                f,
+                "ready: publishing (about {:.1} MB of shared memory per publisher)",
+                *shm_bytes as f64 / 1e6
+            ),
+            PublishEvent::Truncated { seq, points } => write!(
+                f,
+                "sweep seq {seq}: {points} points exceed capacity.max_points, truncated"
+            ),
+            PublishEvent::PoseTimeout { seq } => {
+                write!(f, "no pose for sweep seq {seq} in time, sending the next anyway")
+            }
+        }
+    }
+}
+
+/// Publishes the frames of `source` on `ep` (see the module docs for pacing).
+pub fn publish(
+    ep: &Endpoints,
+    source: &mut dyn SweepSource,
+    opts: &PublishOptions,
+    events: &mut dyn FnMut(PublishEvent),
+) -> Result<PublishReport> {
+    if source.is_empty() {
+        return Err(crate::Error::Input("the sweep source has no frames".into()));
+    }
+    let publisher = ep.sweep_publisher()?;
+    let notifier = ep.sweep_notifier()?;
+    let mut poses = PoseTap::new(ep)?;
+    let mut report = PublishReport {
+        latency_ms: Vec::with_capacity(1 << 16),
+        ..PublishReport::default()
+    };
+    if opts.wait_for_subscriber && ep.sweep_subscribers() == 0 {
+        events(PublishEvent::WaitingForSubscriber {
+            service: ep.names.sweeps.clone(),
+        });
+        while ep.sweep_subscribers() == 0 {
+            if ep.node.wait(Duration::from_millis(10)).is_err() {
+                report.interrupted = true;
+                return Ok(report);
+            }
+        }
+    }
+    events(PublishEvent::Ready {
+        shm_bytes: ep.sweep_publisher_shm_bytes(),
+    });
+
+    let period = (opts.rate_hz > 0.0).then(|| Duration::from_secs_f64(1.0 / opts.rate_hz));
+    let start_wall = wall_ns();
+    let mut next_send = Instant::now();
+    let mut seq: u64 = 0;
+    let mut awaiting: Option<u64> = None;
+    'passes: loop {
+        for i in 0..source.len() {
+            if opts.max_sweeps.is_some_and(|m| report.sent >= m) {
+                break 'passes;
+            }
+            let n = source.points_in(i)?;
+            let take = n.min(ep.max_points);
+            let mut sample = publisher
+                .loan_slice_uninit(take)
+                .map_err(|e| ipc_err("loan sweep sample", e))?;
+            // SAFETY: the payload is a chunk of an mmap'ed POSIX shared-memory segment: its
+            // bytes are initialised as far as this process is concerned (zero-filled by the
+            // kernel, later holding earlier samples), and every bit pattern is a valid f32,
+            // so viewing `[MaybeUninit<[f32; 4]>]` as `[[f32; 4]]` (same layout) is sound. It
+            // lets the source read file bytes straight into the sample (no zeroing pass).
+            let buf: &mut [RawPoint] = unsafe {
+                let p = sample.payload_mut();
+                std::slice::from_raw_parts_mut(p.as_mut_ptr().cast::<RawPoint>(), p.len())
+            };
+            let filled = source.fill(i, buf)?;
+            let mut flags = 0;
+            if n > take {
+                flags |= SWEEP_TRUNCATED;
+                report.truncated += 1;
+                events(PublishEvent::Truncated { seq, points: n });
+            }
+            if filled.cleaned {
+                flags |= SWEEP_CLEANED;
+                report.cleaned += 1;
+            }
+            if i == 0 && report.passes > 0 {
+                flags |= SWEEP_DISCONTINUITY;
+            }
+            *sample.user_header_mut() = SweepHeader {
+                seq,
+                stamp_ns: source.stamp_ns(i),
+                sent_ns: 0,
+                point_count: filled.kept as u32,
+                sensor_id: opts.sensor_id,
+                flags,
+                reserved: 0,
+            };
+            // SAFETY: all `take` elements are initialised (see above; `fill` wrote the
+            // first `kept` of them, the rest hold earlier bytes of the segment).
+            let mut sample = unsafe { sample.assume_init() };
+
+            // Pacing: wait (on pose events, which also measures latency) until it is time.
+            let interrupted = match period {
+                Some(p) => {
+                    let r = poses.wait_until(ep, next_send, None, start_wall, &mut report);
+                    let now = Instant::now();
+                    next_send = if now > next_send + p { now } else { next_send + p };
+                    r
+                }
+                None => match awaiting {
+                    Some(prev) if ep.sweep_subscribers() > 0 => {
+                        let deadline = Instant::now() + opts.pose_timeout;
+                        let r = poses.wait_until(ep, deadline, Some(prev), start_wall, &mut report);
+                        if !r && poses.last_seq.is_none_or(|s| s < prev) {
+                            report.pose_timeouts += 1;
+                            events(PublishEvent::PoseTimeout { seq: prev });
+                        }
+                        r
+                    }
+                    _ => ep.node.wait(Duration::ZERO).is_err(),
+                },
+            };
+            if interrupted {
+                report.interrupted = true;
+                break 'passes;
+            }
+            let t = Instant::now();
+            sample.user_header_mut().sent_ns = wall_ns();
+            sample.send().map_err(|e| ipc_err("send sweep", e))?;
+            notifier.notify().map_err(|e| ipc_err("notify sweep", e))?;
+            report.max_send_ms = report.max_send_ms.max(t.elapsed().as_secs_f64() * 1e3);
+            awaiting = Some(seq);
+            report.sent += 1;
+            seq += 1;
+        }
+        report.passes += 1;
+        if !opts.looping {
+            break;
+        }
+    }
+    // Collect the last pose (latency of the final sweep), unless nobody listens.
+    if let Some(last) = awaiting
+        && ep.sweep_subscribers() > 0
+        && !report.interrupted
+    {
+        let deadline = Instant::now() + opts.pose_timeout;
+        poses.wait_until(ep, deadline, Some(last), start_wall, &mut report);
+    }
+    Ok(report)
+}
+
+/// The publisher's view of the pose stream (for rate-0 pacing and latency).
+struct PoseTap {
+    subscriber: super::channel::PoseSubscriber,
+    listener: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
+    last_seq: Option<u64>,
+}
+
+impl PoseTap {
+    fn new(ep: &Endpoints) -> Result<PoseTap> {
+        Ok(PoseTap {
+            subscriber: ep.pose_subscriber()?,
+            listener: ep.pose_listener()?,
+            last_seq: None,
+        })
+    }
+
+    fn drain(&mut self, start_wall: u64, report: &mut PublishReport) {
+        while let Ok(Some(p)) = self.subscriber.receive() {
+            let p = *p.payload();
+            // Only poses of sweeps this run sent (a pose stream may carry older ones).
+            if p.sweep_sent_ns >= start_wall {
+                let now = wall_ns();
+                report
+                    .latency_ms
+                    .push(now.saturating_sub(p.sweep_sent_ns) as f64 * 1e-6);
+                report.poses += 1;
+                report.skipped_by_tracker = report.skipped_by_tracker.max(p.skipped_total);
+                self.last_seq = Some(self.last_seq.map_or(p.seq, |s| s.max(p.seq)));
+            }
+        }
+    }
+
+    /// Blocks on pose events until `deadline`, or until a pose for `seq` arrived when
+    /// given. Returns true when interrupted by SIGINT/SIGTERM.
+    fn wait_until(
+        &mut self,
+        ep: &Endpoints,
+        deadline: Instant,
+        seq: Option<u64>,
+        start_wall: u64,
+        report: &mut PublishReport,
+    ) -> bool {
+        loop {
+            self.drain(start_wall, report);
+            if seq.is_some_and(|s| self.last_seq.is_some_and(|l| l >= s)) {
+                return false;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            // The tracker vanished: nobody will answer.
+            if seq.is_some() && ep.sweep_subscribers() == 0 {
+                return false;
+            }
+            // Wake at the latest every 100 ms to notice signals and a vanished tracker.
+            let step = (deadline - now).min(Duration::from_millis(100));
+            if self.listener.timed_wait(|_| {}, step).is_err() {
+                return true;
+            }
+            if ep.node.wait(Duration::ZERO).is_err() {
+                return true;
+            }
+        }
+    }
+}

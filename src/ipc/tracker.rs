@@ -1,0 +1,460 @@
+//! The odometry service (`houghlo track`): wakes on the sweep event (WaitSet, no polling),
+//! runs [`Odometry::push`] on each sample where it lies in shared memory, releases it and
+//! publishes one [`PoseMsg`] per sweep with an event.
+//!
+//! Per-sweep rules ([`Tracker::handle`], transport-free so it is unit-tested):
+//! - the header is validated against the sample ([`validate_sweep`]); a malformed sweep is
+//!   not given to the odometry but still answered, with `STATUS_REJECTED` and the reason;
+//! - non-finite points are the only thing that is copied: a dirty sweep is compacted into
+//!   a buffer preallocated for `capacity.max_points` (counted in `cleaned_points`), a clean
+//!   sweep goes to the odometry untouched;
+//! - a sweep whose `seq` does not increase, or that carries `SWEEP_DISCONTINUITY`, starts a
+//!   new segment (the odometry is reset: new world frame); a gap in `seq` counts skipped
+//!   sweeps (the newest sweep won in the subscriber queue).
+//!
+//! Every `reap_interval` (1 s) dead nodes are reaped; a publisher that vanished is
+//! reported, and the tracker waits for the next one.
+
+use std::time::Duration;
+
+use iceoryx2::identifiers::UniquePublisherId;
+use iceoryx2::prelude::*;
+use nalgebra::Matrix4;
+
+use super::channel::Endpoints;
+use super::ipc_err;
+use super::messages::*;
+use crate::odometry::Odometry;
+use crate::{Config, RawPoint, Result, Sweep};
+
+/// What the tracker tells its user (the CLI prints these).
+#[derive(Clone, Debug, PartialEq)]
+pub enum TrackEvent {
+    /// Ports are up; sweeps are awaited.
+    Ready { prefix: String },
+    /// A new segment begins with sweep `seq`.
+    NewSegment {
+        segment: u64,
+        seq: u64,
+        new_publisher: bool,
+    },
+    /// Sweeps skipped right before `seq` (the tracker was slower than the sensor).
+    Skipped { seq: u64, count: u64 },
+    Rejected { seq: u64, reason: Reject },
+    Cleaned { seq: u64, points: u32 },
+    /// The number of sweep publishers dropped; `reaped` dead nodes were cleaned up (> 0:
+    /// the publisher crashed rather than left).
+    PublisherGone { remaining: usize, reaped: u64 },
+    PublisherJoined { publishers: usize },
+}
+
+impl std::fmt::Display for TrackEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TrackEvent::Ready { prefix } => write!(f, "ready: waiting for sweeps on `{prefix}`"),
+            TrackEvent::NewSegment {
+                segment,
+                seq,
+                new_publisher,
+            } => write!(
+                f,
+                "segment {segment} starts at sweep seq {seq}{}",
+                if *new_publisher {
+                    " (new publisher)"
+                } else {
+                    ""
+                }
+            ),
+            TrackEvent::Skipped { seq, count } => {
+                write!(f, "skipped {count} sweep(s) before seq {seq} (odometry slower than the sensor)")
+            }
+            TrackEvent::Rejected { seq, reason } => {
+                write!(f, "rejected sweep seq {seq}: {reason}")
+            }
+            TrackEvent::Cleaned { seq, points } => {
+                write!(f, "sweep seq {seq}: dropped {points} non-finite point(s)")
+            }
+            TrackEvent::PublisherGone { remaining, reaped } => {
+                if *reaped > 0 {
+                    write!(f, "publisher gone (dead, reaped {reaped} node(s)); {remaining} left, waiting for a publisher")
+                } else {
+                    write!(f, "publisher gone (left); {remaining} left, waiting for a publisher")
+                }
+            }
+            TrackEvent::PublisherJoined { publishers } => {
+                write!(f, "publisher joined ({publishers} now)")
+            }
+        }
+    }
+}
+
+/// Poses of one segment (velodyne frame, world = the segment's first sweep).
+#[derive(Clone, Debug, Default)]
+pub struct Segment {
+    pub id: u64,
+    pub first_seq: u64,
+    pub seqs: Vec<u64>,
+    pub poses: Vec<Matrix4<f64>>,
+}
+
+/// Totals over a tracker's life.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct TrackCounts {
+    pub poses: u64,
+    pub accepted: u64,
+    pub skipped: u64,
+    pub rejected: u64,
+    pub cleaned_points: u64,
+    pub segments: u64,
+    pub publishers_lost: u64,
+}
+
+/// Options of [`Tracker::run`].
+#[derive(Clone, Debug)]
+pub struct TrackOptions {
+    /// Stop after this many poses.
+    pub count: Option<u64>,
+    /// Extra time per sweep while holding the sample (testing a slow odometry).
+    pub delay: Duration,
+    /// How often dead nodes are reaped and publishers counted.
+    pub reap_interval: Duration,
+    /// Keep the poses per segment (for `--out`).
+    pub record: bool,
+}
+
+impl Default for TrackOptions {
+    fn default() -> Self {
+        TrackOptions {
+            count: None,
+            delay: Duration::ZERO,
+            reap_interval: Duration::from_secs(1),
+            record: false,
+        }
+    }
+}
+
+/// Per-sweep state of the odometry service.
+pub struct Tracker {
+    odometry: Odometry,
+    max_points: usize,
+    /// Compaction buffer for sweeps with non-finite points (capacity `max_points`).
+    clean: Vec<RawPoint>,
+    last_seq: Option<u64>,
+    last_pose: nalgebra::Isometry3<f64>,
+    segment: u64,
+    pub counts: TrackCounts,
+    record: bool,
+    pub segments: Vec<Segment>,
+}
+
+impl Tracker {
+    pub fn new(cfg: &Config, record: bool) -> Result<Tracker> {
+        Ok(Tracker {
+            odometry: Odometry::new(cfg)?,
+            max_points: cfg.capacity.max_points,
+            clean: Vec::with_capacity(cfg.capacity.max_points),
+            last_seq: None,
+            last_pose: nalgebra::Isometry3::identity(),
+            segment: 0,
+            counts: TrackCounts::default(),
+            record,
+            segments: Vec::new(),
+        })
+    }
+
+    /// Handles one received sweep (header + the sample's points, as they lie in shared
+    /// memory) and returns the pose message to publish. `new_publisher`: the sample comes
+    /// from a different publisher than the previous one. `hold` runs after the odometry,
+    /// while the points are still borrowed (used to simulate a slow odometry).
+    pub fn handle(
+        &mut self,
+        h: &SweepHeader,
+        payload: &[RawPoint],
+        new_publisher: bool,
+        events: &mut dyn FnMut(TrackEvent),
+        hold: &mut dyn FnMut(),
+    ) -> PoseMsg {
+        let mut msg = PoseMsg {
+            seq: h.seq,
+            stamp_ns: h.stamp_ns,
+            sweep_sent_ns: h.sent_ns,
+            ..PoseMsg::default()
+        };
+        if new_publisher {
+            msg.flags |= POSE_NEW_PUBLISHER;
+        }
+        let restart = match self.last_seq {
+            None => true,
+            Some(last) => h.seq <= last || h.flags & SWEEP_DISCONTINUITY != 0,
+        };
+        if restart {
+            if self.last_seq.is_some() {
+                self.segment += 1;
+                self.odometry.reset();
+            }
+            self.counts.segments += 1;
+            self.last_pose = nalgebra::Isometry3::identity();
+            msg.flags |= POSE_NEW_SEGMENT;
+            if self.record {
+                self.segments.push(Segment {
+                    id: self.segment,
+                    first_seq: h.seq,
+                    ..Segment::default()
+                });
+            }
+            events(TrackEvent::NewSegment {
+                segment: self.segment,
+                seq: h.seq,
+                new_publisher,
+            });
+        } else if let Some(last) = self.last_seq {
+            let gap = h.seq - last - 1;
+            if gap > 0 {
+                self.counts.skipped += gap;
+                msg.skipped_before = gap.min(u32::MAX as u64) as u32;
+                events(TrackEvent::Skipped {
+                    seq: h.seq,
+                    count: gap,
+                });
+            }
+        }
+        self.last_seq = Some(h.seq);
+        msg.segment = self.segment;
+
+        match validate_sweep(h, payload.len(), self.max_points) {
+            Err(reason) => {
+                self.counts.rejected += 1;
+                msg.status = STATUS_REJECTED;
+                msg.reject = reason.code();
+                msg.set_pose(&self.last_pose);
+                events(TrackEvent::Rejected { seq: h.seq, reason });
+            }
+            Ok(count) => {
+                let points = &payload[..count];
+                let dirty = points.iter().filter(|p| !is_finite_point(p)).count();
+                let points: &[RawPoint] = if dirty == 0 {
+                    points
+                } else {
+                    // The only copy: compact the finite points into the preallocated buffer
+                    // (count <= max_points = its capacity, so this never reallocates).
+                    self.clean.clear();
+                    self.clean
+                        .extend(points.iter().filter(|p| is_finite_point(p)).copied());
+                    msg.cleaned_points = dirty as u32;
+                    self.counts.cleaned_points += dirty as u64;
+                    events(TrackEvent::Cleaned {
+                        seq: h.seq,
+                        points: dirty as u32,
+                    });
+                    &self.clean
+                };
+                let est = self.odometry.push(&Sweep {
+                    seq: h.seq,
+                    stamp_ns: h.stamp_ns,
+                    points,
+                });
+                hold();
+                msg.points = points.len() as u32;
+                msg.set_estimate(&est);
+                self.last_pose = est.pose;
+                self.counts.accepted += 1;
+            }
+        }
+        self.counts.poses += 1;
+        msg.skipped_total = self.counts.skipped;
+        msg.rejected_total = self.counts.rejected;
+        if self.record
+            && let Some(seg) = self.segments.last_mut()
+        {
+            seg.seqs.push(h.seq);
+            seg.poses.push(msg.matrix());
+        }
+        msg
+    }
+
+    /// Serves sweeps on `ep` until `opts.count` poses were published or SIGINT/SIGTERM.
+    pub fn run(
+        &mut self,
+        ep: &Endpoints,
+        opts: &TrackOptions,
+        events: &mut dyn FnMut(TrackEvent),
+    ) -> Result<()> {
+        let subscriber = ep.sweep_subscriber()?;
+        let listener = ep.sweep_listener()?;
+        let pose_pub = ep.pose_publisher()?;
+        let pose_notifier = ep.pose_notifier()?;
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_err("create waitset", e))?;
+        let sweep_guard = waitset
+            .attach_notification(&listener)
+            .map_err(|e| ipc_err("attach sweep listener", e))?;
+        let tick_guard = waitset
+            .attach_interval(opts.reap_interval)
+            .map_err(|e| ipc_err("attach reap interval", e))?;
+        events(TrackEvent::Ready {
+            prefix: ep.names.sweeps.clone(),
+        });
+
+        let mut publishers = ep.sweep_publishers();
+        let mut last_origin: Option<UniquePublisherId> = None;
+        let mut failure: Option<crate::Error> = None;
+        let delay = opts.delay;
+        let mut hold = move || {
+            if !delay.is_zero() {
+                std::thread::sleep(delay);
+            }
+        };
+
+        let mut on_wake = |id: WaitSetAttachmentId<ipc::Service>| {
+            if id.has_event_from(&tick_guard) {
+                let reaped = ep.reap_dead_nodes();
+                let now = ep.sweep_publishers();
+                if now < publishers {
+                    self.counts.publishers_lost += (publishers - now) as u64;
+                    events(TrackEvent::PublisherGone {
+                        remaining: now,
+                        reaped,
+                    });
+                } else if now > publishers {
+                    events(TrackEvent::PublisherJoined { publishers: now });
+                }
+                publishers = now;
+            }
+            if id.has_event_from(&sweep_guard) {
+                // Consume the notifications, then every queued sample (in order).
+                if let Err(e) = listener.try_wait(|_| {}) {
+                    failure = Some(ipc_err("sweep listener", e));
+                    return CallbackProgression::Stop;
+                }
+                loop {
+                    let sample = match subscriber.receive() {
+                        Ok(Some(s)) => s,
+                        Ok(None) => break,
+                        Err(e) => {
+                            failure = Some(ipc_err("receive sweep", e));
+                            return CallbackProgression::Stop;
+                        }
+                    };
+                    let origin = sample.origin();
+                    let new_publisher = last_origin.is_some_and(|o| o != origin);
+                    last_origin = Some(origin);
+                    let mut msg = self.handle(
+                        sample.user_header(),
+                        sample.payload(),
+                        new_publisher,
+                        events,
+                        &mut hold,
+                    );
+                    // Release the shared-memory sample before answering.
+                    drop(sample);
+                    msg.pose_sent_ns = wall_ns();
+                    if let Err(e) = pose_pub.send_copy(msg) {
+                        failure = Some(ipc_err("send pose", e));
+                        return CallbackProgression::Stop;
+                    }
+                    if let Err(e) = pose_notifier.notify() {
+                        failure = Some(ipc_err("notify pose", e));
+                        return CallbackProgression::Stop;
+                    }
+                    if opts.count.is_some_and(|n| self.counts.poses >= n) {
+                        return CallbackProgression::Stop;
+                    }
+                }
+            }
+            CallbackProgression::Continue
+        };
+        let run = waitset.wait_and_process(&mut on_wake);
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        run.map_err(|e| ipc_err("waitset", e))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hdr(seq: u64, count: u32) -> SweepHeader {
+        SweepHeader {
+            seq,
+            stamp_ns: seq * 100_000_000,
+            point_count: count,
+            ..Default::default()
+        }
+    }
+
+    fn cloud(n: usize) -> Vec<RawPoint> {
+        (0..n)
+            .map(|i| [i as f32 * 0.1 + 5.0, (i % 7) as f32, 0.5, 0.1])
+            .collect()
+    }
+
+    fn tracker() -> Tracker {
+        Tracker::new(&Config::default(), true).unwrap()
+    }
+
+    #[test]
+    fn gaps_are_counted_and_restarts_begin_segments() {
+        let mut t = tracker();
+        let pts = cloud(100);
+        let mut ev = Vec::new();
+        let mut push = |t: &mut Tracker, seq, newp, ev: &mut Vec<TrackEvent>| {
+            t.handle(&hdr(seq, 100), &pts, newp, &mut |e| ev.push(e), &mut || {})
+        };
+        let a = push(&mut t, 0, false, &mut ev);
+        assert_eq!(a.flags & POSE_NEW_SEGMENT, POSE_NEW_SEGMENT);
+        push(&mut t, 1, false, &mut ev);
+        let c = push(&mut t, 4, false, &mut ev);
+        assert_eq!((c.skipped_before, c.skipped_total, c.segment), (2, 2, 0));
+        let d = push(&mut t, 0, true, &mut ev);
+        assert_eq!(d.segment, 1);
+        assert_eq!(d.flags, POSE_NEW_SEGMENT | POSE_NEW_PUBLISHER);
+        assert_eq!(d.skipped_before, 0);
+        assert_eq!(t.counts.segments, 2);
+        assert_eq!(t.segments.len(), 2);
+        assert_eq!(t.segments[0].seqs, vec![0, 1, 4]);
+        assert!(ev.contains(&TrackEvent::Skipped { seq: 4, count: 2 }));
+    }
+
+    #[test]
+    fn overlong_count_is_rejected_and_answered() {
+        let mut t = tracker();
+        let pts = cloud(10);
+        let mut ev = Vec::new();
+        let m = t.handle(&hdr(0, 11), &pts, false, &mut |e| ev.push(e), &mut || {});
+        assert_eq!(m.status, STATUS_REJECTED);
+        assert_eq!(Reject::name(m.reject), "count_above_len");
+        assert_eq!(m.rejected_total, 1);
+        assert!(matches!(ev[1], TrackEvent::Rejected { seq: 0, .. }), "{ev:?}");
+        // The next good sweep continues the segment.
+        let m = t.handle(&hdr(1, 10), &pts, false, &mut |_| {}, &mut || {});
+        assert_ne!(m.status, STATUS_REJECTED);
+        assert_eq!((m.segment, m.points, m.rejected_total), (0, 10, 1));
+    }
+
+    #[test]
+    fn non_finite_points_are_cleaned_and_counted() {
+        let mut t = tracker();
+        let mut pts = cloud(50);
+        pts[3][0] = f32::NAN;
+        pts[7][2] = f32::INFINITY;
+        let m = t.handle(&hdr(0, 50), &pts, false, &mut |_| {}, &mut || {});
+        assert_eq!((m.points, m.cleaned_points), (48, 2));
+        assert_eq!(t.counts.cleaned_points, 2);
+    }
+
+    #[test]
+    fn discontinuity_flag_starts_a_segment() {
+        let mut t = tracker();
+        let pts = cloud(20);
+        t.handle(&hdr(0, 20), &pts, false, &mut |_| {}, &mut || {});
+        let mut h = hdr(1, 20);
+        h.flags = SWEEP_DISCONTINUITY;
+        let m = t.handle(&h, &pts, false, &mut |_| {}, &mut || {});
+        assert_eq!(m.segment, 1);
+        assert_eq!(m.matrix(), Matrix4::identity());
+    }
+}

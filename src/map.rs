@@ -1,0 +1,489 @@
+//! A bounded voxel hash map of points with normals (KISS-ICP's `VoxelHashMap`, with a fixed
+//! capacity): the ICP target for pair polishing and the odometry's local map.
+//!
+//! - Space is cut into cubic voxels of edge `voxel_size`; each voxel keeps up to
+//!   `points_per_voxel` points, a new point only when it is at least
+//!   `voxel_size / sqrt(points_per_voxel)` from the voxel's points (KISS-ICP's rule: points
+//!   spread over the voxel instead of piling up where the sensor sees densely).
+//! - Capacity is `capacity` voxels, fixed at construction; all storage is allocated then.
+//!   **Eviction policy**: (1) [`VoxelMap::remove_far`] drops voxels whose first point is
+//!   farther than a radius from a centre (the odometry calls it with the current pose);
+//!   (2) when an insert brings more points than there are free voxels, the *oldest* voxels
+//!   (least recently updated, by insert count) are evicted first to make room; (3) if a
+//!   single insert still does not fit, its remaining new voxels are not created and are
+//!   counted in [`InsertStats::dropped`]. Nothing ever grows.
+//! - Normals are supplied on insert (rotated into the map frame). The preprocessing computes
+//!   PCA normals for every voxelised point anyway (FPFH needs them), so storing them costs
+//!   24 bytes a point and no time, while computing a normal per ICP query from the voxel's
+//!   points would cost a 3x3 eigen-decomposition per query per iteration. A zero normal means
+//!   "unknown"; the ICP then uses a point-to-point residual for that match.
+//! - [`VoxelMap::nearest`] is exact for `max_dist <= voxel_size`: a ball of that radius
+//!   meets at most 2 voxels per axis, so at most 8 of the 27 neighbours are visited.
+
+use nalgebra::Point3;
+
+use crate::cloud::{Normal, Point};
+use crate::geometry::Pose;
+
+const EMPTY: u64 = u64::MAX;
+const FIELD: i64 = 1 << 20;
+
+/// What an insert did.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct InsertStats {
+    /// Points stored.
+    pub added: usize,
+    /// Points not stored because their voxel was full or they were too close to a stored
+    /// point (normal: the map is saturated there).
+    pub skipped: usize,
+    /// Points not stored because their voxel did not exist and could not be created (map
+    /// full after evicting the oldest voxels), or outside the key range (+-1e6 voxels).
+    pub dropped: usize,
+    /// Voxels evicted (oldest first) to make room.
+    pub evicted: usize,
+}
+
+/// A stored point and its normal, as returned by [`VoxelMap::nearest`].
+#[derive(Clone, Copy, Debug)]
+pub struct Neighbour {
+    pub point: Point,
+    pub normal: Normal,
+    /// Squared distance to the query (m^2).
+    pub dist2: f32,
+}
+
+/// See the module documentation.
+pub struct VoxelMap {
+    voxel: f32,
+    inv: f32,
+    per_voxel: usize,
+    min_spacing2: f32,
+    capacity: usize,
+    /// Open addressing: (voxel key, dense index); 2x capacity slots, linear probing,
+    /// backward-shift deletion (no tombstones).
+    slots: Vec<(u64, u32)>,
+    mask: usize,
+    /// Dense voxel arrays (len = voxels in use).
+    vox_key: Vec<u64>,
+    vox_count: Vec<u16>,
+    vox_stamp: Vec<u32>,
+    /// Point storage: voxel i owns `[i * per_voxel, (i + 1) * per_voxel)`.
+    points: Vec<Point>,
+    normals: Vec<Normal>,
+    n_points: usize,
+    stamp: u32,
+}
+
+#[inline]
+fn hash(key: u64) -> usize {
+    let mut x = key ^ (key >> 29);
+    x = x.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    (x ^ (x >> 32)) as usize
+}
+
+impl VoxelMap {
+    /// A map of at most `capacity` voxels of edge `voxel_size` (m), `points_per_voxel`
+    /// points each. Allocates all storage now.
+    pub fn new(capacity: usize, voxel_size: f64, points_per_voxel: usize) -> VoxelMap {
+        let capacity = capacity.max(1);
+        let per_voxel = points_per_voxel.clamp(1, u16::MAX as usize);
+        let slots = (2 * capacity).next_power_of_two();
+        let voxel = voxel_size as f32;
+        VoxelMap {
+            voxel,
+            inv: 1.0 / voxel,
+            per_voxel,
+            min_spacing2: voxel * voxel / per_voxel as f32,
+            capacity,
+            slots: vec![(EMPTY, 0); slots],
+            mask: slots - 1,
+            vox_key: Vec::with_capacity(capacity),
+            vox_count: Vec::with_capacity(capacity),
+            vox_stamp: Vec::with_capacity(capacity),
+            points: vec![Point::origin(); capacity * per_voxel],
+            normals: vec![Normal::zeros(); capacity * per_voxel],
+            n_points: 0,
+            stamp: 0,
+        }
+    }
+
+    pub fn voxel_size(&self) -> f64 {
+        self.voxel as f64
+    }
+    /// Voxels in use.
+    pub fn len(&self) -> usize {
+        self.vox_key.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.vox_key.is_empty()
+    }
+    /// Points stored.
+    pub fn num_points(&self) -> usize {
+        self.n_points
+    }
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Removes everything (O(voxels in use)).
+    pub fn clear(&mut self) {
+        for &k in &self.vox_key {
+            if let Some(s) = self.find_slot(k) {
+                self.slots[s] = (EMPTY, 0);
+            }
+        }
+        // Every slot holding a key was listed in vox_key, so the table is empty now.
+        self.vox_key.clear();
+        self.vox_count.clear();
+        self.vox_stamp.clear();
+        self.n_points = 0;
+    }
+
+    #[inline]
+    fn coords(&self, p: &Point) -> Option<[i64; 3]> {
+        let c = [
+            (p.x * self.inv).floor() as i64,
+            (p.y * self.inv).floor() as i64,
+            (p.z * self.inv).floor() as i64,
+        ];
+        c.iter().all(|v| v.abs() < FIELD - 1).then_some(c)
+    }
+
+    #[inline]
+    fn key(c: [i64; 3]) -> u64 {
+        ((c[0] + FIELD) as u64) | (((c[1] + FIELD) as u64) << 21) | (((c[2] + FIELD) as u64) << 42)
+    }
+
+    #[inline]
+    fn find_slot(&self, key: u64) -> Option<usize> {
+        let mut s = hash(key) & self.mask;
+        loop {
+            let (k, _) = self.slots[s];
+            if k == key {
+                return Some(s);
+            }
+            if k == EMPTY {
+                return None;
+            }
+            s = (s + 1) & self.mask;
+        }
+    }
+
+    #[inline]
+    fn find(&self, key: u64) -> Option<usize> {
+        self.find_slot(key).map(|s| self.slots[s].1 as usize)
+    }
+
+    fn slot_remove(&mut self, mut i: usize) {
+        let mut j = i;
+        loop {
+            j = (j + 1) & self.mask;
+            let (k, _) = self.slots[j];
+            if k == EMPTY {
+                break;
+            }
+            let h = hash(k) & self.mask;
+            // The entry at j may move to the hole i unless its home h lies cyclically in
+            // (i, j].
+            let stays = if i <= j {
+                i < h && h <= j
+            } else {
+                i < h || h <= j
+            };
+            if !stays {
+                self.slots[i] = self.slots[j];
+                i = j;
+            }
+        }
+        self.slots[i] = (EMPTY, 0);
+    }
+
+    /// Removes dense voxel `v` (swap-remove: the last voxel moves into `v`).
+    fn remove_voxel(&mut self, v: usize) {
+        let key = self.vox_key[v];
+        if let Some(s) = self.find_slot(key) {
+            self.slot_remove(s);
+        }
+        self.n_points -= self.vox_count[v] as usize;
+        let last = self.vox_key.len() - 1;
+        if v != last {
+            let lk = self.vox_key[last];
+            if let Some(s) = self.find_slot(lk) {
+                self.slots[s].1 = v as u32;
+            }
+            let k = self.per_voxel;
+            let n = self.vox_count[last] as usize;
+            self.points.copy_within(last * k..last * k + n, v * k);
+            self.normals.copy_within(last * k..last * k + n, v * k);
+        }
+        self.vox_key.swap_remove(v);
+        self.vox_count.swap_remove(v);
+        self.vox_stamp.swap_remove(v);
+    }
+
+    fn remove_where(&mut self, mut pred: impl FnMut(&VoxelMap, usize) -> bool) -> usize {
+        let mut removed = 0;
+        let mut v = 0;
+        while v < self.vox_key.len() {
+            if pred(self, v) {
+                self.remove_voxel(v);
+                removed += 1;
+            } else {
+                v += 1;
+            }
+        }
+        removed
+    }
+
+    /// Drops voxels whose first point is farther than `radius` from `centre`.
+    pub fn remove_far(&mut self, centre: &Point3<f64>, radius: f64) -> usize {
+        let c = centre.cast::<f32>();
+        let r2 = (radius * radius) as f32;
+        let k = self.per_voxel;
+        self.remove_where(|m, v| (m.points[v * k] - c).norm_squared() > r2)
+    }
+
+    /// Evicts the oldest voxels until at least `need` voxels are free (or the map is empty).
+    fn make_room(&mut self, need: usize) -> usize {
+        let free = self.capacity - self.len();
+        if need <= free || self.is_empty() {
+            return 0;
+        }
+        let want = need - free;
+        let mut hist = [0usize; 256];
+        for &s in &self.vox_stamp {
+            hist[(self.stamp.wrapping_sub(s)).min(255) as usize] += 1;
+        }
+        // Smallest age cutoff evicting at least `want` voxels, oldest first.
+        let mut acc = 0;
+        let mut cutoff = 0u32;
+        for age in (0..256).rev() {
+            acc += hist[age];
+            if acc >= want {
+                cutoff = age as u32;
+                break;
+            }
+        }
+        let stamp = self.stamp;
+        self.remove_where(|m, v| stamp.wrapping_sub(m.vox_stamp[v]).min(255) >= cutoff)
+    }
+
+    /// Inserts `points` (with `normals`, same length, or empty for unknown) transformed by
+    /// `pose` into the map frame. Allocates nothing.
+    pub fn insert(&mut self, points: &[Point], normals: &[Normal], pose: &Pose) -> InsertStats {
+        self.stamp = self.stamp.wrapping_add(1);
+        let mut st = InsertStats {
+            evicted: self.make_room(points.len().min(self.capacity)),
+            ..Default::default()
+        };
+        let rot = pose
+            .rotation
+            .to_rotation_matrix()
+            .into_inner()
+            .cast::<f32>();
+        let tr = pose.translation.vector.cast::<f32>();
+        let has_normals = normals.len() == points.len();
+        let k = self.per_voxel;
+        for (i, p) in points.iter().enumerate() {
+            let q = Point::from(rot * p.coords + tr);
+            let n = if has_normals {
+                rot * normals[i]
+            } else {
+                Normal::zeros()
+            };
+            let Some(c) = self.coords(&q) else {
+                st.dropped += 1;
+                continue;
+            };
+            let key = Self::key(c);
+            let v = match self.find(key) {
+                Some(v) => v,
+                None => {
+                    if self.len() >= self.capacity {
+                        st.dropped += 1;
+                        continue;
+                    }
+                    let v = self.len();
+                    let mut s = hash(key) & self.mask;
+                    while self.slots[s].0 != EMPTY {
+                        s = (s + 1) & self.mask;
+                    }
+                    self.slots[s] = (key, v as u32);
+                    self.vox_key.push(key);
+                    self.vox_count.push(0);
+                    self.vox_stamp.push(self.stamp);
+                    v
+                }
+            };
+            let cnt = self.vox_count[v] as usize;
+            let base = v * k;
+            let too_close = self.points[base..base + cnt]
+                .iter()
+                .any(|x| (x - q).norm_squared() < self.min_spacing2);
+            if cnt >= k || too_close {
+                st.skipped += 1;
+                continue;
+            }
+            self.points[base + cnt] = q;
+            self.normals[base + cnt] = n;
+            self.vox_count[v] += 1;
+            self.vox_stamp[v] = self.stamp;
+            self.n_points += 1;
+            st.added += 1;
+        }
+        st
+    }
+
+    /// The nearest stored point within `max_dist` of `q` (exact for
+    /// `max_dist <= voxel_size`; larger radii are clamped to the voxel size).
+    #[inline]
+    pub fn nearest(&self, q: &Point, max_dist: f32) -> Option<Neighbour> {
+        let r = max_dist.min(self.voxel);
+        let Some(c) = self.coords(q) else {
+            return None;
+        };
+        // Per axis: the own voxel, plus the neighbour on the near side when the ball
+        // crosses that face.
+        let mut axes = [[0i64; 2]; 3];
+        let mut counts = [1usize; 3];
+        for d in 0..3 {
+            let x = q[d] * self.inv - c[d] as f32;
+            axes[d][0] = c[d];
+            if x * self.voxel < r {
+                axes[d][1] = c[d] - 1;
+                counts[d] = 2;
+            } else if (1.0 - x) * self.voxel < r {
+                axes[d][1] = c[d] + 1;
+                counts[d] = 2;
+            }
+        }
+        let mut best2 = r * r;
+        let mut best: Option<usize> = None;
+        let k = self.per_voxel;
+        for &x in &axes[0][..counts[0]] {
+            for &y in &axes[1][..counts[1]] {
+                for &z in &axes[2][..counts[2]] {
+                    let Some(v) = self.find(Self::key([x, y, z])) else {
+                        continue;
+                    };
+                    let base = v * k;
+                    let n = self.vox_count[v] as usize;
+                    for (j, p) in self.points[base..base + n].iter().enumerate() {
+                        let d2 = (p - q).norm_squared();
+                        if d2 < best2 {
+                            best2 = d2;
+                            best = Some(base + j);
+                        }
+                    }
+                }
+            }
+        }
+        best.map(|i| Neighbour {
+            point: self.points[i],
+            normal: self.normals[i],
+            dist2: best2,
+        })
+    }
+
+    /// All stored points with their normals (map frame), voxel by voxel.
+    pub fn iter(&self) -> impl Iterator<Item = (&Point, &Normal)> + '_ {
+        let k = self.per_voxel;
+        self.vox_count.iter().enumerate().flat_map(move |(v, &n)| {
+            let b = v * k;
+            self.points[b..b + n as usize]
+                .iter()
+                .zip(&self.normals[b..b + n as usize])
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn grid(n: i32, step: f32, off: f32) -> Vec<Point> {
+        let mut v = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                v.push(Point::new(
+                    i as f32 * step + off,
+                    j as f32 * step - off,
+                    0.3 * (i % 3) as f32,
+                ));
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn nearest_matches_brute_force() {
+        let pts = grid(40, 0.37, 0.05);
+        let mut m = VoxelMap::new(10_000, 1.0, 20);
+        let st = m.insert(&pts, &[], &Pose::identity());
+        assert_eq!(st.added, pts.len());
+        let mut s = 7u32;
+        for _ in 0..500 {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            let a = (s >> 8) as f32 / (1 << 24) as f32 * 15.0;
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            let b = (s >> 8) as f32 / (1 << 24) as f32 * 15.0 - 0.05;
+            let q = Point::new(a, b, 0.2);
+            let brute = pts
+                .iter()
+                .map(|p| (p - q).norm_squared())
+                .fold(f32::MAX, f32::min);
+            match m.nearest(&q, 0.9) {
+                Some(n) => assert!((n.dist2 - brute).abs() < 1e-6, "{} vs {brute}", n.dist2),
+                None => assert!(brute > 0.81 - 1e-6, "missed {brute}"),
+            }
+        }
+    }
+
+    #[test]
+    fn capacity_eviction_and_removal() {
+        let mut m = VoxelMap::new(50, 1.0, 4);
+        let a = grid(5, 1.0, 0.5); // 25 voxels
+        m.insert(&a, &[], &Pose::identity());
+        assert_eq!(m.len(), 25);
+        let b: Vec<Point> = a
+            .iter()
+            .map(|p| p + nalgebra::Vector3::new(100.0, 0.0, 0.0))
+            .collect();
+        m.insert(&b, &[], &Pose::identity());
+        assert_eq!(m.len(), 50);
+        // A third batch evicts the oldest (first) batch.
+        let c: Vec<Point> = a
+            .iter()
+            .map(|p| p + nalgebra::Vector3::new(0.0, 100.0, 0.0))
+            .collect();
+        let st = m.insert(&c, &[], &Pose::identity());
+        assert_eq!(st.evicted, 25);
+        assert_eq!(m.len(), 50);
+        assert!(m.nearest(&a[0], 0.5).is_none());
+        assert!(m.nearest(&b[0], 0.5).is_some());
+        assert!(m.nearest(&c[0], 0.5).is_some());
+        // Far removal.
+        let removed = m.remove_far(&Point3::new(100.0, 0.0, 0.0), 20.0);
+        assert_eq!(removed, 25);
+        assert!(m.nearest(&c[3], 0.5).is_none());
+        assert_eq!(m.num_points(), 25);
+        // Every remaining point is still findable after the swaps.
+        for p in &b {
+            assert!(m.nearest(p, 0.01).is_some());
+        }
+        m.clear();
+        assert!(m.is_empty() && m.nearest(&b[0], 1.0).is_none());
+    }
+
+    #[test]
+    fn spacing_and_per_voxel_limit() {
+        let mut m = VoxelMap::new(10, 1.0, 4);
+        let pts: Vec<Point> = (0..10)
+            .map(|i| Point::new(0.1 + 0.08 * i as f32, 0.5, 0.5))
+            .collect();
+        let st = m.insert(&pts, &[], &Pose::identity());
+        // Spacing 0.5 m: 0.1, 0.66 (and nothing else fits the 0.5 rule within the voxel).
+        assert_eq!(st.added, 2);
+        assert_eq!(st.skipped, 8);
+    }
+}

@@ -1,0 +1,235 @@
+//! Trajectories the simulator drives: a KITTI ground-truth file or the built-in route.
+//!
+//! Poses are handled as velodyne-frame isometries in a world frame (the velodyne frame of
+//! the trajectory's first pose). KITTI files hold cam0 poses, converted with
+//! `T_velo = Tr^-1 P Tr`; their slightly non-orthonormal rotations are re-orthonormalised,
+//! so the poses written back are exactly the rigid poses that were ray-cast.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+use crate::error::{Error, Result};
+use crate::kitti;
+
+/// Where the sensor poses come from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum TrajectorySource {
+    /// A few hundred metres of streets with turns and slopes, no file needed.
+    Builtin,
+    /// A KITTI poses file (cam0 convention); `calib` is a `calib.txt` with the `Tr` to use
+    /// (the seq 00-02 `Tr` when `None`).
+    KittiFile {
+        path: PathBuf,
+        calib: Option<PathBuf>,
+    },
+    /// cam0 poses already in memory, with their `Tr`.
+    Cam0 {
+        poses: Vec<Matrix4<f64>>,
+        tr: Matrix4<f64>,
+    },
+}
+
+/// The selected frames of a trajectory plus the path the scene is built along.
+pub struct Route {
+    /// World sensor poses of the emitted frames.
+    pub poses: Vec<Isometry3<f64>>,
+    /// Index of each emitted frame in the source trajectory (for timestamps).
+    pub source_index: Vec<usize>,
+    /// velodyne -> cam0 used for conversions and `calib.txt`.
+    pub tr: Matrix4<f64>,
+    /// Sensor positions (world), about 1 m apart, covering the emitted frames with
+    /// `margin` metres of road before and after: the scene is generated along it.
+    pub path: Vec<[f64; 3]>,
+}
+
+/// A KITTI 3x4 pose as a rigid transform (rotation re-orthonormalised).
+pub fn rigid(m: &Matrix4<f64>) -> Isometry3<f64> {
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    Isometry3::from_parts(Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]), q)
+}
+
+impl Route {
+    /// Loads and selects: frames `start, start + step, ...`, at most `frames` of them.
+    pub fn load(
+        src: &TrajectorySource,
+        start: usize,
+        frames: Option<usize>,
+        step: usize,
+        margin: f64,
+    ) -> Result<Route> {
+        let (all, tr) = match src {
+            TrajectorySource::Builtin => (builtin_route(), kitti::default_tr()),
+            TrajectorySource::KittiFile { path, calib } => {
+                let tr = match calib {
+                    Some(c) => kitti::read_calib_tr(c)?,
+                    None => kitti::default_tr(),
+                };
+                let cam = kitti::read_poses(path)?;
+                if cam.is_empty() {
+                    return Err(Error::format(path, None, "no poses in the trajectory file"));
+                }
+                (cam_to_world(&cam, &tr, Some(path))?, tr)
+            }
+            TrajectorySource::Cam0 { poses, tr } => (cam_to_world(poses, tr, None)?, *tr),
+        };
+        let step = step.max(1);
+        if start >= all.len() {
+            return Err(Error::Input(format!(
+                "--start {start} is beyond the trajectory ({} poses)",
+                all.len()
+            )));
+        }
+        let source_index: Vec<usize> = (start..all.len())
+            .step_by(step)
+            .take(frames.unwrap_or(usize::MAX))
+            .collect();
+        if source_index.is_empty() {
+            return Err(Error::Input("no frames selected (--frames 0?)".into()));
+        }
+        let poses: Vec<Isometry3<f64>> = source_index.iter().map(|&i| all[i]).collect();
+        let first = source_index[0];
+        let last = *source_index.last().unwrap();
+        let path = scene_path(&all, first, last, margin);
+        Ok(Route {
+            poses,
+            source_index,
+            tr,
+            path,
+        })
+    }
+}
+
+fn cam_to_world(
+    cam: &[Matrix4<f64>],
+    tr: &Matrix4<f64>,
+    path: Option<&Path>,
+) -> Result<Vec<Isometry3<f64>>> {
+    let tr_inv = tr.try_inverse().ok_or_else(|| {
+        Error::Input(format!(
+            "{}Tr (velodyne -> cam0) is not invertible",
+            path.map(|p| format!("{}: ", p.display())).unwrap_or_default()
+        ))
+    })?;
+    Ok(cam.iter().map(|p| rigid(&(tr_inv * p * tr))).collect())
+}
+
+/// Positions about 1 m apart from `margin` metres of arc before frame `first` to `margin`
+/// after frame `last`, extended straight where the trajectory itself ends, so the first
+/// and last sweeps see a street behind and ahead of them.
+fn scene_path(all: &[Isometry3<f64>], first: usize, last: usize, margin: f64) -> Vec<[f64; 3]> {
+    let pos = |i: usize| all[i].translation.vector;
+    let mut a = first;
+    let mut arc = 0.0;
+    while a > 0 && arc < margin {
+        arc += (pos(a) - pos(a - 1)).norm();
+        a -= 1;
+    }
+    let before = (margin - arc).max(0.0);
+    let mut b = last;
+    arc = 0.0;
+    while b + 1 < all.len() && arc < margin {
+        arc += (pos(b + 1) - pos(b)).norm();
+        b += 1;
+    }
+    let after = (margin - arc).max(0.0);
+
+    let mut pts: Vec<Vector3<f64>> = Vec::new();
+    let heading = |i: usize| -> Vector3<f64> {
+        // Direction of travel from the pose's own x axis (robust when standing still).
+        let x = all[i].rotation * Vector3::x();
+        let h = Vector3::new(x.x, x.y, 0.0);
+        if h.norm() > 1e-9 {
+            h.normalize()
+        } else {
+            Vector3::x()
+        }
+    };
+    let ext = |p0: Vector3<f64>, dir: Vector3<f64>, len: f64, out: &mut Vec<Vector3<f64>>| {
+        let n = len.ceil() as usize;
+        for k in (1..=n).rev() {
+            out.push(p0 + dir * (k as f64 * len / n as f64));
+        }
+    };
+    ext(pos(a), -heading(a), before, &mut pts);
+    for i in a..=b {
+        let p = pos(i);
+        if pts.last().is_none_or(|q| (p - q).norm() >= 0.5) || i == b {
+            pts.push(p);
+        }
+    }
+    let mut tail = Vec::new();
+    ext(pos(b), heading(b), after, &mut tail);
+    tail.reverse();
+    pts.extend(tail);
+    pts.iter().map(|v| [v.x, v.y, v.z]).collect()
+}
+
+/// The built-in route at 10 Hz: about 600 m of streets with left and right turns of
+/// different radii, an S-bend, speed changes and a hill (about +-4 m), in the velodyne
+/// convention (x forward, y left, z up), starting at the origin.
+pub fn builtin_route() -> Vec<Isometry3<f64>> {
+    // (length m, curvature 1/m) pieces.
+    let pieces: [(f64, f64); 9] = [
+        (90.0, 0.0),
+        (31.4, 1.0 / 20.0),  // 90 deg left, r = 20 m
+        (70.0, 0.0),
+        (47.1, -1.0 / 30.0), // 90 deg right, r = 30 m
+        (60.0, 0.0),
+        (40.0, 1.0 / 45.0),  // S-bend
+        (40.0, -1.0 / 45.0),
+        (80.0, 0.0),
+        (39.3, -1.0 / 25.0), // 90 deg right, r = 25 m
+    ];
+    let total: f64 = pieces.iter().map(|p| p.0).sum::<f64>() + 60.0;
+    let curvature = |s: f64| {
+        let mut acc = 0.0;
+        for &(len, k) in &pieces {
+            if s < acc + len {
+                return k;
+            }
+            acc += len;
+        }
+        0.0
+    };
+    let height = |s: f64| 4.0 * (std::f64::consts::TAU * s / 380.0).sin() - 2.0 * (s / total);
+    let mut poses = Vec::new();
+    let (mut x, mut y, mut yaw, mut s) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    let ds = 0.01;
+    let mut next_frame = 0.0;
+    let mut t = 0.0f64;
+    while s < total {
+        let k = curvature(s);
+        // Slower in curves, speed varying 6-11 m/s on straights.
+        let speed = if k.abs() > 0.0 {
+            6.5
+        } else {
+            8.5 + 2.5 * (s / 55.0).sin()
+        };
+        if t >= next_frame {
+            let slope = (height(s + 0.5) - height(s - 0.5)) / 1.0;
+            let fwd = Vector3::new(yaw.cos(), yaw.sin(), slope).normalize();
+            let left = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
+            // Small roll from the road's camber in curves.
+            let roll = -0.01 * k * 20.0;
+            let up = fwd.cross(&left).normalize();
+            let left = up.cross(&fwd);
+            let r = Matrix3::from_columns(&[fwd, left, up]);
+            let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))
+                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), roll);
+            poses.push(Isometry3::from_parts(
+                Translation3::new(x, y, height(s) - height(0.0)),
+                rot,
+            ));
+            next_frame += 0.1;
+        }
+        x += yaw.cos() * ds;
+        y += yaw.sin() * ds;
+        yaw += k * ds;
+        s += ds;
+        t += ds / speed;
+    }
+    let first_inv = poses[0].inverse();
+    poses.iter().map(|p| first_inv * p).collect()
+}

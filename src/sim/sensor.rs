@@ -1,0 +1,169 @@
+//! The LiDAR model: beam elevations, azimuth steps, range limits and noise.
+//!
+//! The default is a Velodyne HDL-64E as mounted on the KITTI car: 64 beams in two blocks
+//! (upper 32 from +2.0 to -8.33 deg, lower 32 from -8.83 to -24.8 deg), 2000 azimuth steps
+//! a revolution, 120 m range, 1.5 cm range noise, 1.73 m above the road.
+//! `configs/sensors/*.toml` describe other sensors with the same keys.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Validator;
+use crate::error::Result;
+
+/// `beams` elevations spread evenly from `top_deg` down to `bottom_deg` (inclusive).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BeamBlock {
+    pub beams: usize,
+    pub top_deg: f64,
+    pub bottom_deg: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorConfig {
+    /// Free-form name, for logs.
+    pub name: String,
+    /// Beam elevation blocks, top to bottom.
+    pub blocks: Vec<BeamBlock>,
+    /// Firings a revolution (columns of the range image).
+    pub azimuth_steps: usize,
+    /// Returns closer than this (m) are not reported (the car itself).
+    pub min_range: f64,
+    /// Returns farther than this (m) are not reported.
+    pub max_range: f64,
+    /// Gaussian range noise, sigma (m).
+    pub range_noise: f64,
+    /// Probability that a return is lost, on any surface.
+    pub dropout: f64,
+    /// Gaussian noise on the reflectance value (sigma, on the [0, 1] scale).
+    pub reflectance_noise: f64,
+    /// Height of the sensor above the road (m).
+    pub mount_height: f64,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        SensorConfig {
+            name: "hdl64e".into(),
+            blocks: vec![
+                BeamBlock {
+                    beams: 32,
+                    top_deg: 2.0,
+                    bottom_deg: -8.33,
+                },
+                BeamBlock {
+                    beams: 32,
+                    top_deg: -8.83,
+                    bottom_deg: -24.8,
+                },
+            ],
+            azimuth_steps: 2000,
+            min_range: 2.5,
+            max_range: 120.0,
+            range_noise: 0.015,
+            dropout: 0.01,
+            reflectance_noise: 0.03,
+            mount_height: 1.73,
+        }
+    }
+}
+
+impl SensorConfig {
+    pub fn validate(&self, v: &mut Validator) -> Result<()> {
+        v.check("sensor.blocks", !self.blocks.is_empty(), "needs at least one block")?;
+        for (i, b) in self.blocks.iter().enumerate() {
+            let key = format!("sensor.blocks[{i}]");
+            v.range(&format!("{key}.beams"), b.beams as f64, 1.0, 512.0)?;
+            v.range(&format!("{key}.top_deg"), b.top_deg, -89.0, 89.0)?;
+            v.range(&format!("{key}.bottom_deg"), b.bottom_deg, -89.0, 89.0)?;
+            v.check(
+                &format!("{key}.bottom_deg"),
+                b.bottom_deg < b.top_deg || (b.beams == 1 && b.bottom_deg == b.top_deg),
+                "must be below top_deg",
+            )?;
+        }
+        let n = self.elevations_deg().len();
+        v.range("sensor.blocks (total beams)", n as f64, 1.0, 1024.0)?;
+        v.range("sensor.azimuth_steps", self.azimuth_steps as f64, 8.0, 16384.0)?;
+        v.range("sensor.min_range", self.min_range, 0.0, 100.0)?;
+        v.range("sensor.max_range", self.max_range, 1.0, 500.0)?;
+        v.check(
+            "sensor.max_range",
+            self.max_range > self.min_range,
+            "must exceed sensor.min_range",
+        )?;
+        v.range("sensor.range_noise", self.range_noise, 0.0, 1.0)?;
+        v.range("sensor.dropout", self.dropout, 0.0, 0.99)?;
+        v.range("sensor.reflectance_noise", self.reflectance_noise, 0.0, 1.0)?;
+        v.range("sensor.mount_height", self.mount_height, 0.1, 10.0)?;
+        Ok(())
+    }
+
+    /// All beam elevations (deg), top to bottom.
+    pub fn elevations_deg(&self) -> Vec<f64> {
+        let mut e = Vec::new();
+        for b in &self.blocks {
+            for k in 0..b.beams {
+                let f = if b.beams > 1 {
+                    k as f64 / (b.beams - 1) as f64
+                } else {
+                    0.0
+                };
+                e.push(b.top_deg + f * (b.bottom_deg - b.top_deg));
+            }
+        }
+        e
+    }
+
+    /// Pixels of the range image (beams x azimuth steps): the most returns a sweep can
+    /// have, so the capacity a consumer's buffer needs.
+    pub fn max_points(&self) -> usize {
+        self.elevations_deg().len() * self.azimuth_steps
+    }
+}
+
+/// Precomputed ray directions of the range image (beam-major), in the sensor frame
+/// (x forward, y left, z up). Column `c` looks at azimuth `2 pi c / steps`.
+pub struct RangeImage {
+    pub beams: usize,
+    pub cols: usize,
+    /// Beam elevations (rad), sorted top to bottom.
+    pub elev: Vec<f32>,
+    /// Unit direction per pixel `beam * cols + col`.
+    pub dirs: Vec<[f32; 3]>,
+}
+
+impl RangeImage {
+    pub fn new(cfg: &SensorConfig) -> RangeImage {
+        let mut elev: Vec<f32> = cfg
+            .elevations_deg()
+            .iter()
+            .map(|e| e.to_radians() as f32)
+            .collect();
+        elev.sort_by(|a, b| b.total_cmp(a));
+        let cols = cfg.azimuth_steps;
+        let mut dirs = Vec::with_capacity(elev.len() * cols);
+        for &e in &elev {
+            let (se, ce) = (e as f64).sin_cos();
+            for c in 0..cols {
+                let (sa, ca) = (std::f64::consts::TAU * c as f64 / cols as f64).sin_cos();
+                dirs.push([(ce * ca) as f32, (ce * sa) as f32, se as f32]);
+            }
+        }
+        RangeImage {
+            beams: elev.len(),
+            cols,
+            elev,
+            dirs,
+        }
+    }
+
+    /// Beams whose elevation lies in `[lo, hi]` (rad), as a half-open index range.
+    pub fn beam_range(&self, lo: f32, hi: f32) -> (usize, usize) {
+        // `elev` is descending: first beam <= hi, first beam < lo.
+        let b0 = self.elev.partition_point(|&e| e > hi);
+        let b1 = self.elev.partition_point(|&e| e >= lo);
+        (b0, b1.max(b0))
+    }
+}

@@ -1,0 +1,53 @@
+//! Writing a simulated sequence in KITTI layout, one sweep at a time.
+
+use std::path::Path;
+
+use super::Simulator;
+use crate::error::{Error, Result};
+use crate::kitti;
+
+/// What [`write_sequence`] produced.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct WriteStats {
+    pub frames: usize,
+    pub points: usize,
+    pub seconds: f64,
+}
+
+/// Writes `ROOT/sequences/SEQ/{velodyne/NNNNNN.bin, calib.txt, times.txt}` and
+/// `ROOT/poses/SEQ.txt` (cam0 poses relative to the first frame, exactly the ray-cast
+/// ones). Sweeps are written as they are rendered, so memory stays flat. `progress` is
+/// called after each frame with (done, total).
+pub fn write_sequence(
+    sim: &mut Simulator,
+    root: &Path,
+    seq: &str,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<WriteStats> {
+    let seq_dir = root.join("sequences").join(seq);
+    let velo = seq_dir.join("velodyne");
+    std::fs::create_dir_all(&velo).map_err(|e| Error::io(&velo, e))?;
+    let poses_dir = root.join("poses");
+    std::fs::create_dir_all(&poses_dir).map_err(|e| Error::io(&poses_dir, e))?;
+    kitti::write_calib(&seq_dir.join("calib.txt"), &sim.tr())?;
+
+    let t0 = std::time::Instant::now();
+    let n = sim.len();
+    let mut buf = Vec::with_capacity(sim.max_points());
+    let mut poses = Vec::with_capacity(n);
+    let mut times = Vec::with_capacity(n);
+    let mut stats = WriteStats::default();
+    for i in 0..n {
+        sim.sweep_into(i, &mut buf);
+        kitti::write_bin(&velo.join(format!("{i:06}.bin")), &buf)?;
+        poses.push(sim.pose_cam(i));
+        times.push(sim.stamp_ns(i) as f64 * 1e-9);
+        stats.frames += 1;
+        stats.points += buf.len();
+        progress(i + 1, n);
+    }
+    kitti::write_times(&seq_dir.join("times.txt"), &times)?;
+    kitti::write_poses(&poses_dir.join(format!("{seq}.txt")), &poses)?;
+    stats.seconds = t0.elapsed().as_secs_f64();
+    Ok(stats)
+}

@@ -1,0 +1,494 @@
+//! Front end: voxel grid, normals, FPFH, correspondences (synthetic clouds built here, plus
+//! the real KITTI frames of `../shared/data/kitti-mini` when present).
+
+mod common;
+
+use std::collections::HashSet;
+
+use houghlo::cloud::{Cloud, NeighbourGrid, Point, Preprocessor, smallest_eigenvector};
+use houghlo::config::KeypointMode;
+use houghlo::features::{FeatureSet, FpfhExtractor};
+use houghlo::matching::{Matcher, nearest_naive};
+use houghlo::{Config, RawPoint};
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
+
+/// Deterministic uniform numbers in [0, 1).
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
+    }
+    fn range(&mut self, a: f32, b: f32) -> f32 {
+        a + (b - a) * self.next()
+    }
+}
+
+/// An outdoor-like scene around the sensor: ground, walls, boxes, poles and spheres at
+/// seeded random places, sampled about every `step` m (with jitter).
+fn scene(seed: u64, half: f32, step: f32) -> Vec<RawPoint> {
+    let mut rng = Rng(seed);
+    let mut pts = Vec::new();
+    let mut jit = |rng: &mut Rng| rng.range(-0.3, 0.3) * step;
+    // Ground at -1.7 m with a gentle slope.
+    let n = (2.0 * half / step) as i32;
+    for i in 0..n {
+        for j in 0..n {
+            let x = -half + i as f32 * step + jit(&mut rng);
+            let y = -half + j as f32 * step + jit(&mut rng);
+            pts.push([x, y, -1.7 + 0.02 * x, 0.0]);
+        }
+    }
+    // Boxes of varied sizes (their four sides and top).
+    for _ in 0..25 {
+        let (cx, cy) = (rng.range(-half, half), rng.range(-half, half));
+        if cx.abs() < 4.0 && cy.abs() < 4.0 {
+            continue;
+        }
+        let (sx, sy, sz) = (rng.range(0.5, 4.0), rng.range(0.5, 4.0), rng.range(0.5, 3.5));
+        let yaw = rng.range(0.0, 3.1);
+        let (c, s) = (yaw.cos(), yaw.sin());
+        let mut put = |u: f32, v: f32, z: f32| {
+            pts.push([cx + c * u - s * v, cy + s * u + c * v, -1.7 + z, 0.0]);
+        };
+        let (nu, nv, nz) = ((sx / step) as i32, (sy / step) as i32, (sz / step) as i32);
+        for a in 0..=nu {
+            for b in 0..=nz {
+                let (u, z) = (-sx / 2.0 + a as f32 * step, b as f32 * step);
+                put(u, -sy / 2.0, z);
+                put(u, sy / 2.0, z);
+            }
+        }
+        for a in 0..=nv {
+            for b in 0..=nz {
+                let (v, z) = (-sy / 2.0 + a as f32 * step, b as f32 * step);
+                put(-sx / 2.0, v, z);
+                put(sx / 2.0, v, z);
+            }
+        }
+        for a in 0..=nu {
+            for b in 0..=nv {
+                put(-sx / 2.0 + a as f32 * step, -sy / 2.0 + b as f32 * step, sz);
+            }
+        }
+    }
+    // Poles and spheres.
+    for _ in 0..20 {
+        let (cx, cy) = (rng.range(-half, half), rng.range(-half, half));
+        let r = rng.range(0.15, 0.6);
+        let h = rng.range(1.0, 5.0);
+        let na = ((std::f32::consts::TAU * r / step) as i32).max(6);
+        for a in 0..na {
+            let t = a as f32 / na as f32 * std::f32::consts::TAU;
+            for b in 0..(h / step) as i32 {
+                pts.push([cx + r * t.cos(), cy + r * t.sin(), -1.7 + b as f32 * step, 0.0]);
+            }
+        }
+        let (sx, sy, sr) = (rng.range(-half, half), rng.range(-half, half), rng.range(0.5, 1.5));
+        let nlat = (std::f32::consts::PI * sr / step) as i32;
+        for a in 0..nlat {
+            let phi = (a as f32 + 0.5) / nlat as f32 * std::f32::consts::PI;
+            let ring = ((std::f32::consts::TAU * sr * phi.sin() / step) as i32).max(3);
+            for b in 0..ring {
+                let th = b as f32 / ring as f32 * std::f32::consts::TAU;
+                pts.push([
+                    sx + sr * phi.sin() * th.cos(),
+                    sy + sr * phi.sin() * th.sin(),
+                    -0.5 + sr * phi.cos(),
+                    0.0,
+                ]);
+            }
+        }
+    }
+    pts
+}
+
+fn transform(t: &Isometry3<f64>, pts: &[RawPoint]) -> Vec<RawPoint> {
+    let t = t.cast::<f32>();
+    pts.iter()
+        .map(|p| {
+            let q = t * Point::new(p[0], p[1], p[2]);
+            [q.x, q.y, q.z, p[3]]
+        })
+        .collect()
+}
+
+fn cfg_with(mode: KeypointMode) -> Config {
+    let mut cfg = Config::default();
+    cfg.features.keypoints = mode;
+    cfg
+}
+
+/// Voxelised cloud + normals + features of `raw`.
+fn front(cfg: &Config, raw: &[RawPoint]) -> (Cloud, FeatureSet) {
+    let mut pre = Preprocessor::new(cfg);
+    let mut cloud = pre.new_cloud();
+    pre.run(raw, &mut cloud);
+    let mut fx = FpfhExtractor::new(cfg);
+    let mut fs = fx.new_features();
+    fx.compute(&cloud, &mut fs);
+    (cloud, fs)
+}
+
+/// Fraction of pairs (src, tgt) with |T src - tgt| < tol.
+fn inlier_ratio(
+    pairs: &[(u32, u32)],
+    src: &Cloud,
+    tgt: &Cloud,
+    t: &Isometry3<f64>,
+    tol: f32,
+) -> f64 {
+    let t = t.cast::<f32>();
+    let good = pairs
+        .iter()
+        .filter(|&&(i, j)| (t * src.points[i as usize] - tgt.points[j as usize]).norm() < tol)
+        .count();
+    good as f64 / pairs.len().max(1) as f64
+}
+
+fn key(p: &Point, v: f32) -> (i32, i32, i32) {
+    (
+        (p.x / v).floor() as i32,
+        (p.y / v).floor() as i32,
+        (p.z / v).floor() as i32,
+    )
+}
+
+#[test]
+fn voxel_grid_keeps_one_point_per_voxel_and_respects_capacity() {
+    let mut cfg = Config::default();
+    let v = cfg.preprocess.voxel_size as f32;
+    // 400 occupied voxels, 5 points each, listed voxel by voxel; plus points inside
+    // min_range and beyond max_range.
+    let mut rng = Rng(1);
+    let mut raw = Vec::new();
+    let mut cells = Vec::new();
+    for k in 0..400 {
+        let c = (10 + k % 20, -7 + k / 20, 3);
+        cells.push(c);
+        for _ in 0..5 {
+            raw.push([
+                (c.0 as f32 + rng.range(0.05, 0.95)) * v,
+                (c.1 as f32 + rng.range(0.05, 0.95)) * v,
+                (c.2 as f32 + rng.range(0.05, 0.95)) * v,
+                0.0,
+            ]);
+        }
+    }
+    raw.push([0.5, 0.0, 0.0, 0.0]);
+    raw.push([150.0, 0.0, 0.0, 0.0]);
+    raw.push([f32::NAN, 0.0, 0.0, 0.0]);
+    let mut pre = Preprocessor::new(&cfg);
+    let mut cloud = pre.new_cloud();
+    let st = pre.voxelize(&raw, &mut cloud);
+    assert_eq!(st.cropped, 3);
+    assert_eq!(st.voxels, 400);
+    assert_eq!(st.voxel_overflow_points, 0);
+    let keys: HashSet<_> = cloud.points.iter().map(|p| key(p, v)).collect();
+    assert_eq!(keys.len(), 400, "one point per voxel, each inside its own voxel");
+    assert_eq!(keys, cells.iter().copied().collect::<HashSet<_>>());
+
+    // Tight capacity: the first 100 voxels (input order) are kept, later new voxels are
+    // dropped and their points counted.
+    cfg.capacity.max_voxels = 100;
+    let mut pre = Preprocessor::new(&cfg);
+    let mut cloud = pre.new_cloud();
+    let st = pre.voxelize(&raw, &mut cloud);
+    assert_eq!(st.voxels, 100);
+    assert_eq!(cloud.len(), 100);
+    assert_eq!(st.voxel_overflow_points, 300 * 5);
+    let keys: HashSet<_> = cloud.points.iter().map(|p| key(p, v)).collect();
+    assert_eq!(keys, cells[..100].iter().copied().collect::<HashSet<_>>());
+
+    // Raw-point capacity.
+    cfg.capacity.max_points = 50;
+    let mut pre = Preprocessor::new(&cfg);
+    let st = pre.voxelize(&raw, &mut cloud);
+    assert_eq!((st.input, st.truncated), (raw.len(), raw.len() - 50));
+    assert_eq!(st.voxels, 10);
+}
+
+#[test]
+fn closed_form_eigenvector_matches_nalgebra() {
+    let mut rng = Rng(5);
+    for _ in 0..1000 {
+        let m = Matrix3::from_fn(|_, _| rng.range(-1.0, 1.0) as f64);
+        let a = m * m.transpose();
+        let ours = smallest_eigenvector(&a).unwrap();
+        let eig = a.symmetric_eigen();
+        let k = eig.eigenvalues.imin();
+        let theirs = eig.eigenvectors.column(k);
+        let sorted = {
+            let mut e: Vec<f64> = eig.eigenvalues.iter().copied().collect();
+            e.sort_by(f64::total_cmp);
+            e
+        };
+        if sorted[1] - sorted[0] < 1e-6 {
+            continue; // direction ill-defined
+        }
+        assert!(ours.dot(&theirs).abs() > 1.0 - 1e-6, "{ours} vs {theirs}");
+    }
+}
+
+#[test]
+fn plane_normals_are_correct_and_face_the_sensor() {
+    let cfg = Config::default();
+    // Plane 0.1 x + 0.2 y - z = 5 (below the sensor), sampled at 0.1 m with jitter.
+    let mut rng = Rng(2);
+    let mut raw = Vec::new();
+    for i in 0..200 {
+        for j in 0..200 {
+            let x = -10.0 + i as f32 * 0.1 + rng.range(-0.03, 0.03);
+            let y = -10.0 + j as f32 * 0.1 + rng.range(-0.03, 0.03);
+            raw.push([x, y, 0.1 * x + 0.2 * y - 5.0, 0.0]);
+        }
+    }
+    let mut pre = Preprocessor::new(&cfg);
+    let mut cloud = pre.new_cloud();
+    let st = pre.run(&raw, &mut cloud);
+    assert!(st.voxels > 1000);
+    assert_eq!(cloud.normals.len(), cloud.len());
+    let truth = Vector3::new(-0.1f32, -0.2, 1.0).normalize(); // towards the origin (above)
+    let mut worst = 0.0f32;
+    for n in &cloud.normals {
+        assert!((n.norm() - 1.0).abs() < 1e-4);
+        worst = worst.max(n.dot(&truth).clamp(-1.0, 1.0).acos().to_degrees());
+    }
+    assert!(worst < 1.0, "worst normal error {worst} deg");
+    assert_eq!(st.normal_fallbacks, 0);
+
+    // Same plane above the sensor: normals flip to face down towards it.
+    let above: Vec<RawPoint> = raw.iter().map(|p| [p[0], p[1], p[2] + 10.0, 0.0]).collect();
+    pre.run(&above, &mut cloud);
+    assert!(cloud.normals.iter().all(|n| n.dot(&truth) < -0.99));
+}
+
+#[test]
+fn neighbour_grid_matches_brute_force() {
+    let mut rng = Rng(3);
+    let pts: Vec<Point> = (0..3000)
+        .map(|_| Point::new(rng.range(-5.0, 5.0), rng.range(-5.0, 5.0), rng.range(-1.0, 1.0)))
+        .collect();
+    let mut grid = NeighbourGrid::new(4000);
+    grid.build(&pts, 0.7);
+    for q in pts.iter().step_by(37) {
+        let mut got = Vec::new();
+        grid.for_each_within(q, 0.7, |i, _| got.push(i));
+        got.sort();
+        let want: Vec<u32> = (0..pts.len() as u32)
+            .filter(|&i| (pts[i as usize] - q).norm_squared() <= 0.49)
+            .collect();
+        assert_eq!(got, want);
+    }
+}
+
+#[test]
+fn fpfh_is_rotation_invariant() {
+    let cfg = cfg_with(KeypointMode::All);
+    // A cloud used as is (no voxel grid, which is not rotation invariant): the scene
+    // sampled at about v.
+    let raw = scene(11, 12.0, 0.3);
+    let pts: Vec<Point> = raw
+        .iter()
+        .map(|p| Point::new(p[0], p[1], p[2]))
+        .filter(|p| p.coords.norm() > 3.0)
+        .collect();
+    let rot = UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1);
+    let rotated: Vec<Point> = pts.iter().map(|p| rot.cast::<f32>() * p).collect();
+    let mut pre = Preprocessor::new(&cfg);
+    let mut fx = FpfhExtractor::new(&cfg);
+    let mut run = |pts: &[Point]| {
+        let mut c = Cloud::with_capacity(cfg.capacity.max_voxels);
+        c.points.extend_from_slice(pts);
+        pre.estimate_normals(&mut c);
+        let mut fs = fx.new_features();
+        fx.compute(&c, &mut fs);
+        fs
+    };
+    let (a, b) = (run(&pts), run(&rotated));
+    assert_eq!(a.len(), pts.len());
+    assert_eq!(a.index, b.index);
+    // A pair feature exactly on a bin edge may fall either side by f32 rounding: allow a
+    // few descriptors to differ, but most must be (near) identical.
+    let mut rel: Vec<f32> = a
+        .desc
+        .iter()
+        .zip(&b.desc)
+        .map(|(x, y)| {
+            let d: f32 = x.iter().zip(y).map(|(p, q)| (p - q).abs()).sum();
+            d / x.iter().sum::<f32>().max(1e-6)
+        })
+        .collect();
+    rel.sort_by(f32::total_cmp);
+    let (median, p95) = (rel[rel.len() / 2], rel[rel.len() * 95 / 100]);
+    assert!(median < 1e-3 && p95 < 0.02, "median {median}, p95 {p95}");
+    // And descriptors are informative: a point's descriptor is nearer its rotated self
+    // than most others.
+    let self_nn = a
+        .desc
+        .iter()
+        .enumerate()
+        .step_by(50)
+        .filter(|(i, d)| nearest_naive(d, &b.desc).unwrap().1 <= houghlo::matching::dist2(d, &b.desc[*i]))
+        .count();
+    assert!(self_nn * 50 > a.len() * 9 / 10, "{self_nn}");
+}
+
+#[test]
+fn blocked_brute_force_equals_naive_search() {
+    let cfg = Config::default();
+    // Realistic descriptors (FPFH of a scene) plus exact duplicates (ties).
+    let (_, fs) = front(&cfg_with(KeypointMode::Grid), &scene(4, 15.0, 0.15));
+    assert!(fs.len() > 500, "{}", fs.len());
+    let mut src = fs.clone();
+    let mut tgt = FeatureSet::with_capacity(fs.len());
+    for (k, i) in (0..fs.len()).rev().enumerate() {
+        if k % 3 == 0 {
+            continue;
+        }
+        tgt.index.push(i as u32);
+        tgt.points.push(fs.points[i]);
+        let mut d = fs.desc[i];
+        if k % 5 == 0 {
+            d[k % 33] += 0.5; // near duplicates
+        }
+        tgt.desc.push(d);
+        if k % 7 == 0 {
+            // an exact duplicate: a tie the lower index must win
+            tgt.index.push(i as u32);
+            tgt.points.push(fs.points[i]);
+            tgt.desc.push(d);
+        }
+    }
+    src.desc.truncate(fs.len() - 13); // sizes not multiples of the tile
+    src.index.truncate(fs.len() - 13);
+    src.points.truncate(fs.len() - 13);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let mut m = Matcher::new(&cfg);
+    let mut out = m.new_correspondences();
+    pool.install(|| m.global(&src, &tgt, &mut out));
+    let (row, col) = m.nearest();
+    for (i, d) in src.desc.iter().enumerate() {
+        assert_eq!(row[i], nearest_naive(d, &tgt.desc).unwrap().0, "row {i}");
+    }
+    for (j, d) in tgt.desc.iter().enumerate() {
+        assert_eq!(col[j], nearest_naive(d, &src.desc).unwrap().0, "col {j}");
+    }
+    // Union of both directions without duplicates, mutual pairs first.
+    let set: HashSet<_> = out.pairs.iter().collect();
+    assert_eq!(set.len(), out.len());
+    assert!(out.len() <= src.len() + tgt.len() && out.len() >= src.len().max(tgt.len()));
+    assert!(out.mutual > 0);
+}
+
+#[test]
+fn correspondences_of_a_transformed_copy_are_mostly_inliers() {
+    let cfg = Config::default();
+    let v = cfg.preprocess.voxel_size as f32;
+    let raw = scene(7, 25.0, 0.1);
+    let t = Isometry3::from_parts(
+        Translation3::new(2.0, -1.0, 0.1),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, 0.35),
+    );
+    // target = T * source, so T maps source points into the target frame.
+    let (cs, fs) = front(&cfg, &raw);
+    let (ct, ft) = front(&cfg, &transform(&t, &raw));
+    let mut m = Matcher::new(&cfg);
+    let mut out = m.new_correspondences();
+    m.global(&fs, &ft, &mut out);
+    let all = inlier_ratio(&out.pairs, &cs, &ct, &t, 3.0 * v);
+    let mutual = inlier_ratio(&out.pairs[..out.mutual], &cs, &ct, &t, 3.0 * v);
+    eprintln!("keypoints {} / {}, pairs {}, mutual {}, inliers all {all:.3} mutual {mutual:.3}",
+        fs.len(), ft.len(), out.len(), out.mutual);
+    assert!(mutual > 0.5 && all > 0.25, "all {all}, mutual {mutual}");
+    assert_eq!(out.dropped, 0);
+
+    // Mutual filter keeps exactly the mutual pairs.
+    let mut cm = cfg.clone();
+    cm.matching.mutual = true;
+    let mut mm = Matcher::new(&cm);
+    let mut om = mm.new_correspondences();
+    mm.global(&fs, &ft, &mut om);
+    assert_eq!(om.pairs, out.pairs[..out.mutual]);
+
+    // Capacity: truncation keeps the mutual pairs first and counts the rest.
+    let mut ct_cfg = cfg.clone();
+    ct_cfg.capacity.max_correspondences = out.mutual + 10;
+    let mut mc = Matcher::new(&ct_cfg);
+    let mut oc = mc.new_correspondences();
+    mc.global(&fs, &ft, &mut oc);
+    assert_eq!(oc.len(), out.mutual + 10);
+    assert_eq!(oc.dropped, out.len() - oc.len());
+    assert_eq!(oc.pairs[..], out.pairs[..oc.len()]);
+}
+
+#[test]
+fn prior_gated_matching_finds_the_right_matches() {
+    let cfg = Config::default();
+    let v = cfg.preprocess.voxel_size as f32;
+    let raw = scene(8, 25.0, 0.1);
+    let t = Isometry3::from_parts(
+        Translation3::new(1.0, 0.3, 0.0),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, 0.05),
+    );
+    let (cs, fs) = front(&cfg, &raw);
+    let (ct, ft) = front(&cfg, &transform(&t, &raw));
+    let mut m = Matcher::new(&cfg);
+    let mut global = m.new_correspondences();
+    m.global(&fs, &ft, &mut global);
+    let mut gated = m.new_correspondences();
+    m.with_prior(&fs, &ft, &t, &mut gated);
+    let r_global = inlier_ratio(&global.pairs, &cs, &ct, &t, 3.0 * v);
+    let r_gated = inlier_ratio(&gated.pairs, &cs, &ct, &t, 3.0 * v);
+    eprintln!("inliers global {r_global:.3} ({}), gated {r_gated:.3} ({})", global.len(), gated.len());
+    assert!(r_gated > 0.8 && r_gated > r_global, "gated {r_gated}, global {r_global}");
+    assert!(gated.len() > fs.len() / 2);
+    // Every gated pair lies within the gate of its predicted position.
+    let r = (cfg.matching.prior_radius * cfg.preprocess.voxel_size) as f32;
+    let tf = t.cast::<f32>();
+    for &(i, j) in &gated.pairs {
+        assert!((tf * cs.points[i as usize] - ct.points[j as usize]).norm() <= r + 1e-4);
+    }
+    // A prior 100 m off has no candidates at all.
+    let far = Isometry3::translation(100.0, 0.0, 0.0) * t;
+    m.with_prior(&fs, &ft, &far, &mut gated);
+    assert!(gated.is_empty());
+}
+
+/// Real KITTI frames 1 -> 0 with the ICP reference of DESIGN.md.
+fn kitti_pair() -> Option<(Vec<RawPoint>, Vec<RawPoint>, Isometry3<f64>)> {
+    let root = common::shared_data()?.join("kitti-mini/sequences/00/velodyne");
+    let (f0, _) = houghlo::kitti::read_bin(&root.join("000000.bin")).unwrap();
+    let (f1, _) = houghlo::kitti::read_bin(&root.join("000001.bin")).unwrap();
+    let rv = Vector3::new(0.156f64, -0.073, 0.179).map(f64::to_radians);
+    let t = Isometry3::from_parts(
+        Translation3::new(0.684, 0.002, 0.008),
+        UnitQuaternion::from_scaled_axis(rv),
+    );
+    Some((f1, f0, t))
+}
+
+#[test]
+fn kitti_frames_give_useful_correspondences() {
+    let Some((src, tgt, t)) = kitti_pair() else {
+        return;
+    };
+    let cfg = Config::default();
+    let v = cfg.preprocess.voxel_size as f32;
+    let (cs, fs) = front(&cfg, &src);
+    let (ct, ft) = front(&cfg, &tgt);
+    assert!(cs.len() > 10_000 && fs.len() > 1000, "{} {}", cs.len(), fs.len());
+    let mut m = Matcher::new(&cfg);
+    let mut out = m.new_correspondences();
+    m.with_prior(&fs, &ft, &Isometry3::identity(), &mut out);
+    let gated = inlier_ratio(&out.pairs, &cs, &ct, &t, 2.0 * v);
+    m.global(&fs, &ft, &mut out);
+    let global = inlier_ratio(&out.pairs, &cs, &ct, &t, 2.0 * v);
+    let mutual = inlier_ratio(&out.pairs[..out.mutual], &cs, &ct, &t, 2.0 * v);
+    eprintln!("kitti 1->0: {} voxels, {} keypoints, inliers global {global:.3} mutual {mutual:.3}, gated (identity prior) {gated:.3}",
+        cs.len(), fs.len());
+    assert!(global > 0.05 && mutual > 0.15 && gated > 0.3);
+}

@@ -1,0 +1,212 @@
+//! Streaming odometry on simulated sequences (exact ground truth) and on the real
+//! kitti-mini frames.
+
+mod common;
+
+use houghlo::odometry::{Odometry, PoseEstimate, Status, motion};
+use houghlo::sim::{ScenePreset, SimSpec, Simulator};
+use houghlo::{Config, Sweep, kitti};
+use nalgebra::{Isometry3, Vector3};
+
+/// Simulated sweeps (pre-rendered) with their ground-truth velodyne poses.
+struct Seq {
+    sweeps: Vec<Vec<[f32; 4]>>,
+    stamps: Vec<u64>,
+    gt: Vec<Isometry3<f64>>,
+    tr: nalgebra::Matrix4<f64>,
+}
+
+fn simulate(preset: ScenePreset, frames: usize, step: usize, start: usize) -> Seq {
+    let mut spec = SimSpec::preset(preset);
+    spec.frames = Some(frames);
+    spec.step = step;
+    spec.start = start;
+    let mut sim = Simulator::new(&spec).expect("simulator");
+    let mut seq = Seq {
+        sweeps: Vec::new(),
+        stamps: Vec::new(),
+        gt: Vec::new(),
+        tr: sim.tr(),
+    };
+    for i in 0..sim.len() {
+        let mut buf = Vec::with_capacity(sim.max_points());
+        sim.sweep_into(i, &mut buf);
+        seq.sweeps.push(buf);
+        seq.stamps.push(sim.stamp_ns(i));
+        seq.gt.push(sim.pose_velo(i));
+    }
+    seq
+}
+
+fn run(cfg: &Config, seq: &Seq, replace: impl Fn(usize) -> bool) -> Vec<PoseEstimate> {
+    let mut odo = Odometry::new(cfg).unwrap();
+    let empty: [[f32; 4]; 0] = [];
+    (0..seq.sweeps.len())
+        .map(|i| {
+            let points: &[[f32; 4]] = if replace(i) { &empty } else { &seq.sweeps[i] };
+            odo.push(&Sweep {
+                seq: i as u64,
+                stamp_ns: seq.stamps[i],
+                points,
+            })
+        })
+        .collect()
+}
+
+/// Path length of the ground truth (m).
+fn path_length(gt: &[Isometry3<f64>]) -> f64 {
+    gt.windows(2)
+        .map(|w| (w[1].translation.vector - w[0].translation.vector).norm())
+        .sum()
+}
+
+/// Largest position error over the sequence (m); poses share the origin (T_0 = I).
+fn max_position_error(est: &[PoseEstimate], gt: &[Isometry3<f64>]) -> f64 {
+    est.iter()
+        .zip(gt)
+        .map(|(e, g)| (e.pose.translation.vector - g.translation.vector).norm())
+        .fold(0.0, f64::max)
+}
+
+fn assert_finite(est: &[PoseEstimate]) {
+    for e in est {
+        assert!(motion::is_finite(&e.pose), "NaN pose at sweep {}", e.seq);
+        assert!(motion::is_finite(&e.delta), "NaN delta at sweep {}", e.seq);
+    }
+}
+
+#[test]
+fn poses_chain_deltas_and_convert_to_cam0() {
+    let seq = simulate(ScenePreset::Urban, 8, 1, 0);
+    let est = run(&Config::default(), &seq, |_| false);
+    assert_finite(&est);
+    let mut chained = Isometry3::identity();
+    for e in &est {
+        chained = motion::chain(&chained, &e.delta);
+        let d = chained.inverse() * e.pose;
+        assert!(d.translation.vector.norm() < 1e-9 && d.rotation.angle() < 1e-9);
+    }
+    assert_eq!(est[0].pose, Isometry3::identity());
+    // cam0 conversion of the estimate matches the ground truth's cam0 convention.
+    let last = est.len() - 1;
+    let est_cam = kitti::velo_to_cam(&est[last].pose.to_homogeneous(), &seq.tr);
+    let gt_cam = kitti::velo_to_cam(&seq.gt[last].to_homogeneous(), &seq.tr);
+    let back = kitti::cam_to_velo(&est_cam, &seq.tr);
+    assert!((back - est[last].pose.to_homogeneous()).abs().max() < 1e-9);
+    assert!((est_cam - gt_cam).fixed_view::<3, 1>(0, 3).norm() < 0.1);
+}
+
+#[test]
+fn urban_sequence_has_small_drift() {
+    let seq = simulate(ScenePreset::Urban, 60, 1, 0);
+    let est = run(&Config::default(), &seq, |_| false);
+    assert_finite(&est);
+    let len = path_length(&seq.gt);
+    let err = max_position_error(&est, &seq.gt);
+    let ok = est.iter().filter(|e| e.status == Status::Ok).count();
+    eprintln!("urban: {len:.1} m, max position error {err:.3} m, {ok}/60 ok");
+    // ICP odometry reaches ~0.2 % on such scenes (DESIGN.md); 1 % of the path (+5 cm) is
+    // a loose bound that a broken chain, frame convention or map update exceeds by far.
+    assert!(err < 0.01 * len + 0.05, "max position error {err} m over {len} m");
+    assert!(ok >= 55, "only {ok} of 60 sweeps ok");
+}
+
+#[test]
+fn dropped_frames_still_track() {
+    let seq = simulate(ScenePreset::Urban, 20, 5, 0);
+    let est = run(&Config::default(), &seq, |_| false);
+    assert_finite(&est);
+    let len = path_length(&seq.gt);
+    let err = max_position_error(&est, &seq.gt);
+    eprintln!("step 5: {len:.1} m, max position error {err:.3} m");
+    assert!(err < 0.01 * len + 0.1, "max position error {err} m over {len} m");
+}
+
+#[test]
+fn empty_sweep_is_flagged_and_the_next_recovers() {
+    let seq = simulate(ScenePreset::Urban, 24, 1, 0);
+    let gap = 12;
+    let est = run(&Config::default(), &seq, |i| i == gap);
+    assert_finite(&est);
+    assert_eq!(est[gap].status, Status::Degenerate);
+    assert_eq!(est[gap].health.points, 0);
+    assert!(
+        matches!(est[gap + 1].status, Status::Ok | Status::Recovered),
+        "sweep after the gap: {:?}",
+        est[gap + 1].status
+    );
+    let len = path_length(&seq.gt);
+    let err = max_position_error(&est, &seq.gt);
+    assert!(err < 0.01 * len + 0.05, "max position error {err} m over {len} m");
+}
+
+#[test]
+fn tunnel_is_flagged_and_does_not_diverge() {
+    let seq = simulate(ScenePreset::Tunnel, 40, 1, 0);
+    let est = run(&Config::default(), &seq, |_| false);
+    assert_finite(&est);
+    let flagged = est
+        .iter()
+        .filter(|e| matches!(e.status, Status::Degenerate | Status::Fallback))
+        .count();
+    let len = path_length(&seq.gt);
+    let err = max_position_error(&est, &seq.gt);
+    eprintln!("tunnel: {flagged}/40 flagged, {len:.1} m, max position error {err:.3} m");
+    assert!(flagged >= 10, "only {flagged} of 40 tunnel sweeps flagged");
+    // Along the tunnel the estimate coasts on the constant-velocity prior: the error may
+    // grow like the prior's (speed changes), not explode. 5 % of the path bounds it.
+    assert!(err < 0.05 * len + 0.5, "max position error {err} m over {len} m");
+}
+
+#[test]
+fn same_input_gives_bit_identical_poses() {
+    let seq = simulate(ScenePreset::Urban, 10, 1, 0);
+    let a = run(&Config::default(), &seq, |_| false);
+    let b = run(&Config::default(), &seq, |_| false);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.pose.to_homogeneous(), y.pose.to_homogeneous());
+        assert_eq!(x.status, y.status);
+    }
+}
+
+/// Real HDL-64E frames 0-2 of KITTI 00 against the ICP references of DESIGN.md.
+#[test]
+fn kitti_mini_matches_icp_references() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let ds = kitti::Dataset::open(data.join("kitti-mini"), "00").unwrap();
+    let cfg = Config::default();
+    let mut odo = Odometry::new(&cfg).unwrap();
+    let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
+    let mut deltas = Vec::new();
+    for i in 0..ds.len() {
+        let st = kitti::read_bin_into(&ds.scans[i], &mut buf).unwrap();
+        let e = odo.push(&Sweep {
+            seq: i as u64,
+            stamp_ns: ds.stamp_ns(i),
+            points: &buf[..st.kept],
+        });
+        deltas.push(e.delta);
+    }
+    let refs = [
+        ([0.684, 0.002, 0.008], [0.156, -0.073, 0.179]),
+        ([0.698, 0.010, -0.000], [-0.046, -0.057, 0.227]),
+    ];
+    for (k, (t, r)) in refs.iter().enumerate() {
+        let want = Isometry3::new(
+            Vector3::from(*t),
+            Vector3::from(*r).map(f64::to_radians),
+        );
+        let (dt, dr) = motion::difference(&want, &deltas[k + 1]);
+        eprintln!(
+            "{k}->{}: {:?}, err {:.1} cm {:.3} deg",
+            k + 1,
+            deltas[k + 1].translation.vector,
+            dt * 100.0,
+            dr.to_degrees()
+        );
+        assert!(dt < 0.03, "{k}->{}: {dt} m from the ICP reference", k + 1);
+        assert!(dr.to_degrees() < 0.1, "{k}->{}: {} deg", k + 1, dr.to_degrees());
+    }
+}

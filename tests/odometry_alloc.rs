@@ -1,0 +1,89 @@
+//! `Odometry::push` allocates nothing in steady state (a counting global allocator).
+//!
+//! Its own test binary: the global allocator counts every allocation of the process, so
+//! nothing else may run while the window is measured (one test in this file).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use houghlo::odometry::Odometry;
+use houghlo::sim::{ScenePreset, SimSpec, Simulator};
+use houghlo::{Config, Sweep};
+
+struct Counting;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: every call is forwarded unchanged to the system allocator, which upholds the
+// `GlobalAlloc` contract; the counters are atomics and never allocate themselves.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: forwarded with the caller's layout (see the impl comment).
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from `System.alloc` with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: `ptr` came from `System.alloc` with `layout`.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn steady_state_push_allocates_nothing() {
+    let mut spec = SimSpec::preset(ScenePreset::Urban);
+    spec.frames = Some(14);
+    let mut sim = Simulator::new(&spec).unwrap();
+    let sweeps: Vec<Vec<[f32; 4]>> = (0..sim.len())
+        .map(|i| {
+            let mut b = Vec::with_capacity(sim.max_points());
+            sim.sweep_into(i, &mut b);
+            b
+        })
+        .collect();
+    let stamps: Vec<u64> = (0..sim.len()).map(|i| sim.stamp_ns(i)).collect();
+    let mut odo = Odometry::new(&Config::default()).unwrap();
+    // The rayon pool starts its threads (and allocates) on first use: warm it up too.
+    let warm = 6;
+    let mut push = |i: usize, odo: &mut Odometry| {
+        odo.push(&Sweep {
+            seq: i as u64,
+            stamp_ns: stamps[i],
+            points: &sweeps[i],
+        })
+    };
+    for i in 0..warm {
+        push(i, &mut odo);
+    }
+    // An empty sweep takes the degenerate path: it must not allocate either.
+    let empty: [[f32; 4]; 0] = [];
+    COUNTING.store(true, Ordering::SeqCst);
+    for i in warm..sweeps.len() {
+        push(i, &mut odo);
+    }
+    odo.push(&Sweep {
+        seq: 99,
+        stamp_ns: stamps[sweeps.len() - 1] + 100_000_000,
+        points: &empty,
+    });
+    COUNTING.store(false, Ordering::SeqCst);
+    let n = ALLOCS.load(Ordering::SeqCst);
+    assert_eq!(
+        n,
+        0,
+        "{n} allocations in {} steady-state sweeps",
+        sweeps.len() - warm + 1
+    );
+}

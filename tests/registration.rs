@@ -1,0 +1,365 @@
+//! Registration: Hough voting on synthetic correspondences, the full pipeline on synthetic
+//! structured scenes, and the real kitti-mini frames against the ICP references.
+
+mod common;
+
+use houghlo::Config;
+use houghlo::cloud::Point;
+use houghlo::geometry::{Pose, pose_from, rre_deg, rte};
+use houghlo::hough::{Hough, HoughParams};
+use houghlo::registration::Registration;
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+fn uni(rng: &mut Pcg64Mcg) -> f64 {
+    (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+}
+
+fn params(triplets: usize) -> HoughParams {
+    HoughParams {
+        rot_bin: 0.005,
+        trans_bin: 0.1,
+        tuple_tol: 0.9,
+        min_edge: 0.45,
+        triplets,
+        seed: 11,
+        smooth: true,
+        smooth_sigma: 1.0,
+        smooth_candidates: 1024,
+        inlier_radius: 2,
+        second_peak_radius: 5,
+    }
+}
+
+/// Source points in a 60 m box, target = truth * source + noise; `inlier_frac` of the
+/// correspondences are right, the rest pair random points.
+fn synthetic_correspondences(
+    n: usize,
+    inlier_frac: f64,
+    truth: &Pose,
+    noise: f64,
+    seed: u64,
+) -> (Vec<Point>, Vec<Point>, Vec<(u32, u32)>) {
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    let src: Vec<Point> = (0..n)
+        .map(|_| {
+            Point::new(
+                (uni(&mut rng) * 60.0 - 30.0) as f32,
+                (uni(&mut rng) * 60.0 - 30.0) as f32,
+                (uni(&mut rng) * 6.0 - 2.0) as f32,
+            )
+        })
+        .collect();
+    let tgt: Vec<Point> = src
+        .iter()
+        .map(|p| {
+            let q = truth * p.cast::<f64>();
+            let e = Vector3::new(
+                uni(&mut rng) - 0.5,
+                uni(&mut rng) - 0.5,
+                uni(&mut rng) - 0.5,
+            ) * (2.0 * noise);
+            (q + e).cast::<f32>()
+        })
+        .collect();
+    let pairs = (0..n as u32)
+        .map(|i| {
+            if uni(&mut rng) < inlier_frac {
+                (i, i)
+            } else {
+                (i, (rng.next_u64() % n as u64) as u32)
+            }
+        })
+        .collect();
+    (src, tgt, pairs)
+}
+
+#[test]
+fn hough_peak_survives_95_percent_outliers() {
+    let truth = pose_from(
+        &Vector3::new(0.01, -0.02, 0.4),
+        &Vector3::new(3.0, -1.5, 0.2),
+    );
+    let (src, tgt, pairs) = synthetic_correspondences(4000, 0.05, &truth, 0.01, 1);
+    let mut h = Hough::new(2, 1 << 16, 600_000, 1024);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let s = pool.install(|| h.vote(&src, &tgt, &pairs, None, &params(600_000)));
+    let peak = s.peak.expect("a peak");
+    // The bin centre is within a few bins of the truth (bins: 0.005 rad, 0.1 m).
+    assert!(
+        rre_deg(&peak, &truth) < 0.8,
+        "rre {}",
+        rre_deg(&peak, &truth)
+    );
+    assert!(rte(&peak, &truth) < 0.4, "rte {}", rte(&peak, &truth));
+    assert!(s.peak_score > 1.5 * s.second_score, "{s:?}");
+    assert_eq!(s.dropped, 0);
+}
+
+#[test]
+fn full_table_drops_and_counts_votes_but_finds_the_peak() {
+    let truth = pose_from(&Vector3::new(0.0, 0.0, -0.3), &Vector3::new(-2.0, 4.0, 0.0));
+    let (src, tgt, pairs) = synthetic_correspondences(3000, 0.3, &truth, 0.01, 2);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    // Ample table: nothing dropped.
+    let mut big = Hough::new(2, 1 << 16, 50_000, 1024);
+    let sb = pool.install(|| big.vote(&src, &tgt, &pairs, None, &params(50_000)));
+    assert_eq!(sb.dropped, 0);
+    // Tight table (far fewer bins than outlier votes): drops votes, still the right peak,
+    // and the voting is deterministic.
+    let mut small = Hough::new(2, 256, 50_000, 256);
+    let ss = pool.install(|| small.vote(&src, &tgt, &pairs, None, &params(50_000)));
+    assert!(ss.dropped > 0, "{ss:?}");
+    assert!(ss.bins <= 256);
+    assert_eq!(ss.passed, sb.passed);
+    let peak = ss.peak.unwrap();
+    assert!(
+        rre_deg(&peak, &truth) < 0.8 && rte(&peak, &truth) < 0.4,
+        "{peak:?}"
+    );
+    let again = pool.install(|| small.vote(&src, &tgt, &pairs, None, &params(50_000)));
+    assert_eq!(again.dropped, ss.dropped);
+    assert_eq!(again.peak_votes, ss.peak_votes);
+}
+
+#[test]
+fn hough_with_prior_bins_relative_to_it() {
+    let truth = pose_from(&Vector3::new(0.0, 0.01, 0.05), &Vector3::new(0.8, 0.0, 0.0));
+    let (src, tgt, pairs) = synthetic_correspondences(2000, 0.3, &truth, 0.01, 3);
+    // A prior 0.5 m / 1 deg off: the peak is still the truth.
+    let prior = pose_from(
+        &Vector3::new(0.0, 0.0, 0.05 + 0.017),
+        &Vector3::new(1.3, 0.0, 0.0),
+    );
+    let mut h = Hough::new(1, 1 << 14, 30_000, 512);
+    let s = h.vote(&src, &tgt, &pairs, Some(&prior), &params(30_000));
+    let peak = s.peak.unwrap();
+    assert!(
+        rre_deg(&peak, &truth) < 0.8 && rte(&peak, &truth) < 0.4,
+        "{peak:?}"
+    );
+}
+
+/// A synthetic street scene (world = target frame): ground, building blocks, poles, slopes.
+/// Independent random surface samples per sweep, like two scans of the same place.
+fn scene_sample(seed: u64, n: usize) -> Vec<Point> {
+    let mut layout = Pcg64Mcg::seed_from_u64(99);
+    // Boxes: centre x, y, half sizes, height, yaw.
+    let boxes: Vec<[f64; 6]> = (0..24)
+        .map(|_| {
+            [
+                uni(&mut layout) * 80.0 - 40.0,
+                uni(&mut layout) * 80.0 - 40.0,
+                1.0 + uni(&mut layout) * 5.0,
+                1.0 + uni(&mut layout) * 5.0,
+                2.0 + uni(&mut layout) * 8.0,
+                uni(&mut layout) * 3.14,
+            ]
+        })
+        .collect();
+    let poles: Vec<[f64; 3]> = (0..30)
+        .map(|_| {
+            [
+                uni(&mut layout) * 80.0 - 40.0,
+                uni(&mut layout) * 80.0 - 40.0,
+                0.1 + uni(&mut layout) * 0.3,
+            ]
+        })
+        .collect();
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let kind = uni(&mut rng);
+        let p = if kind < 0.35 {
+            // Ground with a gentle slope in one quadrant.
+            let (x, y) = (uni(&mut rng) * 90.0 - 45.0, uni(&mut rng) * 90.0 - 45.0);
+            let z = if x > 10.0 && y > 0.0 {
+                -1.7 + 0.1 * (x - 10.0)
+            } else {
+                -1.7
+            };
+            Vector3::new(x, y, z)
+        } else if kind < 0.85 {
+            // A box face.
+            let b = &boxes[(rng.next_u64() % boxes.len() as u64) as usize];
+            let face = rng.next_u64() % 5;
+            let (u, v, w) = (
+                uni(&mut rng) * 2.0 - 1.0,
+                uni(&mut rng) * 2.0 - 1.0,
+                uni(&mut rng),
+            );
+            let local = match face {
+                0 => Vector3::new(b[2], u * b[3], w * b[4]),
+                1 => Vector3::new(-b[2], u * b[3], w * b[4]),
+                2 => Vector3::new(u * b[2], b[3], w * b[4]),
+                3 => Vector3::new(u * b[2], -b[3], w * b[4]),
+                _ => Vector3::new(u * b[2], v * b[3], b[4]),
+            };
+            let (s, c) = b[5].sin_cos();
+            Vector3::new(
+                b[0] + c * local.x - s * local.y,
+                b[1] + s * local.x + c * local.y,
+                local.z - 1.7,
+            )
+        } else {
+            let pl = &poles[(rng.next_u64() % poles.len() as u64) as usize];
+            let a = uni(&mut rng) * std::f64::consts::TAU;
+            Vector3::new(
+                pl[0] + pl[2] * a.cos(),
+                pl[1] + pl[2] * a.sin(),
+                -1.7 + uni(&mut rng) * 6.0,
+            )
+        };
+        out.push(Point::from(p.cast::<f32>()));
+    }
+    out
+}
+
+/// Raw sweep of the scene seen from `sensor` (world -> sensor frame), points in range.
+fn sweep(seed: u64, sensor: &Pose) -> Vec<[f32; 4]> {
+    let inv = sensor.inverse();
+    scene_sample(seed, 60_000)
+        .iter()
+        .map(|p| (inv * p.cast::<f64>()).cast::<f32>())
+        .filter(|p| p.coords.norm() < 60.0)
+        .map(|p| [p.x, p.y, p.z, 0.5])
+        .collect()
+}
+
+fn registration(cfg: &Config) -> Registration {
+    Registration::new(cfg).expect("workspace")
+}
+
+#[test]
+fn random_transforms_up_to_30_deg_and_10_m() {
+    let cfg = Config::default();
+    let mut reg = registration(&cfg);
+    let target = sweep(1, &Pose::identity());
+    let mut rng = Pcg64Mcg::seed_from_u64(5);
+    for k in 0..4 {
+        let yaw = (uni(&mut rng) * 2.0 - 1.0) * 30f64.to_radians();
+        let dir = uni(&mut rng) * std::f64::consts::TAU;
+        let dist = 2.0 + uni(&mut rng) * 8.0;
+        // Truth maps source points into the target frame = the source sensor's pose.
+        let truth = pose_from(
+            &Vector3::new(
+                0.01 * (uni(&mut rng) - 0.5),
+                0.01 * (uni(&mut rng) - 0.5),
+                yaw,
+            ),
+            &Vector3::new(
+                dist * dir.cos(),
+                dist * dir.sin(),
+                0.1 * (uni(&mut rng) - 0.5),
+            ),
+        );
+        let source = sweep(100 + k, &truth);
+        let r = reg.register_raw(&source, &target, None);
+        assert!(r.success, "{r:?}");
+        let (e_r, e_t) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
+        eprintln!(
+            "pair {k}: yaw {:.1} deg, {:.1} m -> RRE {e_r:.3} deg RTE {:.3} m (votes {}, inliers {}, icp {:.3})",
+            yaw.to_degrees(),
+            dist,
+            e_t,
+            r.votes,
+            r.inliers,
+            r.icp_residual
+        );
+        assert!(
+            e_r < 0.2 && e_t < 0.05,
+            "pair {k}: RRE {e_r} deg, RTE {e_t} m: {r:?}"
+        );
+    }
+}
+
+#[test]
+fn yaw_180_without_prior() {
+    let cfg = Config::default();
+    let mut reg = registration(&cfg);
+    let target = sweep(1, &Pose::identity());
+    let truth = pose_from(
+        &Vector3::new(0.0, 0.0, std::f64::consts::PI),
+        &Vector3::new(3.0, 1.0, 0.0),
+    );
+    let source = sweep(7, &truth);
+    let r = reg.register_raw(&source, &target, None);
+    let (e_r, e_t) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
+    assert!(
+        r.success && e_r < 0.2 && e_t < 0.05,
+        "RRE {e_r} RTE {e_t}: {r:?}"
+    );
+}
+
+#[test]
+fn empty_and_tiny_input_fail_cleanly() {
+    let cfg = Config::default();
+    let mut reg = registration(&cfg);
+    let target = sweep(1, &Pose::identity());
+    let r = reg.register_raw(&[], &target, None);
+    assert!(!r.success && r.failure.is_some());
+    assert!(r.transform.translation.vector.iter().all(|v| v.is_finite()));
+    let tiny = [[5.0f32, 0.0, 0.0, 0.0], [0.0, 5.0, 0.0, 0.0]];
+    let prior = pose_from(&Vector3::zeros(), &Vector3::new(1.0, 0.0, 0.0));
+    let r = reg.register_raw(&tiny, &tiny, Some(&prior));
+    assert!(!r.success);
+    assert_eq!(r.transform, prior);
+}
+
+/// kitti-mini references (DESIGN.md): T maps points of frame k+1 into frame k.
+fn reference(k: usize) -> Pose {
+    let (t, r) = match k {
+        0 => ([0.684, 0.002, 0.008], [0.156, -0.073, 0.179]),
+        _ => ([0.698, 0.010, -0.000], [-0.046, -0.057, 0.227]),
+    };
+    pose_from(
+        &Vector3::new(r[0], r[1], r[2]).map(f64::to_radians),
+        &Vector3::new(t[0], t[1], t[2]),
+    )
+}
+
+#[test]
+fn kitti_mini_matches_icp_references() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let dir = data.join("kitti-mini/sequences/00/velodyne");
+    let load = |i: usize| {
+        houghlo::kitti::read_bin(&dir.join(format!("{i:06}.bin")))
+            .unwrap()
+            .0
+    };
+    let scans = [load(0), load(1), load(2)];
+    let cfg = Config::default();
+    let mut reg = registration(&cfg);
+    for (s, t, truth) in [
+        (1, 0, reference(0)),
+        (2, 1, reference(1)),
+        (2, 0, reference(0) * reference(1)),
+    ] {
+        let r = reg.register_raw(&scans[s], &scans[t], None);
+        let (e_r, e_t) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
+        eprintln!(
+            "{s}->{t}: RRE {e_r:.3} deg RTE {e_t:.3} m (bin centre {:.3} deg {:.3} m, refit {:.3} deg {:.3} m), votes {} inliers {} time {:.0} ms",
+            rre_deg(&r.bin_centre, &truth),
+            rte(&r.bin_centre, &truth),
+            rre_deg(&r.refit, &truth),
+            rte(&r.refit, &truth),
+            r.votes,
+            r.inliers,
+            r.time_ms.total
+        );
+        assert!(r.success, "{r:?}");
+        assert!(
+            e_r < 0.1 && e_t < 0.03,
+            "{s}->{t}: RRE {e_r} deg RTE {e_t} m: {r:?}"
+        );
+    }
+}
