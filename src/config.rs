@@ -227,7 +227,7 @@ impl Default for Odometry {
         Odometry {
             min_points: 100,
             min_peak_votes: 8,
-            min_icp_inlier_ratio: 0.3,
+            min_icp_inlier_ratio: 0.5,
             max_icp_residual: 0.3,
             max_prior_deviation: 2.0,
             map_radius: 100.0,
@@ -237,7 +237,7 @@ impl Default for Odometry {
             icp_kernel: 0.2,
             icp_max_iterations: 20,
             icp_max_points: 20_000,
-            degeneracy_ratio: 0.01,
+            degeneracy_ratio: 0.05,
         }
     }
 }

@@ -27,6 +27,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+/// Poses of one sequence, frame order (KITTI camera convention).
+pub type Trajectory = Vec<Matrix4<f64>>;
+
 /// Segment lengths (m) of the official KITTI devkit metric.
 pub const KITTI_LENGTHS: [f64; 8] = [100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0];
 /// Segment lengths (m) of the non-standard short variant.
@@ -192,10 +195,7 @@ pub fn evaluate_files(gt_path: &Path, est_path: &Path) -> Result<Metrics> {
 
 /// Reads ground truth and estimate, checking that the counts match and that every pose is
 /// invertible (errors name the file and, for a singular pose, its line).
-pub fn read_pair(
-    gt_path: &Path,
-    est_path: &Path,
-) -> Result<(Vec<Matrix4<f64>>, Vec<Matrix4<f64>>)> {
+pub fn read_pair(gt_path: &Path, est_path: &Path) -> Result<(Trajectory, Trajectory)> {
     let gt = crate::kitti::read_poses(gt_path)?;
     let est = crate::kitti::read_poses(est_path)?;
     check_counts(
@@ -343,6 +343,9 @@ pub fn align_rigid(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> (Matrix3<f64>,
     for (s, d) in src.iter().zip(dst) {
         h += (s - mu_s) * (d - mu_d).transpose();
     }
+    if let Some(r) = polar_rotation(&h.transpose()) {
+        return (r, mu_d - r * mu_s);
+    }
     let svd = h.svd(true, true);
     let (u, v_t) = (svd.u.expect("svd u"), svd.v_t.expect("svd v_t"));
     let v = v_t.transpose();
@@ -353,6 +356,31 @@ pub fn align_rigid(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> (Matrix3<f64>,
     }
     let r = v * dm * u.transpose();
     (r, mu_d - r * mu_s)
+}
+
+/// The orthogonal polar factor of `m` (= `V U^T` for `m = V S U^T`), which is the Kabsch
+/// rotation when `det(m) > 0`; `None` otherwise (reflection or rank deficiency: use the SVD).
+/// Scaled Newton iteration (Higham): accurate to rounding even for the ill-conditioned
+/// cross-covariance of a nearly straight drive, where nalgebra's SVD leaves the weak
+/// singular vectors ~1e-5 off (1e-6 m ATE for a perfect estimate).
+fn polar_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let det = m.determinant();
+    if det.is_nan() || det <= 0.0 {
+        return None;
+    }
+    let mut x = *m;
+    for _ in 0..100 {
+        let inv_t = x.try_inverse()?.transpose();
+        let g = (inv_t.norm() / x.norm()).sqrt();
+        let next = 0.5 * (x * g + inv_t / g);
+        let step = (next - x).norm();
+        x = next;
+        if step < 1e-15 {
+            return Some(x);
+        }
+    }
+    // Not converged (cannot happen for det > 0 barring overflow): let the SVD decide.
+    None
 }
 
 fn ate_sq_sum(gt: &[Matrix4<f64>], est: &[Matrix4<f64>]) -> f64 {

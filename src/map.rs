@@ -17,8 +17,9 @@
 //!   24 bytes a point and no time, while computing a normal per ICP query from the voxel's
 //!   points would cost a 3x3 eigen-decomposition per query per iteration. A zero normal means
 //!   "unknown"; the ICP then uses a point-to-point residual for that match.
-//! - [`VoxelMap::nearest`] is exact for `max_dist <= voxel_size`: a ball of that radius
-//!   meets at most 2 voxels per axis, so at most 8 of the 27 neighbours are visited.
+//! - [`VoxelMap::nearest`] is exact for `max_dist <= voxel_size` (27 neighbours at most).
+//!   It visits the query's voxel first and then only the neighbours whose box is closer than
+//!   the best match so far; with `max_dist <= voxel_size / 2` that is at most 8 voxels.
 
 use nalgebra::Point3;
 
@@ -127,12 +128,17 @@ impl VoxelMap {
 
     /// Removes everything (O(voxels in use)).
     pub fn clear(&mut self) {
-        for &k in &self.vox_key {
-            if let Some(s) = self.find_slot(k) {
-                self.slots[s] = (EMPTY, 0);
+        if self.vox_key.len() * 8 >= self.slots.len() {
+            self.slots.fill((EMPTY, 0));
+        } else {
+            // Few voxels: delete them one by one (backward shift keeps probe chains valid;
+            // blanking slots in arbitrary order would not).
+            for i in 0..self.vox_key.len() {
+                if let Some(s) = self.find_slot(self.vox_key[i]) {
+                    self.slot_remove(s);
+                }
             }
         }
-        // Every slot holding a key was listed in vox_key, so the table is empty now.
         self.vox_key.clear();
         self.vox_count.clear();
         self.vox_stamp.clear();
@@ -342,27 +348,34 @@ impl VoxelMap {
         let Some(c) = self.coords(q) else {
             return None;
         };
-        // Per axis: the own voxel, plus the neighbour on the near side when the ball
-        // crosses that face.
-        let mut axes = [[0i64; 2]; 3];
+        // Per axis: the own voxel first, then the neighbours whose face the ball crosses
+        // (one when r <= voxel / 2, else possibly both), with the gap to that face.
+        let mut axes = [[(0i64, 0.0f32); 3]; 3];
         let mut counts = [1usize; 3];
         for d in 0..3 {
             let x = q[d] * self.inv - c[d] as f32;
-            axes[d][0] = c[d];
-            if x * self.voxel < r {
-                axes[d][1] = c[d] - 1;
-                counts[d] = 2;
-            } else if (1.0 - x) * self.voxel < r {
-                axes[d][1] = c[d] + 1;
-                counts[d] = 2;
+            axes[d][0] = (c[d], 0.0);
+            let lo = x * self.voxel;
+            let hi = (1.0 - x) * self.voxel;
+            if lo < r {
+                axes[d][counts[d]] = (c[d] - 1, lo * lo);
+                counts[d] += 1;
+            }
+            if hi < r {
+                axes[d][counts[d]] = (c[d] + 1, hi * hi);
+                counts[d] += 1;
             }
         }
         let mut best2 = r * r;
         let mut best: Option<usize> = None;
         let k = self.per_voxel;
-        for &x in &axes[0][..counts[0]] {
-            for &y in &axes[1][..counts[1]] {
-                for &z in &axes[2][..counts[2]] {
+        for &(x, gx) in &axes[0][..counts[0]] {
+            for &(y, gy) in &axes[1][..counts[1]] {
+                for &(z, gz) in &axes[2][..counts[2]] {
+                    // Skip voxels whose box is farther than the best match so far.
+                    if gx + gy + gz >= best2 {
+                        continue;
+                    }
                     let Some(v) = self.find(Self::key([x, y, z])) else {
                         continue;
                     };
@@ -473,6 +486,13 @@ mod tests {
         }
         m.clear();
         assert!(m.is_empty() && m.nearest(&b[0], 1.0).is_none());
+        // Reuse after clear (small and large fill levels take different clear paths).
+        for batch in [&a[..3], &a[..], &b[..]] {
+            m.insert(batch, &[], &Pose::identity());
+            assert_eq!(m.len(), batch.len());
+            m.clear();
+            assert!(m.nearest(&batch[0], 0.5).is_none());
+        }
     }
 
     #[test]

@@ -2,12 +2,17 @@
 //! paper's up to M + N unique pairs), optionally mutual only.
 //!
 //! Two modes:
-//! - [`Matcher::global`]: exact search over all keypoints by a cache-blocked brute force:
-//!   scores `|b|^2 - 2 a.b` (rows) and `|a|^2 - 2 a.b` (columns) from one f32 dot-product
-//!   tile, so one pass gives both directions. The expansion is not bit-exact, so each
-//!   query keeps its best two scores: when they differ by more than a rounding-error bound
-//!   the winner is certainly the exact nearest neighbour, otherwise (near ties, rare) the
-//!   query is re-done exactly with [`nearest_naive`]. The result equals the naive search.
+//! - [`Matcher::global`]: exact search over all keypoints by a cache-blocked, SIMD brute
+//!   force: a tile of 4 source rows x 8 packed targets accumulates `(a - b)^2` in dimension
+//!   order, the very operations of [`dist2`], so the result is bit-identical to the naive
+//!   search (ties to the lower index), and one pass gives both directions (row minima and
+//!   column minima of the same tile).
+//!
+//!   Why not `|a|^2 - 2 a.b + |b|^2` (a matrix product, ~2x fewer operations)? It is not
+//!   exact in f32, and FPFH of planar regions (most of a street) are near-identical, so
+//!   near ties are common: certifying the winner by its margin over the second-best and
+//!   re-checking the rest exactly was measured on KITTI to re-check 20-40 % of the queries,
+//!   which cost more than the expansion saved.
 //! - [`Matcher::with_prior`]: given a predicted transform (source -> target), candidates are
 //!   only the keypoints within `matching.prior_radius * v` of the predicted position (a 3-D
 //!   grid lookup), compared exactly: much faster and robust for odometry.
@@ -96,33 +101,26 @@ const ROWS: usize = 4;
 /// Panels per cache block: 128 panels x 8 targets x 132 B = 135 KB of target descriptors,
 /// which stays in L2 while all rows of a thread stream over it.
 const PANEL_BLOCK: usize = 128;
-/// Rounding bound per unit of magnitude for a 33-term f32 sum (~ 35 * 2^-24, rounded up).
-const GAMMA: f32 = 2.5e-6;
 
-/// Best and second-best score of one query, and the best's index.
+/// Best distance of one query and its index (`NONE`: no candidate yet).
 #[derive(Clone, Copy, Debug)]
-struct Top2 {
-    best: f32,
-    second: f32,
+struct Best {
+    d: f32,
     idx: u32,
 }
 
-impl Top2 {
-    const EMPTY: Top2 = Top2 {
-        best: f32::INFINITY,
-        second: f32::INFINITY,
+impl Best {
+    const EMPTY: Best = Best {
+        d: f32::INFINITY,
         idx: NONE,
     };
 
-    /// Merges another candidate set's (best, second, idx); ties go to the lower index.
+    /// Keeps the smaller distance; ties go to the lower index.
     #[inline]
-    fn merge(&mut self, best: f32, second: f32, idx: u32) {
-        if best < self.best || (best == self.best && idx < self.idx) {
-            self.second = self.best.min(second);
-            self.best = best;
+    fn merge(&mut self, d: f32, idx: u32) {
+        if d < self.d || (d == self.d && idx < self.idx) {
+            self.d = d;
             self.idx = idx;
-        } else {
-            self.second = self.second.min(best);
         }
     }
 }
@@ -135,18 +133,13 @@ pub struct Matcher {
     max_keypoints: usize,
     /// Target descriptors packed as panels of 8: panel p, bin d at `p * 33 + d`.
     panels: Vec<[f32; LANES]>,
-    /// |b|^2 per packed target (+inf in padding lanes).
-    tnorm: Vec<f32>,
-    snorm: Vec<f32>,
-    rows: Vec<Top2>,
-    /// Per-worker column state (one slot per thread, `hough.threads`).
-    cols: Vec<Vec<Top2>>,
+    rows: Vec<Best>,
+    /// Per-worker column minima (one slot per thread, `hough.threads`).
+    cols: Vec<Vec<Best>>,
     row_nn: Vec<u32>,
     col_nn: Vec<u32>,
     grid_s: NeighbourGrid,
     grid_t: NeighbourGrid,
-    /// Statistics of the last global search.
-    pub last_exact_rechecks: usize,
 }
 
 impl Matcher {
@@ -160,15 +153,12 @@ impl Matcher {
             capacity: cfg.capacity.max_correspondences,
             max_keypoints: k,
             panels: Vec::with_capacity(kp / LANES * FPFH_BINS),
-            tnorm: Vec::with_capacity(kp),
-            snorm: Vec::with_capacity(k),
             rows: Vec::with_capacity(k),
             cols: (0..threads).map(|_| Vec::with_capacity(kp)).collect(),
             row_nn: Vec::with_capacity(k),
             col_nn: Vec::with_capacity(k),
             grid_s: NeighbourGrid::new(k),
             grid_t: NeighbourGrid::new(k),
-            last_exact_rechecks: 0,
         }
     }
 
@@ -220,14 +210,9 @@ impl Matcher {
         self.grid_s.build(&src.points[..ns], r);
         self.grid_t.build(&tgt.points[..nt], r);
         let gated = |q: &Point, qd: &Descriptor, grid: &NeighbourGrid, desc: &[Descriptor]| {
-            let mut best = (f32::INFINITY, NONE);
-            grid.for_each_within(q, r, |j, _| {
-                let d = dist2(qd, &desc[j as usize]);
-                if d < best.0 || (d == best.0 && j < best.1) {
-                    best = (d, j);
-                }
-            });
-            best.1
+            let mut best = Best::EMPTY;
+            grid.for_each_within(q, r, |j, _| best.merge(dist2(qd, &desc[j as usize]), j));
+            best.idx
         };
         self.row_nn.resize(ns, NONE);
         self.col_nn.resize(nt, NONE);
@@ -285,147 +270,83 @@ impl Matcher {
     fn search_blocked(&mut self, sd: &[Descriptor], td: &[Descriptor]) {
         let (ns, nt) = (sd.len(), td.len());
         let npanels = nt.div_ceil(LANES);
-        // Pack the targets.
+        // Pack the targets (padding lanes are +inf: never a row minimum; columns beyond
+        // nt are not read).
         self.panels.clear();
-        self.panels.resize(npanels * FPFH_BINS, [0.0; LANES]);
-        self.tnorm.clear();
-        self.tnorm.resize(npanels * LANES, f32::INFINITY);
+        self.panels.resize(npanels * FPFH_BINS, [f32::INFINITY; LANES]);
         for (j, b) in td.iter().enumerate() {
             let (p, l) = (j / LANES, j % LANES);
             for d in 0..FPFH_BINS {
                 self.panels[p * FPFH_BINS + d][l] = b[d];
             }
-            self.tnorm[j] = b.iter().map(|x| x * x).sum();
         }
-        self.snorm.clear();
-        self.snorm
-            .extend(sd.iter().map(|a| a.iter().map(|x| x * x).sum::<f32>()));
         self.rows.clear();
-        self.rows.resize(ns, Top2::EMPTY);
+        self.rows.resize(ns, Best::EMPTY);
         let workers = rayon::current_num_threads().clamp(1, self.cols.len());
         let chunk = ns.div_ceil(workers).div_ceil(ROWS) * ROWS;
         for c in &mut self.cols[..workers] {
             c.clear();
-            c.resize(nt, Top2::EMPTY);
+            c.resize(nt, Best::EMPTY);
         }
-        let (panels, tnorm, snorm) = (&self.panels, &self.tnorm, &self.snorm);
+        let panels = &self.panels;
         self.rows
             .par_chunks_mut(chunk)
             .zip(self.cols[..workers].par_iter_mut())
             .enumerate()
             .for_each(|(w, (rows, cols))| {
                 let r0 = w * chunk;
-                tile_dispatch(&sd[r0..r0 + rows.len()], r0, snorm, panels, tnorm, rows, cols);
+                tile_dispatch(&sd[r0..r0 + rows.len()], r0, panels, rows, cols);
             });
-        // Merge the workers' column states (ties to the lower source index).
+        // Merge the workers' column minima (ties to the lower source index).
         let (first, rest) = self.cols.split_at_mut(1);
         for other in &rest[..workers - 1] {
             for (a, b) in first[0].iter_mut().zip(other.iter()) {
-                a.merge(b.best, b.second, b.idx);
+                a.merge(b.d, b.idx);
             }
         }
-        // Certify or recompute exactly.
-        let max_tn = td.iter().map(|b| b.iter().map(|x| x * x).sum::<f32>()).fold(0.0, f32::max);
-        let max_sn = snorm.iter().copied().fold(0.0, f32::max);
-        let margin = |own: f32, other_max: f32, best: f32| {
-            let e = GAMMA * (other_max + 2.0 * (own * other_max).sqrt());
-            2.0 * e + 3.0 * GAMMA * (best.abs() + own) + f32::MIN_POSITIVE
-        };
-        self.row_nn.clear();
-        self.row_nn.resize(ns, NONE);
-        let rows = &self.rows;
-        let rechecks_rows: usize = self
-            .row_nn
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(256)
-            .map(|(i, nn)| {
-                let st = rows[i];
-                if st.second - st.best > margin(snorm[i], max_tn, st.best) {
-                    *nn = st.idx;
-                    0
-                } else {
-                    *nn = nearest_naive(&sd[i], td).map_or(NONE, |x| x.0);
-                    1
-                }
-            })
-            .sum();
-        self.col_nn.clear();
-        self.col_nn.resize(nt, NONE);
-        let cols = &self.cols[0];
-        let tnorm = &self.tnorm;
-        let rechecks_cols: usize = self
-            .col_nn
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(256)
-            .map(|(j, nn)| {
-                let st = cols[j];
-                if st.second - st.best > margin(tnorm[j], max_sn, st.best) {
-                    *nn = st.idx;
-                    0
-                } else {
-                    *nn = nearest_naive(&td[j], sd).map_or(NONE, |x| x.0);
-                    1
-                }
-            })
-            .sum();
-        self.last_exact_rechecks = rechecks_rows + rechecks_cols;
+        self.row_nn.extend(self.rows.iter().map(|b| b.idx));
+        self.col_nn.extend(self.cols[0][..nt].iter().map(|b| b.idx));
     }
 }
 
-/// Runs the tile kernel with AVX2 + FMA when the CPU has them, else the portable build of
-/// the same code.
+/// Runs the tile kernel with AVX2 when the CPU has it, else the portable build of the same
+/// code (same operations in the same order: identical results).
 fn tile_dispatch(
     sd: &[Descriptor],
     r0: usize,
-    snorm: &[f32],
     panels: &[[f32; LANES]],
-    tnorm: &[f32],
-    rows: &mut [Top2],
-    cols: &mut [Top2],
+    rows: &mut [Best],
+    cols: &mut [Best],
 ) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: `tile_avx2` only requires the avx2 and fma target features, which were
-            // just detected on this CPU; it has no other preconditions.
-            unsafe { tile_avx2(sd, r0, snorm, panels, tnorm, rows, cols) };
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: `tile_avx2` only requires the avx2 target feature, which was just
+            // detected on this CPU; it has no other preconditions.
+            unsafe { tile_avx2(sd, r0, panels, rows, cols) };
             return;
         }
     }
-    tile::<false>(sd, r0, snorm, panels, tnorm, rows, cols);
+    tile(sd, r0, panels, rows, cols);
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
+#[target_feature(enable = "avx2")]
 fn tile_avx2(
     sd: &[Descriptor],
     r0: usize,
-    snorm: &[f32],
     panels: &[[f32; LANES]],
-    tnorm: &[f32],
-    rows: &mut [Top2],
-    cols: &mut [Top2],
+    rows: &mut [Best],
+    cols: &mut [Best],
 ) {
-    tile::<true>(sd, r0, snorm, panels, tnorm, rows, cols);
+    tile(sd, r0, panels, rows, cols);
 }
 
-/// Scores rows `sd` (global indices from `r0`) against all packed targets, updating the
-/// rows' Top2 (over targets) and this worker's column Top2 (over its rows).
-/// `FMA`: use fused multiply-add (only where the CPU has it; `mul_add` is a slow libm call
-/// otherwise).
+/// Distances of rows `sd` (global indices from `r0`) to all packed targets, cache-blocked
+/// over target panels, updating the rows' minima (over targets) and this worker's column
+/// minima (over its rows). No fused multiply-add: bit-identical to [`dist2`].
 #[inline(always)]
-fn tile<const FMA: bool>(
-    sd: &[Descriptor],
-    r0: usize,
-    snorm: &[f32],
-    panels: &[[f32; LANES]],
-    tnorm: &[f32],
-    rows: &mut [Top2],
-    cols: &mut [Top2],
-) {
+fn tile(sd: &[Descriptor], r0: usize, panels: &[[f32; LANES]], rows: &mut [Best], cols: &mut [Best]) {
     let nt = cols.len();
     let npanels = panels.len() / FPFH_BINS;
     for pb in (0..npanels).step_by(PANEL_BLOCK) {
@@ -433,13 +354,8 @@ fn tile<const FMA: bool>(
         for rb in (0..sd.len()).step_by(ROWS) {
             let nr = (sd.len() - rb).min(ROWS);
             let mut a = [[0.0f32; FPFH_BINS]; ROWS];
-            let mut na = [f32::INFINITY; ROWS];
-            for r in 0..nr {
-                a[r] = sd[rb + r];
-                na[r] = snorm[r0 + rb + r];
-            }
+            a[..nr].copy_from_slice(&sd[rb..rb + nr]);
             let mut lb = [[f32::INFINITY; LANES]; ROWS];
-            let mut ls = [[f32::INFINITY; LANES]; ROWS];
             let mut li = [[NONE; LANES]; ROWS];
             for p in pb..pe {
                 let panel = &panels[p * FPFH_BINS..(p + 1) * FPFH_BINS];
@@ -449,40 +365,32 @@ fn tile<const FMA: bool>(
                     for r in 0..ROWS {
                         let ar = a[r][d];
                         for l in 0..LANES {
-                            acc[r][l] = if FMA {
-                                ar.mul_add(b[l], acc[r][l])
-                            } else {
-                                acc[r][l] + ar * b[l]
-                            };
+                            let x = ar - b[l];
+                            acc[r][l] += x * x;
                         }
                     }
                 }
-                let nb = &tnorm[p * LANES..(p + 1) * LANES];
+                // Lanes see increasing target indices: strict < keeps the lowest on ties.
                 for r in 0..ROWS {
                     for l in 0..LANES {
-                        let s = nb[l] - 2.0 * acc[r][l];
-                        if s < lb[r][l] {
-                            ls[r][l] = lb[r][l];
-                            lb[r][l] = s;
+                        if acc[r][l] < lb[r][l] {
+                            lb[r][l] = acc[r][l];
                             li[r][l] = (p * LANES + l) as u32;
-                        } else if s < ls[r][l] {
-                            ls[r][l] = s;
                         }
                     }
                 }
                 let jn = (nt - p * LANES).min(LANES);
                 for l in 0..jn {
                     let c = &mut cols[p * LANES + l];
-                    for r in 0..nr {
-                        let s = na[r] - 2.0 * acc[r][l];
-                        c.merge(s, f32::INFINITY, (r0 + rb + r) as u32);
+                    for (r, acc_r) in acc.iter().enumerate().take(nr) {
+                        c.merge(acc_r[l], (r0 + rb + r) as u32);
                     }
                 }
             }
             for r in 0..nr {
                 let st = &mut rows[rb + r];
                 for l in 0..LANES {
-                    st.merge(lb[r][l], ls[r][l], li[r][l]);
+                    st.merge(lb[r][l], li[r][l]);
                 }
             }
         }

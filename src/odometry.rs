@@ -20,9 +20,9 @@ use std::time::Instant;
 
 use nalgebra::{Isometry3, Matrix3};
 
-use crate::cloud::{Cloud, Preprocessor};
 use crate::icp::{self, IcpParams, IcpResult};
 use crate::map::VoxelMap;
+use crate::registration::{Prepared, Registration, RegistrationResult};
 use crate::{Config, Result, Sweep};
 
 use motion::ConstantVelocity;
@@ -88,6 +88,15 @@ pub struct StageTimes {
     pub map_ms: f64,
 }
 
+/// Copies a vote's evidence into `h`.
+fn fill_vote_health(h: &mut Health, r: &RegistrationResult, global: bool) {
+    h.peak_votes = r.votes;
+    h.peak_ratio = r.peak_ratio.min(1e6) as f32;
+    h.inliers = r.inliers as u32;
+    h.dropped_votes = r.dropped_votes + r.out_of_range_votes;
+    h.global_vote = global;
+}
+
 #[derive(Clone, Copy, Debug)]
 pub struct PoseEstimate {
     pub seq: u64,
@@ -105,14 +114,23 @@ pub struct PoseEstimate {
 
 pub struct Odometry {
     cfg: crate::config::Odometry,
-    pre: Preprocessor,
-    /// The current sweep, voxelised, with normals.
-    cloud: Cloud,
+    /// Pairwise registration workspace (features, prior-centred / global Hough vote,
+    /// re-fit); its pair ICP is off, the odometry runs ICP against its map instead.
+    reg: Registration,
+    /// Prepared sweeps: `slots[cur]` receives the new sweep, the other holds the last
+    /// usable sweep (the vote target). Swapped, never reallocated.
+    slots: [Prepared; 2],
+    cur: usize,
+    /// World pose of the sweep in the target slot (`None` before the first usable sweep).
+    target_pose: Option<Isometry3<f64>>,
     /// Recent sweeps in the world frame: the ICP target.
     map: VoxelMap,
     icp: IcpParams,
     pose: Isometry3<f64>,
     prior: ConstantVelocity,
+    /// The prediction rests on a measured (or seeded) motion and the last sweep did not
+    /// fall back: the prior-centred vote can be trusted to look in the right place.
+    prior_trusted: bool,
     sweeps: u64,
 }
 
@@ -121,16 +139,28 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// A registration candidate for the sweep: where ICP started from and what it gave.
+#[derive(Clone, Copy)]
+struct Candidate {
+    pose: Isometry3<f64>,
+    status: Status,
+    health: Health,
+}
+
 impl Odometry {
     pub fn new(cfg: &Config) -> Result<Odometry> {
         cfg.validate(std::path::Path::new("<odometry config>"))?;
         let o = &cfg.odometry;
-        let pre = Preprocessor::new(cfg);
-        let cloud = pre.new_cloud();
+        let mut reg_cfg = cfg.clone();
+        reg_cfg.refine.icp = false;
+        let reg = Registration::new(&reg_cfg)?;
+        let slots = [reg.new_prepared(), reg.new_prepared()];
         Ok(Odometry {
             cfg: o.clone(),
-            pre,
-            cloud,
+            reg,
+            slots,
+            cur: 0,
+            target_pose: None,
             map: VoxelMap::new(
                 cfg.capacity.map_voxels,
                 o.map_voxel_size,
@@ -147,6 +177,7 @@ impl Odometry {
             },
             pose: Isometry3::identity(),
             prior: ConstantVelocity::default(),
+            prior_trusted: false,
             sweeps: 0,
         })
     }
@@ -157,7 +188,16 @@ impl Odometry {
         self.pose = Isometry3::identity();
         self.prior.reset();
         self.map.clear();
+        self.target_pose = None;
+        self.prior_trusted = false;
         self.sweeps = 0;
+    }
+
+    /// Seeds the motion prior with a known per-sweep motion (e.g. from wheel odometry at
+    /// start-up); otherwise the first prediction is "standing still".
+    pub fn seed_motion(&mut self, delta: &Isometry3<f64>, stamp_ns: u64) {
+        self.prior.update(delta, stamp_ns);
+        self.prior_trusted = true;
     }
 
     /// Current pose (world <- sensor) of the last sweep.
@@ -180,7 +220,6 @@ impl Odometry {
     pub fn push(&mut self, sweep: &Sweep) -> PoseEstimate {
         let t0 = Instant::now();
         let mut stages = StageTimes::default();
-        let mut health = Health::default();
         let first = self.sweeps == 0;
         let predicted = if first {
             Isometry3::identity()
@@ -189,43 +228,66 @@ impl Odometry {
         };
         let guess = motion::chain(&self.pose, &predicted);
 
-        let t = Instant::now();
-        self.pre.run(sweep.points, &mut self.cloud);
-        stages.prepare_ms = ms(t);
-        health.points = self.cloud.len() as u32;
-
-        let (new_pose, status) = if self.cloud.len() < self.cfg.min_points {
-            // Empty or tiny sweep: nothing to register, the prior is all we have.
-            (guess, Status::Degenerate)
-        } else if self.map.is_empty() {
-            // First usable sweep (or the map was lost): it defines the map.
-            let s = if first { Status::Ok } else { Status::Fallback };
-            (guess, s)
-        } else {
-            let t = Instant::now();
-            let r = icp::align(&self.map, &self.cloud.points, &guess, &self.icp);
-            stages.icp_ms = ms(t);
-            self.judge_icp(&r, &guess, &mut health)
+        let cur = self.cur;
+        self.reg.prepare(sweep.points, &mut self.slots[cur]);
+        stages.prepare_ms = self.slots[cur].prepare_ms;
+        let n = self.slots[cur].cloud.len();
+        let mut health = Health {
+            points: n as u32,
+            ..Health::default()
         };
 
-        let new_pose = if motion::is_finite(&new_pose) {
-            new_pose
+        let c = match self.target_pose {
+            _ if n < self.cfg.min_points => {
+                // Empty or tiny sweep: nothing to register, the prior is all we have.
+                Candidate {
+                    pose: guess,
+                    status: Status::Degenerate,
+                    health,
+                }
+            }
+            Some(target_pose) if !self.map.is_empty() => {
+                self.register(&guess, &target_pose, health, &mut stages)
+            }
+            _ => {
+                // First usable sweep (or the map was lost): it defines the map.
+                Candidate {
+                    pose: guess,
+                    status: if first { Status::Ok } else { Status::Fallback },
+                    health,
+                }
+            }
+        };
+        health = c.health;
+        let new_pose = if motion::is_finite(&c.pose) {
+            c.pose
         } else {
             guess
         };
         let delta = motion::chain(&self.pose.inverse(), &new_pose);
-        match status {
-            Status::Ok | Status::Recovered => self.prior.update(&delta, sweep.stamp_ns),
-            Status::Degenerate | Status::Fallback => self.prior.coast(&predicted, sweep.stamp_ns),
+        match c.status {
+            // The first sweep measures no motion: the prior stays untrusted.
+            Status::Ok | Status::Recovered if !first => {
+                self.prior.update(&delta, sweep.stamp_ns);
+                self.prior_trusted = true;
+            }
+            Status::Fallback => {
+                self.prior.coast(&predicted, sweep.stamp_ns);
+                self.prior_trusted = false;
+            }
+            _ => self.prior.coast(&predicted, sweep.stamp_ns),
         }
         self.pose = new_pose;
 
         let t = Instant::now();
-        if self.cloud.len() >= self.cfg.min_points {
+        if n >= self.cfg.min_points {
             let centre = icp::position(&self.pose);
             self.map.remove_far(&centre, self.cfg.map_radius);
-            self.map
-                .insert(&self.cloud.points, &self.cloud.normals, &self.pose);
+            let s = &self.slots[cur];
+            self.map.insert(&s.cloud.points, &s.cloud.normals, &self.pose);
+            // This sweep becomes the next vote target.
+            self.target_pose = Some(self.pose);
+            self.cur = 1 - cur;
         }
         stages.map_ms = ms(t);
         self.sweeps += 1;
@@ -234,10 +296,111 @@ impl Odometry {
             stamp_ns: sweep.stamp_ns,
             pose: self.pose,
             delta,
-            status,
+            status: c.status,
             health,
             latency_ms: ms(t0),
             stages,
+        }
+    }
+
+    /// Vote against the target sweep relative to the prediction, ICP against the map from
+    /// there; when the vote is weak or ICP fails, or when the prediction is not trusted
+    /// (no measured motion yet, or the last sweep fell back), vote globally (no prior).
+    fn register(
+        &mut self,
+        guess: &Isometry3<f64>,
+        target_pose: &Isometry3<f64>,
+        health: Health,
+        stages: &mut StageTimes,
+    ) -> Candidate {
+        let mut a = None;
+        if self.prior_trusted {
+            let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
+            // Prediction as a source -> target transform (the target may be several
+            // sweeps back when sweeps in between were unusable).
+            let rel_prior = target_pose.inverse() * guess;
+            let t = Instant::now();
+            let r = self.reg.register(src, tgt, Some(&rel_prior));
+            stages.vote_ms = ms(t);
+            let strong = r.success
+                && r.votes >= self.cfg.min_peak_votes
+                && motion::difference(&rel_prior, &r.transform).0
+                    <= self.cfg.max_prior_deviation;
+            let mut h = health;
+            fill_vote_health(&mut h, &r, false);
+            let init = if strong {
+                motion::chain(target_pose, &r.transform)
+            } else {
+                *guess
+            };
+            let t = Instant::now();
+            let c = self.scan_to_map(&init, guess, h);
+            stages.icp_ms = ms(t);
+            if strong && c.status != Status::Fallback {
+                return c;
+            }
+            a = Some(c);
+        }
+        // A global vote, no prior: recovery, or the first measured motion.
+        let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
+        let t = Instant::now();
+        let g = self.reg.register(src, tgt, None);
+        stages.vote_ms += ms(t);
+        let b = if g.success && g.votes >= self.cfg.min_peak_votes {
+            let mut h = health;
+            fill_vote_health(&mut h, &g, true);
+            let t = Instant::now();
+            let init = motion::chain(target_pose, &g.transform);
+            let c = self.scan_to_map(&init, guess, h);
+            stages.icp_ms += ms(t);
+            Some(c)
+        } else {
+            None
+        };
+        let a = match a {
+            Some(a) => a,
+            None => {
+                if let Some(b) = b.filter(|b| b.status != Status::Fallback) {
+                    return b;
+                }
+                let t = Instant::now();
+                let c = self.scan_to_map(guess, guess, health);
+                stages.icp_ms += ms(t);
+                return c;
+            }
+        };
+        let Some(mut b) = b else {
+            return a;
+        };
+        let better = match (a.status, b.status) {
+            (_, Status::Fallback) => false,
+            (Status::Fallback, _) => true,
+            _ => b.health.icp_inlier_ratio > a.health.icp_inlier_ratio,
+        };
+        if !better {
+            return a;
+        }
+        if b.status == Status::Ok {
+            b.status = Status::Recovered;
+        }
+        b
+    }
+
+    /// Scan-to-map ICP of the current sweep from `init`, judged.
+    fn scan_to_map(
+        &self,
+        init: &Isometry3<f64>,
+        guess: &Isometry3<f64>,
+        mut health: Health,
+    ) -> Candidate {
+        let src = &self.slots[self.cur].cloud.points;
+        let (map, icp) = (&self.map, &self.icp);
+        let r = self.reg.pool().install(|| icp::align(map, src, init, icp));
+        let (pose, status) = self.judge_icp(&r, guess, &mut health);
+        Candidate {
+            pose,
+            status,
+            health,
         }
     }
 

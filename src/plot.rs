@@ -2,7 +2,7 @@
 //!
 //! The view is x (right) against z (forward) of the KITTI camera frame: looking down from
 //! above (camera y points down). Both axes use the same metres-per-pixel scale, so turns
-//! and drift look as they are. The font is embedded (Hack, from the `epaint_default_fonts`
+//! and drift look as they are. The font is embedded (Ubuntu Light, from the `epaint_default_fonts`
 //! crate) and registered with plotters' ab_glyph backend: no system fonts are needed.
 
 use std::path::Path;
@@ -31,7 +31,7 @@ fn register_font() {
             let _ = plotters::style::register_font(
                 family,
                 FontStyle::Normal,
-                epaint_default_fonts::HACK_REGULAR,
+                epaint_default_fonts::UBUNTU_LIGHT,
             );
         }
     });
@@ -96,7 +96,7 @@ fn draw(
 ) -> std::result::Result<(), Box<dyn std::error::Error>> {
     let root = BitMapBackend::new(path, (WIDTH, HEIGHT)).into_drawing_area();
     root.fill(&WHITE)?;
-    let mut area = root.clone();
+    let mut area = root.margin(8, 0, 0, 0);
     for (i, line) in title.lines().enumerate() {
         let size = if i == 0 { 26 } else { 20 };
         area = area.titled(line, (FONT, size))?;
@@ -121,23 +121,15 @@ fn draw(
 
     let gt_color = RGBColor(40, 40, 40);
     let est_color = RGBColor(220, 40, 30);
-    let mut end_labelled = false;
-    for (poses, color, name) in [(gt, gt_color, "ground truth"), (est, est_color, "estimate")] {
-        if poses.is_empty() {
-            continue;
-        }
-        chart
-            .draw_series(LineSeries::new(poses.iter().map(xz), color.stroke_width(2)))?
-            .label(name)
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], color.stroke_width(3)));
-        let end = xz(poses.last().expect("non-empty"));
-        let marker =
-            chart.draw_series(std::iter::once(TriangleMarker::new(end, 9, color.filled())))?;
-        if !end_labelled {
-            marker
-                .label("end")
-                .legend(|(x, y)| TriangleMarker::new((x + 10, y), 7, BLACK.filled()));
-            end_labelled = true;
+    let series = [(gt, gt_color, "ground truth"), (est, est_color, "estimate")];
+    for (poses, color, name) in series {
+        if !poses.is_empty() {
+            chart
+                .draw_series(LineSeries::new(poses.iter().map(xz), color.stroke_width(2)))?
+                .label(name)
+                .legend(move |(x, y)| {
+                    PathElement::new([(x, y), (x + 20, y)], color.stroke_width(3))
+                });
         }
     }
     let start = xz(gt.first().or(est.first()).expect("one is non-empty"));
@@ -145,6 +137,14 @@ fn draw(
         .draw_series(std::iter::once(Circle::new(start, 8, GREEN.filled())))?
         .label("start")
         .legend(|(x, y)| Circle::new((x + 10, y), 6, GREEN.filled()));
+    // End markers in each trajectory's colour; one legend entry.
+    let ends = series
+        .iter()
+        .filter_map(|(p, c, _)| p.last().map(|e| TriangleMarker::new(xz(e), 9, c.filled())));
+    chart
+        .draw_series(ends)?
+        .label("end")
+        .legend(|(x, y)| TriangleMarker::new((x + 10, y), 7, BLACK.filled()));
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperLeft)

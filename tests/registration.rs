@@ -114,10 +114,10 @@ fn full_table_drops_and_counts_votes_but_finds_the_peak() {
     assert_eq!(sb.dropped, 0);
     // Tight table (far fewer bins than outlier votes): drops votes, still the right peak,
     // and the voting is deterministic.
-    let mut small = Hough::new(2, 256, 50_000, 256);
+    let mut small = Hough::new(2, 48, 50_000, 48);
     let ss = pool.install(|| small.vote(&src, &tgt, &pairs, None, &params(50_000)));
     assert!(ss.dropped > 0, "{ss:?}");
-    assert!(ss.bins <= 256);
+    assert!(ss.bins <= 48);
     assert_eq!(ss.passed, sb.passed);
     let peak = ss.peak.unwrap();
     assert!(
@@ -152,13 +152,13 @@ fn hough_with_prior_bins_relative_to_it() {
 fn scene_sample(seed: u64, n: usize) -> Vec<Point> {
     let mut layout = Pcg64Mcg::seed_from_u64(99);
     // Boxes: centre x, y, half sizes, height, yaw.
-    let boxes: Vec<[f64; 6]> = (0..24)
+    let boxes: Vec<[f64; 6]> = (0..16)
         .map(|_| {
             [
-                uni(&mut layout) * 80.0 - 40.0,
-                uni(&mut layout) * 80.0 - 40.0,
-                1.0 + uni(&mut layout) * 5.0,
-                1.0 + uni(&mut layout) * 5.0,
+                uni(&mut layout) * 50.0 - 25.0,
+                uni(&mut layout) * 50.0 - 25.0,
+                1.0 + uni(&mut layout) * 3.0,
+                1.0 + uni(&mut layout) * 3.0,
                 2.0 + uni(&mut layout) * 8.0,
                 uni(&mut layout) * 3.14,
             ]
@@ -179,7 +179,7 @@ fn scene_sample(seed: u64, n: usize) -> Vec<Point> {
         let kind = uni(&mut rng);
         let p = if kind < 0.35 {
             // Ground with a gentle slope in one quadrant.
-            let (x, y) = (uni(&mut rng) * 90.0 - 45.0, uni(&mut rng) * 90.0 - 45.0);
+            let (x, y) = (uni(&mut rng) * 50.0 - 25.0, uni(&mut rng) * 50.0 - 25.0);
             let z = if x > 10.0 && y > 0.0 {
                 -1.7 + 0.1 * (x - 10.0)
             } else {
@@ -225,7 +225,7 @@ fn scene_sample(seed: u64, n: usize) -> Vec<Point> {
 /// Raw sweep of the scene seen from `sensor` (world -> sensor frame), points in range.
 fn sweep(seed: u64, sensor: &Pose) -> Vec<[f32; 4]> {
     let inv = sensor.inverse();
-    scene_sample(seed, 60_000)
+    scene_sample(seed, 100_000)
         .iter()
         .map(|p| (inv * p.cast::<f64>()).cast::<f32>())
         .filter(|p| p.coords.norm() < 60.0)
@@ -265,11 +265,15 @@ fn random_transforms_up_to_30_deg_and_10_m() {
         assert!(r.success, "{r:?}");
         let (e_r, e_t) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
         eprintln!(
-            "pair {k}: yaw {:.1} deg, {:.1} m -> RRE {e_r:.3} deg RTE {:.3} m (votes {}, inliers {}, icp {:.3})",
+            "pair {k}: yaw {:.1} deg, {:.1} m -> RRE {e_r:.3} deg RTE {:.3} m (votes {}, score {:.1}/{:.1}, corr {}, passed {}, inliers {}, icp {:.3})",
             yaw.to_degrees(),
             dist,
             e_t,
             r.votes,
+            r.peak_score,
+            r.second_score,
+            r.correspondences,
+            r.triplets_passed,
             r.inliers,
             r.icp_residual
         );

@@ -90,7 +90,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let frames: Vec<usize> = (0..sim.len()).map(|i| sim.source_index(i)).collect();
     record::write_stats_csv(&csv_path, &frames, &estimates)?;
     let report = record::Report::new(Some(&gt), &est_cam, &estimates)?;
-    let plotted = plot(&png_path, Some(&gt), &est_cam, "houghlo demo");
+    let plotted = plot(&png_path, Some(&gt), &est_cam, "houghlo demo", &report);
     if let Err(e) = &plotted {
         tracing::warn!("no plot: {e:#}");
     }

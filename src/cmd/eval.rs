@@ -1,7 +1,7 @@
 //! `houghlo eval --gt GT.txt --est EST.txt [--json] [--plot out.png]`: the KITTI devkit
 //! metric, its non-standard short variant, ATE and RPE of an estimated trajectory.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use houghlo::{eval, plot};
 
@@ -27,8 +27,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(png) = &args.plot {
         let title = format!(
             "{} vs {}\n{}",
-            args.est.display(),
-            args.gt.display(),
+            short_name(&args.est),
+            short_name(&args.gt),
             metrics.headline()
         );
         plot::trajectory_png(png, &gt, &est, &title)?;
@@ -43,4 +43,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The last two path components (`poses/00.txt`): enough to tell files apart in a title.
+fn short_name(p: &Path) -> String {
+    let parts: Vec<_> = p.components().rev().take(2).collect();
+    parts
+        .iter()
+        .rev()
+        .map(|c| c.as_os_str().to_string_lossy())
+        .collect::<Vec<_>>()
+        .join("/")
 }

@@ -60,7 +60,10 @@ pub struct Args {
 }
 
 /// Loads the config and applies `--prefix`.
-pub(crate) fn ipc_config(config: Option<&std::path::Path>, prefix: Option<&str>) -> anyhow::Result<Config> {
+pub(crate) fn ipc_config(
+    config: Option<&std::path::Path>,
+    prefix: Option<&str>,
+) -> anyhow::Result<Config> {
     let mut cfg = Config::load(config)?;
     if let Some(p) = prefix {
         cfg.ipc.prefix = p.to_string();
@@ -94,7 +97,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         };
         Box::new(SimSource::new(Simulator::new(&spec)?))
     };
-    anyhow::ensure!(!source.is_empty(), "no frames selected (--start {} is past the end)", a.start);
+    anyhow::ensure!(
+        !source.is_empty(),
+        "no frames selected (--start {} is past the end)",
+        a.start
+    );
     let ep = Endpoints::open(&node_name("publish"), &cfg)?;
     let opts = PublishOptions {
         rate_hz: a.rate,
@@ -105,7 +112,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         max_sweeps: None,
     };
     let t0 = Instant::now();
-    let r = lidar::publish(&ep, source.as_mut(), &opts, &mut |e| eprintln!("publish: {e}"))?;
+    let r = lidar::publish(&ep, source.as_mut(), &opts, &mut |e| {
+        eprintln!("publish: {e}")
+    })?;
     let secs = t0.elapsed().as_secs_f64();
     let lat = Percentiles::of(&r.latency_ms);
     println!(

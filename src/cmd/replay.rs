@@ -86,7 +86,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let gt = ds.gt_for(&frames);
     let report = record::Report::new(gt.as_deref(), &est_cam, &estimates)?;
     if let Some(p) = &a.plot {
-        plot(p, gt.as_deref(), &est_cam, &a.seq)?;
+        plot(p, gt.as_deref(), &est_cam, &format!("houghlo replay {}", a.seq), &report)?;
     }
     if a.json {
         println!("{}", report.json()?);
@@ -114,13 +114,20 @@ pub(crate) fn progress(n: usize) -> indicatif::ProgressBar {
     bar
 }
 
-/// Trajectory plot (top view, cam0 x/z) of the estimate, with the ground truth when known.
+/// Trajectory plot (top view, cam0 x/z) of the estimate, with the ground truth when known;
+/// the title carries the metric headline.
 pub(crate) fn plot(
     path: &std::path::Path,
     gt: Option<&[nalgebra::Matrix4<f64>]>,
     est: &[nalgebra::Matrix4<f64>],
     title: &str,
+    report: &record::Report,
 ) -> anyhow::Result<()> {
-    let _ = (path, gt, est, title);
-    anyhow::bail!("plotting is not available yet")
+    let mut t = title.to_string();
+    if let Some(m) = &report.metrics {
+        t.push('\n');
+        t.push_str(&m.headline());
+    }
+    houghlo::plot::trajectory_png(path, gt.unwrap_or(&[]), est, &t)?;
+    Ok(())
 }

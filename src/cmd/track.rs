@@ -63,7 +63,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             } else {
                 format!("poses_seg{}.txt", seg.id)
             };
-            let cam: Vec<_> = seg.poses.iter().map(|p| kitti::velo_to_cam(p, &tr)).collect();
+            let cam: Vec<_> = seg
+                .poses
+                .iter()
+                .map(|p| kitti::velo_to_cam(p, &tr))
+                .collect();
             kitti::write_poses(&out.join(&name), &cam)?;
         }
         let json = out.join("track.json");

@@ -75,7 +75,10 @@ impl Endpoints {
         let names = ServiceNames::new(&cfg.ipc.prefix);
         let node_name_v =
             NodeName::new(node_name).map_err(|e| ipc_err(format!("node name `{node_name}`"), e))?;
+        // An explicit iceoryx2 config (its defaults): no search for a global config file,
+        // no warning about a missing one in every process.
         let node = NodeBuilder::new()
+            .config(&iceoryx2::config::Config::default())
             .name(&node_name_v)
             .create::<ipc::Service>()
             .map_err(|e| ipc_err("create iceoryx2 node", e))?;

@@ -160,8 +160,10 @@ pub struct PublishReport {
     pub pose_timeouts: u64,
     /// Poses received for this run's sweeps.
     pub poses: u64,
-    /// Sweep -> pose latency of each received pose (ms).
+    /// Sweep -> pose latency of each received pose (ms; the first 65,536).
     pub latency_ms: Vec<f64>,
+    /// The tracker's `Odometry::push` time of each received pose (ms).
+    pub odometry_ms: Vec<f64>,
     /// Highest sweep seq the tracker reported as skipped in total.
     pub skipped_by_tracker: u64,
     /// Time spent waiting in `send` + `notify` (ms), max over the run: shows that the
@@ -183,7 +185,10 @@ impl std::fmt::Display for PublishEvent {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             PublishEvent::WaitingForSubscriber { service } => {
-                write!(f, "waiting for a subscriber on `{service}` (--no-wait to skip)")
+                write!(
+                    f,
+                    "waiting for a subscriber on `{service}` (--no-wait to skip)"
+                )
             }
             PublishEvent::Ready { shm_bytes } => write!(
                 f,
@@ -195,7 +200,10 @@ impl std::fmt::Display for PublishEvent {
                 "sweep seq {seq}: {points} points exceed capacity.max_points, truncated"
             ),
             PublishEvent::PoseTimeout { seq } => {
-                write!(f, "no pose for sweep seq {seq} in time, sending the next anyway")
+                write!(
+                    f,
+                    "no pose for sweep seq {seq} in time, sending the next anyway"
+                )
             }
         }
     }
@@ -216,6 +224,7 @@ pub fn publish(
     let mut poses = PoseTap::new(ep)?;
     let mut report = PublishReport {
         latency_ms: Vec::with_capacity(1 << 16),
+        odometry_ms: Vec::with_capacity(1 << 16),
         ..PublishReport::default()
     };
     if opts.wait_for_subscriber && ep.sweep_subscribers() == 0 {
@@ -289,7 +298,11 @@ pub fn publish(
                 Some(p) => {
                     let r = poses.wait_until(ep, next_send, None, start_wall, &mut report);
                     let now = Instant::now();
-                    next_send = if now > next_send + p { now } else { next_send + p };
+                    next_send = if now > next_send + p {
+                        now
+                    } else {
+                        next_send + p
+                    };
                     r
                 }
                 None => match awaiting {
@@ -356,9 +369,13 @@ impl PoseTap {
             // Only poses of sweeps this run sent (a pose stream may carry older ones).
             if p.sweep_sent_ns >= start_wall {
                 let now = wall_ns();
-                report
-                    .latency_ms
-                    .push(now.saturating_sub(p.sweep_sent_ns) as f64 * 1e-6);
+                // Bounded: the first 65,536 poses give the figures; no growth after that.
+                if report.latency_ms.len() < report.latency_ms.capacity() {
+                    report
+                        .latency_ms
+                        .push(now.saturating_sub(p.sweep_sent_ns) as f64 * 1e-6);
+                    report.odometry_ms.push(p.odometry_ms as f64);
+                }
                 report.poses += 1;
                 report.skipped_by_tracker = report.skipped_by_tracker.max(p.skipped_total);
                 self.last_seq = Some(self.last_seq.map_or(p.seq, |s| s.max(p.seq)));

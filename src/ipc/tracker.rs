@@ -31,7 +31,9 @@ use crate::{Config, RawPoint, Result, Sweep};
 #[derive(Clone, Debug, PartialEq)]
 pub enum TrackEvent {
     /// Ports are up; sweeps are awaited.
-    Ready { prefix: String },
+    Ready {
+        prefix: String,
+    },
     /// A new segment begins with sweep `seq`.
     NewSegment {
         segment: u64,
@@ -39,13 +41,27 @@ pub enum TrackEvent {
         new_publisher: bool,
     },
     /// Sweeps skipped right before `seq` (the tracker was slower than the sensor).
-    Skipped { seq: u64, count: u64 },
-    Rejected { seq: u64, reason: Reject },
-    Cleaned { seq: u64, points: u32 },
+    Skipped {
+        seq: u64,
+        count: u64,
+    },
+    Rejected {
+        seq: u64,
+        reason: Reject,
+    },
+    Cleaned {
+        seq: u64,
+        points: u32,
+    },
     /// The number of sweep publishers dropped; `reaped` dead nodes were cleaned up (> 0:
     /// the publisher crashed rather than left).
-    PublisherGone { remaining: usize, reaped: u64 },
-    PublisherJoined { publishers: usize },
+    PublisherGone {
+        remaining: usize,
+        reaped: u64,
+    },
+    PublisherJoined {
+        publishers: usize,
+    },
 }
 
 impl std::fmt::Display for TrackEvent {
@@ -66,7 +82,10 @@ impl std::fmt::Display for TrackEvent {
                 }
             ),
             TrackEvent::Skipped { seq, count } => {
-                write!(f, "skipped {count} sweep(s) before seq {seq} (odometry slower than the sensor)")
+                write!(
+                    f,
+                    "skipped {count} sweep(s) before seq {seq} (odometry slower than the sensor)"
+                )
             }
             TrackEvent::Rejected { seq, reason } => {
                 write!(f, "rejected sweep seq {seq}: {reason}")
@@ -76,9 +95,15 @@ impl std::fmt::Display for TrackEvent {
             }
             TrackEvent::PublisherGone { remaining, reaped } => {
                 if *reaped > 0 {
-                    write!(f, "publisher gone (dead, reaped {reaped} node(s)); {remaining} left, waiting for a publisher")
+                    write!(
+                        f,
+                        "publisher gone (dead, reaped {reaped} node(s)); {remaining} left, waiting for a publisher"
+                    )
                 } else {
-                    write!(f, "publisher gone (left); {remaining} left, waiting for a publisher")
+                    write!(
+                        f,
+                        "publisher gone (left); {remaining} left, waiting for a publisher"
+                    )
                 }
             }
             TrackEvent::PublisherJoined { publishers } => {
@@ -338,6 +363,15 @@ impl Tracker {
                     };
                     let origin = sample.origin();
                     let new_publisher = last_origin.is_some_and(|o| o != origin);
+                    if last_origin != Some(origin) {
+                        // A publisher that lives shorter than one reap interval must still
+                        // be counted, or its death would go unnoticed.
+                        let now = ep.sweep_publishers();
+                        if now > publishers {
+                            publishers = now;
+                            events(TrackEvent::PublisherJoined { publishers: now });
+                        }
+                    }
                     last_origin = Some(origin);
                     let mut msg = self.handle(
                         sample.user_header(),
@@ -401,7 +435,7 @@ mod tests {
         let mut t = tracker();
         let pts = cloud(100);
         let mut ev = Vec::new();
-        let mut push = |t: &mut Tracker, seq, newp, ev: &mut Vec<TrackEvent>| {
+        let push = |t: &mut Tracker, seq, newp, ev: &mut Vec<TrackEvent>| {
             t.handle(&hdr(seq, 100), &pts, newp, &mut |e| ev.push(e), &mut || {})
         };
         let a = push(&mut t, 0, false, &mut ev);
@@ -428,7 +462,10 @@ mod tests {
         assert_eq!(m.status, STATUS_REJECTED);
         assert_eq!(Reject::name(m.reject), "count_above_len");
         assert_eq!(m.rejected_total, 1);
-        assert!(matches!(ev[1], TrackEvent::Rejected { seq: 0, .. }), "{ev:?}");
+        assert!(
+            matches!(ev[1], TrackEvent::Rejected { seq: 0, .. }),
+            "{ev:?}"
+        );
         // The next good sweep continues the segment.
         let m = t.handle(&hdr(1, 10), &pts, false, &mut |_| {}, &mut || {});
         assert_ne!(m.status, STATUS_REJECTED);

@@ -38,7 +38,7 @@ use crate::error::{Error, Result};
 use crate::kitti;
 
 pub use route::TrajectorySource;
-pub use scene::{ScenePreset, SceneParams};
+pub use scene::{SceneParams, ScenePreset};
 pub use sensor::SensorConfig;
 pub use shapes::{Material, Prim};
 pub use write::{WriteStats, write_sequence};
@@ -85,7 +85,8 @@ impl SimConfig {
             key,
             msg,
         };
-        let user: toml::Table = toml::from_str(text).map_err(|e| cfg_err(String::new(), e.to_string()))?;
+        let user: toml::Table =
+            toml::from_str(text).map_err(|e| cfg_err(String::new(), e.to_string()))?;
         let file_preset = match user.get("scene").and_then(|s| s.get("preset")) {
             Some(v) => Some(
                 ScenePreset::deserialize(v.clone())
@@ -98,10 +99,17 @@ impl SimConfig {
             .map_err(|e| cfg_err(String::new(), e.to_string()))?;
         merge(&mut merged, user);
         if let Some(toml::Value::Table(s)) = merged.get_mut("scene") {
-            s.insert("preset".into(), toml::Value::try_from(p).expect("preset serialises"));
+            s.insert(
+                "preset".into(),
+                toml::Value::try_from(p).expect("preset serialises"),
+            );
         }
-        let cfg: SimConfig = serde_path_to_error::deserialize(merged)
-            .map_err(|e| cfg_err(e.path().to_string(), e.inner().to_string().trim().to_string()))?;
+        let cfg: SimConfig = serde_path_to_error::deserialize(merged).map_err(|e| {
+            cfg_err(
+                e.path().to_string(),
+                e.inner().to_string().trim().to_string(),
+            )
+        })?;
         cfg.validate(origin)?;
         Ok(cfg)
     }
@@ -300,7 +308,9 @@ impl Simulator {
         let r = &self.renderer;
         let src = self.route.source_index[i] as u64;
         let mut rng = Pcg64Mcg::seed_from_u64(
-            self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ src.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ 0x5157,
+            self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                ^ src.wrapping_mul(0xD1B5_4A32_D192_ED03)
+                ^ 0x5157,
         );
         let mut gauss = Gauss::default();
         let (min_r, max_r) = (s.min_range as f32, s.max_range as f32);

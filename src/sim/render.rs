@@ -78,7 +78,14 @@ impl Renderer {
         let img = &self.img;
         let setups = &mut self.setups;
         scene.for_each_near([o.x, o.y], max_range, |id| {
-            if let Some(s) = setup(&scene.prims[id as usize], id, &rs_arr, origin, img, max_range) {
+            if let Some(s) = setup(
+                &scene.prims[id as usize],
+                id,
+                &rs_arr,
+                origin,
+                img,
+                max_range,
+            ) {
                 setups.push(s);
             }
         });
@@ -169,7 +176,11 @@ fn setup(
             m[i][j] = (0..3).map(|k| rpt[i][k] * rs[k][j]).sum();
         }
     }
-    let rel = [o[0] - prim.center[0], o[1] - prim.center[1], o[2] - prim.center[2]];
+    let rel = [
+        o[0] - prim.center[0],
+        o[1] - prim.center[1],
+        o[2] - prim.center[2],
+    ];
     let ol = [
         rpt[0][0] * rel[0] + rpt[0][1] * rel[1],
         rpt[1][0] * rel[0] + rpt[1][1] * rel[1],

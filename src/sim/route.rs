@@ -109,7 +109,8 @@ fn cam_to_world(
     let tr_inv = tr.try_inverse().ok_or_else(|| {
         Error::Input(format!(
             "{}Tr (velodyne -> cam0) is not invertible",
-            path.map(|p| format!("{}: ", p.display())).unwrap_or_default()
+            path.map(|p| format!("{}: ", p.display()))
+                .unwrap_or_default()
         ))
     })?;
     Ok(cam.iter().map(|p| rigid(&(tr_inv * p * tr))).collect())
@@ -173,11 +174,11 @@ pub fn builtin_route() -> Vec<Isometry3<f64>> {
     // (length m, curvature 1/m) pieces.
     let pieces: [(f64, f64); 9] = [
         (90.0, 0.0),
-        (31.4, 1.0 / 20.0),  // 90 deg left, r = 20 m
+        (31.4, 1.0 / 20.0), // 90 deg left, r = 20 m
         (70.0, 0.0),
         (47.1, -1.0 / 30.0), // 90 deg right, r = 30 m
         (60.0, 0.0),
-        (40.0, 1.0 / 45.0),  // S-bend
+        (40.0, 1.0 / 45.0), // S-bend
         (40.0, -1.0 / 45.0),
         (80.0, 0.0),
         (39.3, -1.0 / 25.0), // 90 deg right, r = 25 m

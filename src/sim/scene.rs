@@ -149,7 +149,7 @@ impl ScenePreset {
             preset: self,
             corridor_half_width: 2.5,
             corridor_height: 4.0,
-            kerb: [8.0, 4.6],
+            kerb: [8.0, 5.2],
             traffic_lane: 3.5,
             buildings: Buildings {
                 density: 0.9,
@@ -307,18 +307,38 @@ impl ScenePreset {
 
 impl SceneParams {
     pub fn validate(&self, v: &mut Validator) -> Result<()> {
-        v.range("scene.corridor_half_width", self.corridor_half_width, 0.5, 20.0)?;
+        v.range(
+            "scene.corridor_half_width",
+            self.corridor_half_width,
+            0.5,
+            20.0,
+        )?;
         v.range("scene.corridor_height", self.corridor_height, 1.0, 20.0)?;
         for (i, k) in self.kerb.iter().enumerate() {
-            v.range(&format!("scene.kerb[{i}]"), *k, self.corridor_half_width, 50.0)?;
+            v.range(
+                &format!("scene.kerb[{i}]"),
+                *k,
+                self.corridor_half_width,
+                50.0,
+            )?;
         }
         let spans: [(&str, Span, f64, f64); 15] = [
-            ("scene.buildings.setback", self.buildings.setback, 0.0, 500.0),
+            (
+                "scene.buildings.setback",
+                self.buildings.setback,
+                0.0,
+                500.0,
+            ),
             ("scene.buildings.length", self.buildings.length, 1.0, 200.0),
             ("scene.buildings.depth", self.buildings.depth, 0.5, 100.0),
             ("scene.buildings.height", self.buildings.height, 0.5, 200.0),
             ("scene.buildings.gap", self.buildings.gap, 0.0, 500.0),
-            ("scene.buildings.recess_depth", self.buildings.recess_depth, 0.0, 20.0),
+            (
+                "scene.buildings.recess_depth",
+                self.buildings.recess_depth,
+                0.0,
+                20.0,
+            ),
             ("scene.cars.gap", self.cars.gap, 0.0, 500.0),
             ("scene.poles.spacing", self.poles.spacing, 0.0, 1000.0),
             ("scene.poles.height", self.poles.height, 0.5, 30.0),
@@ -353,9 +373,24 @@ impl SceneParams {
         for (key, p) in probs {
             v.range(key, p, 0.0, 1.0)?;
         }
-        v.range("scene.rails.offset", self.rails.offset, self.corridor_half_width, 50.0)?;
-        v.range("scene.rails.post_spacing", self.rails.post_spacing, 0.5, 50.0)?;
-        v.range("scene.tunnel.height", self.tunnel.height, self.corridor_height, 50.0)?;
+        v.range(
+            "scene.rails.offset",
+            self.rails.offset,
+            self.corridor_half_width,
+            50.0,
+        )?;
+        v.range(
+            "scene.rails.post_spacing",
+            self.rails.post_spacing,
+            0.5,
+            50.0,
+        )?;
+        v.range(
+            "scene.tunnel.height",
+            self.tunnel.height,
+            self.corridor_height,
+            50.0,
+        )?;
         Ok(())
     }
 }
@@ -467,16 +502,13 @@ impl Corridor {
         let hw = half_width + 0.02;
         let (z0, _) = p.z_range();
         let mut ok = true;
-        self.index.for_each_near(
-            [p.center[0], p.center[1]],
-            p.footprint_radius() + hw,
-            |i| {
+        self.index
+            .for_each_near([p.center[0], p.center[1]], p.footprint_radius() + hw, |i| {
                 let s = self.samples[i as usize];
                 if ok && z0 < s[2] + height && p.footprint_distance([s[0], s[1]]) < hw {
                     ok = false;
                 }
-            },
-        );
+            });
         ok
     }
 }
@@ -712,10 +744,16 @@ fn span(r: &mut Pcg64Mcg, s: Span) -> f64 {
 impl Gen<'_> {
     /// Adds the parts if every one keeps clear of the corridor.
     fn place(&mut self, parts: &[Prim]) -> bool {
+        self.place_clear(parts, self.p.corridor_half_width)
+    }
+
+    /// Adds the parts if every one stays `clearance` (>= the corridor) from the path.
+    fn place_clear(&mut self, parts: &[Prim], clearance: f64) -> bool {
         let p = self.p;
+        let hw = clearance.max(p.corridor_half_width);
         if parts
             .iter()
-            .all(|q| self.corridor.clear(q, p.corridor_half_width, p.corridor_height))
+            .all(|q| self.corridor.clear(q, hw, p.corridor_height))
         {
             self.prims.extend_from_slice(parts);
             true
@@ -725,7 +763,11 @@ impl Gen<'_> {
     }
 
     fn kerb(&self, side: f64) -> f64 {
-        if side > 0.0 { self.p.kerb[0] } else { self.p.kerb[1] }
+        if side > 0.0 {
+            self.p.kerb[0]
+        } else {
+            self.p.kerb[1]
+        }
     }
 
     /// Centre, yaw and ground height of a footprint whose near edge is `off` from the
@@ -776,8 +818,9 @@ impl Gen<'_> {
                     let sb = if k == 0 {
                         setback
                     } else {
-                        (setback + span(r, b.recess_depth) * if r.random_bool(0.6) { 1.0 } else { -0.6 })
-                            .max(near)
+                        (setback
+                            + span(r, b.recess_depth) * if r.random_bool(0.6) { 1.0 } else { -0.6 })
+                        .max(near)
                     } + attempt as f64 * 1.5;
                     let ph = if k == 0 {
                         height
@@ -791,8 +834,10 @@ impl Gen<'_> {
                             // Centre the window columns on this part.
                             let cols = ((plen - 1.0) / w.pu as f64).floor().max(0.0);
                             w.cols = cols as u16;
-                            w.u0 = (-(cols * w.pu as f64) / 2.0 + (w.pu - w.wu) as f64 / 2.0) as f32;
-                            w.rows = (((ph - 1.0 - (w.v0 as f64)) / w.pv as f64).floor().max(0.0)) as u16;
+                            w.u0 =
+                                (-(cols * w.pu as f64) / 2.0 + (w.pu - w.wu) as f64 / 2.0) as f32;
+                            w.rows = (((ph - 1.0 - (w.v0 as f64)) / w.pv as f64).floor().max(0.0))
+                                as u16;
                             w.v0 -= half[2] as f32;
                             w.salt = salt.wrapping_add(k as u32 * 7919);
                             Shape::Facade(w)
@@ -809,7 +854,9 @@ impl Gen<'_> {
                     a += plen;
                 }
                 let ps = std::mem::take(&mut parts);
-                let ok = self.place(&ps);
+                // Facades keep their minimum setback from every part of the path (the
+                // inner side of a bend would otherwise bring a corner close).
+                let ok = self.place_clear(&ps, near - 0.5);
                 parts = ps;
                 if ok {
                     break;
@@ -864,9 +911,15 @@ impl Gen<'_> {
                 )
             };
             if r.random_bool(c.density) {
-                let off = self.kerb(side) - 0.25 - wid / 2.0 - r.random_range(0.0..0.3);
+                let off = self.kerb(side) - 0.2 - wid / 2.0 - r.random_range(0.0..0.25);
                 let (xy, yaw, z) = self.frame(s + len / 2.0, side, off);
-                let yaw = yaw + r.random_range(-0.05..0.05) + if r.random_bool(0.5) { 0.0 } else { std::f64::consts::PI };
+                let yaw = yaw
+                    + r.random_range(-0.05..0.05)
+                    + if r.random_bool(0.5) {
+                        0.0
+                    } else {
+                        std::f64::consts::PI
+                    };
                 parts.clear();
                 car_boxes(xy[0], xy[1], z, yaw, len, wid, hgt, &mut parts);
                 let ps = std::mem::take(&mut parts);
@@ -903,7 +956,7 @@ impl Gen<'_> {
             if r.random_bool(p.sign_prob) {
                 let w = r.random_range(0.5..0.9);
                 let hs = r.random_range(0.5..0.9);
-                let zc = z + r.random_range(2.2..2.8).min(h - hs / 2.0);
+                let zc = z + r.random_range(2.2f64..2.8).min(h - hs / 2.0);
                 let c = toward(rad + 0.05);
                 parts.push(Prim::cuboid(
                     [c[0], c[1], zc],
@@ -952,7 +1005,11 @@ impl Gen<'_> {
                     shape: Shape::Cylinder,
                     center: [xy[0], xy[1], z - 0.3 + (trunk_h + 0.8) / 2.0],
                     yaw: 0.0,
-                    half: [trunk_r as f32, trunk_r as f32, ((trunk_h + 0.8) / 2.0) as f32],
+                    half: [
+                        trunk_r as f32,
+                        trunk_r as f32,
+                        ((trunk_h + 0.8) / 2.0) as f32,
+                    ],
                     material: Material::Bark,
                 };
                 if self.place(&[trunk]) {
@@ -987,7 +1044,7 @@ impl Gen<'_> {
         }
         let mut s = r.random_range(0.0..10.0);
         while s < self.path.len() {
-            let stretch = r.random_range(6.0..30.0);
+            let stretch: f64 = r.random_range(6.0..30.0);
             if r.random_bool(h.density) {
                 let off = span(r, h.offset);
                 let height = span(r, h.height);
@@ -1000,7 +1057,8 @@ impl Gen<'_> {
                 let n = (stretch / 6.0).ceil();
                 for k in 0..n as usize {
                     let seg = stretch / n;
-                    let (xy, yaw, z) = self.frame(s + (k as f64 + 0.5) * seg, side, off + thick / 2.0);
+                    let (xy, yaw, z) =
+                        self.frame(s + (k as f64 + 0.5) * seg, side, off + thick / 2.0);
                     self.place(&[Prim::cuboid(
                         [xy[0], xy[1], z - 0.3 + (height + 0.3) / 2.0],
                         yaw,

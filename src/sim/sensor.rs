@@ -71,7 +71,11 @@ impl Default for SensorConfig {
 
 impl SensorConfig {
     pub fn validate(&self, v: &mut Validator) -> Result<()> {
-        v.check("sensor.blocks", !self.blocks.is_empty(), "needs at least one block")?;
+        v.check(
+            "sensor.blocks",
+            !self.blocks.is_empty(),
+            "needs at least one block",
+        )?;
         for (i, b) in self.blocks.iter().enumerate() {
             let key = format!("sensor.blocks[{i}]");
             v.range(&format!("{key}.beams"), b.beams as f64, 1.0, 512.0)?;
@@ -85,7 +89,12 @@ impl SensorConfig {
         }
         let n = self.elevations_deg().len();
         v.range("sensor.blocks (total beams)", n as f64, 1.0, 1024.0)?;
-        v.range("sensor.azimuth_steps", self.azimuth_steps as f64, 8.0, 16384.0)?;
+        v.range(
+            "sensor.azimuth_steps",
+            self.azimuth_steps as f64,
+            8.0,
+            16384.0,
+        )?;
         v.range("sensor.min_range", self.min_range, 0.0, 100.0)?;
         v.range("sensor.max_range", self.max_range, 1.0, 500.0)?;
         v.check(

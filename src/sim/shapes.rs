@@ -386,9 +386,14 @@ mod tests {
     #[test]
     fn box_hit_front_face() {
         let p = Prim::cuboid([0.0; 3], 0.0, [1.0, 1.0, 1.0], Material::Facade);
-        let h = p.intersect_local([-5.0, 0.0, 0.0], [1.0, 0.0, 0.0]).unwrap();
+        let h = p
+            .intersect_local([-5.0, 0.0, 0.0], [1.0, 0.0, 0.0])
+            .unwrap();
         assert!((h.t - 4.0).abs() < 1e-6 && (h.cos - 1.0).abs() < 1e-6);
-        assert!(p.intersect_local([-5.0, 3.0, 0.0], [1.0, 0.0, 0.0]).is_none());
+        assert!(
+            p.intersect_local([-5.0, 3.0, 0.0], [1.0, 0.0, 0.0])
+                .is_none()
+        );
     }
 
     #[test]
@@ -413,9 +418,13 @@ mod tests {
             material: Material::Facade,
         };
         assert!(window_present(1, 0, 0));
-        let glass = p.intersect_local([0.0, -10.0, 0.0], [0.0, 1.0, 0.0]).unwrap();
+        let glass = p
+            .intersect_local([0.0, -10.0, 0.0], [0.0, 1.0, 0.0])
+            .unwrap();
         assert!((glass.t - 8.3).abs() < 1e-5 && glass.material == Material::Glass);
-        let wall = p.intersect_local([2.0, -10.0, 0.0], [0.0, 1.0, 0.0]).unwrap();
+        let wall = p
+            .intersect_local([2.0, -10.0, 0.0], [0.0, 1.0, 0.0])
+            .unwrap();
         assert!((wall.t - 8.0).abs() < 1e-5 && wall.material == Material::Facade);
     }
 
@@ -428,14 +437,18 @@ mod tests {
             half: [0.5, 0.5, 2.0],
             material: Material::Metal,
         };
-        let h = c.intersect_local([-3.0, 0.0, 1.0], [1.0, 0.0, 0.0]).unwrap();
+        let h = c
+            .intersect_local([-3.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+            .unwrap();
         assert!((h.t - 2.5).abs() < 1e-6);
         let e = Prim {
             shape: Shape::Ellipsoid,
             half: [2.0, 1.0, 1.0],
             ..c
         };
-        let h = e.intersect_local([-5.0, 0.0, 0.0], [1.0, 0.0, 0.0]).unwrap();
+        let h = e
+            .intersect_local([-5.0, 0.0, 0.0], [1.0, 0.0, 0.0])
+            .unwrap();
         assert!((h.t - 3.0).abs() < 1e-6);
     }
 }

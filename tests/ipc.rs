@@ -1,0 +1,555 @@
+//! `houghlo publish` / `track` / `poses` as separate OS processes over iceoryx2. Each test
+//! uses its own service prefix (pid + test name), so tests run in parallel in isolation;
+//! every child is killed when its handle drops (a failed assertion leaves no process).
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use houghlo::ipc::Endpoints;
+use houghlo::ipc::messages::{STATUS_REJECTED, SweepHeader};
+use houghlo::{Config, RawPoint, kitti};
+
+const TIMEOUT: Duration = Duration::from_secs(120);
+
+fn prefix(test: &str) -> String {
+    format!("houghlo-test/{}/{test}", std::process::id())
+}
+
+/// A child process whose stdout and stderr lines are collected by reader threads.
+struct Proc {
+    name: String,
+    child: Child,
+    out: Arc<Mutex<Vec<String>>>,
+    err: Arc<Mutex<Vec<String>>>,
+    status: Option<ExitStatus>,
+}
+
+impl Proc {
+    fn spawn(name: &str, args: &[&str]) -> Proc {
+        let mut child = Command::new(common::houghlo_bin())
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {name}: {e}"));
+        let collect = |r: Box<dyn std::io::Read + Send>| {
+            let lines = Arc::new(Mutex::new(Vec::new()));
+            let l2 = lines.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(r).lines().map_while(Result::ok) {
+                    l2.lock().unwrap().push(line);
+                }
+            });
+            lines
+        };
+        let out = collect(Box::new(child.stdout.take().unwrap()));
+        let err = collect(Box::new(child.stderr.take().unwrap()));
+        Proc {
+            name: name.to_string(),
+            child,
+            out,
+            err,
+            status: None,
+        }
+    }
+
+    fn stdout(&self) -> Vec<String> {
+        self.out.lock().unwrap().clone()
+    }
+
+    fn stderr(&self) -> String {
+        self.err.lock().unwrap().join("\n")
+    }
+
+    /// Waits until `pred` holds for (stdout lines, stderr text); panics with the logs on
+    /// timeout or when the process exits first.
+    fn wait_for(&mut self, what: &str, timeout: Duration, pred: impl Fn(&[String], &str) -> bool) {
+        let t0 = Instant::now();
+        loop {
+            if pred(&self.stdout(), &self.stderr()) {
+                return;
+            }
+            if self.status.is_none()
+                && let Some(s) = self.child.try_wait().unwrap()
+            {
+                self.status = Some(s);
+                std::thread::sleep(Duration::from_millis(100)); // let readers drain
+                if pred(&self.stdout(), &self.stderr()) {
+                    return;
+                }
+            }
+            assert!(
+                self.status.is_none() && t0.elapsed() < timeout,
+                "{}: no `{what}` ({:?}); stdout:\n{}\nstderr:\n{}",
+                self.name,
+                self.status,
+                self.stdout().join("\n"),
+                self.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn wait_ready(&mut self) {
+        self.wait_for("ready", TIMEOUT, |_, e| e.contains("ready"));
+    }
+
+    fn wait_exit(&mut self, timeout: Duration) -> ExitStatus {
+        let t0 = Instant::now();
+        while self.status.is_none() {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                self.status = Some(s);
+                break;
+            }
+            assert!(
+                t0.elapsed() < timeout,
+                "{} did not exit; stdout:\n{}\nstderr:\n{}",
+                self.name,
+                self.stdout().join("\n"),
+                self.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        self.status.unwrap()
+    }
+
+    fn assert_success(&mut self) {
+        let s = self.wait_exit(TIMEOUT);
+        assert!(
+            s.success(),
+            "{} failed ({s}); stdout:\n{}\nstderr:\n{}",
+            self.name,
+            self.stdout().join("\n"),
+            self.stderr()
+        );
+    }
+
+    /// SIGTERM: a graceful stop (the tracker writes its output and exits 0).
+    fn terminate(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.status.is_none() && self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// A small street: ground, two walls and poles, seen from a sensor moving 0.5 m per sweep
+/// along x (about 4k points a sweep, so the odometry is quick even in debug builds).
+fn sweep_points(k: usize) -> Vec<RawPoint> {
+    let ox = 0.5 * k as f32;
+    let mut world = Vec::new();
+    for i in -30..60 {
+        for j in -10..=10 {
+            world.push([i as f32, j as f32 * 0.8, -1.7]);
+        }
+        for z in 0..6 {
+            for side in [-8.0f32, 8.0] {
+                world.push([i as f32 + 0.25, side, -1.7 + z as f32 * 0.5]);
+            }
+        }
+    }
+    for p in 0..12 {
+        for z in 0..10 {
+            world.push([
+                -20.0 + p as f32 * 7.0,
+                5.0 - (p % 3) as f32 * 4.0,
+                -1.7 + z as f32 * 0.3,
+            ]);
+        }
+    }
+    world
+        .into_iter()
+        .map(|[x, y, z]| [x - ox, y, z, 0.5])
+        .filter(|p| (p[0] * p[0] + p[1] * p[1]).sqrt() > 3.5)
+        .collect()
+}
+
+/// Writes a KITTI-layout sequence `00` with `n` sweeps, calib and times.
+fn write_sequence(root: &Path, n: usize) {
+    let seq = root.join("sequences/00");
+    std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+    for k in 0..n {
+        kitti::write_bin(&seq.join(format!("velodyne/{k:06}.bin")), &sweep_points(k)).unwrap();
+    }
+    kitti::write_calib(&seq.join("calib.txt"), &kitti::default_tr()).unwrap();
+    let times: Vec<f64> = (0..n).map(|k| k as f64 * 0.1).collect();
+    kitti::write_times(&seq.join("times.txt"), &times).unwrap();
+}
+
+fn dataset(n: usize) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("kitti");
+    write_sequence(&root, n);
+    (dir, root)
+}
+
+fn track_counts(out: &Path) -> serde_json::Value {
+    let p = out.join("track.json");
+    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+fn field(line: &str, key: &str) -> String {
+    let mut it = line.split_whitespace();
+    while let Some(k) = it.next() {
+        if k == key {
+            return it.next().unwrap_or_default().to_string();
+        }
+    }
+    panic!("no `{key}` in `{line}`")
+}
+
+#[test]
+fn every_sweep_yields_one_pose_in_order() {
+    let n = 30;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("in_order");
+    let out = tmp.path().join("track");
+    let ns = n.to_string();
+    let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre, "--count", &ns]);
+    poses.wait_ready();
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            &ns,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let root_s = root.to_str().unwrap();
+    let mut publ = Proc::spawn(
+        "publish",
+        &[
+            "publish", "--prefix", &pre, "--kitti", root_s, "--seq", "00", "--rate", "0",
+        ],
+    );
+    publ.assert_success();
+    track.assert_success();
+    poses.assert_success();
+
+    let lines = poses.stdout();
+    assert_eq!(lines.len(), n, "{lines:?}");
+    for (k, l) in lines.iter().enumerate() {
+        assert_eq!(field(l, "seq"), k.to_string(), "{l}");
+        assert_eq!(field(l, "seg"), "0", "{l}");
+        assert_eq!(field(l, "skipped"), "0", "{l}");
+        assert_ne!(field(l, "points"), "0", "{l}");
+    }
+    let summary = publ.stdout().join("\n");
+    assert!(summary.contains(&format!("sent {n} sweeps")), "{summary}");
+    assert!(
+        summary.contains(&format!("{n} poses back, tracker skipped 0")),
+        "{summary}"
+    );
+    let c = track_counts(&out);
+    assert_eq!(
+        (c["poses"].as_u64(), c["skipped"].as_u64()),
+        (Some(n as u64), Some(0))
+    );
+    assert_eq!(c["rejected"].as_u64(), Some(0));
+    let est = kitti::read_poses(&out.join("poses.txt")).unwrap();
+    assert_eq!(est.len(), n);
+
+    // The same data through `houghlo replay`: the tracked trajectory is bit-identical.
+    let rout = tmp.path().join("replay");
+    let mut replay = Proc::spawn(
+        "replay",
+        &[
+            "replay",
+            "--kitti",
+            root_s,
+            "--seq",
+            "00",
+            "--out",
+            rout.to_str().unwrap(),
+        ],
+    );
+    replay.assert_success();
+    let a = std::fs::read_to_string(out.join("poses.txt")).unwrap();
+    let b = std::fs::read_to_string(rout.join("00.txt")).unwrap();
+    assert_eq!(a, b, "track and replay trajectories differ");
+}
+
+#[test]
+fn killed_publisher_is_reported_and_a_restart_begins_a_new_segment() {
+    let (tmp, root) = dataset(40);
+    let pre = prefix("restart");
+    let out = tmp.path().join("track");
+    let root_s = root.to_str().unwrap();
+    let mut track = Proc::spawn(
+        "track",
+        &["track", "--prefix", &pre, "--out", out.to_str().unwrap()],
+    );
+    track.wait_ready();
+    let mut first = Proc::spawn(
+        "publish A",
+        &[
+            "publish", "--prefix", &pre, "--kitti", root_s, "--seq", "00", "--rate", "20", "--loop",
+        ],
+    );
+    track.wait_for("poses of A", TIMEOUT, |_, e| e.contains("segment 0 starts"));
+    std::thread::sleep(Duration::from_millis(300));
+    first.child.kill().unwrap(); // SIGKILL: no chance to clean up
+    first.wait_exit(TIMEOUT);
+    let killed = Instant::now();
+    track.wait_for("publisher gone", Duration::from_secs(5), |_, e| {
+        e.contains("publisher gone (dead")
+    });
+    let detect = killed.elapsed();
+    assert!(
+        detect < Duration::from_millis(2500),
+        "dead publisher noticed after {detect:?}"
+    );
+
+    let mut second = Proc::spawn(
+        "publish B",
+        &[
+            "publish", "--prefix", &pre, "--kitti", root_s, "--seq", "00", "--rate", "0",
+            "--frames", "10",
+        ],
+    );
+    second.assert_success();
+    track.terminate();
+    track.assert_success();
+    let err = track.stderr();
+    assert!(
+        err.contains("segment 1 starts at sweep seq 0 (new publisher)"),
+        "{err}"
+    );
+    let seg1 = kitti::read_poses(&out.join("poses_seg1.txt")).unwrap();
+    assert_eq!(seg1.len(), 10);
+    assert!(kitti::read_poses(&out.join("poses.txt")).unwrap().len() >= 3);
+    let c = track_counts(&out);
+    assert_eq!(c["segments"].as_u64(), Some(2), "{c}");
+    assert!(c["publishers_lost"].as_u64() >= Some(1), "{c}");
+    let summary = second.stdout().join("\n");
+    assert!(
+        summary.contains("sent 10 sweeps") && summary.contains("10 poses back"),
+        "{summary}"
+    );
+}
+
+#[test]
+fn slow_odometry_skips_sweeps_and_never_blocks_the_publisher() {
+    let n = 40;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("slow");
+    let out = tmp.path().join("track");
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--delay-ms",
+            "150",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let t0 = Instant::now();
+    let mut publ = Proc::spawn(
+        "publish",
+        &[
+            "publish",
+            "--prefix",
+            &pre,
+            "--kitti",
+            root.to_str().unwrap(),
+            "--seq",
+            "00",
+            "--rate",
+            "50",
+        ],
+    );
+    publ.assert_success();
+    let took = t0.elapsed();
+    // 40 sweeps at 50 Hz = 0.8 s; a blocked publisher would need 40 x 150 ms = 6 s.
+    assert!(took < Duration::from_secs(4), "publisher took {took:?}");
+    let summary = publ.stdout().join("\n");
+    let send_ms: f64 = summary
+        .split("longest send+notify ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("{summary}"));
+    assert!(send_ms < 50.0, "a send took {send_ms} ms: {summary}");
+    std::thread::sleep(Duration::from_millis(500));
+    track.terminate();
+    track.assert_success();
+    let c = track_counts(&out);
+    let (poses, skipped) = (c["poses"].as_u64().unwrap(), c["skipped"].as_u64().unwrap());
+    assert!(skipped >= 10, "only {skipped} skipped: {c}");
+    assert!(
+        poses + skipped <= n as u64 && poses + skipped >= n as u64 - 1,
+        "{c}"
+    );
+    assert!(track.stderr().contains("odometry slower than the sensor"));
+}
+
+#[test]
+fn sample_claiming_more_points_than_it_holds_is_rejected_with_reason() {
+    let pre = prefix("malformed");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("track");
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+
+    // A raw publisher in this process, sending crafted headers.
+    let mut cfg = Config::default();
+    cfg.ipc.prefix = pre.clone();
+    let ep = Endpoints::open("houghlo-test-raw", &cfg).unwrap();
+    let publisher = ep.sweep_publisher().unwrap();
+    let notifier = ep.sweep_notifier().unwrap();
+    let pose_sub = ep.pose_subscriber().unwrap();
+    let t0 = Instant::now();
+    while ep.sweep_subscribers() == 0 {
+        assert!(t0.elapsed() < TIMEOUT, "tracker never subscribed");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let pts = sweep_points(0);
+    let send = |seq: u64, claimed: u32, dirty: bool| {
+        let sample = publisher.loan_slice_uninit(pts.len()).unwrap();
+        let mut sample = sample.write_from_fn(|i| {
+            let mut p = pts[i];
+            if dirty && i % 100 == 0 {
+                p[1] = f32::NAN;
+            }
+            p
+        });
+        *sample.user_header_mut() = SweepHeader {
+            seq,
+            stamp_ns: seq * 100_000_000,
+            point_count: claimed,
+            ..SweepHeader::default()
+        };
+        sample.send().unwrap();
+        notifier.notify().unwrap();
+    };
+    let mut received = Vec::new();
+    let await_pose = |received: &mut Vec<_>| {
+        let t0 = Instant::now();
+        let want = received.len() + 1;
+        while received.len() < want {
+            if let Some(s) = pose_sub.receive().unwrap() {
+                received.push(*s.payload());
+            }
+            assert!(t0.elapsed() < TIMEOUT, "no pose from the tracker");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    send(0, pts.len() as u32 + 1000, false);
+    await_pose(&mut received);
+    send(1, pts.len() as u32, true);
+    await_pose(&mut received);
+    send(2, pts.len() as u32, false);
+    await_pose(&mut received);
+    track.assert_success();
+
+    assert_eq!(received[0].status, STATUS_REJECTED);
+    assert_eq!(
+        houghlo::ipc::Reject::name(received[0].reject),
+        "count_above_len"
+    );
+    let dirty = pts.len().div_ceil(100) as u32;
+    assert_eq!(
+        (received[1].cleaned_points, received[1].points),
+        (dirty, pts.len() as u32 - dirty)
+    );
+    assert_ne!(received[2].status, STATUS_REJECTED);
+    assert_eq!(received[2].rejected_total, 1);
+    let err = track.stderr();
+    let want = format!(
+        "rejected sweep seq 0: header claims {} points but the sample holds only {}",
+        pts.len() + 1000,
+        pts.len()
+    );
+    assert!(err.contains(&want), "{err}");
+    assert!(
+        err.contains(&format!("dropped {dirty} non-finite")),
+        "{err}"
+    );
+    let c = track_counts(&out);
+    assert_eq!(
+        (c["rejected"].as_u64(), c["accepted"].as_u64()),
+        (Some(1), Some(2)),
+        "{c}"
+    );
+}
+
+#[test]
+fn different_prefixes_do_not_see_each_other() {
+    let (tmp, root) = dataset(5);
+    let (pa, pb) = (prefix("iso_a"), prefix("iso_b"));
+    let (oa, ob) = (tmp.path().join("a"), tmp.path().join("b"));
+    let mut ta = Proc::spawn(
+        "track A",
+        &[
+            "track",
+            "--prefix",
+            &pa,
+            "--count",
+            "5",
+            "--out",
+            oa.to_str().unwrap(),
+        ],
+    );
+    let mut tb = Proc::spawn(
+        "track B",
+        &["track", "--prefix", &pb, "--out", ob.to_str().unwrap()],
+    );
+    ta.wait_ready();
+    tb.wait_ready();
+    let mut publ = Proc::spawn(
+        "publish A",
+        &[
+            "publish",
+            "--prefix",
+            &pa,
+            "--kitti",
+            root.to_str().unwrap(),
+            "--seq",
+            "00",
+            "--rate",
+            "0",
+        ],
+    );
+    publ.assert_success();
+    ta.assert_success();
+    tb.terminate();
+    tb.assert_success();
+    assert_eq!(track_counts(&oa)["poses"].as_u64(), Some(5));
+    assert_eq!(track_counts(&ob)["poses"].as_u64(), Some(0));
+    assert!(!tb.stderr().contains("segment"), "{}", tb.stderr());
+}

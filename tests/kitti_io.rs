@@ -1,0 +1,351 @@
+//! KITTI I/O: .bin sweeps, poses, calib, times, the Dataset type and frame conversions.
+//! Every bad input must give an error that names the file (and the line where there is one).
+
+mod common;
+
+use std::path::Path;
+
+use houghlo::Error;
+use houghlo::kitti::{self, Dataset};
+use nalgebra::{Isometry3, Matrix4, Translation3, UnitQuaternion, Vector3};
+
+fn iso(t: [f64; 3], rotvec: [f64; 3]) -> Matrix4<f64> {
+    Isometry3::from_parts(
+        Translation3::new(t[0], t[1], t[2]),
+        UnitQuaternion::from_scaled_axis(Vector3::from(rotvec)),
+    )
+    .to_homogeneous()
+}
+
+fn format_err(r: houghlo::Result<impl std::fmt::Debug>) -> (String, Option<usize>, String) {
+    match r {
+        Err(e @ Error::Format { .. }) => {
+            let text = e.to_string();
+            let Error::Format { path, line, .. } = e else {
+                unreachable!()
+            };
+            (path.display().to_string(), line, text)
+        }
+        other => panic!("expected a format error, got {other:?}"),
+    }
+}
+
+#[test]
+fn bin_size_not_a_multiple_of_16_is_an_error_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("000000.bin");
+    std::fs::write(&p, [0u8; 16 * 3 + 5]).unwrap();
+    let (path, line, text) = format_err(kitti::read_bin(&p));
+    assert_eq!(path, p.display().to_string());
+    assert_eq!(line, None);
+    assert!(text.contains("000000.bin") && text.contains("53"), "{text}");
+    let mut buf = vec![[0.0f32; 4]; 8];
+    format_err(kitti::read_bin_into(&p, &mut buf));
+}
+
+#[test]
+fn missing_bin_is_an_io_error_naming_the_file() {
+    let p = Path::new("/nonexistent/velodyne/000042.bin");
+    match kitti::read_bin(p) {
+        Err(e @ Error::Io { .. }) => assert!(e.to_string().contains("000042.bin"), "{e}"),
+        other => panic!("expected an io error, got {other:?}"),
+    }
+}
+
+#[test]
+fn non_finite_points_are_dropped_and_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("pts.bin");
+    let pts = [
+        [1.0, 2.0, 3.0, 0.5],
+        [f32::NAN, 0.0, 0.0, 0.1],
+        [4.0, 5.0, 6.0, 0.25],
+        [0.0, f32::INFINITY, 0.0, 0.0],
+        [0.0, 0.0, f32::NEG_INFINITY, 0.0],
+        [7.0, 8.0, 9.0, 1.0],
+    ];
+    kitti::write_bin(&p, &pts).unwrap();
+    assert_eq!(std::fs::metadata(&p).unwrap().len(), 6 * 16);
+    let (read, stats) = kitti::read_bin(&p).unwrap();
+    assert_eq!(stats.kept, 3);
+    assert_eq!(stats.non_finite, 3);
+    assert_eq!(stats.truncated, 0);
+    assert_eq!(
+        read,
+        vec![pts[0], pts[2], pts[5]],
+        "finite points kept in order"
+    );
+
+    // Into a smaller buffer: the tail is counted as truncated, not read.
+    let mut buf = vec![[0.0f32; 4]; 4];
+    let stats = kitti::read_bin_into(&p, &mut buf).unwrap();
+    assert_eq!((stats.kept, stats.non_finite, stats.truncated), (2, 2, 2));
+    assert_eq!(&buf[..2], &[pts[0], pts[2]]);
+}
+
+#[test]
+fn bin_records_are_little_endian_f32() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("le.bin");
+    let mut bytes = Vec::new();
+    for v in [1.5f32, -2.25, 1e3, 0.75] {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    std::fs::write(&p, &bytes).unwrap();
+    assert_eq!(kitti::bin_len(&p).unwrap(), 1);
+    let (pts, _) = kitti::read_bin(&p).unwrap();
+    assert_eq!(pts, vec![[1.5, -2.25, 1e3, 0.75]]);
+}
+
+fn poses_file(dir: &Path, text: &str) -> std::path::PathBuf {
+    let p = dir.join("poses.txt");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+const GOOD: &str = "1 0 0 0 0 1 0 0 0 0 1 0";
+
+#[test]
+fn bad_pose_lines_name_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            format!("{GOOD}\n{GOOD}\n1 0 0 0 0 1 0 0 0 0 1\n"),
+            3,
+            "expected 12",
+        ),
+        (
+            format!("{GOOD}\n1 0 0 0 0 1 0 0 0 0 1 0 7\n"),
+            2,
+            "found 13",
+        ),
+        (
+            format!("{GOOD}\n1 0 0 x 0 1 0 0 0 0 1 0\n"),
+            2,
+            "`x` is not a number",
+        ),
+        (
+            format!("1 0 0 nan 0 1 0 0 0 0 1 0\n{GOOD}\n"),
+            1,
+            "non-finite",
+        ),
+        (format!("{GOOD}\n\n{GOOD}\n"), 2, "empty line"),
+    ];
+    for (text, want_line, want_msg) in cases {
+        let p = poses_file(dir.path(), &text);
+        let (path, line, msg) = format_err(kitti::read_poses(&p));
+        assert_eq!(path, p.display().to_string());
+        assert_eq!(line, Some(want_line), "{msg}");
+        assert!(msg.contains(&format!("poses.txt:{want_line}")), "{msg}");
+        assert!(msg.contains(want_msg), "`{msg}` should say `{want_msg}`");
+    }
+    // Trailing blank lines are fine.
+    let p = poses_file(dir.path(), &format!("{GOOD}\n{GOOD}\n\n\n"));
+    assert_eq!(kitti::read_poses(&p).unwrap().len(), 2);
+}
+
+#[test]
+fn poses_round_trip_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("rt.txt");
+    let mut poses: Vec<Matrix4<f64>> = (0..50)
+        .map(|i| {
+            let k = i as f64;
+            iso(
+                [k * 1_234.567_891_234, -k / 3.0, 1e-300 * k],
+                [0.1 * k.sin(), 0.7, -k.cos()],
+            )
+        })
+        .collect();
+    poses[3][(0, 1)] = -0.0;
+    poses[4][(2, 3)] = f64::MIN_POSITIVE;
+    poses[5][(1, 3)] = 1.0e308;
+    kitti::write_poses(&p, &poses).unwrap();
+    let back = kitti::read_poses(&p).unwrap();
+    assert_eq!(back.len(), poses.len());
+    for (a, b) in poses.iter().zip(&back) {
+        for (x, y) in a.iter().zip(b.iter()) {
+            assert_eq!(x.to_bits(), y.to_bits(), "{x} read back as {y}");
+        }
+    }
+    // One line per pose, 12 numbers each.
+    let text = std::fs::read_to_string(&p).unwrap();
+    assert_eq!(text.lines().count(), 50);
+    assert!(text.lines().all(|l| l.split_whitespace().count() == 12));
+}
+
+#[test]
+fn calib_without_tr_is_an_error_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("calib.txt");
+    std::fs::write(
+        &p,
+        "P0: 1 0 0 0 0 1 0 0 0 0 1 0\nP1: 1 0 0 0 0 1 0 0 0 0 1 0\n",
+    )
+    .unwrap();
+    let (path, _, msg) = format_err(kitti::read_calib_tr(&p));
+    assert_eq!(path, p.display().to_string());
+    assert!(msg.contains("Tr"), "{msg}");
+    // A Tr line with the wrong count names the line.
+    std::fs::write(&p, "P0: 1 0 0 0 0 1 0 0 0 0 1 0\nTr: 1 2 3\n").unwrap();
+    let (_, line, _) = format_err(kitti::read_calib_tr(&p));
+    assert_eq!(line, Some(2));
+}
+
+#[test]
+fn calib_and_times_of_the_shared_data() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let dir = data.join("kitti-trajectories");
+    let tr = kitti::read_calib_tr(&dir.join("calib_00-02.txt")).unwrap();
+    assert_eq!(
+        tr,
+        kitti::default_tr(),
+        "default_tr is the 00-02 calibration"
+    );
+    let times = kitti::read_times(&dir.join("times_00.txt")).unwrap();
+    assert_eq!(times.len(), 4541, "one stamp per pose of sequence 00");
+    assert!(times.windows(2).all(|w| w[1] > w[0]));
+    let rate = (times.len() - 1) as f64 / (times.last().unwrap() - times[0]);
+    assert!((rate - 10.0).abs() < 0.5, "about 10 Hz: {rate}");
+}
+
+#[test]
+fn times_round_trip_and_bad_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("times.txt");
+    let t: Vec<f64> = (0..20).map(|i| i as f64 * 0.103_735_9).collect();
+    kitti::write_times(&p, &t).unwrap();
+    let back = kitti::read_times(&p).unwrap();
+    assert_eq!(back.len(), 20);
+    // times.txt keeps microsecond-ish precision (7 significant digits as in KITTI).
+    assert!(
+        t.iter()
+            .zip(&back)
+            .all(|(a, b)| (a - b).abs() <= 1e-6 * a.abs().max(1.0))
+    );
+    std::fs::write(&p, "0.0\n0.1\nzero\n").unwrap();
+    let (_, line, msg) = format_err(kitti::read_times(&p));
+    assert_eq!(line, Some(3), "{msg}");
+}
+
+/// `ROOT/sequences/07/{velodyne/*.bin, calib.txt, times.txt}` + `ROOT/poses/07.txt`.
+fn make_dataset(root: &Path, frames: usize, with_poses: bool) -> Vec<Matrix4<f64>> {
+    let seq = root.join("sequences/07");
+    std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+    for i in 0..frames {
+        let pts = [[i as f32, 0.0, 0.0, 0.5]];
+        kitti::write_bin(&seq.join(format!("velodyne/{i:06}.bin")), &pts).unwrap();
+    }
+    // A file that is not a sweep must be ignored.
+    std::fs::write(seq.join("velodyne/README"), "not a sweep").unwrap();
+    kitti::write_calib(&seq.join("calib.txt"), &kitti::default_tr()).unwrap();
+    let times: Vec<f64> = (0..frames).map(|i| 0.5 + i as f64 * 0.1).collect();
+    kitti::write_times(&seq.join("times.txt"), &times).unwrap();
+    let poses: Vec<_> = (0..frames)
+        .map(|i| iso([0.1 * i as f64, 0.0, i as f64], [0.0, 0.02 * i as f64, 0.0]))
+        .collect();
+    if with_poses {
+        std::fs::create_dir_all(root.join("poses")).unwrap();
+        kitti::write_poses(&root.join("poses/07.txt"), &poses).unwrap();
+    }
+    poses
+}
+
+#[test]
+fn dataset_open_frames_and_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let poses = make_dataset(dir.path(), 12, true);
+    let ds = Dataset::open(dir.path(), "07").unwrap();
+    assert_eq!(ds.len(), 12);
+    assert!(!ds.is_empty());
+    assert_eq!(ds.seq, "07");
+    assert!(ds.scans.windows(2).all(|w| w[0] < w[1]), "frame order");
+    assert!(ds.scans[3].ends_with("000003.bin"));
+    let (pts, _) = kitti::read_bin(&ds.scans[5]).unwrap();
+    assert_eq!(pts[0][0], 5.0, "scan i is frame i");
+    assert_eq!(ds.tr, kitti::default_tr());
+    assert_eq!(ds.poses.as_ref().unwrap(), &poses);
+
+    assert_eq!(ds.frame_indices(0, None, 1), (0..12).collect::<Vec<_>>());
+    assert_eq!(ds.frame_indices(1, None, 3), vec![1, 4, 7, 10]);
+    assert_eq!(ds.frame_indices(2, Some(2), 5), vec![2, 7]);
+    assert_eq!(ds.frame_indices(0, Some(100), 4), vec![0, 4, 8]);
+    assert!(ds.frame_indices(12, None, 1).is_empty());
+    assert_eq!(
+        ds.frame_indices(0, Some(3), 0),
+        vec![0, 1, 2],
+        "step 0 acts as 1"
+    );
+
+    // Ground truth of a frame selection is re-based on its first frame.
+    let idx = ds.frame_indices(2, None, 3);
+    let gt = ds.gt_for(&idx).unwrap();
+    assert_eq!(gt.len(), idx.len());
+    assert!((gt[0] - Matrix4::identity()).abs().max() < 1e-12);
+    let rel = poses[2].try_inverse().unwrap() * poses[5];
+    assert!((gt[1] - rel).abs().max() < 1e-12);
+
+    assert_eq!(ds.stamp_ns(0), 500_000_000);
+    assert_eq!(ds.stamp_ns(3), 800_000_000);
+}
+
+#[test]
+fn dataset_without_poses_and_with_bad_parts() {
+    let dir = tempfile::tempdir().unwrap();
+    make_dataset(dir.path(), 4, false);
+    let ds = Dataset::open(dir.path(), "07").unwrap();
+    assert!(ds.poses.is_none());
+    assert!(ds.gt_for(&[0, 1]).is_none());
+
+    // A poses file with a different count is a mismatch naming it.
+    std::fs::create_dir_all(dir.path().join("poses")).unwrap();
+    let pose_path = dir.path().join("poses/07.txt");
+    kitti::write_poses(&pose_path, &[Matrix4::identity(); 3]).unwrap();
+    match Dataset::open(dir.path(), "07") {
+        Err(Error::Mismatch(msg)) => {
+            assert!(
+                msg.contains("07.txt") && msg.contains('3') && msg.contains('4'),
+                "{msg}"
+            )
+        }
+        other => panic!("expected a mismatch, got {other:?}"),
+    }
+    std::fs::remove_file(&pose_path).unwrap();
+
+    // No calib: an io error naming calib.txt.
+    let calib = dir.path().join("sequences/07/calib.txt");
+    std::fs::remove_file(&calib).unwrap();
+    let e = Dataset::open(dir.path(), "07").unwrap_err();
+    assert!(e.to_string().contains("calib.txt"), "{e}");
+
+    // A sequence that does not exist names its velodyne directory.
+    let e = Dataset::open(dir.path(), "99").unwrap_err();
+    assert!(e.to_string().contains("99"), "{e}");
+}
+
+#[test]
+fn cam_velo_conversions() {
+    let tr = kitti::default_tr();
+    let tr_inv = tr.try_inverse().unwrap();
+    // Driving 1 m forward (camera z) and turning left (camera: about -y, y points down).
+    let p = iso([0.0, 0.0, 1.0], [0.0, -0.1, 0.0]);
+    let t = kitti::cam_to_velo(&p, &tr);
+    assert!(
+        (t - tr_inv * p * tr).abs().max() < 1e-15,
+        "T_velo = Tr^-1 P Tr"
+    );
+    assert!((kitti::velo_to_cam(&t, &tr) - p).abs().max() < 1e-12);
+    // In the Velodyne frame (x forward, y left, z up) that is ~1 m along x and a
+    // positive yaw about z; the Tr lever arm (0.27 m) adds a small lateral offset.
+    assert!((t[(0, 3)] - 1.0).abs() < 0.02, "{t}");
+    assert!(t[(1, 3)].abs() < 0.05 && t[(2, 3)].abs() < 0.02, "{t}");
+    let yaw = t[(1, 0)].atan2(t[(0, 0)]);
+    assert!((yaw - 0.1).abs() < 2e-3, "yaw {yaw}");
+    // Points: a point seen by the Velodyne maps to where the camera pose says it is.
+    let x_velo = nalgebra::Vector4::new(5.0, 1.0, -0.5, 1.0);
+    let lhs = tr * (t * x_velo);
+    let rhs = p * (tr * x_velo);
+    assert!((lhs - rhs).norm() < 1e-12);
+}

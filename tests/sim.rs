@@ -1,0 +1,478 @@
+//! Simulator: determinism, ground-truth consistency, point counts, corridor clearance,
+//! trajectory errors, presets, real KITTI trajectories.
+
+mod common;
+
+use std::num::NonZero;
+use std::path::Path;
+
+use houghlo::kitti;
+use houghlo::sim::{ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource};
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+
+fn short(preset: ScenePreset, frames: usize) -> SimSpec {
+    SimSpec {
+        frames: Some(frames),
+        ..SimSpec::preset(preset)
+    }
+}
+
+fn files_of(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn same_seed_same_bytes_different_seed_different_scene() {
+    let spec = SimSpec {
+        dynamic: 4,
+        seed: 7,
+        ..short(ScenePreset::Urban, 3)
+    };
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    houghlo::sim::write_sequence(
+        &mut Simulator::new(&spec).unwrap(),
+        a.path(),
+        "00",
+        |_, _| {},
+    )
+    .unwrap();
+    houghlo::sim::write_sequence(
+        &mut Simulator::new(&spec).unwrap(),
+        b.path(),
+        "00",
+        |_, _| {},
+    )
+    .unwrap();
+    let fa = files_of(a.path());
+    assert_eq!(fa.len(), 3 + 3, "3 sweeps, calib, times, poses");
+    assert!(
+        fa == files_of(b.path()),
+        "two runs with the same seed differ"
+    );
+
+    // Rendering a frame again, or out of order, gives the same bytes (per-frame seeding).
+    let mut sim = Simulator::new(&spec).unwrap();
+    let s2 = sim.sweep(2).points;
+    let _ = sim.sweep(0);
+    assert_eq!(s2, sim.sweep(2).points);
+
+    let other = Simulator::new(&SimSpec {
+        seed: 8,
+        ..spec.clone()
+    })
+    .unwrap()
+    .sweep(0)
+    .points;
+    assert_ne!(other, Simulator::new(&spec).unwrap().sweep(0).points);
+}
+
+#[test]
+fn cli_writes_kitti_layout_deterministically() {
+    let run = |dir: &Path| {
+        let st = std::process::Command::new(common::houghlo_bin())
+            .args([
+                "simulate", "--seq", "05", "--frames", "2", "--step", "3", "--seed", "3",
+            ])
+            .arg("--out")
+            .arg(dir)
+            .status()
+            .unwrap();
+        assert!(st.success());
+    };
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    run(a.path());
+    run(b.path());
+    assert!(files_of(a.path()) == files_of(b.path()));
+    let ds = kitti::Dataset::open(a.path(), "05").unwrap();
+    assert_eq!(ds.len(), 2);
+    let poses = ds.poses.as_ref().unwrap();
+    assert!((poses[0] - nalgebra::Matrix4::identity()).abs().max() < 1e-12);
+    // --step 3: the second frame is 0.3 s after the first.
+    assert_eq!(ds.stamp_ns(1), 300_000_000);
+    // The poses file holds exactly the ray-cast poses.
+    let sim = Simulator::new(&SimSpec {
+        seed: 3,
+        step: 3,
+        ..short(ScenePreset::Urban, 2)
+    })
+    .unwrap();
+    let t = kitti::cam_to_velo(&poses[1], &ds.tr);
+    assert!((t - sim.pose_velo(1).to_homogeneous()).abs().max() < 1e-9);
+    let (pts, _) = kitti::read_bin(&ds.scans[1]).unwrap();
+    assert!(pts.len() > 80_000, "{} points", pts.len());
+}
+
+/// Point-to-plane ICP of `src` onto `dst` from `init`; returns the refined transform.
+fn icp(src: &[[f32; 4]], dst: &[[f32; 4]], init: Isometry3<f64>) -> Isometry3<f64> {
+    let pts: Vec<[f32; 3]> = dst.iter().map(|p| [p[0], p[1], p[2]]).collect();
+    let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&pts).unwrap();
+    let mut t = init;
+    let k = NonZero::new(12).unwrap();
+    for _ in 0..8 {
+        let mut h = Matrix6::<f64>::zeros();
+        let mut g = Vector6::<f64>::zeros();
+        for p in src.iter().step_by(7) {
+            let r = (p[0] * p[0] + p[1] * p[1]).sqrt();
+            if r > 40.0 {
+                continue; // sparse far rings make poor local planes
+            }
+            let q = t * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let nn = tree
+                .query(&[q.x as f32, q.y as f32, q.z as f32])
+                .nearest_n::<SquaredEuclidean<f32>>(k)
+                .execute();
+            if nn.iter().any(|n| n.distance > 1.0) {
+                continue;
+            }
+            let c: Vector3<f64> = nn
+                .iter()
+                .map(|n| {
+                    let a = pts[n.item as usize];
+                    Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64)
+                })
+                .sum::<Vector3<f64>>()
+                / nn.len() as f64;
+            let mut cov = Matrix3::<f64>::zeros();
+            for n in &nn {
+                let a = pts[n.item as usize];
+                let d = Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64) - c;
+                cov += d * d.transpose();
+            }
+            let eig = cov.symmetric_eigen();
+            let (imin, _) = eig.eigenvalues.argmin();
+            let ev = eig.eigenvalues;
+            let mut sorted = [ev[0], ev[1], ev[2]];
+            sorted.sort_by(f64::total_cmp);
+            if sorted[0] > 0.05 * sorted[1] || sorted[1] < 0.05 * sorted[2] {
+                continue; // not planar, or neighbours on one scan line (normal undefined)
+            }
+            let n = eig.eigenvectors.column(imin).into_owned();
+            let e = n.dot(&(q.coords - c));
+            if e.abs() > 0.2 {
+                continue;
+            }
+            let jr = q.coords.cross(&n);
+            let j = Vector6::new(jr.x, jr.y, jr.z, n.x, n.y, n.z);
+            h += j * j.transpose();
+            g += j * e;
+        }
+        let dx = h.cholesky().expect("well-posed ICP").solve(&(-g));
+        let dt = Isometry3::from_parts(
+            Translation3::new(dx[3], dx[4], dx[5]),
+            UnitQuaternion::from_scaled_axis(Vector3::new(dx[0], dx[1], dx[2])),
+        );
+        t = dt * t;
+    }
+    t
+}
+
+#[test]
+fn ground_truth_is_consistent_with_the_sweeps() {
+    let mut sim = Simulator::new(&short(ScenePreset::Urban, 2)).unwrap();
+    let a = sim.sweep(0);
+    let b = sim.sweep(1);
+    let gt = a.pose.inverse() * b.pose; // maps points of sweep 1 into sweep 0
+    assert!(gt.translation.vector.norm() > 0.3, "the car moves");
+    let est = icp(&b.points, &a.points, gt);
+    let d = gt.inverse() * est;
+    let dt = d.translation.vector.norm();
+    let dr = d.rotation.angle().to_degrees();
+    assert!(
+        dt < 0.01 && dr < 0.05,
+        "ICP moved GT by {dt:.4} m, {dr:.4} deg: {:?}",
+        d.translation.vector
+    );
+
+    // A wrong pose is not a fixed point: the check can fail.
+    let off = Isometry3::translation(0.05, 0.0, 0.0) * gt;
+    let est = icp(&b.points, &a.points, off);
+    let moved = (off.inverse() * est).translation.vector.norm();
+    assert!(
+        moved > 0.02,
+        "ICP should correct a 5 cm error, moved {moved}"
+    );
+}
+
+#[test]
+fn urban_sweeps_have_hdl64e_point_counts() {
+    let spec = SimSpec {
+        step: 60,
+        ..short(ScenePreset::Urban, 4)
+    };
+    let mut sim = Simulator::new(&spec).unwrap();
+    let mut buf = Vec::with_capacity(sim.max_points());
+    for i in 0..sim.len() {
+        sim.sweep_into(i, &mut buf);
+        assert!(
+            (100_000..=130_000).contains(&buf.len()),
+            "frame {i}: {} points",
+            buf.len()
+        );
+        assert!(buf.iter().all(|p| p.iter().all(|v| v.is_finite())));
+        assert!(buf.iter().all(|p| (0.0..=1.0).contains(&p[3])));
+        let r_max = buf
+            .iter()
+            .map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
+            .fold(0.0, f32::max);
+        assert!(r_max <= 120.1, "{r_max}");
+    }
+}
+
+/// Independent footprint distance (convex polygon / circle) for the corridor check.
+fn footprint_distance(p: &houghlo::sim::Prim, q: [f64; 2]) -> f64 {
+    use houghlo::sim::shapes::Shape;
+    match p.shape {
+        Shape::Cylinder | Shape::Ellipsoid => {
+            let r = p.half[0].max(p.half[1]) as f64;
+            ((q[0] - p.center[0]).hypot(q[1] - p.center[1]) - r).max(0.0)
+        }
+        _ => {
+            let c = p.footprint();
+            let inside = (0..4).all(|i| {
+                let (a, b) = (c[i], c[(i + 1) % 4]);
+                (b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0]) >= 0.0
+            });
+            if inside {
+                return 0.0;
+            }
+            (0..4)
+                .map(|i| {
+                    let (a, b) = (c[i], c[(i + 1) % 4]);
+                    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+                    let u = (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / (dx * dx + dy * dy))
+                        .clamp(0.0, 1.0);
+                    (q[0] - a[0] - u * dx).hypot(q[1] - a[1] - u * dy)
+                })
+                .fold(f64::INFINITY, f64::min)
+        }
+    }
+}
+
+#[test]
+fn scene_objects_keep_clear_of_the_driven_corridor() {
+    for preset in [
+        ScenePreset::Urban,
+        ScenePreset::Suburban,
+        ScenePreset::Highway,
+        ScenePreset::Tunnel,
+    ] {
+        let sim = Simulator::new(&SimSpec::preset(preset)).unwrap();
+        let params = &sim.config().scene;
+        let mount = sim.config().sensor.mount_height;
+        // The driven path, densified to 0.25 m.
+        let mut path = Vec::new();
+        for i in 0..sim.len() {
+            let a = sim.pose_world(i).translation.vector;
+            let b = sim
+                .pose_world((i + 1).min(sim.len() - 1))
+                .translation
+                .vector;
+            let n = ((b - a).norm() / 0.25).ceil().max(1.0) as usize;
+            for k in 0..n {
+                path.push(a + (b - a) * (k as f64 / n as f64));
+            }
+        }
+        let prims = &sim.scene().prims;
+        assert!(prims.len() > 100, "{preset:?}: {} primitives", prims.len());
+        let mut checked = 0;
+        for p in prims {
+            let (z0, _) = p.z_range();
+            // Check everything up to 5 m beyond the corridor (so the check has work).
+            let reach = p.footprint_radius() + params.corridor_half_width + 5.0;
+            for q in &path {
+                if (q.x - p.center[0]).hypot(q.y - p.center[1]) > reach {
+                    continue;
+                }
+                let road = q.z - mount;
+                let d = footprint_distance(p, [q.x, q.y]);
+                if d < params.corridor_half_width + 5.0 {
+                    checked += 1;
+                }
+                assert!(
+                    d >= params.corridor_half_width || z0 >= road + params.corridor_height,
+                    "{preset:?}: {p:?} is {d:.2} m from the path at {q:?}"
+                );
+                if p.material == houghlo::sim::Material::Facade {
+                    assert!(
+                        d >= params.buildings.setback[0] - 0.55,
+                        "{preset:?}: facade {p:?} is {d:.2} m from the path at {q:?}"
+                    );
+                }
+            }
+        }
+        assert!(checked > 0, "{preset:?}: nothing near the path was checked");
+    }
+}
+
+#[test]
+fn every_preset_produces_sweeps() {
+    for preset in [
+        ScenePreset::Urban,
+        ScenePreset::Suburban,
+        ScenePreset::Highway,
+        ScenePreset::Tunnel,
+    ] {
+        let mut sim = Simulator::new(&SimSpec {
+            dynamic: 3,
+            ..short(preset, 2)
+        })
+        .unwrap();
+        for s in sim.iter() {
+            assert!(
+                s.points.len() > 30_000,
+                "{preset:?}: {} points",
+                s.points.len()
+            );
+        }
+    }
+}
+
+#[test]
+fn bad_trajectory_line_names_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("traj.txt");
+    let good = "1 0 0 0 0 1 0 0 0 0 1 0\n";
+    std::fs::write(&path, format!("{good}{good}1 0 0 x 0 1 0 0 0 0 1 0\n")).unwrap();
+    let err = Simulator::new(&SimSpec::kitti(&path, None))
+        .err()
+        .expect("bad line must fail")
+        .to_string();
+    assert!(err.contains("traj.txt:3"), "{err}");
+    assert!(err.contains("`x`"), "{err}");
+}
+
+#[test]
+fn sim_config_errors_name_file_and_key_and_sensor_files_load() {
+    let err = SimConfig::from_toml("[sensor]\nazimuth_step = 3\n", Path::new("s.toml"), None)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("s.toml") && err.contains("azimuth_step"),
+        "{err}"
+    );
+    let err = SimConfig::from_toml(
+        "[scene.buildings]\nsetback = [30.0, 10.0]\n",
+        Path::new("s.toml"),
+        None,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("scene.buildings.setback"), "{err}");
+
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/sensors");
+    let hdl64 = SimConfig::from_file(&dir.join("hdl64e.toml"), None).unwrap();
+    assert_eq!(
+        hdl64,
+        SimConfig::default(),
+        "hdl64e.toml must equal the defaults"
+    );
+    for (name, beams) in [("hdl32e.toml", 32), ("vls128.toml", 128)] {
+        let c = SimConfig::from_file(&dir.join(name), Some(ScenePreset::Suburban)).unwrap();
+        assert_eq!(c.sensor.elevations_deg().len(), beams);
+        assert_eq!(c.scene.preset, ScenePreset::Suburban);
+        let mut sim = Simulator::new(&SimSpec {
+            config: c,
+            ..short(ScenePreset::Suburban, 1)
+        })
+        .unwrap();
+        assert!(sim.sweep(0).points.len() > 10_000);
+    }
+}
+
+#[test]
+fn real_kitti_trajectory_with_step() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let traj = data.join("kitti-trajectories/poses/00.txt");
+    let calib = data.join("kitti-trajectories/calib_00-02.txt");
+    let spec = SimSpec {
+        start: 100,
+        frames: Some(3),
+        step: 5,
+        trajectory: TrajectorySource::KittiFile {
+            path: traj.clone(),
+            calib: Some(calib.clone()),
+        },
+        ..SimSpec::default()
+    };
+    let mut sim = Simulator::new(&spec).unwrap();
+    assert_eq!(sim.len(), 3);
+    let gt = kitti::read_poses(&traj).unwrap();
+    let tr = kitti::read_calib_tr(&calib).unwrap();
+    for (i, src) in [100usize, 105, 110].into_iter().enumerate() {
+        assert_eq!(sim.source_index(i), src);
+        let want = gt[100].try_inverse().unwrap() * gt[src];
+        let got = sim.pose_cam(i);
+        assert!(
+            (got - want).abs().max() < 1e-5,
+            "frame {i}: {got} vs {want}"
+        );
+        assert_eq!(sim.stamp_ns(i), i as u64 * 500_000_000);
+    }
+    assert!((sim.tr() - tr).abs().max() < 1e-15);
+    for s in sim.iter() {
+        assert!(s.points.len() > 90_000, "{} points", s.points.len());
+    }
+}
+
+#[test]
+fn zz_debug_counts() {
+    use houghlo::sim::{render::Renderer, sensor::RangeImage};
+    let sim = Simulator::new(&SimSpec::preset(ScenePreset::Urban)).unwrap();
+    let mut r = Renderer::new(RangeImage::new(&sim.config().sensor));
+    let pose = sim.pose_world(120);
+    r.render(sim.scene(), &pose, 0.0, 120.0);
+    let mut counts = std::collections::BTreeMap::new();
+    for p in 0..r.depth.len() {
+        if r.depth[p] < 2.5 {
+            *counts.entry(r.mat[p]).or_insert(0) += 1;
+        }
+    }
+    eprintln!("near {counts:?}");
+    for g in 0..20 {
+        let (mut inf, mut nan, mut tot) = (0, 0, 0);
+        for b in 0..64 {
+            for c in g * 100..(g + 1) * 100 {
+                let d = r.depth[b * 2000 + c];
+                tot += 1;
+                if d.is_infinite() {
+                    inf += 1;
+                }
+                if d.is_nan() {
+                    nan += 1;
+                }
+            }
+        }
+        eprintln!("sector {g}: inf {inf} nan {nan} of {tot}");
+    }
+    let o = pose.translation.vector;
+    for (i, p) in sim.scene().prims.iter().enumerate() {
+        if (p.center[0] - o.x).hypot(p.center[1] - o.y) < p.footprint_radius() + 3.0 {
+            eprintln!("{i} {p:?}");
+        }
+    }
+    eprintln!(
+        "ground at sensor {} o {:?} d15 {}",
+        sim.scene().ground.height(o.x, o.y),
+        o,
+        sim.scene().prims[15].footprint_distance([o.x, o.y])
+    );
+}
