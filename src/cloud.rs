@@ -269,7 +269,8 @@ impl Preprocessor {
 /// (near) repeated, so the direction is undefined (a line or a single point).
 pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Option<Vector3<f64>> {
     let scale = a.abs().max();
-    if !(scale > 0.0) || !scale.is_finite() {
+    // (NaN fails `is_finite`.)
+    if !scale.is_finite() || scale <= 0.0 {
         return None;
     }
     let a = a / scale;
@@ -278,10 +279,8 @@ pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Option<Vector3<f64>> {
         a[(0, 0)].min(a[(1, 1)]).min(a[(2, 2)])
     } else {
         let q = a.trace() / 3.0;
-        let p2 = (a[(0, 0)] - q).powi(2)
-            + (a[(1, 1)] - q).powi(2)
-            + (a[(2, 2)] - q).powi(2)
-            + 2.0 * p1;
+        let p2 =
+            (a[(0, 0)] - q).powi(2) + (a[(1, 1)] - q).powi(2) + (a[(2, 2)] - q).powi(2) + 2.0 * p1;
         let p = (p2 / 6.0).sqrt();
         let b = (a - Matrix3::identity() * q) / p;
         let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);

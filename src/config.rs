@@ -38,7 +38,9 @@ pub struct Capacity {
     pub max_voxels: usize,
     /// Feature correspondences per pair (both directions).
     pub max_correspondences: usize,
-    /// Triplets drawn per pair.
+    /// Votes (triplets passing the tuple test) recorded per pair, split evenly over the
+    /// `hough.threads` workers; a worker whose share is full skips its further passing
+    /// triplets (counted). Drawing more triplets (`hough.triplets`) costs time, not memory.
     pub max_triplets: usize,
     /// Bins of the sparse Hough table (per worker). A vote for a new bin when the table is
     /// full is dropped and counted, never the table grown.
@@ -92,7 +94,8 @@ pub struct Hough {
     pub threads: usize,
     /// Seed of the triplet sampler (runs are deterministic).
     pub seed: u64,
-    /// Triplets drawn per pair (at most `capacity.max_triplets`).
+    /// Triplets drawn per pair (most fail the tuple test; only passing ones are stored, up
+    /// to `capacity.max_triplets`).
     pub triplets: usize,
     /// Tuple test: edge lengths must agree within this (x v); the paper's 3 v.
     pub tuple_tolerance: f64,
@@ -108,6 +111,13 @@ pub struct Hough {
     pub inlier_radius: usize,
     /// The second peak is the best bin farther than this many bins from the peak.
     pub second_peak_radius: usize,
+    /// Draw triplets from the mutual nearest-neighbour correspondences only (when there
+    /// are at least 3); the re-fit consensus still uses all correspondences. On KITTI the
+    /// mutual pairs have ~2x the inlier ratio, so ~8x more all-inlier triplets.
+    pub mutual_triplets: bool,
+    /// Triplets drawn per pair when a prior is given (prior-gated correspondences are
+    /// mostly inliers: most triplets pass the test, and far fewer are needed).
+    pub prior_triplets: usize,
 }
 
 impl Default for Hough {
@@ -125,6 +135,8 @@ impl Default for Hough {
             smooth_candidates: 1024,
             inlier_radius: 2,
             second_peak_radius: 5,
+            mutual_triplets: true,
+            prior_triplets: 10_000,
         }
     }
 }
@@ -161,7 +173,7 @@ impl Default for Refine {
 #[serde(deny_unknown_fields, default)]
 pub struct Icp {
     pub max_iterations: usize,
-    /// Association radius (m); also the voxel edge of the ICP target map.
+    /// Association radius (m); the ICP target map has voxels of twice this edge.
     pub max_distance: f64,
     /// Geman-McClure kernel scale (m).
     pub kernel: f64,
@@ -178,11 +190,11 @@ impl Default for Icp {
     fn default() -> Self {
         Icp {
             max_iterations: 30,
-            max_distance: 1.0,
+            max_distance: 0.5,
             kernel: 0.1,
             min_rot_step: 1e-5,
             min_trans_step: 1e-4,
-            max_points: 10_000,
+            max_points: 5_000,
             points_per_voxel: 10,
         }
     }
@@ -226,7 +238,7 @@ impl Default for Odometry {
     fn default() -> Self {
         Odometry {
             min_points: 100,
-            min_peak_votes: 8,
+            min_peak_votes: 3,
             min_icp_inlier_ratio: 0.5,
             max_icp_residual: 0.3,
             max_prior_deviation: 2.0,
@@ -237,7 +249,7 @@ impl Default for Odometry {
             icp_kernel: 0.2,
             icp_max_iterations: 20,
             icp_max_points: 20_000,
-            degeneracy_ratio: 0.05,
+            degeneracy_ratio: 0.1,
         }
     }
 }
@@ -278,9 +290,9 @@ impl Default for Features {
     fn default() -> Self {
         Features {
             normal_radius: 3.0,
-            fpfh_radius: 5.0,
+            fpfh_radius: 10.0,
             keypoints: KeypointMode::Grid,
-            keypoint_voxel: 2.0,
+            keypoint_voxel: 3.0,
             keypoint_count: 5000,
             seed: 7,
         }
@@ -417,7 +429,8 @@ impl Config {
         v.range("hough.rot_bin", h.rot_bin, 1e-5, 1.0)?;
         v.range("hough.trans_bin", h.trans_bin, 1e-4, 10.0)?;
         v.range("hough.threads", h.threads as f64, 1.0, 256.0)?;
-        v.range("hough.triplets", h.triplets as f64, 0.0, c.max_triplets as f64)?;
+        v.range("hough.triplets", h.triplets as f64, 0.0, 1e9)?;
+        v.range("hough.prior_triplets", h.prior_triplets as f64, 0.0, 1e9)?;
         v.range("hough.tuple_tolerance", h.tuple_tolerance, 0.01, 100.0)?;
         v.range("hough.min_edge", h.min_edge, 0.0, 1000.0)?;
         v.range("hough.smooth_sigma", h.smooth_sigma, 0.05, 10.0)?;

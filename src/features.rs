@@ -9,6 +9,15 @@
 //! SPFH computed only on the points the subset needs); `grid` (the point nearest the
 //! centroid of each coarser voxel of `keypoint_voxel * v`; FPFH is then computed on the
 //! keypoint cloud itself, as if the sweep had been voxelised at that size).
+//!
+//! Default (`configs/kitti.toml`): `grid` with `keypoint_voxel = 3` and `fpfh_radius = 10`
+//! (x v). Measured on KITTI 00 frames 1 -> 0 (ICP reference transform, inlier = within 2 v,
+//! 2 threads on a heavily loaded machine, so times are inflated several-fold; compare them
+//! with each other): `all` (20k keypoints) FPFH ~210 ms, 22 % inliers globally, but 20k x
+//! 20k matching is seconds; `random 5000` ~190 ms (SPFH is still needed on nearly every
+//! point), 12.5 %; `grid 3v, r = 5 v` ~23 ms, 3.5 %; `grid 3v, r = 10 v` ~37 ms, 13.6 %
+//! (34 % of the mutual pairs, 39 % with the prior-gated matcher). The grid with a large
+//! radius gives the accuracy of 5000 random keypoints for a fifth of the time.
 
 use rayon::prelude::*;
 
@@ -205,7 +214,8 @@ impl FpfhExtractor {
                 }
             }
         }
-        out.points.extend(out.index.iter().map(|&i| pts[i as usize]));
+        out.points
+            .extend(out.index.iter().map(|&i| pts[i as usize]));
     }
 }
 

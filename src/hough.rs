@@ -88,6 +88,8 @@ pub struct HoughSummary {
     /// Triplets drawn / passing the tuple test (= votes cast).
     pub tested: u32,
     pub passed: u32,
+    /// Passing triplets skipped because the vote records were full (`max_votes`).
+    pub unrecorded: u32,
     /// Votes dropped because a table was full (new bin), and votes outside the key range.
     pub dropped: u32,
     pub out_of_range: u32,
@@ -219,9 +221,13 @@ fn chebyshev(a: &[i32; 6], b: &[i32; 6]) -> i32 {
 /// One worker's state: its table and counters.
 struct Worker {
     table: BinTable,
+    /// (key, correspondence indices) of every vote cast, in draw order; capacity fixed.
+    rec: Vec<(u64, [u32; 3])>,
     dropped: u32,
     out_of_range: u32,
     passed: u32,
+    /// Passing triplets not voted because `rec` was full.
+    unrecorded: u32,
 }
 
 /// Inputs shared by the workers of one vote.
@@ -236,10 +242,6 @@ struct VoteInput<'a> {
 /// The voting workspace: worker tables, per-triplet records, smoothing scratch. Sized once.
 pub struct Hough {
     workers: Vec<Worker>,
-    /// Key voted by each drawn triplet (`EMPTY` when it failed the test or was dropped).
-    rec_keys: Vec<u64>,
-    /// Correspondence indices of each drawn triplet.
-    rec_tri: Vec<[u32; 3]>,
     /// (raw votes, key) of the bins considered for the peak.
     cand: Vec<(u32, u64)>,
     /// (Smoothed) score of each candidate.
@@ -247,37 +249,32 @@ pub struct Hough {
     /// Smoothing kernel: packed key offset and weight for the 3^6 neighbourhood.
     kernel: Vec<(i64, f64)>,
     kernel_sigma: f64,
-    max_triplets: usize,
     peak_key: u64,
     prior: Option<Pose>,
 }
 
 impl Hough {
-    /// A workspace for `threads` workers with `max_bins` bins each and up to `max_triplets`
-    /// triplets per vote.
-    pub fn new(
-        threads: usize,
-        max_bins: usize,
-        max_triplets: usize,
-        max_candidates: usize,
-    ) -> Hough {
+    /// A workspace for `threads` workers with `max_bins` bins each and up to `max_votes`
+    /// votes (triplets passing the tuple test) per vote, split evenly over the workers: a
+    /// worker whose share is full skips its further passing triplets (counted in
+    /// `unrecorded`). Triplets *drawn* cost time, not memory.
+    pub fn new(threads: usize, max_bins: usize, max_votes: usize, max_candidates: usize) -> Hough {
         let threads = threads.max(1);
         Hough {
             workers: (0..threads)
                 .map(|_| Worker {
                     table: BinTable::new(max_bins),
+                    rec: Vec::with_capacity(max_votes.div_ceil(threads)),
                     dropped: 0,
                     out_of_range: 0,
                     passed: 0,
+                    unrecorded: 0,
                 })
                 .collect(),
-            rec_keys: vec![EMPTY; max_triplets],
-            rec_tri: vec![[0; 3]; max_triplets],
             cand: Vec::with_capacity(max_bins),
             scores: Vec::with_capacity(max_candidates.min(max_bins)),
             kernel: Vec::with_capacity(729),
             kernel_sigma: f64::NAN,
-            max_triplets,
             peak_key: EMPTY,
             prior: None,
         }
@@ -317,20 +314,17 @@ impl Hough {
         self.prior = prior.copied();
         for w in &mut self.workers {
             w.table.clear();
+            w.rec.clear();
             w.dropped = 0;
             w.out_of_range = 0;
             w.passed = 0;
+            w.unrecorded = 0;
         }
-        let n_tri = if pairs.len() < 3 {
-            0
-        } else {
-            p.triplets.min(self.max_triplets)
-        };
+        let n_tri = if pairs.len() < 3 { 0 } else { p.triplets };
         let mut summary = HoughSummary {
             tested: n_tri as u32,
             ..Default::default()
         };
-        self.rec_keys[..n_tri].fill(EMPTY);
         if n_tri == 0 {
             return summary;
         }
@@ -345,14 +339,7 @@ impl Hough {
         let chunks = n_tri.div_ceil(CHUNK);
         let nw = self.workers.len();
         let bounds = |w: usize| ((w * chunks / nw) * CHUNK).min(n_tri);
-        run_workers(
-            &mut self.workers,
-            &mut self.rec_keys[..n_tri],
-            &mut self.rec_tri[..n_tri],
-            0,
-            &bounds,
-            &input,
-        );
+        run_workers(&mut self.workers, 0, &bounds, &input);
         // Merge into worker 0 (worker order: deterministic).
         let (first, rest) = self.workers.split_at_mut(1);
         let base = &mut first[0];
@@ -365,7 +352,9 @@ impl Hough {
             base.dropped += w.dropped;
             base.out_of_range += w.out_of_range;
             base.passed += w.passed;
+            base.unrecorded += w.unrecorded;
         }
+        summary.unrecorded = base.unrecorded;
         summary.dropped = base.dropped;
         summary.out_of_range = base.out_of_range;
         summary.passed = base.passed;
@@ -434,12 +423,9 @@ impl Hough {
         summary.peak = Some(self.bin_centre(best.1, p));
         // Triplets near the peak.
         let r = p.inlier_radius;
-        summary.neighbourhood_votes = self
-            .rec_keys
-            .iter()
-            .take(summary.tested as usize)
-            .filter(|&&k| k != EMPTY && chebyshev(&unpack(k), &peak_idx) <= r)
-            .count() as u32;
+        let mut near = 0u32;
+        self.for_each_peak_triplet(r, |_| near += 1);
+        summary.neighbourhood_votes = near;
     }
 
     fn bin_centre(&self, key: u64, p: &HoughParams) -> Pose {
@@ -455,14 +441,16 @@ impl Hough {
 
     /// Calls `f(triplet correspondences)` for every triplet of the last vote whose bin lies
     /// within `radius` bins (Chebyshev) of the peak.
-    pub fn for_each_peak_triplet(&self, radius: i32, tested: usize, mut f: impl FnMut(&[u32; 3])) {
+    pub fn for_each_peak_triplet(&self, radius: i32, mut f: impl FnMut(&[u32; 3])) {
         if self.peak_key == EMPTY {
             return;
         }
         let peak = unpack(self.peak_key);
-        for (k, tri) in self.rec_keys[..tested].iter().zip(&self.rec_tri[..tested]) {
-            if *k != EMPTY && chebyshev(&unpack(*k), &peak) <= radius {
-                f(tri);
+        for w in &self.workers {
+            for (k, tri) in &w.rec {
+                if chebyshev(&unpack(*k), &peak) <= radius {
+                    f(tri);
+                }
             }
         }
     }
@@ -472,25 +460,20 @@ impl Hough {
 /// (no heap allocation, unlike `scope`/`spawn`).
 fn run_workers(
     workers: &mut [Worker],
-    keys: &mut [u64],
-    tris: &mut [[u32; 3]],
     first_worker: usize,
     bounds: &(dyn Fn(usize) -> usize + Sync),
     input: &VoteInput,
 ) {
     if workers.len() == 1 {
-        let start = bounds(first_worker);
-        vote_range(&mut workers[0], keys, tris, start, input);
+        let (start, end) = (bounds(first_worker), bounds(first_worker + 1));
+        vote_range(&mut workers[0], start, end, input);
         return;
     }
     let mid = workers.len() / 2;
-    let split = bounds(first_worker + mid) - bounds(first_worker);
     let (wa, wb) = workers.split_at_mut(mid);
-    let (ka, kb) = keys.split_at_mut(split);
-    let (ta, tb) = tris.split_at_mut(split);
     rayon::join(
-        || run_workers(wa, ka, ta, first_worker, bounds, input),
-        || run_workers(wb, kb, tb, first_worker + mid, bounds, input),
+        || run_workers(wa, first_worker, bounds, input),
+        || run_workers(wb, first_worker + mid, bounds, input),
     );
 }
 
@@ -507,20 +490,13 @@ fn chunk_rng(seed: u64, chunk: usize) -> Pcg64Mcg {
     Pcg64Mcg::seed_from_u64(z ^ (z >> 31))
 }
 
-/// Draws, tests and votes the triplets `start .. start + keys.len()` (global indices).
-fn vote_range(
-    w: &mut Worker,
-    keys: &mut [u64],
-    tris: &mut [[u32; 3]],
-    start: usize,
-    inp: &VoteInput,
-) {
+/// Draws, tests and votes the triplets `start .. end` (global indices).
+fn vote_range(w: &mut Worker, start: usize, end: usize, inp: &VoteInput) {
     let n = inp.pairs.len();
     let p = inp.p;
     let mut rng = chunk_rng(p.seed, start / CHUNK);
-    for (i, (key_out, tri_out)) in keys.iter_mut().zip(tris.iter_mut()).enumerate() {
-        let g = start + i;
-        if g % CHUNK == 0 && i > 0 {
+    for g in start..end {
+        if g % CHUNK == 0 && g > start {
             rng = chunk_rng(p.seed, g / CHUNK);
         }
         // With replacement across triplets, distinct within one (rejecting repeats).
@@ -533,7 +509,6 @@ fn vote_range(
         while c == a || c == b {
             c = below(&mut rng, n);
         }
-        *tri_out = [a as u32, b as u32, c as u32];
         let (pa, qa) = inp.pairs[a];
         let (pb, qb) = inp.pairs[b];
         let (pc, qc) = inp.pairs[c];
@@ -548,6 +523,10 @@ fn vote_range(
             inp.tgt[qc as usize],
         ];
         if !tuple_test(&ps, &qs, p.tuple_tol, p.min_edge) {
+            continue;
+        }
+        if w.rec.len() == w.rec.capacity() {
+            w.unrecorded += 1;
             continue;
         }
         let t = triplet_transform(&ps, &qs);
@@ -570,7 +549,7 @@ fn vote_range(
             None => w.out_of_range += 1,
             Some(k) => {
                 if w.table.add(k, 1) {
-                    *key_out = k;
+                    w.rec.push((k, [a as u32, b as u32, c as u32]));
                 } else {
                     w.dropped += 1;
                 }

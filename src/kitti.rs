@@ -29,7 +29,7 @@ pub struct BinStats {
 /// Number of records in a `.bin` file, checking that its size is a multiple of 16 bytes.
 pub fn bin_len(path: &Path) -> Result<usize> {
     let len = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len() as usize;
-    if len % RECORD_BYTES != 0 {
+    if !len.is_multiple_of(RECORD_BYTES) {
         return Err(Error::format(
             path,
             None,

@@ -273,11 +273,15 @@ impl Matcher {
         // Pack the targets (padding lanes are +inf: never a row minimum; columns beyond
         // nt are not read).
         self.panels.clear();
-        self.panels.resize(npanels * FPFH_BINS, [f32::INFINITY; LANES]);
+        self.panels
+            .resize(npanels * FPFH_BINS, [f32::INFINITY; LANES]);
         for (j, b) in td.iter().enumerate() {
             let (p, l) = (j / LANES, j % LANES);
-            for d in 0..FPFH_BINS {
-                self.panels[p * FPFH_BINS + d][l] = b[d];
+            for (slot, &x) in self.panels[p * FPFH_BINS..(p + 1) * FPFH_BINS]
+                .iter_mut()
+                .zip(b)
+            {
+                slot[l] = x;
             }
         }
         self.rows.clear();
@@ -346,7 +350,13 @@ fn tile_avx2(
 /// over target panels, updating the rows' minima (over targets) and this worker's column
 /// minima (over its rows). No fused multiply-add: bit-identical to [`dist2`].
 #[inline(always)]
-fn tile(sd: &[Descriptor], r0: usize, panels: &[[f32; LANES]], rows: &mut [Best], cols: &mut [Best]) {
+fn tile(
+    sd: &[Descriptor],
+    r0: usize,
+    panels: &[[f32; LANES]],
+    rows: &mut [Best],
+    cols: &mut [Best],
+) {
     let nt = cols.len();
     let npanels = panels.len() / FPFH_BINS;
     for pb in (0..npanels).step_by(PANEL_BLOCK) {

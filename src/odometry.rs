@@ -221,12 +221,14 @@ impl Odometry {
         let t0 = Instant::now();
         let mut stages = StageTimes::default();
         let first = self.sweeps == 0;
-        let predicted = if first {
-            Isometry3::identity()
+        // On the first sweep the prediction (standing still, or a seeded motion) is only
+        // carried forward: the first sweep defines the world frame.
+        let predicted = self.prior.predict(sweep.stamp_ns);
+        let guess = if first {
+            self.pose
         } else {
-            self.prior.predict(sweep.stamp_ns)
+            motion::chain(&self.pose, &predicted)
         };
-        let guess = motion::chain(&self.pose, &predicted);
 
         let cur = self.cur;
         self.reg.prepare(sweep.points, &mut self.slots[cur]);
@@ -283,8 +285,13 @@ impl Odometry {
         if n >= self.cfg.min_points {
             let centre = icp::position(&self.pose);
             self.map.remove_far(&centre, self.cfg.map_radius);
-            let s = &self.slots[cur];
-            self.map.insert(&s.cloud.points, &s.cloud.normals, &self.pose);
+            // A fallback pose is only a prediction: it must not corrupt the map (unless
+            // there is no map to corrupt yet).
+            if c.status != Status::Fallback || self.map.is_empty() {
+                let s = &self.slots[cur];
+                self.map
+                    .insert(&s.cloud.points, &s.cloud.normals, &self.pose);
+            }
             // This sweep becomes the next vote target.
             self.target_pose = Some(self.pose);
             self.cur = 1 - cur;
@@ -324,8 +331,7 @@ impl Odometry {
             stages.vote_ms = ms(t);
             let strong = r.success
                 && r.votes >= self.cfg.min_peak_votes
-                && motion::difference(&rel_prior, &r.transform).0
-                    <= self.cfg.max_prior_deviation;
+                && motion::difference(&rel_prior, &r.transform).0 <= self.cfg.max_prior_deviation;
             let mut h = health;
             fill_vote_health(&mut h, &r, false);
             let init = if strong {
@@ -346,9 +352,11 @@ impl Odometry {
         let t = Instant::now();
         let g = self.reg.register(src, tgt, None);
         stages.vote_ms += ms(t);
+        // The global vote's evidence is reported even when it is too weak to use.
+        let mut health = health;
+        fill_vote_health(&mut health, &g, true);
         let b = if g.success && g.votes >= self.cfg.min_peak_votes {
-            let mut h = health;
-            fill_vote_health(&mut h, &g, true);
+            let h = health;
             let t = Instant::now();
             let init = motion::chain(target_pose, &g.transform);
             let c = self.scan_to_map(&init, guess, h);
@@ -357,16 +365,15 @@ impl Odometry {
         } else {
             None
         };
+        let trusted = a.is_some();
         let a = match a {
             Some(a) => a,
             None => {
-                if let Some(b) = b.filter(|b| b.status != Status::Fallback) {
-                    return b;
-                }
+                // No prior vote ran: the alternative is ICP from the bare prediction.
                 let t = Instant::now();
                 let c = self.scan_to_map(guess, guess, health);
                 stages.icp_ms += ms(t);
-                return c;
+                c
             }
         };
         let Some(mut b) = b else {
@@ -380,7 +387,7 @@ impl Odometry {
         if !better {
             return a;
         }
-        if b.status == Status::Ok {
+        if b.status == Status::Ok && trusted {
             b.status = Status::Recovered;
         }
         b
@@ -453,6 +460,13 @@ impl Odometry {
         if degenerate && !(max > 0.0) {
             return (*guess, Status::Degenerate);
         }
-        (pose, if degenerate { Status::Degenerate } else { Status::Ok })
+        (
+            pose,
+            if degenerate {
+                Status::Degenerate
+            } else {
+                Status::Ok
+            },
+        )
     }
 }

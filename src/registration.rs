@@ -87,6 +87,9 @@ pub struct RegistrationResult {
     /// Votes dropped because a table was full, and votes outside the key range.
     pub dropped_votes: u32,
     pub out_of_range_votes: u32,
+    /// Passing triplets not voted because the vote records (`capacity.max_triplets`) were
+    /// full.
+    pub unrecorded_votes: u32,
     pub bins: u32,
     /// Correspondences within `refine.refit_threshold x v` of the re-fitted transform.
     pub inliers: usize,
@@ -122,6 +125,7 @@ impl RegistrationResult {
             triplets_passed: 0,
             dropped_votes: 0,
             out_of_range_votes: 0,
+            unrecorded_votes: 0,
             bins: 0,
             inliers: 0,
             icp_residual: f64::NAN,
@@ -139,6 +143,9 @@ impl RegistrationResult {
 struct Workspace {
     voxel: f64,
     refine: crate::config::Refine,
+    mutual_triplets: bool,
+    triplets: usize,
+    prior_triplets: usize,
     hp: HoughParams,
     ip: IcpParams,
     pre: Preprocessor,
@@ -153,7 +160,7 @@ struct Workspace {
 
 /// The registration workspace. See the module documentation.
 pub struct Registration {
-    pool: rayon::ThreadPool,
+    pool: std::sync::Arc<rayon::ThreadPool>,
     ws: Workspace,
     slots: [Prepared; 2],
 }
@@ -180,7 +187,7 @@ impl Registration {
             trans_bin: h.trans_bin,
             tuple_tol: (h.tuple_tolerance * v) as f32,
             min_edge: (h.min_edge * v) as f32,
-            triplets: h.triplets.min(cfg.capacity.max_triplets),
+            triplets: h.triplets,
             seed: h.seed,
             smooth: h.smooth,
             smooth_sigma: h.smooth_sigma,
@@ -212,6 +219,9 @@ impl Registration {
         let ws = Workspace {
             voxel: v,
             refine: cfg.refine.clone(),
+            mutual_triplets: h.mutual_triplets,
+            triplets: h.triplets,
+            prior_triplets: h.prior_triplets,
             hough: Hough::new(
                 h.threads,
                 cfg.capacity.hough_bins,
@@ -219,7 +229,12 @@ impl Registration {
                 h.smooth_candidates,
             ),
             weights: vec![0; cfg.capacity.max_correspondences],
-            map: VoxelMap::new(cfg.capacity.max_voxels, i.max_distance, i.points_per_voxel),
+            // Voxels of twice the association radius: a query visits at most 8 of them.
+            map: VoxelMap::new(
+                cfg.capacity.max_voxels,
+                2.0 * i.max_distance,
+                i.points_per_voxel,
+            ),
             hp,
             ip,
             pre,
@@ -227,7 +242,11 @@ impl Registration {
             matcher,
             corr,
         };
-        Ok(Registration { pool, ws, slots })
+        Ok(Registration {
+            pool: std::sync::Arc::new(pool),
+            ws,
+            slots,
+        })
     }
 
     /// A new prepared-sweep slot (allocates; do it at start-up).
@@ -248,6 +267,16 @@ impl Registration {
     /// The workspace's thread pool (run other parallel work of the same sweep on it).
     pub fn pool(&self) -> &rayon::ThreadPool {
         &self.pool
+    }
+
+    /// Runs `f` on a thread of the workspace's pool. Each public call (`prepare`,
+    /// `register`, ...) made from outside the pool hands one job to rayon's global queue,
+    /// whose block list allocates one ~1.5 KB block per 63 jobs; calls made inside `in_pool`
+    /// run inline and allocate nothing. A streaming loop (odometry) should run its
+    /// per-sweep calls inside `in_pool` to be strictly allocation-free.
+    pub fn in_pool<R: Send>(&mut self, f: impl FnOnce(&mut Registration) -> R + Send) -> R {
+        let pool = std::sync::Arc::clone(&self.pool);
+        pool.install(|| f(self))
     }
 
     /// Crop, voxelise, normals and features of `raw` into `out`. Allocates nothing.
@@ -336,9 +365,25 @@ impl Workspace {
         let pairs = &self.corr.pairs;
         // Voting.
         let t = Instant::now();
-        let hs = self
-            .hough
-            .vote(&src.cloud.points, &tgt.cloud.points, pairs, prior, &self.hp);
+        // Mutual pairs come first in the list, so their indices are the same in both.
+        let m = self.corr.mutual.min(pairs.len());
+        self.hp.triplets = if prior.is_some() {
+            self.prior_triplets
+        } else {
+            self.triplets
+        };
+        let voters = if self.mutual_triplets && m >= 3 {
+            &pairs[..m]
+        } else {
+            &pairs[..]
+        };
+        let hs = self.hough.vote(
+            &src.cloud.points,
+            &tgt.cloud.points,
+            voters,
+            prior,
+            &self.hp,
+        );
         times.voting = ms(t);
         let mut r = RegistrationResult::failed(prior, "");
         r.correspondences = pairs.len();
@@ -346,6 +391,7 @@ impl Workspace {
         r.triplets_tested = hs.tested;
         r.triplets_passed = hs.passed;
         r.dropped_votes = hs.dropped;
+        r.unrecorded_votes = hs.unrecorded;
         r.out_of_range_votes = hs.out_of_range;
         r.bins = hs.bins;
         let Some(centre) = hs.peak else {
@@ -378,7 +424,7 @@ impl Workspace {
             let w = &mut self.weights[..pairs.len()];
             w.fill(0);
             self.hough
-                .for_each_peak_triplet(self.hp.inlier_radius, hs.tested as usize, |tri| {
+                .for_each_peak_triplet(self.hp.inlier_radius, |tri| {
                     for &c in tri {
                         w[c as usize] += 1;
                     }

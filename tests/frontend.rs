@@ -48,7 +48,11 @@ fn scene(seed: u64, half: f32, step: f32) -> Vec<RawPoint> {
         if cx.abs() < 4.0 && cy.abs() < 4.0 {
             continue;
         }
-        let (sx, sy, sz) = (rng.range(0.5, 4.0), rng.range(0.5, 4.0), rng.range(0.5, 3.5));
+        let (sx, sy, sz) = (
+            rng.range(0.5, 4.0),
+            rng.range(0.5, 4.0),
+            rng.range(0.5, 3.5),
+        );
         let yaw = rng.range(0.0, 3.1);
         let (c, s) = (yaw.cos(), yaw.sin());
         let mut put = |u: f32, v: f32, z: f32| {
@@ -84,10 +88,19 @@ fn scene(seed: u64, half: f32, step: f32) -> Vec<RawPoint> {
         for a in 0..na {
             let t = a as f32 / na as f32 * std::f32::consts::TAU;
             for b in 0..(h / step) as i32 {
-                pts.push([cx + r * t.cos(), cy + r * t.sin(), -1.7 + b as f32 * step, 0.0]);
+                pts.push([
+                    cx + r * t.cos(),
+                    cy + r * t.sin(),
+                    -1.7 + b as f32 * step,
+                    0.0,
+                ]);
             }
         }
-        let (sx, sy, sr) = (rng.range(-half, half), rng.range(-half, half), rng.range(0.5, 1.5));
+        let (sx, sy, sr) = (
+            rng.range(-half, half),
+            rng.range(-half, half),
+            rng.range(0.5, 1.5),
+        );
         let nlat = (std::f32::consts::PI * sr / step) as i32;
         for a in 0..nlat {
             let phi = (a as f32 + 0.5) / nlat as f32 * std::f32::consts::PI;
@@ -195,7 +208,11 @@ fn voxel_grid_keeps_one_point_per_voxel_and_respects_capacity() {
     assert_eq!(st.voxels, 400);
     assert_eq!(st.voxel_overflow_points, 0);
     let keys: HashSet<_> = cloud.points.iter().map(|p| key(p, v)).collect();
-    assert_eq!(keys.len(), 400, "one point per voxel, each inside its own voxel");
+    assert_eq!(
+        keys.len(),
+        400,
+        "one point per voxel, each inside its own voxel"
+    );
     assert_eq!(keys, cells.iter().copied().collect::<HashSet<_>>());
 
     // Tight capacity: the first 100 voxels (input order) are kept, later new voxels are
@@ -277,7 +294,13 @@ fn plane_normals_are_correct_and_face_the_sensor() {
 fn neighbour_grid_matches_brute_force() {
     let mut rng = Rng(3);
     let pts: Vec<Point> = (0..3000)
-        .map(|_| Point::new(rng.range(-5.0, 5.0), rng.range(-5.0, 5.0), rng.range(-1.0, 1.0)))
+        .map(|_| {
+            Point::new(
+                rng.range(-5.0, 5.0),
+                rng.range(-5.0, 5.0),
+                rng.range(-1.0, 1.0),
+            )
+        })
         .collect();
     let mut grid = NeighbourGrid::new(4000);
     grid.build(&pts, 0.7);
@@ -339,7 +362,9 @@ fn fpfh_is_rotation_invariant() {
         .iter()
         .enumerate()
         .step_by(50)
-        .filter(|(i, d)| nearest_naive(d, &b.desc).unwrap().1 <= houghlo::matching::dist2(d, &b.desc[*i]))
+        .filter(|(i, d)| {
+            nearest_naive(d, &b.desc).unwrap().1 <= houghlo::matching::dist2(d, &b.desc[*i])
+        })
         .count();
     assert!(self_nn * 50 > a.len() * 9 / 10, "{self_nn}");
 }
@@ -373,7 +398,10 @@ fn blocked_brute_force_equals_naive_search() {
     src.desc.truncate(fs.len() - 13); // sizes not multiples of the tile
     src.index.truncate(fs.len() - 13);
     src.points.truncate(fs.len() - 13);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     let mut m = Matcher::new(&cfg);
     let mut out = m.new_correspondences();
     pool.install(|| m.global(&src, &tgt, &mut out));
@@ -408,8 +436,13 @@ fn correspondences_of_a_transformed_copy_are_mostly_inliers() {
     m.global(&fs, &ft, &mut out);
     let all = inlier_ratio(&out.pairs, &cs, &ct, &t, 3.0 * v);
     let mutual = inlier_ratio(&out.pairs[..out.mutual], &cs, &ct, &t, 3.0 * v);
-    eprintln!("keypoints {} / {}, pairs {}, mutual {}, inliers all {all:.3} mutual {mutual:.3}",
-        fs.len(), ft.len(), out.len(), out.mutual);
+    eprintln!(
+        "keypoints {} / {}, pairs {}, mutual {}, inliers all {all:.3} mutual {mutual:.3}",
+        fs.len(),
+        ft.len(),
+        out.len(),
+        out.mutual
+    );
     // Chance level is ~1e-3 (a handful of target keypoints lie within 3 v of a point, out
     // of thousands); the scene is mostly flat ground, whose descriptors are all alike.
     assert!(mutual > 0.2 && all > 0.1, "all {all}, mutual {mutual}");
@@ -452,8 +485,15 @@ fn prior_gated_matching_finds_the_right_matches() {
     m.with_prior(&fs, &ft, &t, &mut gated);
     let r_global = inlier_ratio(&global.pairs, &cs, &ct, &t, 3.0 * v);
     let r_gated = inlier_ratio(&gated.pairs, &cs, &ct, &t, 3.0 * v);
-    eprintln!("inliers global {r_global:.3} ({}), gated {r_gated:.3} ({})", global.len(), gated.len());
-    assert!(r_gated > 0.5 && r_gated > 2.0 * r_global, "gated {r_gated}, global {r_global}");
+    eprintln!(
+        "inliers global {r_global:.3} ({}), gated {r_gated:.3} ({})",
+        global.len(),
+        gated.len()
+    );
+    assert!(
+        r_gated > 0.5 && r_gated > 2.0 * r_global,
+        "gated {r_gated}, global {r_global}"
+    );
     assert!(gated.len() > fs.len() / 2);
     // Every gated pair lies within the gate of its predicted position.
     let r = (cfg.matching.prior_radius * cfg.preprocess.voxel_size) as f32;
@@ -489,7 +529,12 @@ fn kitti_frames_give_useful_correspondences() {
     let v = cfg.preprocess.voxel_size as f32;
     let (cs, fs) = front(&cfg, &src);
     let (ct, ft) = front(&cfg, &tgt);
-    assert!(cs.len() > 10_000 && fs.len() > 1000, "{} {}", cs.len(), fs.len());
+    assert!(
+        cs.len() > 10_000 && fs.len() > 1000,
+        "{} {}",
+        cs.len(),
+        fs.len()
+    );
     let mut m = Matcher::new(&cfg);
     let mut out = m.new_correspondences();
     m.with_prior(&fs, &ft, &Isometry3::identity(), &mut out);
@@ -497,8 +542,11 @@ fn kitti_frames_give_useful_correspondences() {
     m.global(&fs, &ft, &mut out);
     let global = inlier_ratio(&out.pairs, &cs, &ct, &t, 2.0 * v);
     let mutual = inlier_ratio(&out.pairs[..out.mutual], &cs, &ct, &t, 2.0 * v);
-    eprintln!("kitti 1->0: {} voxels, {} keypoints, inliers global {global:.3} mutual {mutual:.3}, gated (identity prior) {gated:.3}",
-        cs.len(), fs.len());
+    eprintln!(
+        "kitti 1->0: {} voxels, {} keypoints, inliers global {global:.3} mutual {mutual:.3}, gated (identity prior) {gated:.3}",
+        cs.len(),
+        fs.len()
+    );
     assert!(global > 0.05 && mutual > 0.15 && gated > 0.3);
 }
 
@@ -524,20 +572,31 @@ fn kitti_front_end_report() {
     let Some((src, tgt, t)) = kitti_pair() else {
         return;
     };
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     let reps = 9;
-    let modes: [(&str, KeypointMode, f64, usize); 6] = [
-        ("all", KeypointMode::All, 2.0, 0),
-        ("random 5000", KeypointMode::Random, 2.0, 5000),
-        ("random 2000", KeypointMode::Random, 2.0, 2000),
-        ("grid 2v", KeypointMode::Grid, 2.0, 0),
-        ("grid 3v", KeypointMode::Grid, 3.0, 0),
-        ("grid 4v", KeypointMode::Grid, 4.0, 0),
+    // (name, mode, keypoint_voxel, keypoint_count, fpfh_radius, normal_radius), radii x v
+    let modes: [(&str, KeypointMode, f64, usize, f64, f64); 11] = [
+        ("all", KeypointMode::All, 2.0, 0, 5.0, 3.0),
+        ("random 5000", KeypointMode::Random, 2.0, 5000, 5.0, 3.0),
+        ("random 2000", KeypointMode::Random, 2.0, 2000, 5.0, 3.0),
+        ("grid 2v", KeypointMode::Grid, 2.0, 0, 5.0, 3.0),
+        ("grid 2v r8", KeypointMode::Grid, 2.0, 0, 8.0, 3.0),
+        ("grid 3v", KeypointMode::Grid, 3.0, 0, 5.0, 3.0),
+        ("grid 3v r8", KeypointMode::Grid, 3.0, 0, 8.0, 3.0),
+        ("grid 3v r8 n2", KeypointMode::Grid, 3.0, 0, 8.0, 2.0),
+        ("grid 3v r10", KeypointMode::Grid, 3.0, 0, 10.0, 3.0),
+        ("grid 3v r12", KeypointMode::Grid, 3.0, 0, 12.0, 3.0),
+        ("grid 4v r10", KeypointMode::Grid, 4.0, 0, 10.0, 3.0),
     ];
     pool.install(|| {
-        for (name, mode, kv, count) in modes {
+        for (name, mode, kv, count, fr, nr) in modes {
             let mut cfg = cfg_with(mode);
             cfg.features.keypoint_voxel = kv;
+            cfg.features.fpfh_radius = fr;
+            cfg.features.normal_radius = nr;
             if count > 0 {
                 cfg.features.keypoint_count = count;
             }

@@ -112,5 +112,8 @@ fn front_end_allocates_nothing_after_warm_up() {
     // Warm-up: the first two sweeps (rayon's worker deques, the first matching). After
     // that every sweep must allocate nothing.
     eprintln!("allocations per sweep: {counts:?}");
-    assert!(counts[2..].iter().all(|&c| c == 0), "allocations per sweep: {counts:?}");
+    assert!(
+        counts[2..].iter().all(|&c| c == 0),
+        "allocations per sweep: {counts:?}"
+    );
 }

@@ -104,13 +104,19 @@ fn urban_sequence_has_small_drift() {
     let len = path_length(&seq.gt);
     let err = max_position_error(&est, &seq.gt);
     let ok = est.iter().filter(|e| e.status == Status::Ok).count();
-    let weakest = est[1..].iter().map(|e| e.health.degeneracy).fold(1.0, f32::min);
+    let weakest = est[1..]
+        .iter()
+        .map(|e| e.health.degeneracy)
+        .fold(1.0, f32::min);
     eprintln!(
         "urban: {len:.1} m, max position error {err:.3} m, {ok}/60 ok, weakest degeneracy {weakest:.3}"
     );
     // ICP odometry reaches ~0.2 % on such scenes (DESIGN.md); 1 % of the path (+5 cm) is
     // a loose bound that a broken chain, frame convention or map update exceeds by far.
-    assert!(err < 0.01 * len + 0.05, "max position error {err} m over {len} m");
+    assert!(
+        err < 0.01 * len + 0.05,
+        "max position error {err} m over {len} m"
+    );
     assert!(ok >= 55, "only {ok} of 60 sweeps ok");
 }
 
@@ -125,7 +131,10 @@ fn dropped_frames_still_track() {
         eprintln!("step5 {:2} {:?} {:?}", e.seq, e.status, e.health);
     }
     eprintln!("step 5: {len:.1} m, max position error {err:.3} m");
-    assert!(err < 0.01 * len + 0.1, "max position error {err} m over {len} m");
+    assert!(
+        err < 0.01 * len + 0.1,
+        "max position error {err} m over {len} m"
+    );
 }
 
 #[test]
@@ -143,7 +152,10 @@ fn empty_sweep_is_flagged_and_the_next_recovers() {
     );
     let len = path_length(&seq.gt);
     let err = max_position_error(&est, &seq.gt);
-    assert!(err < 0.01 * len + 0.05, "max position error {err} m over {len} m");
+    assert!(
+        err < 0.01 * len + 0.05,
+        "max position error {err} m over {len} m"
+    );
 }
 
 #[test]
@@ -180,11 +192,16 @@ fn tunnel_is_flagged_and_does_not_diverge() {
         dr = motion::chain(&dr, &d0);
     }
     let err = max_position_error(&est, &seq.gt);
-    eprintln!("tunnel: {flagged}/40 flagged, max position error {err:.3} m, prior alone {prior_err:.3} m");
+    eprintln!(
+        "tunnel: {flagged}/40 flagged, max position error {err:.3} m, prior alone {prior_err:.3} m"
+    );
     assert!(flagged >= 10, "only {flagged} of 40 tunnel sweeps flagged");
     // Along the tunnel the estimate coasts on the prior; across it the walls hold it. It
     // must never end up worse than the prior alone.
-    assert!(err <= prior_err + 0.5, "max position error {err} m, prior alone {prior_err} m");
+    assert!(
+        err <= prior_err + 0.5,
+        "max position error {err} m, prior alone {prior_err} m"
+    );
 }
 
 #[test]
@@ -223,10 +240,7 @@ fn kitti_mini_matches_icp_references() {
         ([0.698, 0.010, -0.000], [-0.046, -0.057, 0.227]),
     ];
     for (k, (t, r)) in refs.iter().enumerate() {
-        let want = Isometry3::new(
-            Vector3::from(*t),
-            Vector3::from(*r).map(f64::to_radians),
-        );
+        let want = Isometry3::new(Vector3::from(*t), Vector3::from(*r).map(f64::to_radians));
         let (dt, dr) = motion::difference(&want, &deltas[k + 1]);
         eprintln!(
             "{k}->{}: {:?}, err {:.1} cm {:.3} deg",
@@ -236,6 +250,58 @@ fn kitti_mini_matches_icp_references() {
             dr.to_degrees()
         );
         assert!(dt < 0.03, "{k}->{}: {dt} m from the ICP reference", k + 1);
-        assert!(dr.to_degrees() < 0.1, "{k}->{}: {} deg", k + 1, dr.to_degrees());
+        assert!(
+            dr.to_degrees() < 0.1,
+            "{k}->{}: {} deg",
+            k + 1,
+            dr.to_degrees()
+        );
     }
+}
+
+/// `houghlo replay` on kitti-mini writes the cam0 trajectory, the stats CSV and one JSON
+/// object with the eval metrics, latency and status counts.
+#[test]
+fn replay_writes_poses_stats_and_json() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let out = tempfile::tempdir().unwrap();
+    let run = std::process::Command::new(common::houghlo_bin())
+        .args(["replay", "--kitti"])
+        .arg(data.join("kitti-mini"))
+        .args(["--seq", "00", "--json", "--out"])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&run.stdout).expect("one JSON object");
+    assert_eq!(v["frames"], 3);
+    assert!(v["latency_ms"]["p99"].as_f64().unwrap() > 0.0);
+    assert_eq!(
+        v["status_counts"]["ok"].as_u64().unwrap()
+            + v["status_counts"]["recovered"].as_u64().unwrap(),
+        3
+    );
+    let poses = kitti::read_poses(&out.path().join("00.txt")).unwrap();
+    assert_eq!(poses.len(), 3);
+    // cam0 convention: the car drives along +z of the camera.
+    assert!(poses[2][(2, 3)] > 1.0, "{}", poses[2]);
+    let csv = std::fs::read_to_string(out.path().join("00_stats.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4);
+    assert!(csv.starts_with("frame,seq,stamp_ns,status"));
+    // A missing sequence is a clear error naming the path.
+    let bad = std::process::Command::new(common::houghlo_bin())
+        .args(["replay", "--kitti"])
+        .arg(data.join("kitti-mini"))
+        .args(["--seq", "42", "--out"])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("sequences/42"));
 }

@@ -57,7 +57,7 @@ fn steady_state_push_allocates_nothing() {
     let mut odo = Odometry::new(&Config::default()).unwrap();
     // The rayon pool starts its threads (and allocates) on first use: warm it up too.
     let warm = 6;
-    let mut push = |i: usize, odo: &mut Odometry| {
+    let push = |i: usize, odo: &mut Odometry| {
         odo.push(&Sweep {
             seq: i as u64,
             stamp_ns: stamps[i],

@@ -3,6 +3,8 @@
 
 mod common;
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::num::NonZero;
 use std::path::Path;
 
@@ -10,6 +12,47 @@ use houghlo::kitti;
 use houghlo::sim::{ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+
+/// Counts allocations of the current thread while its flag is set (thread-local, so the
+/// tests running in parallel in this binary do not disturb the count).
+struct Counting;
+
+thread_local! {
+    static COUNT_ON: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn note_alloc() {
+    // `try_with`: the thread-locals may already be gone while a thread shuts down.
+    let _ = COUNT_ON.try_with(|on| {
+        if on.get() {
+            let _ = ALLOCS.try_with(|a| a.set(a.get() + 1));
+        }
+    });
+}
+
+// SAFETY: every call is forwarded unchanged to the system allocator, which upholds the
+// `GlobalAlloc` contract; the counters are const-initialised thread-local `Cell`s, which
+// never allocate.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note_alloc();
+        // SAFETY: forwarded with the caller's layout (see the impl comment).
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from `System.alloc` with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note_alloc();
+        // SAFETY: `ptr` came from `System.alloc` with `layout`.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
 
 fn short(preset: ScenePreset, frames: usize) -> SimSpec {
     SimSpec {
@@ -183,22 +226,45 @@ fn icp(src: &[[f32; 4]], dst: &[[f32; 4]], init: Isometry3<f64>) -> Isometry3<f6
     t
 }
 
-#[test]
-fn ground_truth_is_consistent_with_the_sweeps() {
-    let mut sim = Simulator::new(&short(ScenePreset::Urban, 2)).unwrap();
+/// ICP started at the ground truth of sweeps `start`, `start + 1` of the built-in route:
+/// (translation m, rotation deg) it moves the pose by.
+fn gt_residual(start: usize) -> (f64, f64, Isometry3<f64>, Simulator) {
+    let mut sim = Simulator::new(&SimSpec {
+        start,
+        ..short(ScenePreset::Urban, 2)
+    })
+    .unwrap();
     let a = sim.sweep(0);
     let b = sim.sweep(1);
     let gt = a.pose.inverse() * b.pose; // maps points of sweep 1 into sweep 0
     assert!(gt.translation.vector.norm() > 0.3, "the car moves");
     let est = icp(&b.points, &a.points, gt);
     let d = gt.inverse() * est;
-    let dt = d.translation.vector.norm();
-    let dr = d.rotation.angle().to_degrees();
-    assert!(
-        dt < 0.01 && dr < 0.05,
-        "ICP moved GT by {dt:.4} m, {dr:.4} deg: {:?}",
-        d.translation.vector
-    );
+    (
+        d.translation.vector.norm(),
+        d.rotation.angle().to_degrees(),
+        gt,
+        sim,
+    )
+}
+
+#[test]
+fn ground_truth_is_consistent_with_the_sweeps() {
+    // A straight with a slope, and the first (left) turn.
+    for start in [0, 140] {
+        let (dt, dr, _, _) = gt_residual(start);
+        eprintln!(
+            "frames {start}-{}: ICP moved GT by {dt:.4} m, {dr:.4} deg",
+            start + 1
+        );
+        assert!(
+            dt < 0.01 && dr < 0.05,
+            "frame {start}: ICP moved GT by {dt:.4} m, {dr:.4} deg"
+        );
+    }
+    let (_, _, gt, mut sim) = gt_residual(0);
+    let a = sim.sweep(0);
+    let b = sim.sweep(1);
 
     // A wrong pose is not a fixed point: the check can fail.
     let off = Isometry3::translation(0.05, 0.0, 0.0) * gt;
@@ -428,51 +494,34 @@ fn real_kitti_trajectory_with_step() {
         assert_eq!(sim.stamp_ns(i), i as u64 * 500_000_000);
     }
     assert!((sim.tr() - tr).abs().max() < 1e-15);
+    let p0 = sim.pose_cam(0);
+    assert!(
+        (p0 - nalgebra::Matrix4::identity()).abs().max() < 1e-12,
+        "P_0 = {p0}"
+    );
     for s in sim.iter() {
         assert!(s.points.len() > 90_000, "{} points", s.points.len());
     }
 }
 
 #[test]
-fn zz_debug_counts() {
-    use houghlo::sim::{render::Renderer, sensor::RangeImage};
-    let sim = Simulator::new(&SimSpec::preset(ScenePreset::Urban)).unwrap();
-    let mut r = Renderer::new(RangeImage::new(&sim.config().sensor));
-    let pose = sim.pose_world(120);
-    r.render(sim.scene(), &pose, 0.0, 120.0);
-    let mut counts = std::collections::BTreeMap::new();
-    for p in 0..r.depth.len() {
-        if r.depth[p] < 2.5 {
-            *counts.entry(r.mat[p]).or_insert(0) += 1;
-        }
+fn sweep_into_allocates_nothing_after_warm_up() {
+    let mut sim = Simulator::new(&SimSpec {
+        dynamic: 6,
+        ..short(ScenePreset::Urban, 6)
+    })
+    .unwrap();
+    let mut buf = Vec::with_capacity(sim.max_points());
+    sim.sweep_into(0, &mut buf);
+    COUNT_ON.with(|c| c.set(true));
+    for i in 1..sim.len() {
+        sim.sweep_into(i, &mut buf);
     }
-    eprintln!("near {counts:?}");
-    for g in 0..20 {
-        let (mut inf, mut nan, mut tot) = (0, 0, 0);
-        for b in 0..64 {
-            for c in g * 100..(g + 1) * 100 {
-                let d = r.depth[b * 2000 + c];
-                tot += 1;
-                if d.is_infinite() {
-                    inf += 1;
-                }
-                if d.is_nan() {
-                    nan += 1;
-                }
-            }
-        }
-        eprintln!("sector {g}: inf {inf} nan {nan} of {tot}");
-    }
-    let o = pose.translation.vector;
-    for (i, p) in sim.scene().prims.iter().enumerate() {
-        if (p.center[0] - o.x).hypot(p.center[1] - o.y) < p.footprint_radius() + 3.0 {
-            eprintln!("{i} {p:?}");
-        }
-    }
-    eprintln!(
-        "ground at sensor {} o {:?} d15 {}",
-        sim.scene().ground.height(o.x, o.y),
-        o,
-        sim.scene().prims[15].footprint_distance([o.x, o.y])
+    COUNT_ON.with(|c| c.set(false));
+    assert!(buf.len() > 100_000);
+    assert_eq!(
+        ALLOCS.with(|a| a.get()),
+        0,
+        "allocations while rendering sweeps"
     );
 }

@@ -7,7 +7,6 @@ use anyhow::Context;
 use houghlo::odometry::{Odometry, record};
 use houghlo::{Config, Sweep, kitti};
 
-
 #[derive(clap::Args)]
 pub struct Args {
     /// KITTI odometry root (holds `sequences/XX/` and optionally `poses/XX.txt`).
@@ -86,7 +85,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let gt = ds.gt_for(&frames);
     let report = record::Report::new(gt.as_deref(), &est_cam, &estimates)?;
     if let Some(p) = &a.plot {
-        plot(p, gt.as_deref(), &est_cam, &format!("houghlo replay {}", a.seq), &report)?;
+        plot(
+            p,
+            gt.as_deref(),
+            &est_cam,
+            &format!("houghlo replay {}", a.seq),
+            &report,
+        )?;
     }
     if a.json {
         println!("{}", report.json()?);

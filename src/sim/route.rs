@@ -46,7 +46,10 @@ pub struct Route {
 /// A KITTI 3x4 pose as a rigid transform (rotation re-orthonormalised).
 pub fn rigid(m: &Matrix4<f64>) -> Isometry3<f64> {
     let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    // `from_rotation_matrix` does not renormalise: KITTI rotations are off by ~1e-7, which
+    // would leave a quaternion that is not unit (P_0 would not be exactly I).
     let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let q = UnitQuaternion::new_normalize(q.into_inner());
     Isometry3::from_parts(Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]), q)
 }
 

@@ -281,7 +281,7 @@ fn window_present(salt: u32, k: u32, m: u32) -> bool {
     h ^= h >> 15;
     h = h.wrapping_mul(0x2C1B_3C6D);
     h ^= h >> 12;
-    h % 7 != 0
+    !h.is_multiple_of(7)
 }
 
 /// Slab test against the box `[-h, h]`: entry distance and the axis of the entry face.
