@@ -589,7 +589,7 @@ mod tests {
             let nk = (k as i64 + off) as u64;
             let a = unpack(nk);
             let b = unpack(k);
-            assert_eq!(chebyshev(&a, &b) <= 1, true);
+            assert!((0..6).all(|d| (a[d] - b[d]).abs() <= 1), "{a:?} vs {b:?}");
         }
     }
 

@@ -345,9 +345,7 @@ impl VoxelMap {
     #[inline]
     pub fn nearest(&self, q: &Point, max_dist: f32) -> Option<Neighbour> {
         let r = max_dist.min(self.voxel);
-        let Some(c) = self.coords(q) else {
-            return None;
-        };
+        let c = self.coords(q)?;
         // Per axis: the own voxel first, then the neighbours whose face the ball crosses
         // (one when r <= voxel / 2, else possibly both), with the gap to that face.
         let mut axes = [[(0i64, 0.0f32); 3]; 3];
