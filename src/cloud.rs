@@ -263,10 +263,11 @@ impl Preprocessor {
 
 /// Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix, in closed form:
 /// eigenvalues by the trigonometric method (Smith 1961), the eigenvector as the largest
-/// cross product of two rows of `A - lambda I`. About 10x cheaper than nalgebra's iterative
-/// `SymmetricEigen` (see `benches/frontend.rs`) and agrees with it to ~1e-9 on PCA
-/// matrices. `None` when the matrix is zero, non-finite, or the smallest eigenvalue is
-/// (near) repeated, so the direction is undefined (a line or a single point).
+/// cross product of two rows of `A - lambda I`. 0.35 us against 1.12 us for nalgebra's
+/// iterative `SymmetricEigen` (`benches/frontend.rs`, loaded machine) and agrees with it to
+/// 1e-6 in direction whenever the smallest eigenvalue is separated (test). `None` when the
+/// matrix is zero, non-finite, or the smallest eigenvalue is (near) repeated, so the
+/// direction is undefined (a line or a single point).
 pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Option<Vector3<f64>> {
     let scale = a.abs().max();
     // (NaN fails `is_finite`.)

@@ -6,6 +6,8 @@
 //! `features` FPFH -> `matching` correspondences -> `hough` triplet voting -> re-fit -> `icp`)
 //! -> a chained pose -> poses file / iceoryx2 pose stream / `eval` metric.
 
+pub mod alloc;
+pub mod bench;
 pub mod cloud;
 pub mod config;
 pub mod error;

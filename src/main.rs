@@ -5,6 +5,11 @@ use clap::{Parser, Subcommand};
 
 mod cmd;
 
+/// Counts allocations (`houghlo bench` reports them per sweep). Cost: relaxed atomic
+/// increments per allocation, see `houghlo::alloc`.
+#[global_allocator]
+static GLOBAL: houghlo::alloc::CountingAlloc = houghlo::alloc::CountingAlloc;
+
 #[derive(Parser)]
 #[command(name = "houghlo", version, about = "LiDAR odometry by sparse 6D Hough voting")]
 struct Cli {
@@ -33,6 +38,8 @@ enum Command {
     Track(cmd::track::Args),
     /// Print (or save) the pose stream of `houghlo track`.
     Poses(cmd::poses::Args),
+    /// Latency, memory and allocations of the odometry on 2 cores (or --threads).
+    Bench(cmd::bench::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -47,6 +54,7 @@ fn main() -> std::process::ExitCode {
         Command::Publish(a) => cmd::publish::run(a),
         Command::Track(a) => cmd::track::run(a),
         Command::Poses(a) => cmd::poses::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

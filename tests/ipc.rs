@@ -312,7 +312,7 @@ fn killed_publisher_is_reported_and_a_restart_begins_a_new_segment() {
     first.wait_exit(TIMEOUT);
     let killed = Instant::now();
     track.wait_for("publisher gone", Duration::from_secs(5), |_, e| {
-        e.contains("publisher gone (dead")
+        e.contains("publisher gone")
     });
     let detect = killed.elapsed();
     assert!(

@@ -53,8 +53,8 @@ pub enum TrackEvent {
         seq: u64,
         points: u32,
     },
-    /// The number of sweep publishers dropped; `reaped` dead nodes were cleaned up (> 0:
-    /// the publisher crashed rather than left).
+    /// The number of sweep publishers dropped; this tracker reaped `reaped` dead nodes (any
+    /// process creating a node also reaps dead ones, so 0 does not prove a clean exit).
     PublisherGone {
         remaining: usize,
         reaped: u64,
@@ -102,7 +102,8 @@ impl std::fmt::Display for TrackEvent {
                 } else {
                     write!(
                         f,
-                        "publisher gone (left); {remaining} left, waiting for a publisher"
+                        "publisher gone (left, or dead and reaped by another process); \
+                         {remaining} left, waiting for a publisher"
                     )
                 }
             }

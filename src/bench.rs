@@ -1,0 +1,458 @@
+//! Latency, memory and allocation benchmark of [`Odometry::push`] (`houghlo bench`).
+//!
+//! The measurement is built to be honest on a small computer:
+//! - every sweep is loaded into memory first ([`Sweeps::kitti`], [`Sweeps::sim`]), so disk
+//!   reads and ray casting are not in the latency;
+//! - only `push` is timed; per-stage times come from [`PoseEstimate::stages`];
+//! - the odometry runs its parallel stages on its registration workspace's rayon pool of
+//!   `hough.threads` threads: [`run`] sets that from [`Options::threads`] and then counts
+//!   the pool's threads in `/proc/self/task` (names `houghlo-reg-*`), failing when the count
+//!   differs;
+//! - allocations are counted around each `push` only (the [`crate::alloc`] counters, when
+//!   the binary installs [`crate::alloc::CountingAlloc`]), after `warmup` sweeps;
+//! - RSS (`VmRSS`, `VmHWM` from `/proc/self/status`) is sampled every
+//!   [`Options::rss_every`] sweeps, outside the timed and counted windows.
+
+use std::path::Path;
+use std::time::Instant;
+
+use nalgebra::Matrix4;
+
+use crate::alloc;
+use crate::error::{Error, Result};
+use crate::eval::{self, Metrics};
+use crate::odometry::record::{Percentiles, StatusCounts};
+use crate::odometry::{Odometry, PoseEstimate};
+use crate::sim::{SimSpec, Simulator};
+use crate::{Config, RawPoint, Sweep, kitti};
+
+/// Latency budget of a 10 Hz sensor (ms).
+pub const BUDGET_MS: f64 = 100.0;
+
+/// Sweeps held in memory, with their stamps and (when known) cam0 ground truth.
+pub struct Sweeps {
+    /// What was loaded, for the report ("kitti 00 frames 0..3", "sim urban ...").
+    pub source: String,
+    pub points: Vec<Vec<RawPoint>>,
+    pub stamps_ns: Vec<u64>,
+    /// Ground truth (cam0 convention, first = identity) of the same sweeps.
+    pub gt_cam: Option<Vec<Matrix4<f64>>>,
+    /// velodyne -> cam0 of the sequence.
+    pub tr: Matrix4<f64>,
+    /// Sweeps cut to `capacity.max_points`.
+    pub truncated: usize,
+}
+
+impl Sweeps {
+    /// Loads frames `start, start + step, ...` (at most `frames`) of KITTI sequence `seq`
+    /// under `root`, each cut to `max_points`.
+    pub fn kitti(
+        root: &Path,
+        seq: &str,
+        start: usize,
+        frames: Option<usize>,
+        step: usize,
+        max_points: usize,
+    ) -> Result<Sweeps> {
+        let ds = kitti::Dataset::open(root, seq)?;
+        let idx = ds.frame_indices(start, frames, step);
+        if idx.is_empty() {
+            return Err(Error::Input(format!(
+                "{}: no frames selected (sequence {seq} has {} frames, start {start})",
+                root.display(),
+                ds.len()
+            )));
+        }
+        let mut points = Vec::with_capacity(idx.len());
+        let mut truncated = 0;
+        for &i in &idx {
+            let (mut p, _) = kitti::read_bin(&ds.scans[i])?;
+            if p.len() > max_points {
+                p.truncate(max_points);
+                truncated += 1;
+            }
+            points.push(p);
+        }
+        Ok(Sweeps {
+            source: format!(
+                "kitti {} seq {seq}: {} frames from {start} step {step}",
+                root.display(),
+                idx.len()
+            ),
+            points,
+            stamps_ns: idx.iter().map(|&i| ds.stamp_ns(i)).collect(),
+            gt_cam: ds.gt_for(&idx),
+            tr: ds.tr,
+            truncated,
+        })
+    }
+
+    /// Renders every sweep of `spec` (`label` names it in the report), each cut to
+    /// `max_points`.
+    pub fn sim(spec: &SimSpec, label: &str, max_points: usize) -> Result<Sweeps> {
+        let mut sim = Simulator::new(spec)?;
+        if sim.is_empty() {
+            return Err(Error::Input(format!("{label}: the simulated route has no sweeps")));
+        }
+        let mut points = Vec::with_capacity(sim.len());
+        let mut truncated = 0;
+        for i in 0..sim.len() {
+            let mut p = Vec::with_capacity(sim.max_points());
+            sim.sweep_into(i, &mut p);
+            if p.len() > max_points {
+                p.truncate(max_points);
+                truncated += 1;
+            }
+            p.shrink_to_fit();
+            points.push(p);
+        }
+        Ok(Sweeps {
+            source: format!("{label}: {} sweeps", sim.len()),
+            stamps_ns: (0..sim.len()).map(|i| sim.stamp_ns(i)).collect(),
+            gt_cam: Some((0..sim.len()).map(|i| sim.pose_cam(i)).collect()),
+            tr: sim.tr(),
+            points,
+            truncated,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Mean points per sweep.
+    pub fn mean_points(&self) -> f64 {
+        let n: usize = self.points.iter().map(Vec::len).sum();
+        n as f64 / self.len().max(1) as f64
+    }
+}
+
+/// How to run the benchmark.
+#[derive(Clone, Copy, Debug)]
+pub struct Options {
+    /// Threads of the odometry's pool (sets `hough.threads`).
+    pub threads: usize,
+    /// Sweeps pushed before latency and allocations are recorded.
+    pub warmup: usize,
+    /// Sample RSS every this many sweeps (and after the last).
+    pub rss_every: usize,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            threads: 2,
+            warmup: 5,
+            rss_every: 100,
+        }
+    }
+}
+
+/// Resident memory of the process (MB, 10^6 bytes).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct Rss {
+    /// Sweeps pushed when sampled.
+    pub sweep: usize,
+    /// `VmRSS`: resident now.
+    pub rss_mb: f64,
+    /// `VmHWM`: peak resident so far.
+    pub hwm_mb: f64,
+}
+
+/// Reads `VmRSS` and `VmHWM` of this process. Allocates (call outside measured windows).
+pub fn rss(sweep: usize) -> Result<Rss> {
+    let path = Path::new("/proc/self/status");
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let field = |name: &str| -> Result<f64> {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(name))
+            .ok_or_else(|| Error::format(path, None, format!("no {name} line")))?;
+        let kb: f64 = line[name.len()..]
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .map_err(|e| Error::format(path, None, format!("{name}: {e}")))?;
+        Ok(kb * 1024.0 / 1e6)
+    };
+    Ok(Rss {
+        sweep,
+        rss_mb: field("VmRSS:")?,
+        hwm_mb: field("VmHWM:")?,
+    })
+}
+
+/// Names of this process's threads (`/proc/self/task/*/comm`).
+pub fn thread_names() -> Result<Vec<String>> {
+    let dir = Path::new("/proc/self/task");
+    let mut names = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
+        let comm = entry.map_err(|e| Error::io(dir, e))?.path().join("comm");
+        // A thread may exit between the listing and the read: skip it.
+        if let Ok(s) = std::fs::read_to_string(&comm) {
+            names.push(s.trim().to_string());
+        }
+    }
+    Ok(names)
+}
+
+/// Prefix of the registration pool's thread names (see `Registration::new`).
+const POOL_THREAD_PREFIX: &str = "houghlo-reg-";
+
+/// Percentiles of each stage (ms) over the measured sweeps.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct StagePercentiles {
+    pub prepare: Percentiles,
+    pub vote: Percentiles,
+    pub icp: Percentiles,
+    pub map: Percentiles,
+}
+
+/// Everything one benchmark run measured. Its JSON form is the contract of
+/// `houghlo bench --json`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Report {
+    pub source: String,
+    /// Sweeps measured (after warm-up).
+    pub sweeps: usize,
+    pub warmup: usize,
+    /// Threads of the odometry's pool, verified in `/proc/self/task`.
+    pub threads: usize,
+    /// All thread names of the process after the run (main, pool, anything else).
+    pub process_threads: Vec<String>,
+    pub mean_points: f64,
+    /// End-to-end `push` latency (ms), measured around the call.
+    pub latency_ms: Percentiles,
+    pub latency_mean_ms: f64,
+    pub stages_ms: StagePercentiles,
+    /// Measured sweeps / total time in `push` (back-to-back throughput).
+    pub sweeps_per_s: f64,
+    pub budget_ms: f64,
+    /// Fraction of measured sweeps slower than `budget_ms`.
+    pub over_budget: f64,
+    /// `VmHWM` at the end (includes the preloaded sweeps, see `rss_after_load_mb`).
+    pub peak_rss_mb: f64,
+    /// `VmRSS` after loading the sweeps, before the odometry existed.
+    pub rss_after_load_mb: f64,
+    /// RSS every `rss_every` sweeps (flatness check).
+    pub rss_curve: Vec<Rss>,
+    /// `null` when the counting allocator is not installed in this process.
+    pub allocs_per_sweep: Option<f64>,
+    pub alloc_bytes_per_sweep: Option<f64>,
+    /// Allocations inside `push` over all measured sweeps.
+    pub allocs_total: Option<u64>,
+    /// Measured sweeps whose `push` allocated at least once.
+    pub sweeps_allocating: Option<usize>,
+    pub status_counts: StatusCounts,
+    /// KITTI metric of all pushed sweeps when ground truth exists.
+    pub metrics: Option<Metrics>,
+}
+
+/// Pushes every sweep of `data` through a new [`Odometry`] built from `cfg` with
+/// `hough.threads = opts.threads` and measures it (see the module documentation).
+pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
+    if opts.threads == 0 {
+        return Err(Error::Input("--threads must be at least 1".into()));
+    }
+    if data.len() <= opts.warmup {
+        return Err(Error::Input(format!(
+            "{} sweeps but {} warm-up sweeps: nothing left to measure",
+            data.len(),
+            opts.warmup
+        )));
+    }
+    let rss_after_load = rss(0)?;
+    let mut cfg = cfg.clone();
+    cfg.hough.threads = opts.threads;
+    let mut odo = Odometry::new(&cfg)?;
+    let counting = alloc::is_installed();
+
+    let n = data.len();
+    let measured = n - opts.warmup;
+    let mut estimates: Vec<PoseEstimate> = Vec::with_capacity(n);
+    let mut latency = Vec::with_capacity(measured);
+    let mut allocs_total = 0u64;
+    let mut bytes_total = 0u64;
+    let mut sweeps_allocating = 0usize;
+    let rss_every = opts.rss_every.max(1);
+    let mut rss_curve = Vec::with_capacity(n / rss_every + 2);
+    for i in 0..n {
+        let sweep = Sweep {
+            seq: i as u64,
+            stamp_ns: data.stamps_ns[i],
+            points: &data.points[i],
+        };
+        let a0 = alloc::snapshot();
+        let t0 = Instant::now();
+        let est = odo.push(&sweep);
+        let dt = t0.elapsed().as_secs_f64() * 1e3;
+        let da = alloc::snapshot().since(&a0);
+        // `estimates` has its capacity: this push allocates nothing.
+        estimates.push(est);
+        if i >= opts.warmup {
+            latency.push(dt);
+            allocs_total += da.allocs;
+            bytes_total += da.bytes;
+            sweeps_allocating += usize::from(da.allocs > 0);
+        }
+        if i == 0 {
+            verify_pool(opts.threads)?;
+        }
+        if (i + 1) % rss_every == 0 || i + 1 == n {
+            rss_curve.push(rss(i + 1)?);
+        }
+    }
+    let process_threads = thread_names()?;
+    let peak = rss(n)?;
+
+    let m = &estimates[opts.warmup..];
+    let stage = |f: fn(&PoseEstimate) -> f64| Percentiles::of(&m.iter().map(f).collect::<Vec<_>>());
+    let total_ms: f64 = latency.iter().sum();
+    let metrics = match &data.gt_cam {
+        Some(gt) => {
+            let est_cam: Vec<_> = estimates
+                .iter()
+                .map(|e| kitti::velo_to_cam(&e.pose.to_homogeneous(), &data.tr))
+                .collect();
+            Some(eval::evaluate(gt, &est_cam)?)
+        }
+        None => None,
+    };
+    let per = |x: u64| counting.then(|| x as f64 / measured as f64);
+    Ok(Report {
+        source: data.source.clone(),
+        sweeps: measured,
+        warmup: opts.warmup,
+        threads: opts.threads,
+        process_threads,
+        mean_points: data.mean_points(),
+        latency_ms: Percentiles::of(&latency),
+        latency_mean_ms: total_ms / measured as f64,
+        stages_ms: StagePercentiles {
+            prepare: stage(|e| e.stages.prepare_ms),
+            vote: stage(|e| e.stages.vote_ms),
+            icp: stage(|e| e.stages.icp_ms),
+            map: stage(|e| e.stages.map_ms),
+        },
+        sweeps_per_s: measured as f64 / (total_ms / 1e3),
+        budget_ms: BUDGET_MS,
+        over_budget: latency.iter().filter(|&&t| t > BUDGET_MS).count() as f64 / measured as f64,
+        peak_rss_mb: peak.hwm_mb,
+        rss_after_load_mb: rss_after_load.rss_mb,
+        rss_curve,
+        allocs_per_sweep: per(allocs_total),
+        alloc_bytes_per_sweep: per(bytes_total),
+        allocs_total: counting.then_some(allocs_total),
+        sweeps_allocating: counting.then_some(sweeps_allocating),
+        status_counts: StatusCounts::of(&estimates),
+        metrics,
+    })
+}
+
+/// Fails unless exactly `threads` threads of the odometry's pool exist (rayon starts them
+/// when the pool is built; checked after the first `push`).
+fn verify_pool(threads: usize) -> Result<()> {
+    let names = thread_names()?;
+    let pool = names
+        .iter()
+        .filter(|n| n.starts_with(POOL_THREAD_PREFIX))
+        .count();
+    if pool != threads {
+        return Err(Error::Mismatch(format!(
+            "asked for {threads} odometry threads but the process has {pool} \
+             {POOL_THREAD_PREFIX}* threads (all threads: {names:?})"
+        )));
+    }
+    Ok(())
+}
+
+impl Report {
+    /// The JSON object of `houghlo bench --json`.
+    pub fn json(&self) -> Result<String> {
+        serde_json::to_string(self)
+            .map_err(|e| Error::Input(format!("serialising the bench report: {e}")))
+    }
+
+    /// Human-readable table.
+    pub fn table(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(s, "{}", self.source);
+        let _ = writeln!(
+            s,
+            "{} sweeps measured after {} warm-up, {:.0} points/sweep, {} odometry threads \
+             (verified); process threads: {}",
+            self.sweeps,
+            self.warmup,
+            self.mean_points,
+            self.threads,
+            self.process_threads.len()
+        );
+        let _ = writeln!(
+            s,
+            "{:<12} {:>8} {:>8} {:>8} {:>8}",
+            "stage (ms)", "p50", "p95", "p99", "max"
+        );
+        let mut row = |name: &str, p: &Percentiles| {
+            let _ = writeln!(
+                s,
+                "{name:<12} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
+                p.p50, p.p95, p.p99, p.max
+            );
+        };
+        row("prepare", &self.stages_ms.prepare);
+        row("vote", &self.stages_ms.vote);
+        row("icp", &self.stages_ms.icp);
+        row("map", &self.stages_ms.map);
+        row("push total", &self.latency_ms);
+        let _ = writeln!(
+            s,
+            "mean {:.2} ms, {:.1} sweeps/s, {:.1} % of sweeps over the {:.0} ms budget",
+            self.latency_mean_ms,
+            self.sweeps_per_s,
+            100.0 * self.over_budget,
+            self.budget_ms
+        );
+        let first = self.rss_curve.first().map_or(0.0, |r| r.rss_mb);
+        let last = self.rss_curve.last().map_or(0.0, |r| r.rss_mb);
+        let _ = writeln!(
+            s,
+            "peak RSS {:.1} MB (after loading the sweeps: {:.1} MB); RSS {:.1} -> {:.1} MB \
+             over the run ({} samples)",
+            self.peak_rss_mb,
+            self.rss_after_load_mb,
+            first,
+            last,
+            self.rss_curve.len()
+        );
+        match (self.allocs_per_sweep, self.alloc_bytes_per_sweep) {
+            (Some(a), Some(b)) => {
+                let _ = writeln!(
+                    s,
+                    "allocations per sweep after warm-up: {a:.3} ({b:.0} bytes; {} of {} \
+                     sweeps allocated)",
+                    self.sweeps_allocating.unwrap_or(0),
+                    self.sweeps
+                );
+            }
+            _ => {
+                let _ = writeln!(s, "allocations: not counted (no counting allocator)");
+            }
+        }
+        let c = &self.status_counts;
+        let _ = writeln!(
+            s,
+            "status: {} ok, {} recovered, {} degenerate, {} fallback",
+            c.ok, c.recovered, c.degenerate, c.fallback
+        );
+        if let Some(m) = &self.metrics {
+            s.push_str(&m.table());
+        }
+        s
+    }
+}

@@ -1,0 +1,108 @@
+//! `houghlo bench`: latency, memory and allocations of `Odometry::push` on real or
+//! simulated sweeps, with a verified thread count. The measuring lives in
+//! `houghlo::bench`; this only parses arguments and prints.
+
+use std::path::PathBuf;
+
+use houghlo::Config;
+use houghlo::bench::{self, Options, Sweeps};
+use houghlo::sim::{ScenePreset, SimSpec};
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// KITTI odometry root (holds `sequences/XX/`); needs `--seq`.
+    #[arg(long, requires = "seq", conflicts_with = "sim")]
+    pub kitti: Option<PathBuf>,
+    /// KITTI sequence name, e.g. 00.
+    #[arg(long)]
+    pub seq: Option<String>,
+    /// Simulated sweeps instead of KITTI (scene/trajectory options as in `houghlo demo`).
+    #[arg(long, required_unless_present = "kitti")]
+    pub sim: bool,
+    /// With `--sim`: KITTI ground-truth poses file (cam0) to drive along instead of the
+    /// built-in route.
+    #[arg(long)]
+    pub trajectory: Option<PathBuf>,
+    /// With `--sim --trajectory`: `calib.txt` with its `Tr` (seq 00-02's when omitted).
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// With `--sim`: scene around the route.
+    #[arg(long, value_enum, default_value_t = ScenePreset::Urban)]
+    pub preset: ScenePreset,
+    /// With `--sim`: simulator seed (scene and noise).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Use every K-th pose / frame (dropped frames).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub step: u64,
+    /// First pose / frame.
+    #[arg(long, default_value_t = 0)]
+    pub start: usize,
+    /// Sweeps to load (all of the sequence / 300 simulated when omitted). All are held in
+    /// memory (~2 MB per 120k-point sweep) so reading is not timed.
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Sweeps pushed before latency and allocations are recorded.
+    #[arg(long, default_value_t = 5)]
+    pub warmup: usize,
+    /// Threads of the odometry's rayon pool (sets `hough.threads`; verified).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Sample RSS every this many sweeps.
+    #[arg(long, default_value_t = 100)]
+    pub rss_every: usize,
+    /// Odometry config (defaults = configs/kitti.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = Config::load(a.config.as_deref())?;
+    let max_points = cfg.capacity.max_points;
+    let data = match (&a.kitti, &a.seq) {
+        (Some(root), Some(seq)) => {
+            Sweeps::kitti(root, seq, a.start, a.frames, a.step as usize, max_points)?
+        }
+        _ => {
+            let mut spec = match &a.trajectory {
+                Some(t) => SimSpec::kitti(t, a.calib.clone()),
+                None => SimSpec::default(),
+            };
+            spec.config = houghlo::sim::SimConfig::preset(a.preset);
+            spec.seed = a.seed;
+            spec.start = a.start;
+            spec.frames = Some(a.frames.unwrap_or(300));
+            spec.step = a.step as usize;
+            let route = a
+                .trajectory
+                .as_ref()
+                .map_or("built-in route".to_string(), |t| t.display().to_string());
+            let label = format!(
+                "sim {:?} along {route}, seed {}, start {}, step {}",
+                a.preset, a.seed, a.start, a.step
+            );
+            Sweeps::sim(&spec, &label, max_points)?
+        }
+    };
+    if data.truncated > 0 {
+        tracing::warn!(
+            "{} sweeps had more than capacity.max_points = {max_points} points; cut",
+            data.truncated
+        );
+    }
+    let opts = Options {
+        threads: a.threads,
+        warmup: a.warmup,
+        rss_every: a.rss_every,
+    };
+    let report = bench::run(&cfg, &data, &opts)?;
+    if a.json {
+        println!("{}", report.json()?);
+    } else {
+        print!("{}", report.table());
+    }
+    Ok(())
+}
