@@ -92,7 +92,9 @@ impl Sweeps {
     pub fn sim(spec: &SimSpec, label: &str, max_points: usize) -> Result<Sweeps> {
         let mut sim = Simulator::new(spec)?;
         if sim.is_empty() {
-            return Err(Error::Input(format!("{label}: the simulated route has no sweeps")));
+            return Err(Error::Input(format!(
+                "{label}: the simulated route has no sweeps"
+            )));
         }
         let mut points = Vec::with_capacity(sim.len());
         let mut truncated = 0;
@@ -248,6 +250,8 @@ pub struct Report {
     pub allocs_total: Option<u64>,
     /// Measured sweeps whose `push` allocated at least once.
     pub sweeps_allocating: Option<usize>,
+    /// Index of the first measured sweep whose `push` allocated (to reproduce it).
+    pub first_allocating_sweep: Option<usize>,
     pub status_counts: StatusCounts,
     /// KITTI metric of all pushed sweeps when ground truth exists.
     pub metrics: Option<Metrics>,
@@ -279,6 +283,7 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
     let mut allocs_total = 0u64;
     let mut bytes_total = 0u64;
     let mut sweeps_allocating = 0usize;
+    let mut first_allocating = None;
     let rss_every = opts.rss_every.max(1);
     let mut rss_curve = Vec::with_capacity(n / rss_every + 2);
     for i in 0..n {
@@ -298,7 +303,10 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
             latency.push(dt);
             allocs_total += da.allocs;
             bytes_total += da.bytes;
-            sweeps_allocating += usize::from(da.allocs > 0);
+            if da.allocs > 0 {
+                sweeps_allocating += 1;
+                first_allocating.get_or_insert(i);
+            }
         }
         if i == 0 {
             verify_pool(opts.threads)?;
@@ -349,6 +357,7 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
         alloc_bytes_per_sweep: per(bytes_total),
         allocs_total: counting.then_some(allocs_total),
         sweeps_allocating: counting.then_some(sweeps_allocating),
+        first_allocating_sweep: first_allocating,
         status_counts: StatusCounts::of(&estimates),
         metrics,
     })

@@ -434,11 +434,26 @@ impl Config {
         v.range("hough.tuple_tolerance", h.tuple_tolerance, 0.01, 100.0)?;
         v.range("hough.min_edge", h.min_edge, 0.0, 1000.0)?;
         v.range("hough.smooth_sigma", h.smooth_sigma, 0.05, 10.0)?;
-        v.range("hough.smooth_candidates", h.smooth_candidates as f64, 1.0, c.hough_bins as f64)?;
+        v.range(
+            "hough.smooth_candidates",
+            h.smooth_candidates as f64,
+            1.0,
+            c.hough_bins as f64,
+        )?;
         v.range("hough.inlier_radius", h.inlier_radius as f64, 0.0, 100.0)?;
-        v.range("hough.second_peak_radius", h.second_peak_radius as f64, 1.0, 100.0)?;
+        v.range(
+            "hough.second_peak_radius",
+            h.second_peak_radius as f64,
+            1.0,
+            100.0,
+        )?;
         let r = &self.refine;
-        v.range("refine.refit_iterations", r.refit_iterations as f64, 0.0, 100.0)?;
+        v.range(
+            "refine.refit_iterations",
+            r.refit_iterations as f64,
+            0.0,
+            100.0,
+        )?;
         v.range("refine.refit_threshold", r.refit_threshold, 0.01, 100.0)?;
         let i = &self.icp;
         v.range("icp.max_iterations", i.max_iterations as f64, 1.0, 1000.0)?;
@@ -447,7 +462,12 @@ impl Config {
         v.range("icp.min_rot_step", i.min_rot_step, 0.0, 1.0)?;
         v.range("icp.min_trans_step", i.min_trans_step, 0.0, 10.0)?;
         v.range("icp.max_points", i.max_points as f64, 6.0, 16e6)?;
-        v.range("icp.points_per_voxel", i.points_per_voxel as f64, 1.0, 1000.0)?;
+        v.range(
+            "icp.points_per_voxel",
+            i.points_per_voxel as f64,
+            1.0,
+            1000.0,
+        )?;
         let f = &self.features;
         v.range("features.normal_radius", f.normal_radius, 0.5, 20.0)?;
         v.range("features.fpfh_radius", f.fpfh_radius, 0.5, 50.0)?;
@@ -458,16 +478,41 @@ impl Config {
         let o = &self.odometry;
         v.range("odometry.min_points", o.min_points as f64, 3.0, 16e6)?;
         v.range("odometry.min_peak_votes", o.min_peak_votes as f64, 1.0, 1e9)?;
-        v.range("odometry.min_icp_inlier_ratio", o.min_icp_inlier_ratio, 0.0, 1.0)?;
+        v.range(
+            "odometry.min_icp_inlier_ratio",
+            o.min_icp_inlier_ratio,
+            0.0,
+            1.0,
+        )?;
         v.range("odometry.max_icp_residual", o.max_icp_residual, 1e-4, 100.0)?;
-        v.range("odometry.max_prior_deviation", o.max_prior_deviation, 1e-3, 1e3)?;
+        v.range(
+            "odometry.max_prior_deviation",
+            o.max_prior_deviation,
+            1e-3,
+            1e3,
+        )?;
         v.range("odometry.map_radius", o.map_radius, 1.0, 1e4)?;
-        v.range("odometry.map_points_per_voxel", o.map_points_per_voxel as f64, 1.0, 1e4)?;
+        v.range(
+            "odometry.map_points_per_voxel",
+            o.map_points_per_voxel as f64,
+            1.0,
+            1e4,
+        )?;
         v.range("odometry.map_voxel_size", o.map_voxel_size, 0.01, 100.0)?;
         v.range("odometry.icp_max_distance", o.icp_max_distance, 1e-3, 100.0)?;
         v.range("odometry.icp_kernel", o.icp_kernel, 1e-4, 100.0)?;
-        v.range("odometry.icp_max_iterations", o.icp_max_iterations as f64, 1.0, 1e4)?;
-        v.range("odometry.icp_max_points", o.icp_max_points as f64, 6.0, 16e6)?;
+        v.range(
+            "odometry.icp_max_iterations",
+            o.icp_max_iterations as f64,
+            1.0,
+            1e4,
+        )?;
+        v.range(
+            "odometry.icp_max_points",
+            o.icp_max_points as f64,
+            6.0,
+            16e6,
+        )?;
         v.range("odometry.degeneracy_ratio", o.degeneracy_ratio, 0.0, 1.0)?;
         let i = &self.ipc;
         v.check(
@@ -475,12 +520,22 @@ impl Config {
             !i.prefix.is_empty() && i.prefix.len() <= 200 && !i.prefix.ends_with('/'),
             "must be 1-200 characters, not ending in `/`",
         )?;
-        v.range("ipc.subscriber_buffer", i.subscriber_buffer as f64, 1.0, 64.0)?;
+        v.range(
+            "ipc.subscriber_buffer",
+            i.subscriber_buffer as f64,
+            1.0,
+            64.0,
+        )?;
         v.range("ipc.max_subscribers", i.max_subscribers as f64, 1.0, 64.0)?;
         v.range("ipc.max_publishers", i.max_publishers as f64, 1.0, 64.0)?;
         v.range("ipc.publisher_loans", i.publisher_loans as f64, 1.0, 64.0)?;
         v.range("ipc.pose_buffer", i.pose_buffer as f64, 1.0, 65536.0)?;
-        v.range("ipc.max_pose_subscribers", i.max_pose_subscribers as f64, 1.0, 64.0)?;
+        v.range(
+            "ipc.max_pose_subscribers",
+            i.max_pose_subscribers as f64,
+            1.0,
+            64.0,
+        )?;
         Ok(())
     }
 }

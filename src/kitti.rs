@@ -28,12 +28,16 @@ pub struct BinStats {
 
 /// Number of records in a `.bin` file, checking that its size is a multiple of 16 bytes.
 pub fn bin_len(path: &Path) -> Result<usize> {
-    let len = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len() as usize;
+    let len = std::fs::metadata(path)
+        .map_err(|e| Error::io(path, e))?
+        .len() as usize;
     if !len.is_multiple_of(RECORD_BYTES) {
         return Err(Error::format(
             path,
             None,
-            format!("size {len} bytes is not a multiple of {RECORD_BYTES} (x, y, z, reflectance as f32): truncated or not a KITTI velodyne file"),
+            format!(
+                "size {len} bytes is not a multiple of {RECORD_BYTES} (x, y, z, reflectance as f32): truncated or not a KITTI velodyne file"
+            ),
         ));
     }
     Ok(len / RECORD_BYTES)
@@ -91,7 +95,8 @@ pub fn write_bin(path: &Path, points: &[RawPoint]) -> Result<()> {
     let mut w = BufWriter::with_capacity(1 << 20, f);
     for p in points {
         for v in p {
-            w.write_all(&v.to_le_bytes()).map_err(|e| Error::io(path, e))?;
+            w.write_all(&v.to_le_bytes())
+                .map_err(|e| Error::io(path, e))?;
         }
     }
     w.flush().map_err(|e| Error::io(path, e))
@@ -101,9 +106,8 @@ fn parse_floats(path: &Path, lineno: usize, text: &str, want: usize) -> Result<V
     let vals: Vec<f64> = text
         .split_whitespace()
         .map(|t| {
-            t.parse::<f64>().map_err(|_| {
-                Error::format(path, Some(lineno), format!("`{t}` is not a number"))
-            })
+            t.parse::<f64>()
+                .map_err(|_| Error::format(path, Some(lineno), format!("`{t}` is not a number")))
         })
         .collect::<Result<_>>()?;
     if vals.len() != want {
@@ -114,7 +118,11 @@ fn parse_floats(path: &Path, lineno: usize, text: &str, want: usize) -> Result<V
         ));
     }
     if let Some(v) = vals.iter().find(|v| !v.is_finite()) {
-        return Err(Error::format(path, Some(lineno), format!("non-finite value {v}")));
+        return Err(Error::format(
+            path,
+            Some(lineno),
+            format!("non-finite value {v}"),
+        ));
     }
     Ok(vals)
 }
@@ -150,7 +158,11 @@ pub fn read_poses(path: &Path) -> Result<Vec<Matrix4<f64>>> {
             continue;
         }
         if let Some(b) = blank_at {
-            return Err(Error::format(path, Some(b), "empty line inside the pose list"));
+            return Err(Error::format(
+                path,
+                Some(b),
+                "empty line inside the pose list",
+            ));
         }
         poses.push(mat34(&parse_floats(path, lineno, &line, 12)?));
     }
@@ -189,7 +201,11 @@ pub fn read_calib_tr(path: &Path) -> Result<Matrix4<f64>> {
             return Ok(mat34(&parse_floats(path, lineno, rest, 12)?));
         }
     }
-    Err(Error::format(path, None, "no `Tr:` line (velodyne -> cam0 calibration)"))
+    Err(Error::format(
+        path,
+        None,
+        "no `Tr:` line (velodyne -> cam0 calibration)",
+    ))
 }
 
 /// Writes a minimal `calib.txt` holding `Tr` (and identity-free P0 so readers that expect
@@ -283,7 +299,11 @@ impl Dataset {
         }
         scans.sort();
         if scans.is_empty() {
-            return Err(Error::format(&velo, None, "no .bin sweeps in this directory"));
+            return Err(Error::format(
+                &velo,
+                None,
+                "no .bin sweeps in this directory",
+            ));
         }
         let tr = read_calib_tr(&seq_dir.join("calib.txt"))?;
         let times_path = seq_dir.join("times.txt");

@@ -443,9 +443,13 @@ impl Odometry {
         let h: Matrix3<f64> = r.information.fixed_view::<3, 3>(3, 3).into_owned();
         let eig = h.symmetric_eigen();
         let max = eig.eigenvalues.max();
+        // No information at all (or NaN): nothing observed, keep the prediction.
+        if max.is_nan() || max <= 0.0 {
+            return (*guess, Status::Degenerate);
+        }
         let mut pose = r.pose;
-        let mut degenerate = !(max > 0.0);
-        if !degenerate {
+        let mut degenerate = false;
+        {
             let min = eig.eigenvalues.min();
             health.degeneracy = (min / max).max(0.0) as f32;
             let dt = guess.translation.vector - pose.translation.vector;
@@ -456,9 +460,6 @@ impl Odometry {
                     degenerate = true;
                 }
             }
-        }
-        if degenerate && !(max > 0.0) {
-            return (*guess, Status::Degenerate);
         }
         (
             pose,

@@ -160,7 +160,7 @@ fn scene_sample(seed: u64, n: usize) -> Vec<Point> {
                 1.0 + uni(&mut layout) * 3.0,
                 1.0 + uni(&mut layout) * 3.0,
                 2.0 + uni(&mut layout) * 8.0,
-                uni(&mut layout) * 3.14,
+                uni(&mut layout) * std::f64::consts::PI,
             ]
         })
         .collect();

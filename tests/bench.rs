@@ -1,0 +1,95 @@
+//! `houghlo bench --json` on a short simulated drive: the JSON contract, a verified thread
+//! count, and zero allocations per sweep in `Odometry::push` after warm-up (the binary
+//! installs the counting allocator).
+
+mod common;
+
+use std::process::Command;
+
+fn bench_json(args: &[&str]) -> serde_json::Value {
+    let out = Command::new(common::houghlo_bin())
+        .arg("bench")
+        .args(args)
+        .arg("--json")
+        .output()
+        .expect("running houghlo bench");
+    assert!(
+        out.status.success(),
+        "houghlo bench failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("bench --json prints one JSON object")
+}
+
+fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut x = v;
+    for k in path {
+        x = &x[*k];
+    }
+    x.as_f64()
+        .unwrap_or_else(|| panic!("{} is not a number in {v}", path.join(".")))
+}
+
+#[test]
+fn sim_bench_reports_contract_and_allocates_nothing_after_warmup() {
+    // 40 sweeps: enough pool jobs that an allocation recurring every few dozen jobs (rayon's
+    // injector blocks) shows up; 5 warm-up sweeps fill the buffers and start the pool.
+    let v = bench_json(&[
+        "--sim",
+        "--frames",
+        "40",
+        "--warmup",
+        "5",
+        "--threads",
+        "2",
+        "--rss-every",
+        "10",
+    ]);
+    assert_eq!(v["sweeps"].as_u64(), Some(35));
+    assert_eq!(v["threads"].as_u64(), Some(2));
+    let pool = v["process_threads"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|n| n.as_str().unwrap().starts_with("houghlo-reg-"))
+        .count();
+    assert_eq!(pool, 2, "odometry pool threads: {}", v["process_threads"]);
+    let lat = ["p50", "p95", "p99", "max"].map(|k| num(&v, &["latency_ms", k]));
+    assert!(lat[0] > 0.0, "latency {lat:?}");
+    assert!(
+        lat.windows(2).all(|w| w[0] <= w[1]),
+        "percentiles not ordered: {lat:?}"
+    );
+    for stage in ["prepare", "vote", "icp", "map"] {
+        let p50 = num(&v, &["stages_ms", stage, "p50"]);
+        assert!(p50 >= 0.0 && p50 <= lat[3], "stage {stage} p50 {p50}");
+    }
+    assert!(num(&v, &["peak_rss_mb"]) > 1.0);
+    assert_eq!(v["rss_curve"].as_array().unwrap().len(), 4);
+    // Ground truth exists for simulated sweeps: accuracy is reported.
+    assert!(num(&v, &["metrics", "ate_rmse_m"]).is_finite());
+    assert_eq!(
+        num(&v, &["allocs_per_sweep"]),
+        0.0,
+        "Odometry::push allocated after warm-up: {} allocations ({} bytes/sweep) in {} \
+         sweeps, first at sweep {}",
+        v["allocs_total"],
+        v["alloc_bytes_per_sweep"],
+        v["sweeps_allocating"],
+        v["first_allocating_sweep"]
+    );
+}
+
+#[test]
+fn bench_rejects_missing_kitti_root_with_its_path() {
+    let out = Command::new(common::houghlo_bin())
+        .args(["bench", "--kitti", "/nonexistent/kitti", "--seq", "00"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("/nonexistent/kitti"),
+        "error names the path: {err}"
+    );
+}
