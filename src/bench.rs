@@ -286,35 +286,40 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
     let mut first_allocating = None;
     let rss_every = opts.rss_every.max(1);
     let mut rss_curve = Vec::with_capacity(n / rss_every + 2);
-    for i in 0..n {
-        let sweep = Sweep {
-            seq: i as u64,
-            stamp_ns: data.stamps_ns[i],
-            points: &data.points[i],
-        };
-        let a0 = alloc::snapshot();
-        let t0 = Instant::now();
-        let est = odo.push(&sweep);
-        let dt = t0.elapsed().as_secs_f64() * 1e3;
-        let da = alloc::snapshot().since(&a0);
-        // `estimates` has its capacity: this push allocates nothing.
-        estimates.push(est);
-        if i >= opts.warmup {
-            latency.push(dt);
-            allocs_total += da.allocs;
-            bytes_total += da.bytes;
-            if da.allocs > 0 {
-                sweeps_allocating += 1;
-                first_allocating.get_or_insert(i);
+    // The loop runs on the odometry's pool: `push` then hands no job across threads, so a
+    // steady-state sweep allocates nothing (see `Odometry::push`).
+    odo.in_pool(|odo| -> Result<()> {
+        for i in 0..n {
+            let sweep = Sweep {
+                seq: i as u64,
+                stamp_ns: data.stamps_ns[i],
+                points: &data.points[i],
+            };
+            let a0 = alloc::snapshot();
+            let t0 = Instant::now();
+            let est = odo.push(&sweep);
+            let dt = t0.elapsed().as_secs_f64() * 1e3;
+            let da = alloc::snapshot().since(&a0);
+            // `estimates` has its capacity: this push allocates nothing.
+            estimates.push(est);
+            if i >= opts.warmup {
+                latency.push(dt);
+                allocs_total += da.allocs;
+                bytes_total += da.bytes;
+                if da.allocs > 0 {
+                    sweeps_allocating += 1;
+                    first_allocating.get_or_insert(i);
+                }
+            }
+            if i == 0 {
+                verify_pool(opts.threads)?;
+            }
+            if (i + 1) % rss_every == 0 || i + 1 == n {
+                rss_curve.push(rss(i + 1)?);
             }
         }
-        if i == 0 {
-            verify_pool(opts.threads)?;
-        }
-        if (i + 1) % rss_every == 0 || i + 1 == n {
-            rss_curve.push(rss(i + 1)?);
-        }
-    }
+        Ok(())
+    })?;
     let process_threads = thread_names()?;
     let peak = rss(n)?;
 

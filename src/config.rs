@@ -118,6 +118,13 @@ pub struct Hough {
     /// Triplets drawn per pair when a prior is given (prior-gated correspondences are
     /// mostly inliers: most triplets pass the test, and far fewer are needed).
     pub prior_triplets: usize,
+    /// Bin widths without a prior (global vote: coarse-to-fine). A triplet fitted on grid
+    /// keypoints scatters by ~0.05 rad / ~0.5 m, far wider than the fine bins, so the
+    /// global vote uses coarse bins; the re-fit and ICP then recover the precision.
+    pub global_rot_bin: f64,
+    pub global_trans_bin: f64,
+    /// Shortest triangle edge (x v) in the global vote (longer edges: stabler rotations).
+    pub global_min_edge: f64,
 }
 
 impl Default for Hough {
@@ -137,6 +144,9 @@ impl Default for Hough {
             second_peak_radius: 5,
             mutual_triplets: true,
             prior_triplets: 10_000,
+            global_rot_bin: 0.05,
+            global_trans_bin: 0.5,
+            global_min_edge: 1.5,
         }
     }
 }
@@ -428,6 +438,9 @@ impl Config {
         let h = &self.hough;
         v.range("hough.rot_bin", h.rot_bin, 1e-5, 1.0)?;
         v.range("hough.trans_bin", h.trans_bin, 1e-4, 10.0)?;
+        v.range("hough.global_rot_bin", h.global_rot_bin, 1e-5, 1.0)?;
+        v.range("hough.global_trans_bin", h.global_trans_bin, 1e-4, 10.0)?;
+        v.range("hough.global_min_edge", h.global_min_edge, 0.0, 1000.0)?;
         v.range("hough.threads", h.threads as f64, 1.0, 256.0)?;
         v.range("hough.triplets", h.triplets as f64, 0.0, 1e9)?;
         v.range("hough.prior_triplets", h.prior_triplets as f64, 0.0, 1e9)?;

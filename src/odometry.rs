@@ -218,6 +218,22 @@ impl Odometry {
     /// Registers one sweep and returns its pose. Never fails: degenerate input keeps the
     /// motion prior and is flagged. Allocates nothing once the buffers are warm.
     pub fn push(&mut self, sweep: &Sweep) -> PoseEstimate {
+        // One job on the registration pool for the whole sweep, so the stages' own
+        // `install`s run inline. From outside the pool that one job goes through rayon's
+        // injector queue, which allocates a ~1.5 KB block per 63 jobs (freed once drained);
+        // inside `in_pool` nothing is handed across threads and nothing is allocated.
+        let pool = self.reg.shared_pool();
+        pool.install(|| self.push_on_pool(sweep))
+    }
+
+    /// Runs `f` on a thread of the odometry's pool. A streaming loop that calls `push`
+    /// inside it allocates nothing per sweep in steady state (see `push`).
+    pub fn in_pool<R: Send>(&mut self, f: impl FnOnce(&mut Odometry) -> R + Send) -> R {
+        let pool = self.reg.shared_pool();
+        pool.install(|| f(self))
+    }
+
+    fn push_on_pool(&mut self, sweep: &Sweep) -> PoseEstimate {
         let t0 = Instant::now();
         let mut stages = StageTimes::default();
         let first = self.sweeps == 0;
@@ -355,7 +371,9 @@ impl Odometry {
         // The global vote's evidence is reported even when it is too weak to use.
         let mut health = health;
         fill_vote_health(&mut health, &g, true);
-        let b = if g.success && g.votes >= self.cfg.min_peak_votes {
+        // Coarse global bins: the triplets within `hough.inlier_radius` of the peak are its
+        // evidence (its raw bin alone may hold 1-2 of them); scan-to-map ICP then judges.
+        let b = if g.success && g.peak_triplets >= self.cfg.min_peak_votes {
             let h = health;
             let t = Instant::now();
             let init = motion::chain(target_pose, &g.transform);

@@ -146,6 +146,9 @@ struct Workspace {
     mutual_triplets: bool,
     triplets: usize,
     prior_triplets: usize,
+    /// (rot_bin, trans_bin, min_edge m) with a prior and without one (global).
+    bins_prior: (f64, f64, f32),
+    bins_global: (f64, f64, f32),
     hp: HoughParams,
     ip: IcpParams,
     pre: Preprocessor,
@@ -222,6 +225,12 @@ impl Registration {
             mutual_triplets: h.mutual_triplets,
             triplets: h.triplets,
             prior_triplets: h.prior_triplets,
+            bins_prior: (h.rot_bin, h.trans_bin, (h.min_edge * v) as f32),
+            bins_global: (
+                h.global_rot_bin,
+                h.global_trans_bin,
+                (h.global_min_edge * v) as f32,
+            ),
             hough: Hough::new(
                 h.threads,
                 cfg.capacity.hough_bins,
@@ -267,6 +276,12 @@ impl Registration {
     /// The workspace's thread pool (run other parallel work of the same sweep on it).
     pub fn pool(&self) -> &rayon::ThreadPool {
         &self.pool
+    }
+
+    /// A handle on the workspace's thread pool, to run a closure that borrows the owner of
+    /// this workspace mutably on it (see `Odometry::in_pool`).
+    pub fn shared_pool(&self) -> std::sync::Arc<rayon::ThreadPool> {
+        std::sync::Arc::clone(&self.pool)
     }
 
     /// Runs `f` on a thread of the workspace's pool. Each public call (`prepare`,
@@ -367,11 +382,14 @@ impl Workspace {
         let t = Instant::now();
         // Mutual pairs come first in the list, so their indices are the same in both.
         let m = self.corr.mutual.min(pairs.len());
-        self.hp.triplets = if prior.is_some() {
-            self.prior_triplets
-        } else {
-            self.triplets
+        let (triplets, (rot_bin, trans_bin, min_edge)) = match prior {
+            Some(_) => (self.prior_triplets, self.bins_prior),
+            None => (self.triplets, self.bins_global),
         };
+        self.hp.triplets = triplets;
+        self.hp.rot_bin = rot_bin;
+        self.hp.trans_bin = trans_bin;
+        self.hp.min_edge = min_edge;
         let voters = if self.mutual_triplets && m >= 3 {
             &pairs[..m]
         } else {

@@ -44,7 +44,7 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn steady_state_push_allocates_nothing() {
     let mut spec = SimSpec::preset(ScenePreset::Urban);
-    spec.frames = Some(14);
+    spec.frames = Some(40);
     let mut sim = Simulator::new(&spec).unwrap();
     let sweeps: Vec<Vec<[f32; 4]>> = (0..sim.len())
         .map(|i| {
@@ -64,21 +64,25 @@ fn steady_state_push_allocates_nothing() {
             points: &sweeps[i],
         })
     };
-    for i in 0..warm {
-        push(i, &mut odo);
-    }
-    // An empty sweep takes the degenerate path: it must not allocate either.
-    let empty: [[f32; 4]; 0] = [];
-    COUNTING.store(true, Ordering::SeqCst);
-    for i in warm..sweeps.len() {
-        push(i, &mut odo);
-    }
-    odo.push(&Sweep {
-        seq: 99,
-        stamp_ns: stamps[sweeps.len() - 1] + 100_000_000,
-        points: &empty,
+    // 34 measured sweeps: more than the 63 / 3 cross-thread jobs after which rayon's
+    // injector queue would allocate if a stage handed work across threads.
+    odo.in_pool(|odo| {
+        for i in 0..warm {
+            push(i, odo);
+        }
+        // An empty sweep takes the degenerate path: it must not allocate either.
+        let empty: [[f32; 4]; 0] = [];
+        COUNTING.store(true, Ordering::SeqCst);
+        for i in warm..sweeps.len() {
+            push(i, odo);
+        }
+        odo.push(&Sweep {
+            seq: 99,
+            stamp_ns: stamps[sweeps.len() - 1] + 100_000_000,
+            points: &empty,
+        });
+        COUNTING.store(false, Ordering::SeqCst);
     });
-    COUNTING.store(false, Ordering::SeqCst);
     let n = ALLOCS.load(Ordering::SeqCst);
     assert_eq!(
         n,

@@ -367,3 +367,109 @@ fn kitti_mini_matches_icp_references() {
         );
     }
 }
+
+fn env_f64(key: &str, default: f64) -> f64 {
+    std::env::var(key)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
+}
+
+/// Experiment harness (not a check): global recall (RTE < 0.6 m, RRE < 5 deg before ICP)
+/// on simulated pairs 5 and 10 frames apart along KITTI 00. Overrides:
+/// HL_GRB, HL_GTB, HL_GME, HL_TRIPLETS. Run in release with `--ignored --nocapture`.
+#[test]
+#[ignore]
+fn global_recall_harness_kitti00() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let mut cfg = Config::default();
+    let h = &mut cfg.hough;
+    h.global_rot_bin = env_f64("HL_GRB", h.global_rot_bin);
+    h.global_trans_bin = env_f64("HL_GTB", h.global_trans_bin);
+    h.global_min_edge = env_f64("HL_GME", h.global_min_edge);
+    h.triplets = env_f64("HL_TRIPLETS", h.triplets as f64) as usize;
+    let mut spec = houghlo::sim::SimSpec::kitti(data.join("kitti-trajectories/poses/00.txt"), None);
+    spec.frames = Some(env_f64("HL_FRAMES", 400.0) as usize);
+    let mut sim = houghlo::sim::Simulator::new(&spec).expect("simulator");
+    let mut reg = registration(&cfg);
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    let (mut ps, mut pt) = (reg.new_prepared(), reg.new_prepared());
+    let (mut ok_vote, mut ok_final, mut n) = (0, 0, 0);
+    let pairs = env_f64("HL_PAIRS", 10.0) as usize;
+    for gap in [5usize, 10] {
+        for k in 0..pairs {
+            let i = k * (sim.len() - 11) / pairs;
+            let j = i + gap;
+            sim.sweep_into(i, &mut a);
+            sim.sweep_into(j, &mut b);
+            let truth = sim.pose_velo(j).inverse() * sim.pose_velo(i);
+            reg.prepare(&a, &mut ps);
+            reg.prepare(&b, &mut pt);
+            let r = reg.register(&ps, &pt, None);
+            let (vr, vt) = (rre_deg(&r.refit, &truth), rte(&r.refit, &truth));
+            let (fr, ft) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
+            n += 1;
+            ok_vote += (vt < 0.6 && vr < 5.0) as usize;
+            ok_final += (ft < 0.05 && fr < 0.2) as usize;
+            eprintln!(
+                "gap {gap} i {i} dist {:.1} m: refit {vt:.3} m {vr:.2} deg, final {ft:.3} m {fr:.3} deg, votes {} ratio {:.2} peak_tri {} passed {} corr {} inl {} vote {:.0} ms",
+                truth.translation.vector.norm(),
+                r.votes,
+                r.peak_ratio,
+                r.peak_triplets,
+                r.triplets_passed,
+                r.correspondences,
+                r.inliers,
+                r.time_ms.voting
+            );
+        }
+    }
+    eprintln!("RECALL vote {ok_vote}/{n}, final {ok_final}/{n}");
+}
+
+/// The global vote (no prior) must survive dropped frames: simulated urban sweeps ~4 m and
+/// ~8 m apart on the built-in route register from the coarse global bins (re-fit within
+/// 0.6 m / 5 deg) and ICP polishes to 5 cm / 0.2 deg. With the fine prior bins the raw peak
+/// of such pairs held 1 vote (KITTI 00 step-10 odometry: 83 % drift; now 0.07 %).
+#[test]
+fn global_vote_registers_sweeps_metres_apart() {
+    let cfg = Config::default();
+    let spec = houghlo::sim::SimSpec::preset(houghlo::sim::ScenePreset::Urban);
+    let mut sim = houghlo::sim::Simulator::new(&spec).expect("simulator");
+    let mut reg = registration(&cfg);
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    let (mut ps, mut pt) = (reg.new_prepared(), reg.new_prepared());
+    for (i, want) in [(0usize, 4.0f64), (40, 8.0)] {
+        // The first frame at least `want` metres on.
+        let j = (i + 1..sim.len())
+            .find(|&j| {
+                (sim.pose_velo(j).translation.vector - sim.pose_velo(i).translation.vector).norm()
+                    >= want
+            })
+            .expect("route long enough");
+        let truth = sim.pose_velo(j).inverse() * sim.pose_velo(i);
+        sim.sweep_into(i, &mut a);
+        sim.sweep_into(j, &mut b);
+        reg.prepare(&a, &mut ps);
+        reg.prepare(&b, &mut pt);
+        let r = reg.register(&ps, &pt, None);
+        let (vr, vt) = (rre_deg(&r.refit, &truth), rte(&r.refit, &truth));
+        let (fr, ft) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
+        eprintln!(
+            "frames {i}->{j} ({:.1} m): vote+refit {vt:.3} m {vr:.2} deg, final {ft:.4} m {fr:.3} deg, votes {}, peak triplets {}, ratio {:.1}",
+            truth.translation.vector.norm(),
+            r.votes,
+            r.peak_triplets,
+            r.peak_ratio
+        );
+        assert!(r.success, "{r:?}");
+        assert!(vt < 0.6 && vr < 5.0, "vote {vt} m {vr} deg: {r:?}");
+        assert!(ft < 0.05 && fr < 0.2, "final {ft} m {fr} deg: {r:?}");
+        assert!(r.peak_triplets >= cfg.odometry.min_peak_votes, "{r:?}");
+        // The vote itself is unambiguous: several triplets share the raw peak bin and it
+        // stands well above the second peak (fine bins here: 1 vote, ratio 2-7).
+        assert!(r.votes >= 2 && r.peak_ratio >= 5.0, "weak peak: {r:?}");
+    }
+}
