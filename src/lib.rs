@@ -21,8 +21,8 @@ pub mod kitti;
 pub mod map;
 pub mod matching;
 pub mod odometry;
-pub mod ply;
 pub mod plot;
+pub mod ply;
 pub mod registration;
 pub mod sim;
 

@@ -11,7 +11,11 @@ mod cmd;
 static GLOBAL: houghlo::alloc::CountingAlloc = houghlo::alloc::CountingAlloc;
 
 #[derive(Parser)]
-#[command(name = "houghlo", version, about = "LiDAR odometry by sparse 6D Hough voting")]
+#[command(
+    name = "houghlo",
+    version,
+    about = "LiDAR odometry by sparse 6D Hough voting"
+)]
 struct Cli {
     /// More logging (-v info, -vv debug, -vvv trace). RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]

@@ -308,19 +308,20 @@ fn replay_writes_poses_stats_and_json() {
 
 /// Every 10th sweep (~9 m apart on the built-in route): the constant-velocity guess is
 /// useless at the start and after turns, so tracking rests on the global vote (coarse
-/// bins, `hough.global_*`). With the fine bins there the global peak held 1-2 votes,
-/// recoveries were rejected and the track was lost.
+/// bins, `hough.global_*`). With the fine bins there the global peak held 1-2 votes and
+/// recoveries failed.
 #[test]
 fn ten_times_dropped_frames_still_track() {
-    let seq = simulate(ScenePreset::Urban, 12, 10, 0);
+    let seq = simulate(ScenePreset::Urban, 25, 10, 0);
     let est = run(&Config::default(), &seq, |_| false);
     assert_finite(&est);
     let len = path_length(&seq.gt);
     let err = max_position_error(&est, &seq.gt);
     let fallbacks = est.iter().filter(|e| e.status == Status::Fallback).count();
     eprintln!("step 10: {len:.1} m, max position error {err:.3} m, {fallbacks} fallback");
+    // Measured: 2 cm over 208 m, no fallback; with the fine bins: 6.5 m, 3 fallbacks.
     assert!(
-        err < 0.03 * len + 0.1,
+        err < 0.01 * len + 0.1,
         "max position error {err} m over {len} m"
     );
     assert!(fallbacks <= 1, "{fallbacks} fallback sweeps");
