@@ -218,6 +218,8 @@ pub struct Odometry {
     /// kept and the map is not updated.
     pub min_points: usize,
     /// A prior-centred vote whose peak has fewer votes than this is weak: retry globally.
+    /// A global vote is used when this many triplets voted within `hough.inlier_radius`
+    /// of its (coarse) peak.
     pub min_peak_votes: u32,
     /// ICP inlier fraction (matched / source points) below which the sweep is suspect.
     pub min_icp_inlier_ratio: f64,

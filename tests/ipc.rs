@@ -553,3 +553,25 @@ fn different_prefixes_do_not_see_each_other() {
     assert_eq!(track_counts(&ob)["poses"].as_u64(), Some(0));
     assert!(!tb.stderr().contains("segment"), "{}", tb.stderr());
 }
+
+/// `houghlo demo --ipc`: the simulator and the odometry as two processes over iceoryx2;
+/// every simulated sweep comes back as a pose and the track follows the ground truth.
+#[test]
+fn demo_over_ipc_tracks_every_simulated_sweep() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(common::houghlo_bin())
+        .args(["demo", "--ipc", "--frames", "12", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "demo --ipc failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let est = kitti::read_poses(&dir.path().join("ipc/poses.txt")).unwrap();
+    let gt = kitti::read_poses(&dir.path().join("ipc/demo_gt.txt")).unwrap();
+    assert_eq!(est.len(), 12);
+    let m = houghlo::eval::evaluate(&gt, &est).unwrap();
+    assert!(m.ate_rmse_m < 0.05, "ATE {} m over 12 sweeps", m.ate_rmse_m);
+}

@@ -42,9 +42,16 @@ pub struct Args {
     /// Print one JSON object (metrics + latency + status counts) instead of tables.
     #[arg(long)]
     pub json: bool,
+    /// Run the simulator and the odometry as two processes over iceoryx2 shared memory
+    /// (`houghlo publish --sim` and `houghlo track`), built-in route only.
+    #[arg(long, conflicts_with_all = ["trajectory", "calib", "json"])]
+    pub ipc: bool,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    if a.ipc {
+        return run_ipc(&a);
+    }
     let cfg = Config::load(a.config.as_deref())?;
     let mut spec = match &a.trajectory {
         Some(t) => SimSpec::kitti(t, a.calib.clone()),
@@ -115,6 +122,97 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "re-evaluate with: houghlo eval --gt {} --est {}",
         gt_path.display(),
         poses_path.display()
+    );
+    Ok(())
+}
+
+/// `--ipc`: the same drive with the LiDAR process and the odometry service as separate
+/// processes (this binary's `publish --sim` and `track`) on a private service prefix; the
+/// trajectory `track` writes is scored against the simulator's ground truth.
+fn run_ipc(a: &Args) -> anyhow::Result<()> {
+    use clap::ValueEnum;
+    use std::process::Command;
+
+    anyhow::ensure!(
+        a.step == 1,
+        "--ipc streams every sweep of the route: drop --step"
+    );
+    let exe = std::env::current_exe().context("locating the houghlo binary")?;
+    let prefix = format!("houghlo/demo-{}", std::process::id());
+    let out = a.out.join("ipc");
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let scene = a
+        .preset
+        .to_possible_value()
+        .map(|v| v.get_name().to_string())
+        .unwrap_or_else(|| "urban".into());
+    let mut spec = SimSpec::preset(a.preset);
+    spec.seed = a.seed;
+    spec.start = a.start;
+    spec.frames = Some(a.frames);
+    let sim = Simulator::new(&spec)?;
+    let n = sim.len();
+
+    let config_args: Vec<String> = match &a.config {
+        Some(c) => vec!["--config".into(), c.display().to_string()],
+        None => Vec::new(),
+    };
+    let mut track = Command::new(&exe)
+        .args([
+            "track",
+            "--prefix",
+            &prefix,
+            "--count",
+            &n.to_string(),
+            "--out",
+        ])
+        .arg(&out)
+        .args(&config_args)
+        .spawn()
+        .context("starting `houghlo track`")?;
+    let publish = Command::new(&exe)
+        .args([
+            "publish", "--sim", "--scene", &scene, "--rate", "0", "--prefix", &prefix,
+        ])
+        .args([
+            "--seed",
+            &a.seed.to_string(),
+            "--start",
+            &a.start.to_string(),
+        ])
+        .args(["--frames", &n.to_string()])
+        .args(&config_args)
+        .status();
+    let publish = match publish {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = track.kill();
+            return Err(anyhow::Error::new(e).context("starting `houghlo publish`"));
+        }
+    };
+    if !publish.success() {
+        let _ = track.kill();
+        anyhow::bail!("`houghlo publish` failed ({publish})");
+    }
+    let tracked = track.wait().context("waiting for `houghlo track`")?;
+    anyhow::ensure!(tracked.success(), "`houghlo track` failed ({tracked})");
+
+    let est_path = out.join("poses.txt");
+    let est = kitti::read_poses(&est_path)?;
+    let gt: Vec<_> = (0..n).map(|i| sim.pose_cam(i)).collect();
+    let gt_path = out.join("demo_gt.txt");
+    kitti::write_poses(&gt_path, &gt)?;
+    let metrics = houghlo::eval::evaluate(&gt, &est)
+        .with_context(|| format!("scoring {}", est_path.display()))?;
+    println!(
+        "simulated {n} sweeps in `houghlo publish`, tracked them in `houghlo track` over iceoryx2 ({prefix})"
+    );
+    print!("{}", metrics.table());
+    println!("estimate (KITTI cam0 poses): {}", est_path.display());
+    println!("ground truth:                {}", gt_path.display());
+    println!(
+        "tracker counts:              {}",
+        out.join("track.json").display()
     );
     Ok(())
 }
