@@ -5,46 +5,14 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
-
 use houghlo::cloud::Preprocessor;
 use houghlo::features::FpfhExtractor;
 use houghlo::matching::Matcher;
 use houghlo::{Config, RawPoint};
 use nalgebra::Isometry3;
 
-struct Counting;
-
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: every method forwards its arguments unchanged to `System`, which upholds the
-// `GlobalAlloc` contract; the only addition is a relaxed atomic counter increment, which
-// neither allocates nor touches the memory being managed.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same contract as the caller's (forwarded).
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: forwarded.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: forwarded.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: houghlo::alloc::CountingAlloc = houghlo::alloc::CountingAlloc;
 
 /// Sweeps to replay: the KITTI frames when present, else a synthetic street (so the test
 /// always runs).
@@ -94,7 +62,7 @@ fn front_end_allocates_nothing_after_warm_up() {
     let mut counts = Vec::new();
     for round in 0..2 {
         for sweep in &sweeps {
-            let before = ALLOCS.load(Ordering::SeqCst);
+            let before = houghlo::alloc::snapshot();
             pool.install(|| {
                 pre.run(sweep, &mut cloud);
                 fx.compute(&cloud, &mut feats);
@@ -103,7 +71,7 @@ fn front_end_allocates_nothing_after_warm_up() {
                     matcher.with_prior(&feats, &prev_feats, &prior, &mut corr);
                 }
             });
-            counts.push(ALLOCS.load(Ordering::SeqCst) - before);
+            counts.push(houghlo::alloc::snapshot().since(&before).allocs);
             std::mem::swap(&mut cloud, &mut prev_cloud);
             std::mem::swap(&mut feats, &mut prev_feats);
             assert!(!corr.is_empty() || round == 0);

@@ -3,43 +3,12 @@
 //! Its own test binary: the global allocator counts every allocation of the process, so
 //! nothing else may run while the window is measured (one test in this file).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-
 use houghlo::odometry::Odometry;
 use houghlo::sim::{ScenePreset, SimSpec, Simulator};
 use houghlo::{Config, Sweep};
 
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: every call is forwarded unchanged to the system allocator, which upholds the
-// `GlobalAlloc` contract; the counters are atomics and never allocate themselves.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: forwarded with the caller's layout (see the impl comment).
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System.alloc` with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: `ptr` came from `System.alloc` with `layout`.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: houghlo::alloc::CountingAlloc = houghlo::alloc::CountingAlloc;
 
 #[test]
 fn steady_state_push_allocates_nothing() {
@@ -66,13 +35,13 @@ fn steady_state_push_allocates_nothing() {
     };
     // 34 measured sweeps: more than the 63 / 3 cross-thread jobs after which rayon's
     // injector queue would allocate if a stage handed work across threads.
-    odo.in_pool(|odo| {
+    let counted = odo.in_pool(|odo| {
         for i in 0..warm {
             push(i, odo);
         }
         // An empty sweep takes the degenerate path: it must not allocate either.
         let empty: [[f32; 4]; 0] = [];
-        COUNTING.store(true, Ordering::SeqCst);
+        let before = houghlo::alloc::snapshot();
         for i in warm..sweeps.len() {
             push(i, odo);
         }
@@ -81,9 +50,9 @@ fn steady_state_push_allocates_nothing() {
             stamp_ns: stamps[sweeps.len() - 1] + 100_000_000,
             points: &empty,
         });
-        COUNTING.store(false, Ordering::SeqCst);
+        houghlo::alloc::snapshot().since(&before)
     });
-    let n = ALLOCS.load(Ordering::SeqCst);
+    let n = counted.allocs;
     assert_eq!(
         n,
         0,

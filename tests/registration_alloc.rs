@@ -1,44 +1,13 @@
 //! Registering a pair allocates nothing once the workspace is warm (counting allocator).
 //! One test in this binary, so no other test thread allocates while it counts.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-
 use houghlo::Config;
 use houghlo::geometry::{Pose, pose_from};
 use houghlo::registration::Registration;
 use nalgebra::Vector3;
 
-struct Counting;
-
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards every call unchanged to the system allocator; the counter is a relaxed
-// atomic increment, which neither allocates nor touches the returned memory.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same layout contract as our caller's.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: `p` was allocated by `System` with layout `l`.
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: `p` was allocated by `System` with layout `l`.
-        unsafe { System.realloc(p, l, n) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: houghlo::alloc::CountingAlloc = houghlo::alloc::CountingAlloc;
 
 /// A deterministic structured scene (ground, walls, poles) seen from `sensor`.
 fn sweep(seed: u64, sensor: &Pose) -> Vec<[f32; 4]> {
@@ -110,7 +79,7 @@ fn registering_a_pair_allocates_nothing_after_warm_up() {
     // mode, on all threads of the workspace's pool. The loop runs inside the pool, as a
     // streaming caller should: a call from outside hands one job to rayon's global queue,
     // which allocates a block every 63 jobs (see `Registration::in_pool`).
-    COUNTING.store(true, Ordering::SeqCst);
+    let before = houghlo::alloc::snapshot();
     reg.in_pool(|reg| {
         for k in 0..6 {
             let (prev, next) = if k % 2 == 0 {
@@ -124,8 +93,8 @@ fn registering_a_pair_allocates_nothing_after_warm_up() {
         }
         let _ = reg.register_raw(&sweeps[1], &sweeps[0], None);
     });
-    COUNTING.store(false, Ordering::SeqCst);
-    let n = ALLOCS.load(Ordering::SeqCst);
+    let counted = houghlo::alloc::snapshot().since(&before);
+    let n = counted.allocs;
     assert_eq!(
         n, 0,
         "{n} allocations during 13 registrations after warm-up"
