@@ -156,21 +156,22 @@ pub fn align(map: &VoxelMap, src: &[Point], init: &Pose, p: &IcpParams) -> IcpRe
     if used < 6 || map.is_empty() {
         return res;
     }
+    // The linearisation context at a pose (f32 rotation and translation for the kernel).
+    let ctx_at = |pose: &Pose| Ctx {
+        map,
+        src,
+        stride,
+        rot: pose
+            .rotation
+            .to_rotation_matrix()
+            .into_inner()
+            .cast::<f32>(),
+        tr: pose.translation.vector.cast::<f32>(),
+        max_d,
+        k2,
+    };
     for it in 0..p.max_iterations {
-        let ctx = Ctx {
-            map,
-            src,
-            stride,
-            rot: pose
-                .rotation
-                .to_rotation_matrix()
-                .into_inner()
-                .cast::<f32>(),
-            tr: pose.translation.vector.cast::<f32>(),
-            max_d,
-            k2,
-        };
-        let acc = accumulate_par(&ctx, 0..used, p.threads);
+        let acc = accumulate_par(&ctx_at(&pose), 0..used, p.threads);
         res.iterations = it + 1;
         res.information = acc.h;
         if acc.n < 6 {
@@ -196,20 +197,7 @@ pub fn align(map: &VoxelMap, src: &[Point], init: &Pose, p: &IcpParams) -> IcpRe
     }
     res.pose = pose;
     // Final statistics at the returned pose.
-    let ctx = Ctx {
-        map,
-        src,
-        stride,
-        rot: pose
-            .rotation
-            .to_rotation_matrix()
-            .into_inner()
-            .cast::<f32>(),
-        tr: pose.translation.vector.cast::<f32>(),
-        max_d,
-        k2,
-    };
-    let acc = accumulate_par(&ctx, 0..used, p.threads);
+    let acc = accumulate_par(&ctx_at(&pose), 0..used, p.threads);
     res.inliers = acc.n;
     res.residual = if acc.n > 0 {
         (acc.sq / acc.n as f64).sqrt()
