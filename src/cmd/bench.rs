@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use houghlo::Config;
 use houghlo::bench::{self, Options, Sweeps};
-use houghlo::sim::{ScenePreset, SimSpec};
+use houghlo::sim::ScenePreset;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -67,15 +67,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             Sweeps::kitti(root, seq, a.start, a.frames, a.step as usize, max_points)?
         }
         _ => {
-            let mut spec = match &a.trajectory {
-                Some(t) => SimSpec::kitti(t, a.calib.clone()),
-                None => SimSpec::default(),
-            };
-            spec.config = houghlo::sim::SimConfig::preset(a.preset);
-            spec.seed = a.seed;
-            spec.start = a.start;
-            spec.frames = Some(a.frames.unwrap_or(300));
-            spec.step = a.step as usize;
+            let spec = super::sim_spec(
+                a.trajectory.as_deref(),
+                a.calib.clone(),
+                a.preset,
+                a.seed,
+                a.start,
+                a.frames.unwrap_or(300),
+                a.step,
+            );
             let route = a
                 .trajectory
                 .as_ref()

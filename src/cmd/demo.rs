@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use houghlo::odometry::{Odometry, record};
-use houghlo::sim::{ScenePreset, SimSpec, Simulator};
+use houghlo::sim::{ScenePreset, Simulator};
 use houghlo::{Config, Sweep, kitti};
 
 use super::replay::{plot, progress};
@@ -53,15 +53,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         return run_ipc(&a);
     }
     let cfg = Config::load(a.config.as_deref())?;
-    let mut spec = match &a.trajectory {
-        Some(t) => SimSpec::kitti(t, a.calib.clone()),
-        None => SimSpec::default(),
-    };
-    spec.config = houghlo::sim::SimConfig::preset(a.preset);
-    spec.seed = a.seed;
-    spec.start = a.start;
-    spec.frames = Some(a.frames);
-    spec.step = a.step as usize;
+    let spec = super::sim_spec(
+        a.trajectory.as_deref(),
+        a.calib.clone(),
+        a.preset,
+        a.seed,
+        a.start,
+        a.frames,
+        a.step,
+    );
     let mut sim = Simulator::new(&spec)?;
     let mut odo = Odometry::new(&cfg)?;
     let mut buf = Vec::with_capacity(sim.max_points());
@@ -146,10 +146,7 @@ fn run_ipc(a: &Args) -> anyhow::Result<()> {
         .to_possible_value()
         .map(|v| v.get_name().to_string())
         .unwrap_or_else(|| "urban".into());
-    let mut spec = SimSpec::preset(a.preset);
-    spec.seed = a.seed;
-    spec.start = a.start;
-    spec.frames = Some(a.frames);
+    let spec = super::sim_spec(None, None, a.preset, a.seed, a.start, a.frames, 1);
     let sim = Simulator::new(&spec)?;
     let n = sim.len();
 

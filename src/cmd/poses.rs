@@ -8,16 +8,12 @@ use houghlo::ipc::messages::{PoseMsg, Reject, status_name, wall_ns};
 use houghlo::kitti;
 use iceoryx2::prelude::*;
 
-use super::publish::{ipc_config, node_name};
+use super::publish::{IpcArgs, node_name};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Config file (defaults = configs/kitti.toml).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Service prefix (overrides ipc.prefix).
-    #[arg(long)]
-    pub prefix: Option<String>,
+    #[command(flatten)]
+    pub ipc: IpcArgs,
     /// Write the received poses here (KITTI format, cam0) instead of printing them.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -61,7 +57,7 @@ pub fn format_line(p: &PoseMsg, now_ns: u64) -> String {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = ipc_config(a.config.as_deref(), a.prefix.as_deref())?;
+    let cfg = a.ipc.config()?;
     let tr = match &a.calib {
         Some(p) => kitti::read_calib_tr(p)?,
         None => kitti::default_tr(),

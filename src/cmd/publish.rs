@@ -45,12 +45,8 @@ pub struct Args {
     /// Do not wait for a subscriber before the first sweep.
     #[arg(long)]
     pub no_wait: bool,
-    /// Config file (defaults = configs/kitti.toml): [ipc] and capacity.max_points.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Service prefix (overrides ipc.prefix).
-    #[arg(long)]
-    pub prefix: Option<String>,
+    #[command(flatten)]
+    pub ipc: IpcArgs,
     /// Sensor id written into each sweep header.
     #[arg(long, default_value_t = 0)]
     pub sensor_id: u32,
@@ -59,11 +55,26 @@ pub struct Args {
     pub pose_timeout_ms: u64,
 }
 
-/// Loads the config and applies `--prefix`.
-pub(crate) fn ipc_config(
-    config: Option<&std::path::Path>,
-    prefix: Option<&str>,
-) -> anyhow::Result<Config> {
+/// `--config` and `--prefix`, shared by `publish`, `track` and `poses` (processes on one
+/// prefix must agree on both).
+#[derive(clap::Args)]
+pub struct IpcArgs {
+    /// Config file (defaults = configs/kitti.toml): [ipc] and capacity.max_points.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Service prefix (overrides ipc.prefix).
+    #[arg(long)]
+    pub prefix: Option<String>,
+}
+
+impl IpcArgs {
+    /// Loads the config and applies `--prefix`.
+    pub fn config(&self) -> anyhow::Result<Config> {
+        ipc_config(self.config.as_deref(), self.prefix.as_deref())
+    }
+}
+
+fn ipc_config(config: Option<&std::path::Path>, prefix: Option<&str>) -> anyhow::Result<Config> {
     let mut cfg = Config::load(config)?;
     if let Some(p) = prefix {
         cfg.ipc.prefix = p.to_string();
@@ -83,7 +94,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "--rate must be >= 0 (0 = as fast as the tracker keeps up), got {}",
         a.rate
     );
-    let cfg = ipc_config(a.config.as_deref(), a.prefix.as_deref())?;
+    let cfg = a.ipc.config()?;
     let mut source: Box<dyn SweepSource> = if let Some(root) = &a.kitti {
         let seq = a.seq.as_deref().context("--kitti needs --seq XX")?;
         let ds = kitti::Dataset::open(root, seq)?;

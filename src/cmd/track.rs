@@ -9,16 +9,12 @@ use houghlo::ipc::Endpoints;
 use houghlo::ipc::tracker::{TrackOptions, Tracker};
 use houghlo::kitti;
 
-use super::publish::{ipc_config, node_name};
+use super::publish::{IpcArgs, node_name};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Config file (defaults = configs/kitti.toml).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Service prefix (overrides ipc.prefix).
-    #[arg(long)]
-    pub prefix: Option<String>,
+    #[command(flatten)]
+    pub ipc: IpcArgs,
     /// Write the trajectory here on exit: `poses.txt` (first segment, KITTI cam0 format),
     /// `poses_segN.txt` for later segments, `track.json` (counts).
     #[arg(long)]
@@ -38,7 +34,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = ipc_config(a.config.as_deref(), a.prefix.as_deref())?;
+    let cfg = a.ipc.config()?;
     let tr = match &a.calib {
         Some(p) => kitti::read_calib_tr(p)?,
         None => kitti::default_tr(),
