@@ -217,9 +217,9 @@ pub struct Odometry {
     /// Sweeps with fewer voxelised points than this are `degenerate`: the motion prior is
     /// kept and the map is not updated.
     pub min_points: usize,
-    /// A prior-centred vote whose peak has fewer votes than this is weak: retry globally.
-    /// A global vote is used when this many triplets voted within `hough.inlier_radius`
-    /// of its (coarse) peak.
+    /// Evidence of a Hough peak: the triplets that voted within `hough.inlier_radius` bins
+    /// of it. A prior-centred vote with less is weak (retry globally); a global vote with
+    /// less is not used.
     pub min_peak_votes: u32,
     /// ICP inlier fraction (matched / source points) below which the sweep is suspect.
     pub min_icp_inlier_ratio: f64,

@@ -345,8 +345,12 @@ impl Odometry {
             let t = Instant::now();
             let r = self.reg.register(src, tgt, Some(&rel_prior));
             stages.vote_ms = ms(t);
+            // The evidence is the triplets within `hough.inlier_radius` of the peak, as for
+            // the global vote: with the fine prior bins the raw peak bin often holds only
+            // 2-3 of them, and judging by it sent ~5 % of step-1 sweeps to a needless
+            // global retry (the latency tail).
             let strong = r.success
-                && r.votes >= self.cfg.min_peak_votes
+                && r.peak_triplets >= self.cfg.min_peak_votes
                 && motion::difference(&rel_prior, &r.transform).0 <= self.cfg.max_prior_deviation;
             let mut h = health;
             fill_vote_health(&mut h, &r, false);
