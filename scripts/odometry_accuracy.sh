@@ -8,7 +8,8 @@
 #   FRAMES  sweeps per run (default 1000; fewer when the trajectory is shorter)
 #   SEQS    default: 00 01 02 03 04 05 06 07
 # Env: OUT (default target/odometry-accuracy), STEPS (default "1 5 10"),
-#      PRESETS (default "urban"), DATA (default ../shared/data/kitti-trajectories).
+#      PRESETS (default "urban"), DATA (default ../shared/data/kitti-trajectories),
+#      BIN (a prebuilt houghlo; default: build target/release/houghlo).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 FRAMES=${1:-1000}
@@ -19,8 +20,8 @@ STEPS=${STEPS:-"1 5 10"}
 PRESETS=${PRESETS:-urban}
 DATA=${DATA:-../shared/data/kitti-trajectories}
 mkdir -p "$OUT"
-cargo build --release --quiet
-BIN=target/release/houghlo
+[ -n "${BIN:-}" ] || cargo build --release --quiet
+BIN=${BIN:-target/release/houghlo}
 for preset in $PRESETS; do
   for seq in $SEQS; do
     for step in $STEPS; do

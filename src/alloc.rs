@@ -13,7 +13,10 @@
 //! [`snapshot`] and subtract ([`Counts::since`]); [`is_installed`] tells whether the
 //! counters are live at all.
 //!
-//! **Cost.** Two relaxed `fetch_add`s per allocation (count and bytes), one per
+//! [`live_bytes`] follows the heap in use (allocated minus freed): the memory a structure
+//! keeps is the difference around its construction (`houghlo bench --memory`).
+//!
+//! **Cost.** Three relaxed atomic adds per allocation (count, bytes, live bytes), two per
 //! deallocation: a few ns each, against tens to hundreds of ns for the allocation itself,
 //! and nothing at all on the allocation-free hot path this is meant to watch. The counters
 //! sit on separate cache lines so threads allocating at once do not also fight over one
@@ -22,13 +25,15 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// Counters of the process (all threads). Monotonic: never reset, subtract snapshots.
+/// Counters of the process (all threads). Never reset: subtract readings.
 #[repr(align(64))]
 struct Counter(AtomicU64);
 
 static ALLOCS: Counter = Counter(AtomicU64::new(0));
 static BYTES: Counter = Counter(AtomicU64::new(0));
 static DEALLOCS: Counter = Counter(AtomicU64::new(0));
+/// Live heap bytes (allocated minus freed), wrapping: differences of two readings are exact.
+static LIVE: Counter = Counter(AtomicU64::new(0));
 
 /// Global allocator wrapper around [`System`] that counts allocations (including
 /// reallocations and zeroed allocations), deallocations and requested bytes.
@@ -38,6 +43,12 @@ pub struct CountingAlloc;
 fn count_alloc(size: usize) {
     ALLOCS.0.fetch_add(1, Ordering::Relaxed);
     BYTES.0.fetch_add(size as u64, Ordering::Relaxed);
+    LIVE.0.fetch_add(size as u64, Ordering::Relaxed);
+}
+
+#[inline]
+fn count_free(size: usize) {
+    LIVE.0.fetch_sub(size as u64, Ordering::Relaxed);
 }
 
 // SAFETY: every method forwards its arguments unchanged to `System`, which upholds the
@@ -58,6 +69,7 @@ unsafe impl GlobalAlloc for CountingAlloc {
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         DEALLOCS.0.fetch_add(1, Ordering::Relaxed);
+        count_free(layout.size());
         // SAFETY: the caller guarantees `ptr` came from this allocator (hence from
         // `System`, as every allocation is forwarded) with this `layout`.
         unsafe { System.dealloc(ptr, layout) }
@@ -65,6 +77,7 @@ unsafe impl GlobalAlloc for CountingAlloc {
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         count_alloc(new_size);
+        count_free(layout.size());
         // SAFETY: as for `dealloc`; `new_size` validity is the caller's guarantee.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -99,6 +112,13 @@ pub fn snapshot() -> Counts {
         bytes: BYTES.0.load(Ordering::Relaxed),
         deallocs: DEALLOCS.0.load(Ordering::Relaxed),
     }
+}
+
+/// Live heap bytes of the process (allocated minus freed) as a wrapping counter: subtract
+/// two readings (`wrapping_sub`, as `i64`) for what was kept in between. Allocates nothing.
+#[inline]
+pub fn live_bytes() -> u64 {
+    LIVE.0.load(Ordering::Relaxed)
 }
 
 /// Whether [`CountingAlloc`] is the global allocator of this process (the counters move

@@ -368,8 +368,8 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
     })
 }
 
-/// Fails unless exactly `threads` threads of the odometry's pool exist (rayon starts them
-/// when the pool is built; checked after the first `push`).
+/// Fails unless exactly `threads` threads of the registration pool (the odometry's) exist
+/// (rayon starts them when the pool is built; checked after the first `push`).
 fn verify_pool(threads: usize) -> Result<()> {
     let names = thread_names()?;
     let pool = names
@@ -467,6 +467,151 @@ impl Report {
         if let Some(m) = &self.metrics {
             s.push_str(&m.table());
         }
+        s
+    }
+}
+
+/// Heap that one capacity key costs in an [`Odometry`] (see [`memory`]).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CapacityCost {
+    /// The config key (`capacity.*`).
+    pub key: &'static str,
+    pub value: usize,
+    /// Measured slope: extra live heap per unit of the key (bytes).
+    pub bytes_per_unit: f64,
+    /// `bytes_per_unit * value` (MB, 10^6 bytes).
+    pub mb: f64,
+}
+
+/// Heap of an [`Odometry`] split by capacity key; the JSON of `houghlo bench --memory`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct MemoryReport {
+    /// Live heap kept by `Odometry::new` with the given config (MB).
+    pub total_mb: f64,
+    pub keys: Vec<CapacityCost>,
+    /// What no key explains (thread pool, small fixed tables), MB.
+    pub fixed_mb: f64,
+    /// A caller's buffer for one raw sweep (`capacity.max_points` x 16 B), MB: replay and
+    /// the IPC tracker hold one; the shared memory of `[ipc]` is in addition.
+    pub sweep_buffer_mb: f64,
+}
+
+/// A `capacity.*` key: its name, how to read it and how to set it.
+type CapacityKey = (&'static str, fn(&Config) -> usize, fn(&mut Config, usize));
+
+const CAPACITY_KEYS: [CapacityKey; 6] = [
+    (
+        "max_points",
+        |c| c.capacity.max_points,
+        |c, v| c.capacity.max_points = v,
+    ),
+    (
+        "max_voxels",
+        |c| c.capacity.max_voxels,
+        |c, v| c.capacity.max_voxels = v,
+    ),
+    (
+        "max_correspondences",
+        |c| c.capacity.max_correspondences,
+        |c, v| c.capacity.max_correspondences = v,
+    ),
+    (
+        "max_triplets",
+        |c| c.capacity.max_triplets,
+        |c, v| c.capacity.max_triplets = v,
+    ),
+    (
+        "hough_bins",
+        |c| c.capacity.hough_bins,
+        |c, v| c.capacity.hough_bins = v,
+    ),
+    (
+        "map_voxels",
+        |c| c.capacity.map_voxels,
+        |c, v| c.capacity.map_voxels = v,
+    ),
+];
+
+/// Live heap kept by `Odometry::new(cfg)` (bytes).
+fn odometry_heap(cfg: &Config) -> Result<f64> {
+    let before = alloc::live_bytes();
+    let odo = Odometry::new(cfg)?;
+    let kept = alloc::live_bytes().wrapping_sub(before) as i64;
+    drop(odo);
+    Ok(kept as f64)
+}
+
+/// Measures what each `capacity.*` key costs: the live heap of `Odometry::new` with the
+/// config as given, and with each key doubled in turn (the slope is the cost per unit; all
+/// buffers are sized once at construction, so this is the whole steady-state heap). Needs
+/// the counting allocator ([`alloc::CountingAlloc`]) installed.
+pub fn memory(cfg: &Config) -> Result<MemoryReport> {
+    if !alloc::is_installed() {
+        return Err(Error::Input(
+            "the counting allocator is not installed in this process".into(),
+        ));
+    }
+    let base = odometry_heap(cfg)?;
+    let mut keys = Vec::with_capacity(CAPACITY_KEYS.len());
+    for (key, get, set) in CAPACITY_KEYS {
+        let value = get(cfg);
+        let mut c = cfg.clone();
+        set(&mut c, 2 * value);
+        let per = (odometry_heap(&c)? - base) / value as f64;
+        keys.push(CapacityCost {
+            key,
+            value,
+            bytes_per_unit: per,
+            mb: per * value as f64 / 1e6,
+        });
+    }
+    let explained: f64 = keys.iter().map(|k| k.mb).sum();
+    Ok(MemoryReport {
+        total_mb: base / 1e6,
+        fixed_mb: base / 1e6 - explained,
+        keys,
+        sweep_buffer_mb: (cfg.capacity.max_points * std::mem::size_of::<RawPoint>()) as f64 / 1e6,
+    })
+}
+
+impl MemoryReport {
+    pub fn json(&self) -> Result<String> {
+        serde_json::to_string(self).map_err(|e| Error::Input(format!("JSON: {e}")))
+    }
+
+    pub fn table(&self) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "{:<32} {:>10} {:>12} {:>9}",
+            "key", "value", "bytes/unit", "MB"
+        );
+        for k in &self.keys {
+            let _ = writeln!(
+                s,
+                "{:<32} {:>10} {:>12.1} {:>9.2}",
+                format!("capacity.{}", k.key),
+                k.value,
+                k.bytes_per_unit,
+                k.mb
+            );
+        }
+        let _ = writeln!(
+            s,
+            "{:<32} {:>10} {:>12} {:>9.2}",
+            "fixed", "", "", self.fixed_mb
+        );
+        let _ = writeln!(
+            s,
+            "{:<32} {:>10} {:>12} {:>9.2}",
+            "Odometry heap (total)", "", "", self.total_mb
+        );
+        let _ = writeln!(
+            s,
+            "plus one raw sweep buffer in the caller (replay, IPC tracker): {:.2} MB",
+            self.sweep_buffer_mb
+        );
         s
     }
 }

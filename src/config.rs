@@ -112,8 +112,11 @@ pub struct Hough {
     /// The second peak is the best bin farther than this many bins from the peak.
     pub second_peak_radius: usize,
     /// Draw triplets from the mutual nearest-neighbour correspondences only (when there
-    /// are at least 3); the re-fit consensus still uses all correspondences. On KITTI the
-    /// mutual pairs have ~2x the inlier ratio, so ~8x more all-inlier triplets.
+    /// are at least 3); the re-fit consensus still uses all correspondences. The mutual
+    /// pairs have ~2x the inlier ratio, but on sweeps 10 m apart they also hold most of the
+    /// sensor-fixed artefacts (ground rings matched at the same place in both sweeps, which
+    /// vote for the identity): recall on KITTI-protocol pairs 92 % mutual, 99.5 % all
+    /// (1M triplets, `houghlo recall`, BENCHMARKS.md). Off by default.
     pub mutual_triplets: bool,
     /// Triplets drawn per pair when a prior is given (prior-gated correspondences are
     /// mostly inliers: most triplets pass the test, and far fewer are needed).
@@ -134,7 +137,7 @@ impl Default for Hough {
             trans_bin: 0.1,
             threads: 2,
             seed: 0x5eed,
-            triplets: 100_000,
+            triplets: 1_000_000,
             tuple_tolerance: 3.0,
             min_edge: 1.5,
             smooth: true,
@@ -142,7 +145,7 @@ impl Default for Hough {
             smooth_candidates: 1024,
             inlier_radius: 2,
             second_peak_radius: 5,
-            mutual_triplets: true,
+            mutual_triplets: false,
             prior_triplets: 10_000,
             global_rot_bin: 0.05,
             global_trans_bin: 0.5,

@@ -499,30 +499,32 @@ fn vote_range(w: &mut Worker, start: usize, end: usize, inp: &VoteInput) {
         if g % CHUNK == 0 && g > start {
             rng = chunk_rng(p.seed, g / CHUNK);
         }
-        // With replacement across triplets, distinct within one (rejecting repeats).
+        // With replacement across triplets, distinct within one (rejecting repeats). The
+        // first edge is tested before the third correspondence is drawn: most triplets fail
+        // there, and a rejected triplet's third member would not have changed that (the
+        // same test as `tuple_test`, ~2x fewer draws and loads).
         let a = below(&mut rng, n);
         let mut b = below(&mut rng, n);
         while b == a {
             b = below(&mut rng, n);
         }
+        let (pa, qa) = inp.pairs[a];
+        let (pb, qb) = inp.pairs[b];
+        let (sa, sb) = (inp.src[pa as usize], inp.src[pb as usize]);
+        let (ta, tb) = (inp.tgt[qa as usize], inp.tgt[qb as usize]);
+        if !edge_ok(&sa, &sb, &ta, &tb, p.tuple_tol, p.min_edge) {
+            continue;
+        }
         let mut c = below(&mut rng, n);
         while c == a || c == b {
             c = below(&mut rng, n);
         }
-        let (pa, qa) = inp.pairs[a];
-        let (pb, qb) = inp.pairs[b];
         let (pc, qc) = inp.pairs[c];
-        let ps = [
-            inp.src[pa as usize],
-            inp.src[pb as usize],
-            inp.src[pc as usize],
-        ];
-        let qs = [
-            inp.tgt[qa as usize],
-            inp.tgt[qb as usize],
-            inp.tgt[qc as usize],
-        ];
-        if !tuple_test(&ps, &qs, p.tuple_tol, p.min_edge) {
+        let ps = [sa, sb, inp.src[pc as usize]];
+        let qs = [ta, tb, inp.tgt[qc as usize]];
+        if !edge_ok(&ps[1], &ps[2], &qs[1], &qs[2], p.tuple_tol, p.min_edge)
+            || !edge_ok(&ps[0], &ps[2], &qs[0], &qs[2], p.tuple_tol, p.min_edge)
+        {
             continue;
         }
         if w.rec.len() == w.rec.capacity() {
@@ -561,14 +563,18 @@ fn vote_range(w: &mut Worker, start: usize, end: usize, inp: &VoteInput) {
 /// The paper's tuple test plus the degenerate-triangle rule.
 #[inline]
 pub fn tuple_test(p: &[Point; 3], q: &[Point; 3], tol: f32, min_edge: f32) -> bool {
-    for (i, j) in [(0usize, 1usize), (1, 2), (0, 2)] {
-        let dp = (p[i] - p[j]).norm();
-        let dq = (q[i] - q[j]).norm();
-        if dp < min_edge || dq < min_edge || (dp - dq).abs() >= tol {
-            return false;
-        }
-    }
-    true
+    [(0usize, 1usize), (1, 2), (0, 2)]
+        .iter()
+        .all(|&(i, j)| edge_ok(&p[i], &p[j], &q[i], &q[j], tol, min_edge))
+}
+
+/// One edge of the tuple test: the lengths agree within `tol` and neither is shorter than
+/// `min_edge`.
+#[inline]
+fn edge_ok(p1: &Point, p2: &Point, q1: &Point, q2: &Point, tol: f32, min_edge: f32) -> bool {
+    let dp = (p1 - p2).norm();
+    let dq = (q1 - q2).norm();
+    dp >= min_edge && dq >= min_edge && (dp - dq).abs() < tol
 }
 
 #[cfg(test)]

@@ -23,6 +23,7 @@ pub mod matching;
 pub mod odometry;
 pub mod plot;
 pub mod ply;
+pub mod recall;
 pub mod registration;
 pub mod sim;
 

@@ -44,6 +44,8 @@ enum Command {
     Poses(cmd::poses::Args),
     /// Latency, memory and allocations of the odometry on 2 cores (or --threads).
     Bench(cmd::bench::Args),
+    /// Global registration recall and time on KITTI-protocol pairs (>= 10 m apart).
+    Recall(cmd::recall::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -59,6 +61,7 @@ fn main() -> std::process::ExitCode {
         Command::Track(a) => cmd::track::run(a),
         Command::Poses(a) => cmd::poses::run(a),
         Command::Bench(a) => cmd::bench::run(a),
+        Command::Recall(a) => cmd::recall::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -102,6 +102,21 @@ const ROWS: usize = 4;
 /// which stays in L2 while all rows of a thread stream over it.
 const PANEL_BLOCK: usize = 128;
 
+/// Column minima of one panel of 8 targets, lane by lane (structure of arrays, so the
+/// kernel updates them with vector compares and blends instead of 32 scalar branches).
+#[derive(Clone, Copy, Debug)]
+struct ColPanel {
+    d: [f32; LANES],
+    idx: [u32; LANES],
+}
+
+impl ColPanel {
+    const EMPTY: ColPanel = ColPanel {
+        d: [f32::INFINITY; LANES],
+        idx: [NONE; LANES],
+    };
+}
+
 /// Best distance of one query and its index (`NONE`: no candidate yet).
 #[derive(Clone, Copy, Debug)]
 struct Best {
@@ -134,8 +149,9 @@ pub struct Matcher {
     /// Target descriptors packed as panels of 8: panel p, bin d at `p * 33 + d`.
     panels: Vec<[f32; LANES]>,
     rows: Vec<Best>,
-    /// Per-worker column minima (one slot per thread, `hough.threads`).
-    cols: Vec<Vec<Best>>,
+    /// Per-worker column minima, one [`ColPanel`] per target panel (one slot per thread,
+    /// `hough.threads`).
+    cols: Vec<Vec<ColPanel>>,
     row_nn: Vec<u32>,
     col_nn: Vec<u32>,
     grid_s: NeighbourGrid,
@@ -154,7 +170,9 @@ impl Matcher {
             max_keypoints: k,
             panels: Vec::with_capacity(kp / LANES * FPFH_BINS),
             rows: Vec::with_capacity(k),
-            cols: (0..threads).map(|_| Vec::with_capacity(kp)).collect(),
+            cols: (0..threads)
+                .map(|_| Vec::with_capacity(kp / LANES))
+                .collect(),
             row_nn: Vec::with_capacity(k),
             col_nn: Vec::with_capacity(k),
             grid_s: NeighbourGrid::new(k),
@@ -290,7 +308,7 @@ impl Matcher {
         let chunk = ns.div_ceil(workers).div_ceil(ROWS) * ROWS;
         for c in &mut self.cols[..workers] {
             c.clear();
-            c.resize(nt, Best::EMPTY);
+            c.resize(npanels, ColPanel::EMPTY);
         }
         let panels = &self.panels;
         self.rows
@@ -305,11 +323,19 @@ impl Matcher {
         let (first, rest) = self.cols.split_at_mut(1);
         for other in &rest[..workers - 1] {
             for (a, b) in first[0].iter_mut().zip(other.iter()) {
-                a.merge(b.d, b.idx);
+                for l in 0..LANES {
+                    let mut best = Best {
+                        d: a.d[l],
+                        idx: a.idx[l],
+                    };
+                    best.merge(b.d[l], b.idx[l]);
+                    (a.d[l], a.idx[l]) = (best.d, best.idx);
+                }
             }
         }
         self.row_nn.extend(self.rows.iter().map(|b| b.idx));
-        self.col_nn.extend(self.cols[0][..nt].iter().map(|b| b.idx));
+        self.col_nn
+            .extend((0..nt).map(|j| self.cols[0][j / LANES].idx[j % LANES]));
     }
 }
 
@@ -320,7 +346,7 @@ fn tile_dispatch(
     r0: usize,
     panels: &[[f32; LANES]],
     rows: &mut [Best],
-    cols: &mut [Best],
+    cols: &mut [ColPanel],
 ) {
     #[cfg(target_arch = "x86_64")]
     {
@@ -341,7 +367,7 @@ fn tile_avx2(
     r0: usize,
     panels: &[[f32; LANES]],
     rows: &mut [Best],
-    cols: &mut [Best],
+    cols: &mut [ColPanel],
 ) {
     tile(sd, r0, panels, rows, cols);
 }
@@ -355,9 +381,8 @@ fn tile(
     r0: usize,
     panels: &[[f32; LANES]],
     rows: &mut [Best],
-    cols: &mut [Best],
+    cols: &mut [ColPanel],
 ) {
-    let nt = cols.len();
     let npanels = panels.len() / FPFH_BINS;
     for pb in (0..npanels).step_by(PANEL_BLOCK) {
         let pe = (pb + PANEL_BLOCK).min(npanels);
@@ -367,6 +392,7 @@ fn tile(
             a[..nr].copy_from_slice(&sd[rb..rb + nr]);
             let mut lb = [[f32::INFINITY; LANES]; ROWS];
             let mut li = [[NONE; LANES]; ROWS];
+            let row0 = (r0 + rb) as u32;
             for p in pb..pe {
                 let panel = &panels[p * FPFH_BINS..(p + 1) * FPFH_BINS];
                 let mut acc = [[0.0f32; LANES]; ROWS];
@@ -383,18 +409,29 @@ fn tile(
                 // Lanes see increasing target indices: strict < keeps the lowest on ties.
                 for r in 0..ROWS {
                     for l in 0..LANES {
-                        if acc[r][l] < lb[r][l] {
-                            lb[r][l] = acc[r][l];
-                            li[r][l] = (p * LANES + l) as u32;
-                        }
+                        let lt = acc[r][l] < lb[r][l];
+                        lb[r][l] = if lt { acc[r][l] } else { lb[r][l] };
+                        li[r][l] = if lt { (p * LANES + l) as u32 } else { li[r][l] };
                     }
                 }
-                let jn = (nt - p * LANES).min(LANES);
-                for l in 0..jn {
-                    let c = &mut cols[p * LANES + l];
-                    for (r, acc_r) in acc.iter().enumerate().take(nr) {
-                        c.merge(acc_r[l], (r0 + rb + r) as u32);
+                // Column minima over this tile's real rows, lane-wise (rows in increasing
+                // order and strict <: the lowest row wins ties), then into the panel's
+                // running minima (earlier tiles hold lower rows: strict < again). Padding
+                // lanes (targets beyond nt) are never read.
+                let mut cm = acc[0];
+                let mut ci = [row0; LANES];
+                for (r, acc_r) in acc.iter().enumerate().take(nr).skip(1) {
+                    for l in 0..LANES {
+                        let lt = acc_r[l] < cm[l];
+                        cm[l] = if lt { acc_r[l] } else { cm[l] };
+                        ci[l] = if lt { row0 + r as u32 } else { ci[l] };
                     }
+                }
+                let c = &mut cols[p];
+                for l in 0..LANES {
+                    let lt = cm[l] < c.d[l];
+                    c.d[l] = if lt { cm[l] } else { c.d[l] };
+                    c.idx[l] = if lt { ci[l] } else { c.idx[l] };
                 }
             }
             for r in 0..nr {

@@ -165,7 +165,10 @@ struct Workspace {
 pub struct Registration {
     pool: std::sync::Arc<rayon::ThreadPool>,
     ws: Workspace,
-    slots: [Prepared; 2],
+    /// Slots of [`Registration::register_raw`], made by its first call: a caller that
+    /// prepares its own slots (the odometry) does not pay for them (~340 B a voxel of
+    /// `capacity.max_voxels`, 20 MB by default).
+    slots: Option<Box<[Prepared; 2]>>,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -212,13 +215,6 @@ impl Registration {
         let fpfh = FpfhExtractor::new(cfg);
         let matcher = Matcher::new(cfg);
         let corr = matcher.new_correspondences();
-        let slot = |pre: &Preprocessor, f: &FpfhExtractor| Prepared {
-            cloud: pre.new_cloud(),
-            features: f.new_features(),
-            stats: PreprocessStats::default(),
-            prepare_ms: 0.0,
-        };
-        let slots = [slot(&pre, &fpfh), slot(&pre, &fpfh)];
         let ws = Workspace {
             voxel: v,
             refine: cfg.refine.clone(),
@@ -254,7 +250,7 @@ impl Registration {
         Ok(Registration {
             pool: std::sync::Arc::new(pool),
             ws,
-            slots,
+            slots: None,
         })
     }
 
@@ -313,15 +309,22 @@ impl Registration {
         self.pool.install(|| ws.register(source, target, prior))
     }
 
-    /// Prepares both raw sweeps into internal slots and registers them.
+    /// Prepares both raw sweeps into internal slots and registers them. The first call
+    /// allocates the slots; later calls allocate nothing.
     pub fn register_raw(
         &mut self,
         source: &[RawPoint],
         target: &[RawPoint],
         prior: Option<&Pose>,
     ) -> RegistrationResult {
+        if self.slots.is_none() {
+            self.slots = Some(Box::new([self.new_prepared(), self.new_prepared()]));
+        }
         let ws = &mut self.ws;
-        let [s, t] = &mut self.slots;
+        let Some(slots) = self.slots.as_deref_mut() else {
+            unreachable!("made just above")
+        };
+        let [s, t] = slots;
         self.pool.install(|| {
             let t0 = Instant::now();
             ws.prepare(source, s);
@@ -335,9 +338,9 @@ impl Registration {
     }
 
     /// The internal slots filled by the last [`Registration::register_raw`] (source,
-    /// target).
-    pub fn last_prepared(&self) -> (&Prepared, &Prepared) {
-        (&self.slots[0], &self.slots[1])
+    /// target); `None` before its first call.
+    pub fn last_prepared(&self) -> Option<(&Prepared, &Prepared)> {
+        self.slots.as_deref().map(|[s, t]| (s, t))
     }
 }
 

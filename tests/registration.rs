@@ -368,65 +368,44 @@ fn kitti_mini_matches_icp_references() {
     }
 }
 
-fn env_f64(key: &str, default: f64) -> f64 {
-    std::env::var(key)
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(default)
-}
-
-/// Experiment harness (not a check): global recall (RTE < 0.6 m, RRE < 5 deg before ICP)
-/// on simulated pairs 5 and 10 frames apart along KITTI 00. Overrides:
-/// HL_GRB, HL_GTB, HL_GME, HL_TRIPLETS. Run in release with `--ignored --nocapture`.
+/// KITTI-protocol pairs (>= 10 m apart, the benchmark of FCGF / DHVR) simulated along the
+/// first 500 frames of the real KITTI 00 trajectory register with no prior: every pair
+/// within the benchmark's 0.6 m / 5 deg, and after ICP within 5 cm / 0.2 deg. The full
+/// benchmark over 00-07 is `houghlo recall` (BENCHMARKS.md). Needs ../shared.
 #[test]
-#[ignore]
-fn global_recall_harness_kitti00() {
+fn kitti_protocol_pairs_register_without_prior() {
     let Some(data) = common::shared_data() else {
         return;
     };
-    let mut cfg = Config::default();
-    let h = &mut cfg.hough;
-    h.global_rot_bin = env_f64("HL_GRB", h.global_rot_bin);
-    h.global_trans_bin = env_f64("HL_GTB", h.global_trans_bin);
-    h.global_min_edge = env_f64("HL_GME", h.global_min_edge);
-    h.triplets = env_f64("HL_TRIPLETS", h.triplets as f64) as usize;
-    let mut spec = houghlo::sim::SimSpec::kitti(data.join("kitti-trajectories/poses/00.txt"), None);
-    spec.frames = Some(env_f64("HL_FRAMES", 400.0) as usize);
-    let mut sim = houghlo::sim::Simulator::new(&spec).expect("simulator");
-    let mut reg = registration(&cfg);
-    let (mut a, mut b) = (Vec::new(), Vec::new());
-    let (mut ps, mut pt) = (reg.new_prepared(), reg.new_prepared());
-    let (mut ok_vote, mut ok_final, mut n) = (0, 0, 0);
-    let pairs = env_f64("HL_PAIRS", 10.0) as usize;
-    for gap in [5usize, 10] {
-        for k in 0..pairs {
-            let i = k * (sim.len() - 11) / pairs;
-            let j = i + gap;
-            sim.sweep_into(i, &mut a);
-            sim.sweep_into(j, &mut b);
-            let truth = sim.pose_velo(j).inverse() * sim.pose_velo(i);
-            reg.prepare(&a, &mut ps);
-            reg.prepare(&b, &mut pt);
-            let r = reg.register(&ps, &pt, None);
-            let (vr, vt) = (rre_deg(&r.refit, &truth), rte(&r.refit, &truth));
-            let (fr, ft) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
-            n += 1;
-            ok_vote += (vt < 0.6 && vr < 5.0) as usize;
-            ok_final += (ft < 0.05 && fr < 0.2) as usize;
-            eprintln!(
-                "gap {gap} i {i} dist {:.1} m: refit {vt:.3} m {vr:.2} deg, final {ft:.3} m {fr:.3} deg, votes {} ratio {:.2} peak_tri {} passed {} corr {} inl {} vote {:.0} ms",
-                truth.translation.vector.norm(),
-                r.votes,
-                r.peak_ratio,
-                r.peak_triplets,
-                r.triplets_passed,
-                r.correspondences,
-                r.inliers,
-                r.time_ms.voting
-            );
-        }
+    let dir = data.join("kitti-trajectories");
+    let seqs = houghlo::recall::Sequence::from_dir(&dir, &["00".to_string()]).expect("seq 00");
+    let opts = houghlo::recall::Options {
+        frames: Some(500),
+        pairs_per_seq: Some(8),
+        ..Default::default()
+    };
+    let report =
+        houghlo::recall::run(&Config::default(), &seqs, &opts, |_| {}).expect("recall run");
+    eprint!("{}", report.table());
+    assert_eq!(report.pairs, 8);
+    assert!(
+        report.sequences[0].protocol_pairs >= 8,
+        "{:?}",
+        report.sequences
+    );
+    for r in &report.records {
+        assert!(r.distance_m >= 10.0, "{r:?}");
+        assert!(r.final_.success, "{r:?}");
+        assert!(r.final_.rte_m < 0.05 && r.final_.rre_deg < 0.2, "{r:?}");
     }
-    eprintln!("RECALL vote {ok_vote}/{n}, final {ok_final}/{n}");
+    assert_eq!(report.recall, 1.0);
+    // The ablation rows come from the same pairs: ICP is the most precise.
+    let [bin, refit, icp] = [0, 1, 2].map(|k| &report.ablation[k]);
+    assert_eq!(
+        (bin.stage, refit.stage, icp.stage),
+        ("bin_centre", "refit", "icp")
+    );
+    assert!(icp.rte_mean_m < refit.rte_mean_m, "{:?}", report.ablation);
 }
 
 /// The global vote (no prior) must survive dropped frames: simulated urban sweeps ~4 m and

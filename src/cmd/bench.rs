@@ -17,8 +17,11 @@ pub struct Args {
     #[arg(long)]
     pub seq: Option<String>,
     /// Simulated sweeps instead of KITTI (scene/trajectory options as in `houghlo demo`).
-    #[arg(long, required_unless_present = "kitti")]
+    #[arg(long, required_unless_present_any = ["kitti", "memory"])]
     pub sim: bool,
+    /// Only measure the heap each `capacity.*` key of the config costs (no sweeps).
+    #[arg(long, conflicts_with_all = ["kitti", "sim"])]
+    pub memory: bool,
     /// With `--sim`: KITTI ground-truth poses file (cam0) to drive along instead of the
     /// built-in route.
     #[arg(long)]
@@ -61,6 +64,15 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = Config::load(a.config.as_deref())?;
+    if a.memory {
+        let m = bench::memory(&cfg)?;
+        if a.json {
+            println!("{}", m.json()?);
+        } else {
+            print!("{}", m.table());
+        }
+        return Ok(());
+    }
     let max_points = cfg.capacity.max_points;
     let data = match (&a.kitti, &a.seq) {
         (Some(root), Some(seq)) => {

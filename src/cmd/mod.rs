@@ -3,6 +3,7 @@ pub mod demo;
 pub mod eval;
 pub mod poses;
 pub mod publish;
+pub mod recall;
 pub mod register;
 pub mod replay;
 pub mod simulate;

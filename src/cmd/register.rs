@@ -58,7 +58,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let tgt = read_points(&args.target)?;
     let mut reg = Registration::new(&cfg)?;
     let r = reg.register_raw(&src, &tgt, prior.as_ref());
-    let (ps, pt) = reg.last_prepared();
+    let (ps, pt) = reg
+        .last_prepared()
+        .expect("register_raw fills the internal slots");
     if args.json {
         let mut v = serde_json::to_value(r)?;
         let o = v.as_object_mut().expect("a struct serialises to an object");

@@ -1,0 +1,121 @@
+//! `houghlo recall`: global registration (no prior) on KITTI-protocol pairs of simulated
+//! sweeps along the real trajectories: recall, errors, time per pair, ablation rows. The
+//! measuring lives in `houghlo::recall`; this only parses arguments and prints.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use houghlo::Config;
+use houghlo::recall::{self, Options, Sequence};
+use houghlo::sim::ScenePreset;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// Directory of KITTI ground-truth trajectories (`poses/XX.txt`, `calib_00-02.txt`),
+    /// as `../shared/data/kitti-trajectories`.
+    #[arg(long)]
+    pub trajectories: PathBuf,
+    /// Sequences to draw pairs from.
+    #[arg(long, value_delimiter = ',', default_value = "00,01,02,03,04,05,06,07")]
+    pub seqs: Vec<String>,
+    /// Least distance between the two sweeps of a pair (m).
+    #[arg(long, default_value_t = 10.0)]
+    pub min_dist: f64,
+    /// At most this many pairs per sequence, evenly spread (all protocol pairs when omitted).
+    #[arg(long)]
+    pub pairs_per_seq: Option<usize>,
+    /// Only the first N frames of each trajectory.
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Scene around the route.
+    #[arg(long, value_enum, default_value_t = ScenePreset::Urban)]
+    pub preset: ScenePreset,
+    /// Simulator seed (scene and noise).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Threads of the registration pool (sets `hough.threads`; verified).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Registration config (defaults = configs/kitti.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Also write one CSV row per pair here.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = Config::load(a.config.as_deref())?;
+    let seqs = Sequence::from_dir(&a.trajectories, &a.seqs)?;
+    let opts = Options {
+        min_dist: a.min_dist,
+        pairs_per_seq: a.pairs_per_seq,
+        frames: a.frames,
+        preset: a.preset,
+        seed: a.seed,
+        threads: a.threads,
+    };
+    let report = recall::run(&cfg, &seqs, &opts, |r| {
+        tracing::info!(
+            seq = %r.seq,
+            source = r.source,
+            target = r.target,
+            distance_m = r.distance_m,
+            rte_m = r.final_.rte_m,
+            rre_deg = r.final_.rre_deg,
+            ms = r.time_ms,
+            "pair"
+        );
+    })?;
+    if let Some(path) = &a.csv {
+        write_csv(path, &report).with_context(|| format!("writing {}", path.display()))?;
+    }
+    if a.json {
+        println!("{}", report.json()?);
+    } else {
+        print!("{}", report.table());
+    }
+    Ok(())
+}
+
+fn write_csv(path: &std::path::Path, report: &recall::Report) -> std::io::Result<()> {
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(
+        w,
+        "seq,source,target,distance_m,success,rte_m,rre_deg,refit_rte_m,refit_rre_deg,\
+         bin_rte_m,bin_rre_deg,peak_triplets,peak_ratio,correspondences,inliers,time_ms,\
+         prepare_ms,matching_ms,voting_ms,refit_ms,icp_ms"
+    )?;
+    for r in &report.records {
+        writeln!(
+            w,
+            "{},{},{},{:.3},{},{:.4},{:.4},{:.4},{:.4},{:.4},{:.4},{},{:.3},{},{},{:.2},{:.2},{:.2},{:.2},{:.2},{:.2}",
+            r.seq,
+            r.source,
+            r.target,
+            r.distance_m,
+            r.final_.success as u8,
+            r.final_.rte_m,
+            r.final_.rre_deg,
+            r.refit.rte_m,
+            r.refit.rre_deg,
+            r.bin_centre.rte_m,
+            r.bin_centre.rre_deg,
+            r.peak_triplets,
+            r.peak_ratio,
+            r.correspondences,
+            r.inliers,
+            r.time_ms,
+            r.prepare_ms,
+            r.matching_ms,
+            r.voting_ms,
+            r.refit_ms,
+            r.icp_ms
+        )?;
+    }
+    w.flush()
+}
