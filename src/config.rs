@@ -263,7 +263,7 @@ impl Default for Odometry {
             icp_max_distance: 1.0,
             icp_kernel: 0.2,
             icp_max_iterations: 20,
-            icp_max_points: 20_000,
+            icp_max_points: 8_000,
             degeneracy_ratio: 0.1,
         }
     }
