@@ -226,6 +226,12 @@ impl Odometry {
         pool.install(|| self.push_on_pool(sweep))
     }
 
+    /// The odometry's thread pool (for a caller that must run its own loop on it, see
+    /// `Tracker::in_pool`).
+    pub fn pool_handle(&self) -> std::sync::Arc<rayon::ThreadPool> {
+        self.reg.shared_pool()
+    }
+
     /// Runs `f` on a thread of the odometry's pool. A streaming loop that calls `push`
     /// inside it allocates nothing per sweep in steady state (see `push`).
     pub fn in_pool<R: Send>(&mut self, f: impl FnOnce(&mut Odometry) -> R + Send) -> R {

@@ -266,6 +266,13 @@ fn every_sweep_yields_one_pose_in_order() {
         (Some(n as u64), Some(0))
     );
     assert_eq!(c["rejected"].as_u64(), Some(0));
+    // Fixed capacity, end to end: after 5 warm-up sweeps, receive -> push -> release in
+    // the tracker process allocated nothing (counting allocator of the `houghlo` binary);
+    // the pose publish allocates only iceoryx2 0.10's one box per loaned sample.
+    let measured = n as u64 - 5;
+    assert_eq!(c["allocs_receive_push"].as_u64(), Some(0), "{c}");
+    assert_eq!(c["sweeps_allocating"].as_u64(), Some(0), "{c}");
+    assert!(c["allocs_publish"].as_u64().unwrap() <= measured, "{c}");
     let est = kitti::read_poses(&out.join("poses.txt")).unwrap();
     assert_eq!(est.len(), n);
 

@@ -43,14 +43,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     }
     let mut tracker = Tracker::new(&cfg, a.out.is_some())?;
-    let ep = Endpoints::open(&node_name("track"), &cfg)?;
     let opts = TrackOptions {
         count: a.count,
         delay: Duration::from_millis(a.delay_ms),
         reap_interval: Duration::from_millis(a.reap_ms.max(10)),
         record: a.out.is_some(),
+        ..TrackOptions::default()
     };
-    let result = tracker.run(&ep, &opts, &mut |e| eprintln!("track: {e}"));
+    // The whole service loop runs on the odometry's pool thread, ports included: then a
+    // sweep's receive -> push -> publish allocates nothing (`track.json` counts it).
+    let result = tracker.in_pool(|tracker| {
+        let ep = Endpoints::open(&node_name("track"), &cfg)?;
+        tracker.run(&ep, &opts, &mut |e| eprintln!("track: {e}"))
+    });
     // Write what was tracked even when the loop failed.
     if let Some(out) = &a.out {
         for seg in &tracker.segments {

@@ -14,6 +14,13 @@
 //!
 //! Every `reap_interval` (1 s) dead nodes are reaped; a publisher that vanished is
 //! reported, and the tracker waits for the next one.
+//!
+//! Allocations per sweep: run the loop inside [`Tracker::in_pool`] (the ports are made on
+//! the odometry's pool thread, so `push` hands no job across threads). After
+//! `TrackOptions::warmup` sweeps every sweep is counted with the [`crate::alloc`] counters
+//! (`houghlo track` writes them to `track.json`): receive -> push -> release allocates
+//! nothing (a test asserts 0); publishing the pose costs the one 48-byte box that
+//! iceoryx2 0.10 makes in every `loan` (`ChunkMutSharedState`) and frees in `send`.
 
 use std::time::Duration;
 
@@ -127,6 +134,13 @@ pub struct Segment {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct TrackCounts {
     pub poses: u64,
+    /// Heap allocations after the warm-up sweeps (`None` without the counting allocator):
+    /// receive -> validate -> push -> release (ours), and the pose publish (iceoryx2 0.10's
+    /// `loan` boxes one 48-byte shared state per sample, freed by `send`: one per sweep).
+    pub allocs_receive_push: Option<u64>,
+    pub allocs_publish: Option<u64>,
+    /// Sweeps after warm-up whose receive -> push allocated at all.
+    pub sweeps_allocating: u64,
     pub accepted: u64,
     pub skipped: u64,
     pub rejected: u64,
@@ -146,6 +160,8 @@ pub struct TrackOptions {
     pub reap_interval: Duration,
     /// Keep the poses per segment (for `--out`).
     pub record: bool,
+    /// Sweeps before allocations are counted.
+    pub warmup: u64,
 }
 
 impl Default for TrackOptions {
@@ -155,6 +171,7 @@ impl Default for TrackOptions {
             delay: Duration::ZERO,
             reap_interval: Duration::from_secs(1),
             record: false,
+            warmup: 5,
         }
     }
 }
@@ -170,6 +187,9 @@ pub struct Tracker {
     segment: u64,
     pub counts: TrackCounts,
     record: bool,
+    /// Poses reserved per recorded segment (`TrackOptions::count`), so recording does not
+    /// grow a vector mid-run.
+    record_reserve: usize,
     pub segments: Vec<Segment>,
 }
 
@@ -184,8 +204,17 @@ impl Tracker {
             segment: 0,
             counts: TrackCounts::default(),
             record,
+            record_reserve: 0,
             segments: Vec::new(),
         })
+    }
+
+    /// Runs `f` on a thread of the odometry's pool. Open the iceoryx2 ports and call
+    /// [`Tracker::run`] inside it: the ports never leave that thread (they are not `Send`),
+    /// and every `push` then runs inline, allocating nothing (see `Odometry::push`).
+    pub fn in_pool<R: Send>(&mut self, f: impl FnOnce(&mut Tracker) -> R + Send) -> R {
+        let pool = self.odometry.pool_handle();
+        pool.install(|| f(self))
     }
 
     /// Handles one received sweep (header + the sample's points, as they lie in shared
@@ -225,7 +254,8 @@ impl Tracker {
                 self.segments.push(Segment {
                     id: self.segment,
                     first_seq: h.seq,
-                    ..Segment::default()
+                    seqs: Vec::with_capacity(self.record_reserve),
+                    poses: Vec::with_capacity(self.record_reserve),
                 });
             }
             events(TrackEvent::NewSegment {
@@ -305,6 +335,12 @@ impl Tracker {
         opts: &TrackOptions,
         events: &mut dyn FnMut(TrackEvent),
     ) -> Result<()> {
+        self.record_reserve = opts.count.unwrap_or(0).min(1 << 20) as usize;
+        let counting = crate::alloc::is_installed();
+        if counting {
+            self.counts.allocs_receive_push = Some(0);
+            self.counts.allocs_publish = Some(0);
+        }
         let subscriber = ep.sweep_subscriber()?;
         let listener = ep.sweep_listener()?;
         let pose_pub = ep.pose_publisher()?;
@@ -354,6 +390,7 @@ impl Tracker {
                     return CallbackProgression::Stop;
                 }
                 loop {
+                    let a0 = crate::alloc::snapshot();
                     let sample = match subscriber.receive() {
                         Ok(Some(s)) => s,
                         Ok(None) => break,
@@ -383,6 +420,7 @@ impl Tracker {
                     );
                     // Release the shared-memory sample before answering.
                     drop(sample);
+                    let a1 = crate::alloc::snapshot();
                     msg.pose_sent_ns = wall_ns();
                     if let Err(e) = pose_pub.send_copy(msg) {
                         failure = Some(ipc_err("send pose", e));
@@ -391,6 +429,14 @@ impl Tracker {
                     if let Err(e) = pose_notifier.notify() {
                         failure = Some(ipc_err("notify pose", e));
                         return CallbackProgression::Stop;
+                    }
+                    if counting && self.counts.poses > opts.warmup {
+                        let a2 = crate::alloc::snapshot();
+                        let ours = a1.since(&a0).allocs;
+                        let c = &mut self.counts;
+                        c.allocs_receive_push = c.allocs_receive_push.map(|t| t + ours);
+                        c.allocs_publish = c.allocs_publish.map(|t| t + a2.since(&a1).allocs);
+                        c.sweeps_allocating += (ours > 0) as u64;
                     }
                     if opts.count.is_some_and(|n| self.counts.poses >= n) {
                         return CallbackProgression::Stop;
