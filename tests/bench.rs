@@ -93,3 +93,55 @@ fn bench_rejects_missing_kitti_root_with_its_path() {
         "error names the path: {err}"
     );
 }
+
+/// Every `capacity.*` key of `configs/kitti.toml` documents its memory ("# Memory: N B per
+/// ..." right above it), and `houghlo bench --memory` measures the same within 15 %: the
+/// documentation cannot drift from the code. `max_points` costs the odometry nothing (its
+/// 16 B a point live in the caller's sweep buffer, reported as `sweep_buffer_mb`).
+#[test]
+fn capacity_memory_is_documented_and_measured() {
+    let v = bench_json(&["--memory"]);
+    let toml_path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/kitti.toml");
+    let text = std::fs::read_to_string(&toml_path).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let documented = |key: &str| -> f64 {
+        let at = lines
+            .iter()
+            .position(|l| l.starts_with(&format!("{key} = ")))
+            .unwrap_or_else(|| panic!("no `{key}` in {}", toml_path.display()));
+        // The comment block right above the key.
+        let block = lines[..at]
+            .iter()
+            .rev()
+            .take_while(|l| l.starts_with('#'))
+            .find_map(|l| l.split("Memory: ").nth(1))
+            .unwrap_or_else(|| panic!("`{key}` has no `# Memory:` line"));
+        block
+            .split_whitespace()
+            .next()
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("`{key}`: cannot read a number in `{block}`"))
+    };
+    let keys = v["keys"].as_array().unwrap();
+    assert_eq!(keys.len(), 6, "{v}");
+    for k in keys {
+        let key = k["key"].as_str().unwrap();
+        let measured = k["bytes_per_unit"].as_f64().unwrap();
+        let doc = documented(key);
+        if key == "max_points" {
+            assert!(
+                measured.abs() < 1.0,
+                "max_points costs the odometry {measured} B"
+            );
+            assert_eq!(doc, 16.0);
+            assert!((num(&v, &["sweep_buffer_mb"]) - 3.2).abs() < 1e-9, "{v}");
+            continue;
+        }
+        assert!(
+            (measured - doc).abs() <= 0.15 * doc,
+            "capacity.{key}: documented {doc} B, measured {measured:.1} B per unit"
+        );
+    }
+    // Nothing big escapes the keys.
+    assert!(num(&v, &["fixed_mb"]).abs() < 5.0, "{v}");
+}
