@@ -320,15 +320,19 @@ impl Default for Features {
 pub struct Matching {
     /// Keep only mutual nearest neighbours (else the union of both directions).
     pub mutual: bool,
-    /// Prior-gated mode: candidates lie within this radius (x v) of the predicted position.
+    /// Prior-gated mode: candidates lie within this radius (x v) of the predicted position,
+    /// or within `prior_radius_per_m` x the prior's translation when that is larger (a
+    /// constant-velocity prediction over a long gap is off by metres).
     pub prior_radius: f64,
+    pub prior_radius_per_m: f64,
 }
 
 impl Default for Matching {
     fn default() -> Self {
         Matching {
             mutual: false,
-            prior_radius: 5.0,
+            prior_radius: 10.0,
+            prior_radius_per_m: 1.0,
         }
     }
 }
@@ -493,6 +497,7 @@ impl Config {
         v.range("features.keypoint_count", f.keypoint_count as f64, 3.0, 4e6)?;
         let m = &self.matching;
         v.range("matching.prior_radius", m.prior_radius, 0.5, 1000.0)?;
+        v.range("matching.prior_radius_per_m", m.prior_radius_per_m, 0.0, 10.0)?;
         let o = &self.odometry;
         v.range("odometry.min_points", o.min_points as f64, 3.0, 16e6)?;
         v.range("odometry.min_peak_votes", o.min_peak_votes as f64, 1.0, 1e9)?;

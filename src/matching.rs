@@ -14,7 +14,8 @@
 //!   re-checking the rest exactly was measured on KITTI to re-check 20-40 % of the queries,
 //!   which cost more than the expansion saved.
 //! - [`Matcher::with_prior`]: given a predicted transform (source -> target), candidates are
-//!   only the keypoints within `matching.prior_radius * v` of the predicted position (a 3-D
+//!   only the keypoints within `max(matching.prior_radius * v, matching.prior_radius_per_m *
+//!   |prior translation|)` of the predicted position (a 3-D
 //!   grid lookup), compared exactly: much faster and robust for odometry.
 //!
 //! Output indices are into the voxelised clouds (`FeatureSet::index`).
@@ -144,6 +145,7 @@ impl Best {
 pub struct Matcher {
     mutual_only: bool,
     prior_radius: f32,
+    prior_radius_per_m: f32,
     capacity: usize,
     max_keypoints: usize,
     /// Target descriptors packed as panels of 8: panel p, bin d at `p * 33 + d`.
@@ -166,6 +168,7 @@ impl Matcher {
         Matcher {
             mutual_only: cfg.matching.mutual,
             prior_radius: (cfg.matching.prior_radius * cfg.preprocess.voxel_size) as f32,
+            prior_radius_per_m: cfg.matching.prior_radius_per_m as f32,
             capacity: cfg.capacity.max_correspondences,
             max_keypoints: k,
             panels: Vec::with_capacity(kp / LANES * FPFH_BINS),
@@ -202,7 +205,8 @@ impl Matcher {
     }
 
     /// Prior-gated: `prior` maps source points into the target frame; each keypoint only
-    /// considers keypoints of the other cloud within `matching.prior_radius * v` of its
+    /// considers keypoints of the other cloud within the gating radius (`matching.prior_radius
+    /// * v`, or `prior_radius_per_m` x the prior's translation when larger) of its
     /// predicted position (exact descriptor distance among those). Keypoints without a
     /// candidate produce no pair. Uses the current rayon pool; allocates nothing.
     pub fn with_prior(
@@ -220,7 +224,10 @@ impl Matcher {
         if ns == 0 || nt == 0 {
             return;
         }
-        let r = self.prior_radius;
+        // The prediction's error grows with the motion it extrapolates (dropped frames).
+        let r = self
+            .prior_radius
+            .max(self.prior_radius_per_m * prior.translation.vector.norm() as f32);
         let rot: Matrix3<f32> = prior.rotation.to_rotation_matrix().matrix().cast::<f32>();
         let t: Vector3<f32> = prior.translation.vector.cast::<f32>();
         let rot_inv = rot.transpose();
