@@ -497,7 +497,12 @@ impl Config {
         v.range("features.keypoint_count", f.keypoint_count as f64, 3.0, 4e6)?;
         let m = &self.matching;
         v.range("matching.prior_radius", m.prior_radius, 0.5, 1000.0)?;
-        v.range("matching.prior_radius_per_m", m.prior_radius_per_m, 0.0, 10.0)?;
+        v.range(
+            "matching.prior_radius_per_m",
+            m.prior_radius_per_m,
+            0.0,
+            10.0,
+        )?;
         let o = &self.odometry;
         v.range("odometry.min_points", o.min_points as f64, 3.0, 16e6)?;
         v.range("odometry.min_peak_votes", o.min_peak_votes as f64, 1.0, 1e9)?;

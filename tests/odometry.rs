@@ -17,7 +17,10 @@ struct Seq {
 }
 
 fn simulate(preset: ScenePreset, frames: usize, step: usize, start: usize) -> Seq {
-    let mut spec = SimSpec::preset(preset);
+    simulate_spec(SimSpec::preset(preset), frames, step, start)
+}
+
+fn simulate_spec(mut spec: SimSpec, frames: usize, step: usize, start: usize) -> Seq {
     spec.frames = Some(frames);
     spec.step = step;
     spec.start = start;
@@ -325,4 +328,30 @@ fn ten_times_dropped_frames_still_track() {
         "max position error {err} m over {len} m"
     );
     assert!(fallbacks <= 1, "{fallbacks} fallback sweeps");
+}
+
+/// Dropped frames along a real trajectory: KITTI 06 from frame 600, every 5th frame
+/// (60 sweeps, ~4 m apart, a long straight and a turn). With the old 1.5 m prior gate the
+/// constant-velocity prediction left the gate and the track was lost (17 % devkit drift,
+/// 8 degenerate sweeps, aligned ATE 14.6 m); the 3 m / 1 m-per-m gate keeps it (0.64 %
+/// devkit, aligned ATE 0.7 m, largest unaligned position error 5.7 m over 349 m, mostly the
+/// lever arm of a small heading error). Needs ../shared (the trajectory).
+#[test]
+fn step_five_along_kitti_06_keeps_track() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let spec = SimSpec::kitti(data.join("kitti-trajectories/poses/06.txt"), None);
+    let seq = simulate_spec(spec, 60, 5, 600);
+    let est = run(&Config::default(), &seq, |_| false);
+    assert_finite(&est);
+    let len = path_length(&seq.gt);
+    let err = max_position_error(&est, &seq.gt);
+    let lost = est
+        .iter()
+        .filter(|e| matches!(e.status, Status::Fallback | Status::Degenerate))
+        .count();
+    eprintln!("06 step 5: {len:.1} m, max position error {err:.3} m, {lost} fallback/degenerate");
+    assert!(err < 0.03 * len, "max position error {err} m over {len} m");
+    assert!(lost <= 2, "{lost} fallback/degenerate sweeps");
 }
