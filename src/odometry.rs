@@ -333,8 +333,11 @@ impl Odometry {
     }
 
     /// Vote against the target sweep relative to the prediction, ICP against the map from
-    /// there; when the vote is weak or ICP fails, or when the prediction is not trusted
-    /// (no measured motion yet, or the last sweep fell back), vote globally (no prior).
+    /// there; when the vote is weak or ICP fails, vote globally (no prior) and keep the
+    /// better of the two by ICP. The prediction is tried even when it is not trusted (the
+    /// first motion, the sensor assumed standing still; or after a fallback): the 3 m prior
+    /// gate holds a car's first ~1 m, and a weak vote still falls through to the global
+    /// vote (on real KITTI this cut the first motion from 134 to 45 ms).
     fn register(
         &mut self,
         guess: &Isometry3<f64>,
@@ -342,36 +345,32 @@ impl Odometry {
         health: Health,
         stages: &mut StageTimes,
     ) -> Candidate {
-        let mut a = None;
-        if self.prior_trusted {
-            let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
-            // Prediction as a source -> target transform (the target may be several
-            // sweeps back when sweeps in between were unusable).
-            let rel_prior = target_pose.inverse() * guess;
-            let t = Instant::now();
-            let r = self.reg.register(src, tgt, Some(&rel_prior));
-            stages.vote_ms = ms(t);
-            // The evidence is the triplets within `hough.inlier_radius` of the peak, as for
-            // the global vote: with the fine prior bins the raw peak bin often holds only
-            // 2-3 of them, and judging by it sent ~5 % of step-1 sweeps to a needless
-            // global retry (the latency tail).
-            let strong = r.success
-                && r.peak_triplets >= self.cfg.min_peak_votes
-                && motion::difference(&rel_prior, &r.transform).0 <= self.cfg.max_prior_deviation;
-            let mut h = health;
-            fill_vote_health(&mut h, &r, false);
-            let init = if strong {
-                motion::chain(target_pose, &r.transform)
-            } else {
-                *guess
-            };
-            let t = Instant::now();
-            let c = self.scan_to_map(&init, guess, h);
-            stages.icp_ms = ms(t);
-            if strong && c.status != Status::Fallback {
-                return c;
-            }
-            a = Some(c);
+        let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
+        // Prediction as a source -> target transform (the target may be several sweeps back
+        // when sweeps in between were unusable).
+        let rel_prior = target_pose.inverse() * guess;
+        let t = Instant::now();
+        let r = self.reg.register(src, tgt, Some(&rel_prior));
+        stages.vote_ms = ms(t);
+        // The evidence is the triplets within `hough.inlier_radius` of the peak, as for the
+        // global vote: with the fine prior bins the raw peak bin often holds only 2-3 of
+        // them, and judging by it sent ~5 % of step-1 sweeps to a needless global retry
+        // (the latency tail).
+        let strong = r.success
+            && r.peak_triplets >= self.cfg.min_peak_votes
+            && motion::difference(&rel_prior, &r.transform).0 <= self.cfg.max_prior_deviation;
+        let mut h = health;
+        fill_vote_health(&mut h, &r, false);
+        let init = if strong {
+            motion::chain(target_pose, &r.transform)
+        } else {
+            *guess
+        };
+        let t = Instant::now();
+        let a = self.scan_to_map(&init, guess, h);
+        stages.icp_ms = ms(t);
+        if strong && a.status != Status::Fallback {
+            return a;
         }
         // A global vote, no prior: recovery, or the first measured motion.
         let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
@@ -384,26 +383,15 @@ impl Odometry {
         // Coarse global bins: the triplets within `hough.inlier_radius` of the peak are its
         // evidence (its raw bin alone may hold 1-2 of them); scan-to-map ICP then judges.
         let b = if g.success && g.peak_triplets >= self.cfg.min_peak_votes {
-            let h = health;
             let t = Instant::now();
             let init = motion::chain(target_pose, &g.transform);
-            let c = self.scan_to_map(&init, guess, h);
+            let c = self.scan_to_map(&init, guess, health);
             stages.icp_ms += ms(t);
             Some(c)
         } else {
             None
         };
-        let trusted = a.is_some();
-        let a = match a {
-            Some(a) => a,
-            None => {
-                // No prior vote ran: the alternative is ICP from the bare prediction.
-                let t = Instant::now();
-                let c = self.scan_to_map(guess, guess, health);
-                stages.icp_ms += ms(t);
-                c
-            }
-        };
+        let trusted = self.prior_trusted;
         let Some(mut b) = b else {
             return a;
         };
