@@ -205,9 +205,9 @@ impl Matcher {
     }
 
     /// Prior-gated: `prior` maps source points into the target frame; each keypoint only
-    /// considers keypoints of the other cloud within the gating radius (`matching.prior_radius
-    /// * v`, or `prior_radius_per_m` x the prior's translation when larger) of its
-    /// predicted position (exact descriptor distance among those). Keypoints without a
+    /// considers keypoints of the other cloud within the gating radius of its predicted
+    /// position: `matching.prior_radius` x v, or `prior_radius_per_m` x the prior's
+    /// translation when larger (exact descriptor distance among those). Keypoints without a
     /// candidate produce no pair. Uses the current rayon pool; allocates nothing.
     pub fn with_prior(
         &mut self,
