@@ -469,7 +469,12 @@ fn correspondences_of_a_transformed_copy_are_mostly_inliers() {
 
 #[test]
 fn prior_gated_matching_finds_the_right_matches() {
-    let cfg = Config::default();
+    // A tight 1.5 m gate (no growth with the motion): the property under test is that
+    // gating around a good prior concentrates the inliers. (The odometry's default gate is
+    // 3 m, wide enough for the prediction errors of dropped frames.)
+    let mut cfg = Config::default();
+    cfg.matching.prior_radius = 5.0;
+    cfg.matching.prior_radius_per_m = 0.0;
     let v = cfg.preprocess.voxel_size as f32;
     let raw = scene(8, 20.0, 0.15);
     let t = Isometry3::from_parts(
@@ -525,7 +530,11 @@ fn kitti_frames_give_useful_correspondences() {
     let Some((src, tgt, t)) = kitti_pair() else {
         return;
     };
-    let cfg = Config::default();
+    // The gated ratio is measured with a tight 1.5 m gate around the identity (the frames
+    // are 0.68 m apart); the default 3 m gate admits more candidates per keypoint.
+    let mut cfg = Config::default();
+    cfg.matching.prior_radius = 5.0;
+    cfg.matching.prior_radius_per_m = 0.0;
     let v = cfg.preprocess.voxel_size as f32;
     let (cs, fs) = front(&cfg, &src);
     let (ct, ft) = front(&cfg, &tgt);
