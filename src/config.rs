@@ -115,8 +115,9 @@ pub struct Hough {
     /// are at least 3); the re-fit consensus still uses all correspondences. The mutual
     /// pairs have ~2x the inlier ratio, but on sweeps 10 m apart they also hold most of the
     /// sensor-fixed artefacts (ground rings matched at the same place in both sweeps, which
-    /// vote for the identity): recall on KITTI-protocol pairs 92 % mutual, 99.5 % all
-    /// (1M triplets, `houghlo recall`, BENCHMARKS.md). Off by default.
+    /// vote for the identity): recall on the 1384 KITTI-protocol pairs 92.3 % with 100k
+    /// mutual triplets, 99.2 % with 1M from all pairs (`houghlo recall`, BENCHMARKS.md).
+    /// Off by default.
     pub mutual_triplets: bool,
     /// Triplets drawn per pair when a prior is given (prior-gated correspondences are
     /// mostly inliers: most triplets pass the test, and far fewer are needed).
@@ -324,6 +325,8 @@ pub struct Matching {
     /// or within `prior_radius_per_m` x the prior's translation when that is larger (a
     /// constant-velocity prediction over a long gap is off by metres).
     pub prior_radius: f64,
+    /// Gate radius (m) per metre of the prior's translation, when that exceeds
+    /// `prior_radius` (0: a fixed gate).
     pub prior_radius_per_m: f64,
 }
 

@@ -51,7 +51,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ..TrackOptions::default()
     };
     // The whole service loop runs on the odometry's pool thread, ports included: then a
-    // sweep's receive -> push -> publish allocates nothing (`track.json` counts it).
+    // sweep's receive -> push allocates nothing (`track.json` counts it, and the one
+    // allocation iceoryx2 0.10 makes per pose publish separately).
     let result = tracker.in_pool(|tracker| {
         let ep = Endpoints::open(&node_name("track"), &cfg)?;
         tracker.run(&ep, &opts, &mut |e| eprintln!("track: {e}"))
