@@ -502,7 +502,7 @@ fn vote_range(w: &mut Worker, start: usize, end: usize, inp: &VoteInput) {
         // With replacement across triplets, distinct within one (rejecting repeats). The
         // first edge is tested before the third correspondence is drawn: most triplets fail
         // there, and a rejected triplet's third member would not have changed that (the
-        // same test as `tuple_test`, ~2x fewer draws and loads).
+        // same test, fewer draws and loads).
         let a = below(&mut rng, n);
         let mut b = below(&mut rng, n);
         while b == a {
@@ -560,16 +560,9 @@ fn vote_range(w: &mut Worker, start: usize, end: usize, inp: &VoteInput) {
     }
 }
 
-/// The paper's tuple test plus the degenerate-triangle rule.
-#[inline]
-pub fn tuple_test(p: &[Point; 3], q: &[Point; 3], tol: f32, min_edge: f32) -> bool {
-    [(0usize, 1usize), (1, 2), (0, 2)]
-        .iter()
-        .all(|&(i, j)| edge_ok(&p[i], &p[j], &q[i], &q[j], tol, min_edge))
-}
-
-/// One edge of the tuple test: the lengths agree within `tol` and neither is shorter than
-/// `min_edge`.
+/// One edge of the paper's tuple test plus the degenerate-triangle rule: the lengths agree
+/// within `tol` and neither is shorter than `min_edge`. A triplet passes when all three of
+/// its edges do.
 #[inline]
 fn edge_ok(p1: &Point, p2: &Point, q1: &Point, q2: &Point, tol: f32, min_edge: f32) -> bool {
     let dp = (p1 - p2).norm();

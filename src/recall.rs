@@ -200,11 +200,7 @@ impl StageRow {
         StageRow {
             stage,
             successes: ok.len(),
-            recall: if n == 0 {
-                0.0
-            } else {
-                ok.len() as f64 / n as f64
-            },
+            recall: ratio(ok.len(), n),
             rte_mean_m: mean(|e| e.rte_m),
             rre_mean_deg: mean(|e| e.rre_deg),
         }
@@ -290,10 +286,7 @@ pub fn run(
             .map(|i| sim.pose_velo(i).translation.vector)
             .collect();
         let all = protocol_pairs(&positions, opts.min_dist);
-        let chosen = match opts.pairs_per_seq {
-            Some(n) => spread(&all, n),
-            None => all.clone(),
-        };
+        let chosen = spread(&all, opts.pairs_per_seq.unwrap_or(all.len()));
         let first = records.len();
         for &(i, j) in &chosen {
             sim.sweep_into(i, &mut a);
@@ -324,7 +317,7 @@ pub fn run(
             pairs: mine.len(),
             successes,
             recall: ratio(successes, mine.len()),
-            time_ms_p50: Percentiles::of(&mine.iter().map(|r| r.time_ms).collect::<Vec<_>>()).p50,
+            time_ms_p50: percentiles(mine, |r| r.time_ms).p50,
         });
     }
     if records.is_empty() {
@@ -335,8 +328,7 @@ pub fn run(
     }
     let n = records.len();
     let finals = StageRow::of("icp", records.iter().map(|r| r.final_), n);
-    let median =
-        |f: fn(&PairRecord) -> f64| Percentiles::of(&records.iter().map(f).collect::<Vec<_>>()).p50;
+    let median = |f: fn(&PairRecord) -> f64| percentiles(&records, f).p50;
     Ok(Report {
         pairs: n,
         threads: opts.threads,
@@ -354,7 +346,7 @@ pub fn run(
             .map(|r| (r.points[0] + r.points[1]) as f64 / 2.0)
             .sum::<f64>()
             / n as f64,
-        time_ms: Percentiles::of(&records.iter().map(|r| r.time_ms).collect::<Vec<_>>()),
+        time_ms: percentiles(&records, |r| r.time_ms),
         stages_ms_p50: StageMedians {
             prepare: median(|r| r.prepare_ms),
             matching: median(|r| r.matching_ms),
@@ -390,6 +382,11 @@ fn verify_threads(reg: &Registration, threads: usize) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// Percentiles of one field over pairs.
+fn percentiles(records: &[PairRecord], f: impl Fn(&PairRecord) -> f64) -> Percentiles {
+    Percentiles::of(&records.iter().map(f).collect::<Vec<_>>())
 }
 
 fn ratio(k: usize, n: usize) -> f64 {

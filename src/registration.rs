@@ -321,10 +321,7 @@ impl Registration {
             self.slots = Some(Box::new([self.new_prepared(), self.new_prepared()]));
         }
         let ws = &mut self.ws;
-        let Some(slots) = self.slots.as_deref_mut() else {
-            unreachable!("made just above")
-        };
-        let [s, t] = slots;
+        let [s, t] = self.slots.as_deref_mut().expect("made just above");
         self.pool.install(|| {
             let t0 = Instant::now();
             ws.prepare(source, s);

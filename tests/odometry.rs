@@ -63,6 +63,15 @@ fn path_length(gt: &[Isometry3<f64>]) -> f64 {
         .sum()
 }
 
+/// Runs `seq` with the default config and checks every estimate is finite: the path length
+/// (m), the largest position error (m) and how many sweeps have a status in `lost`.
+fn track_drift(seq: &Seq, lost: &[Status]) -> (f64, f64, usize) {
+    let est = run(&Config::default(), seq, |_| false);
+    assert_finite(&est);
+    let n = est.iter().filter(|e| lost.contains(&e.status)).count();
+    (path_length(&seq.gt), max_position_error(&est, &seq.gt), n)
+}
+
 /// Largest position error over the sequence (m); poses share the origin (T_0 = I).
 fn max_position_error(est: &[PoseEstimate], gt: &[Isometry3<f64>]) -> f64 {
     est.iter()
@@ -126,11 +135,7 @@ fn urban_sequence_has_small_drift() {
 #[test]
 fn dropped_frames_still_track() {
     let seq = simulate(ScenePreset::Urban, 20, 5, 0);
-    let est = run(&Config::default(), &seq, |_| false);
-    assert_finite(&est);
-    let len = path_length(&seq.gt);
-    let err = max_position_error(&est, &seq.gt);
-    let fallbacks = est.iter().filter(|e| e.status == Status::Fallback).count();
+    let (len, err, fallbacks) = track_drift(&seq, &[Status::Fallback]);
     eprintln!("step 5: {len:.1} m, max position error {err:.3} m, {fallbacks} fallback");
     // About 4.7 m between sweeps: ICP from a constant-velocity guess loses track here
     // (before the global vote this run ended 84 m off over 94 m). Tracking means the error
@@ -316,11 +321,7 @@ fn replay_writes_poses_stats_and_json() {
 #[test]
 fn ten_times_dropped_frames_still_track() {
     let seq = simulate(ScenePreset::Urban, 25, 10, 0);
-    let est = run(&Config::default(), &seq, |_| false);
-    assert_finite(&est);
-    let len = path_length(&seq.gt);
-    let err = max_position_error(&est, &seq.gt);
-    let fallbacks = est.iter().filter(|e| e.status == Status::Fallback).count();
+    let (len, err, fallbacks) = track_drift(&seq, &[Status::Fallback]);
     eprintln!("step 10: {len:.1} m, max position error {err:.3} m, {fallbacks} fallback");
     // Measured: 2 cm over 208 m, no fallback; with the fine bins: 6.5 m, 3 fallbacks.
     assert!(
@@ -343,14 +344,7 @@ fn step_five_along_kitti_06_keeps_track() {
     };
     let spec = SimSpec::kitti(data.join("kitti-trajectories/poses/06.txt"), None);
     let seq = simulate_spec(spec, 60, 5, 600);
-    let est = run(&Config::default(), &seq, |_| false);
-    assert_finite(&est);
-    let len = path_length(&seq.gt);
-    let err = max_position_error(&est, &seq.gt);
-    let lost = est
-        .iter()
-        .filter(|e| matches!(e.status, Status::Fallback | Status::Degenerate))
-        .count();
+    let (len, err, lost) = track_drift(&seq, &[Status::Fallback, Status::Degenerate]);
     eprintln!("06 step 5: {len:.1} m, max position error {err:.3} m, {lost} fallback/degenerate");
     assert!(err < 0.03 * len, "max position error {err} m over {len} m");
     assert!(lost <= 2, "{lost} fallback/degenerate sweeps");
