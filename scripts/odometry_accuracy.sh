@@ -9,7 +9,8 @@
 #   SEQS    default: 00 01 02 03 04 05 06 07
 # Env: OUT (default target/odometry-accuracy), STEPS (default "1 5 10"),
 #      PRESETS (default "urban"), DATA (default ../shared/data/kitti-trajectories),
-#      BIN (a prebuilt houghlo; default: build target/release/houghlo).
+#      BIN (a prebuilt houghlo; default: build target/release/houghlo),
+#      CONFIG (a config file; default: the built-in defaults = configs/kitti.toml).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 FRAMES=${1:-1000}
@@ -22,6 +23,8 @@ DATA=${DATA:-../shared/data/kitti-trajectories}
 mkdir -p "$OUT"
 [ -n "${BIN:-}" ] || cargo build --release --quiet
 BIN=${BIN:-target/release/houghlo}
+conf=()
+[ -z "${CONFIG:-}" ] || conf=(--config "$CONFIG")
 for preset in $PRESETS; do
   for seq in $SEQS; do
     for step in $STEPS; do
@@ -29,7 +32,7 @@ for preset in $PRESETS; do
       case $seq in 00|01|02) calib=(--calib "$DATA/calib_00-02.txt") ;; esac
       dir="$OUT/${preset}_${seq}_step${step}"
       json=$("$BIN" demo --trajectory "$DATA/poses/$seq.txt" "${calib[@]}" \
-        --preset "$preset" --step "$step" --frames "$FRAMES" --out "$dir" --json)
+        --preset "$preset" --step "$step" --frames "$FRAMES" --out "$dir" "${conf[@]}" --json)
       line="{\"preset\":\"$preset\",\"seq\":\"$seq\",\"step\":$step,${json#\{}"
       echo "$line" | tee -a "$OUT/accuracy.jsonl"
     done

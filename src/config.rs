@@ -300,6 +300,12 @@ pub struct Features {
     pub keypoint_count: usize,
     /// Seed of the random keypoint sampler.
     pub seed: u64,
+    /// Keypoints whose normal has |z| above this (horizontal surfaces: the ground, roofs)
+    /// get no descriptor (1.0 keeps all). They stay in the FPFH support. Why: the ground's
+    /// scan rings sit at the same place in every sweep, so ground-to-ground matches vote
+    /// for the identity, and a plane constrains only z, roll and pitch, which ICP fixes.
+    /// The normal is in the sensor frame: this assumes a roughly level sensor.
+    pub max_keypoint_normal_z: f64,
 }
 
 impl Default for Features {
@@ -311,6 +317,7 @@ impl Default for Features {
             keypoint_voxel: 3.0,
             keypoint_count: 5000,
             seed: 7,
+            max_keypoint_normal_z: 0.9,
         }
     }
 }
@@ -497,6 +504,12 @@ impl Config {
         v.range("features.normal_radius", f.normal_radius, 0.5, 20.0)?;
         v.range("features.fpfh_radius", f.fpfh_radius, 0.5, 50.0)?;
         v.range("features.keypoint_voxel", f.keypoint_voxel, 1.0, 50.0)?;
+        v.range(
+            "features.max_keypoint_normal_z",
+            f.max_keypoint_normal_z,
+            0.0,
+            1.0,
+        )?;
         v.range("features.keypoint_count", f.keypoint_count as f64, 3.0, 4e6)?;
         let m = &self.matching;
         v.range("matching.prior_radius", m.prior_radius, 0.5, 1000.0)?;

@@ -69,6 +69,7 @@ pub struct FpfhExtractor {
     radius: f32,
     keypoint_voxel: f32,
     keypoint_count: usize,
+    max_normal_z: f32,
     seed: u64,
     capacity: usize,
     grid: NeighbourGrid,
@@ -92,6 +93,7 @@ impl FpfhExtractor {
             radius: (f.fpfh_radius * v) as f32,
             keypoint_voxel: (f.keypoint_voxel * v) as f32,
             keypoint_count: f.keypoint_count,
+            max_normal_z: f.max_keypoint_normal_z as f32,
             seed: f.seed,
             capacity: cap,
             grid: NeighbourGrid::new(cap),
@@ -132,6 +134,22 @@ impl FpfhExtractor {
             self.kp_sup.extend(0..out.len() as u32);
         } else {
             self.kp_sup.extend_from_slice(&out.index);
+        }
+        if self.max_normal_z < 1.0 {
+            // Drop horizontal keypoints (see `features.max_keypoint_normal_z`), in place.
+            let mut w = 0;
+            for k in 0..out.index.len() {
+                let s = self.kp_sup[k];
+                if sn[s as usize].z.abs() <= self.max_normal_z {
+                    out.index[w] = out.index[k];
+                    out.points[w] = out.points[k];
+                    self.kp_sup[w] = s;
+                    w += 1;
+                }
+            }
+            out.index.truncate(w);
+            out.points.truncate(w);
+            self.kp_sup.truncate(w);
         }
         if self.mode == KeypointMode::Random {
             // SPFH only where an FPFH needs it: the keypoints and their neighbours.

@@ -369,7 +369,10 @@ impl Odometry {
         let t = Instant::now();
         let a = self.scan_to_map(&init, guess, h);
         stages.icp_ms = ms(t);
-        if strong && a.status != Status::Fallback {
+        // A degenerate ICP after a strong vote is as likely a wrong basin as a tunnel (a
+        // prior vote that passed on chance triplets, ICP stuck at a 0.3 m residual with the
+        // rotation 3 deg off): the global vote gets its chance, and ICP judges the two.
+        if strong && a.status == Status::Ok {
             return a;
         }
         // A global vote, no prior: recovery, or the first measured motion.
@@ -380,6 +383,13 @@ impl Odometry {
         // The global vote's evidence is reported even when it is too weak to use.
         let mut health = health;
         fill_vote_health(&mut health, &g, true);
+        tracing::debug!(
+            success = g.success,
+            peak_triplets = g.peak_triplets,
+            ratio = g.peak_ratio,
+            failure = g.failure,
+            "global vote"
+        );
         // Coarse global bins: the triplets within `hough.inlier_radius` of the peak are its
         // evidence (its raw bin alone may hold 1-2 of them); scan-to-map ICP then judges.
         let b = if g.success && g.peak_triplets >= self.cfg.min_peak_votes {

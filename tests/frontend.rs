@@ -316,8 +316,43 @@ fn neighbour_grid_matches_brute_force() {
 }
 
 #[test]
+fn horizontal_keypoints_get_no_descriptor_and_the_rest_are_unchanged() {
+    let raw = scene(5, 20.0, 0.25);
+    let mut all_cfg = Config::default();
+    all_cfg.features.max_keypoint_normal_z = 1.0;
+    let (cloud, all) = front(&all_cfg, &raw);
+    let cfg = Config::default();
+    let max_z = cfg.features.max_keypoint_normal_z as f32;
+    assert!(max_z < 1.0, "the default drops horizontal keypoints");
+    let (cloud2, kept) = front(&cfg, &raw);
+    assert_eq!(cloud.points, cloud2.points);
+    let nz = |i: u32| cloud.normals[i as usize].z.abs();
+    // The ground is most of this scene: a large share goes, but walls, poles and box
+    // sides stay.
+    let horizontal = all.index.iter().filter(|&&i| nz(i) > max_z).count();
+    assert!(horizontal * 4 > all.len(), "{horizontal} of {}", all.len());
+    assert_eq!(kept.len(), all.len() - horizontal);
+    // Exactly the non-horizontal keypoints, in order, with the same positions and
+    // descriptors: the filter removes descriptors, it does not change the FPFH support.
+    let mut k = 0;
+    for (a, &i) in all.index.iter().enumerate() {
+        if nz(i) > max_z {
+            continue;
+        }
+        assert_eq!(kept.index[k], i);
+        assert_eq!(kept.points[k], all.points[a]);
+        assert_eq!(kept.desc[k], all.desc[a]);
+        k += 1;
+    }
+    assert_eq!(k, kept.len());
+}
+
+#[test]
 fn fpfh_is_rotation_invariant() {
-    let cfg = cfg_with(KeypointMode::All);
+    let mut cfg = cfg_with(KeypointMode::All);
+    // The horizontal-keypoint filter looks at the normal in the sensor frame, which a 3D
+    // rotation changes on purpose: the descriptor's invariance is tested without it.
+    cfg.features.max_keypoint_normal_z = 1.0;
     // A cloud used as is (no voxel grid, which is not rotation invariant): the scene
     // sampled at about v.
     let raw = scene(11, 12.0, 0.3);
@@ -475,6 +510,9 @@ fn prior_gated_matching_finds_the_right_matches() {
     let mut cfg = Config::default();
     cfg.matching.prior_radius = 5.0;
     cfg.matching.prior_radius_per_m = 0.0;
+    // With the ground's keypoints (they are the ambiguous ones the gate helps most with);
+    // the filter's own effect on the global matches is checked at the end.
+    cfg.features.max_keypoint_normal_z = 1.0;
     let v = cfg.preprocess.voxel_size as f32;
     let raw = scene(8, 20.0, 0.15);
     let t = Isometry3::from_parts(
@@ -510,6 +548,16 @@ fn prior_gated_matching_finds_the_right_matches() {
     let far = Isometry3::translation(100.0, 0.0, 0.0) * t;
     m.with_prior(&fs, &ft, &far, &mut gated);
     assert!(gated.is_empty());
+    // Without the ground's keypoints (the default) the global matches are cleaner: the
+    // ground's descriptors are the ambiguous ones.
+    let filtered = Config::default();
+    let (cs, fs) = front(&filtered, &raw);
+    let (ct, ft) = front(&filtered, &transform(&t, &raw));
+    let mut m = Matcher::new(&filtered);
+    m.global(&fs, &ft, &mut global);
+    let r_filtered = inlier_ratio(&global.pairs, &cs, &ct, &t, 3.0 * v);
+    eprintln!("global inliers without horizontal keypoints {r_filtered:.3}");
+    assert!(r_filtered > r_global * 1.2, "{r_filtered} vs {r_global}");
 }
 
 /// Real KITTI frames 1 -> 0 with the ICP reference of DESIGN.md.
