@@ -129,6 +129,11 @@ pub struct Hough {
     pub global_trans_bin: f64,
     /// Shortest triangle edge (x v) in the global vote (longer edges: stabler rotations).
     pub global_min_edge: f64,
+    /// A prior predicting more motion than this (m) votes with the global bins and
+    /// `triplets` (its correspondences still gated): keypoints of sweeps metres apart are
+    /// sampled differently, their triplets scatter like the global vote's, and the fine
+    /// prior bins then hold 1-2 votes a peak (dropped frames; 0 = always coarse).
+    pub prior_coarse_beyond: f64,
 }
 
 impl Default for Hough {
@@ -151,6 +156,7 @@ impl Default for Hough {
             global_rot_bin: 0.05,
             global_trans_bin: 0.5,
             global_min_edge: 1.5,
+            prior_coarse_beyond: 4.0,
         }
     }
 }
@@ -460,6 +466,7 @@ impl Config {
         v.range("hough.global_rot_bin", h.global_rot_bin, 1e-5, 1.0)?;
         v.range("hough.global_trans_bin", h.global_trans_bin, 1e-4, 10.0)?;
         v.range("hough.global_min_edge", h.global_min_edge, 0.0, 1000.0)?;
+        v.range("hough.prior_coarse_beyond", h.prior_coarse_beyond, 0.0, 1e6)?;
         v.range("hough.threads", h.threads as f64, 1.0, 256.0)?;
         v.range("hough.triplets", h.triplets as f64, 0.0, 1e9)?;
         v.range("hough.prior_triplets", h.prior_triplets as f64, 0.0, 1e9)?;

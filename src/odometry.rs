@@ -33,6 +33,8 @@ pub enum Status {
     /// Prior-centred vote and ICP agree and are healthy.
     Ok,
     /// The prior-centred vote was weak or ICP failed; a global vote (no prior) found it.
+    /// Or scan-to-map ICP failed (the map does not cover the sweep) and the pairwise
+    /// registration against the previous sweep (vote + ICP) measured the motion.
     Recovered,
     /// Too few points or degenerate geometry: the motion prior was kept (fully or along the
     /// unobservable direction).
@@ -89,6 +91,16 @@ pub struct StageTimes {
 }
 
 /// Copies a vote's evidence into `h`.
+/// Whether candidate `b` (from the global vote) beats `a` (from the prior vote): a healthy
+/// ICP beats a failed one, else the larger inlier fraction.
+fn better(a: &Candidate, b: &Candidate) -> bool {
+    match (a.status, b.status) {
+        (_, Status::Fallback) => false,
+        (Status::Fallback, _) => true,
+        _ => b.health.icp_inlier_ratio > a.health.icp_inlier_ratio,
+    }
+}
+
 fn fill_vote_health(h: &mut Health, r: &RegistrationResult, global: bool) {
     h.peak_votes = r.votes;
     h.peak_ratio = r.peak_ratio.min(1e6) as f32;
@@ -402,21 +414,62 @@ impl Odometry {
             None
         };
         let trusted = self.prior_trusted;
-        let Some(mut b) = b else {
-            return a;
+        let mut best = match b {
+            Some(b) if better(&a, &b) => b,
+            _ => a,
         };
-        let better = match (a.status, b.status) {
-            (_, Status::Fallback) => false,
-            (Status::Fallback, _) => true,
-            _ => b.health.icp_inlier_ratio > a.health.icp_inlier_ratio,
+        if best.status == Status::Ok && trusted && best.health.global_vote {
+            best.status = Status::Recovered;
+        }
+        if best.status != Status::Fallback {
+            return best;
+        }
+        // Scan-to-map ICP failed from both votes. When the sweeps are far apart (dropped
+        // frames at speed, a turn) the map may simply not cover what this sweep sees, and
+        // a map never updated after a fallback never recovers. The pairwise registration
+        // still measures the motion: the usable vote (global first), polished by ICP
+        // against the previous sweep, is used when that ICP passes the same health limits,
+        // so the map is refreshed from a measured pose.
+        let global_ok = g.success && g.peak_triplets >= self.cfg.min_peak_votes;
+        let (vote, global) = if global_ok {
+            (&g, true)
+        } else if strong {
+            (&r, false)
+        } else {
+            return best;
         };
-        if !better {
-            return a;
+        let t = Instant::now();
+        let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
+        let ir = self.reg.polish(src, tgt, &vote.transform);
+        stages.icp_ms += ms(t);
+        let ratio = if ir.used > 0 {
+            ir.inliers as f64 / ir.used as f64
+        } else {
+            0.0
+        };
+        let healthy = motion::is_finite(&ir.pose)
+            && ir.residual.is_finite()
+            && ir.residual <= self.cfg.max_icp_residual
+            && ratio >= self.cfg.min_icp_inlier_ratio;
+        tracing::debug!(
+            global,
+            healthy,
+            ratio,
+            residual = ir.residual,
+            "pairwise ICP"
+        );
+        if !healthy {
+            return best;
         }
-        if b.status == Status::Ok && trusted {
-            b.status = Status::Recovered;
+        let mut health = health;
+        fill_vote_health(&mut health, vote, global);
+        health.icp_inlier_ratio = ratio as f32;
+        health.icp_residual = ir.residual as f32;
+        Candidate {
+            pose: motion::chain(target_pose, &ir.pose),
+            status: Status::Recovered,
+            health,
         }
-        b
     }
 
     /// Scan-to-map ICP of the current sweep from `init`, judged.

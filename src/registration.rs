@@ -146,6 +146,7 @@ struct Workspace {
     mutual_triplets: bool,
     triplets: usize,
     prior_triplets: usize,
+    prior_coarse_beyond: f64,
     /// (rot_bin, trans_bin, min_edge m) with a prior and without one (global).
     bins_prior: (f64, f64, f32),
     bins_global: (f64, f64, f32),
@@ -221,6 +222,7 @@ impl Registration {
             mutual_triplets: h.mutual_triplets,
             triplets: h.triplets,
             prior_triplets: h.prior_triplets,
+            prior_coarse_beyond: h.prior_coarse_beyond,
             bins_prior: (h.rot_bin, h.trans_bin, (h.min_edge * v) as f32),
             bins_global: (
                 h.global_rot_bin,
@@ -309,6 +311,14 @@ impl Registration {
         self.pool.install(|| ws.register(source, target, prior))
     }
 
+    /// Point-to-plane ICP of `source` against `target` (source -> target) from `init`, with
+    /// the `[icp]` parameters: the polish `register` applies when `refine.icp` is on, for
+    /// a caller that registered with it off. Allocates nothing.
+    pub fn polish(&mut self, source: &Prepared, target: &Prepared, init: &Pose) -> IcpResult {
+        let ws = &mut self.ws;
+        self.pool.install(|| ws.polish(source, target, init))
+    }
+
     /// Prepares both raw sweeps into internal slots and registers them. The first call
     /// allocates the slots; later calls allocate nothing.
     pub fn register_raw(
@@ -353,6 +363,14 @@ impl Workspace {
         out.prepare_ms = ms(t0);
     }
 
+    /// Point-to-plane ICP of `src` against `tgt` from `init` (`[icp]` parameters).
+    fn polish(&mut self, src: &Prepared, tgt: &Prepared, init: &Pose) -> IcpResult {
+        self.map.clear();
+        self.map
+            .insert(&tgt.cloud.points, &tgt.cloud.normals, &Pose::identity());
+        align(&self.map, &src.cloud.points, init, &self.ip)
+    }
+
     fn register(
         &mut self,
         src: &Prepared,
@@ -382,9 +400,12 @@ impl Workspace {
         let t = Instant::now();
         // Mutual pairs come first in the list, so their indices are the same in both.
         let m = self.corr.mutual.min(pairs.len());
+        // Fine bins only for a prior of small motion (see `hough.prior_coarse_beyond`).
         let (triplets, (rot_bin, trans_bin, min_edge)) = match prior {
-            Some(_) => (self.prior_triplets, self.bins_prior),
-            None => (self.triplets, self.bins_global),
+            Some(p) if p.translation.vector.norm() <= self.prior_coarse_beyond => {
+                (self.prior_triplets, self.bins_prior)
+            }
+            _ => (self.triplets, self.bins_global),
         };
         self.hp.triplets = triplets;
         self.hp.rot_bin = rot_bin;
@@ -481,10 +502,7 @@ impl Workspace {
         // ICP polish against the target cloud.
         if self.refine.icp {
             let t = Instant::now();
-            self.map.clear();
-            self.map
-                .insert(&tgt.cloud.points, &tgt.cloud.normals, &Pose::identity());
-            let ir: IcpResult = align(&self.map, sp, &est, &self.ip);
+            let ir = self.polish(src, tgt, &est);
             if ir.inliers >= 6 && ir.pose.translation.vector.iter().all(|v| v.is_finite()) {
                 est = ir.pose;
             }

@@ -349,3 +349,21 @@ fn step_five_along_kitti_06_keeps_track() {
     assert!(err < 0.03 * len, "max position error {err} m over {len} m");
     assert!(lost <= 2, "{lost} fallback/degenerate sweeps");
 }
+
+#[test]
+fn step_ten_at_highway_speed_along_kitti_01_keeps_track() {
+    // Needs ../shared (skips without it). KITTI 01 from frame 150 at every 10th frame: the
+    // sweeps are 24-27 m apart. Without the coarse prior vote for long predicted motions
+    // and the pairwise rescue of a failed scan-to-map ICP this stretch had a fallback
+    // sweep and a 1.0 m error (0.27 %); with them, 0 and 0.08 m.
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let spec = SimSpec::kitti(data.join("kitti-trajectories/poses/01.txt"), None);
+    let seq = simulate_spec(spec, 15, 10, 150);
+    let (len, err, lost) = track_drift(&seq, &[Status::Fallback, Status::Degenerate]);
+    eprintln!("01 step 10: {len:.1} m, max position error {err:.3} m, {lost} fallback/degenerate");
+    assert!(len > 300.0, "the stretch is {len} m");
+    assert!(err < 0.001 * len, "max position error {err} m over {len} m");
+    assert_eq!(lost, 0, "fallback/degenerate sweeps");
+}
