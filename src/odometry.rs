@@ -461,7 +461,6 @@ impl Odometry {
         if !healthy {
             return best;
         }
-        let mut health = health;
         fill_vote_health(&mut health, vote, global);
         health.icp_inlier_ratio = ratio as f32;
         health.icp_residual = ir.residual as f32;
