@@ -377,6 +377,33 @@ pub struct Ipc {
     pub pose_buffer: usize,
     /// Pose subscribers a pose service accepts.
     pub max_pose_subscribers: usize,
+    /// How the tracker publishes poses (every process on a prefix must agree).
+    pub pose_output: PoseOutput,
+}
+
+/// The tracker's pose output (`ipc.pose_output`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseOutput {
+    /// Every pose on `<prefix>/poses` (publish-subscribe, a queue per subscriber). iceoryx2
+    /// 0.10 allocates one 48-byte block per published sample (its `loan` boxes the
+    /// sample's shared state), so this path is not allocation-free.
+    Stream,
+    /// The newest pose in a blackboard entry, `<prefix>/poses/latest` (key 0), updated in
+    /// place: no allocation. A reader slower than the tracker sees only the newest pose
+    /// (gaps show in `seq`).
+    Latest,
+    /// Both.
+    Both,
+}
+
+impl PoseOutput {
+    pub fn stream(self) -> bool {
+        matches!(self, PoseOutput::Stream | PoseOutput::Both)
+    }
+    pub fn latest(self) -> bool {
+        matches!(self, PoseOutput::Latest | PoseOutput::Both)
+    }
 }
 
 impl Default for Ipc {
@@ -389,6 +416,7 @@ impl Default for Ipc {
             publisher_loans: 2,
             pose_buffer: 64,
             max_pose_subscribers: 8,
+            pose_output: PoseOutput::Stream,
         }
     }
 }

@@ -297,6 +297,88 @@ fn every_sweep_yields_one_pose_in_order() {
 }
 
 #[test]
+fn latest_pose_output_makes_the_whole_path_allocation_free() {
+    // `ipc.pose_output = "latest"`: the tracker writes each pose into the blackboard entry
+    // in place instead of loaning a publish-subscribe sample (which iceoryx2 0.10 boxes).
+    let n = 30;
+    let (tmp, root) = dataset(n);
+    let cfg = tmp.path().join("latest.toml");
+    std::fs::write(&cfg, "[ipc]\npose_output = \"latest\"\n").unwrap();
+    let cfg_s = cfg.to_str().unwrap();
+    let pre = prefix("latest");
+    let out = tmp.path().join("track");
+    let ns = n.to_string();
+    let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre, "--config", cfg_s]);
+    poses.wait_ready();
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--config",
+            cfg_s,
+            "--count",
+            &ns,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let mut publ = Proc::spawn(
+        "publish",
+        &[
+            "publish",
+            "--prefix",
+            &pre,
+            "--config",
+            cfg_s,
+            "--kitti",
+            root.to_str().unwrap(),
+            "--seq",
+            "00",
+            "--rate",
+            "0",
+        ],
+    );
+    publ.assert_success();
+    track.assert_success();
+    // The rate-0 publisher paces on the board: it saw the pose of every sweep it sent.
+    let summary = publ.stdout().join("\n");
+    assert!(
+        summary.contains(&format!("{n} poses back, tracker skipped 0")),
+        "{summary}"
+    );
+    let c = track_counts(&out);
+    assert_eq!(c["poses"].as_u64(), Some(n as u64), "{c}");
+    assert_eq!(c["allocs_receive_push"].as_u64(), Some(0), "{c}");
+    assert_eq!(c["allocs_publish"].as_u64(), Some(0), "{c}");
+    assert_eq!(c["sweeps_allocating"].as_u64(), Some(0), "{c}");
+    // A board reader sees poses in order and the last one is the tracker's last pose.
+    poses.terminate();
+    poses.wait_exit(TIMEOUT);
+    let lines = poses.stdout();
+    let seqs: Vec<u64> = lines
+        .iter()
+        .map(|l| field(l, "seq").parse().unwrap())
+        .collect();
+    assert!(seqs.windows(2).all(|w| w[0] < w[1]), "{seqs:?}");
+    assert_eq!(seqs.last(), Some(&(n as u64 - 1)), "{seqs:?}");
+    // poses.txt is in cam0 (KITTI), the pose lines in the velodyne frame.
+    let est = kitti::read_poses(&out.join("poses.txt")).unwrap();
+    let last = kitti::cam_to_velo(est.last().unwrap(), &kitti::default_tr());
+    let l = lines.last().unwrap();
+    for (key, k) in [("x", 0), ("y", 1), ("z", 2)] {
+        let v: f64 = field(l, key).parse().unwrap();
+        assert!(
+            (v - last[(k, 3)]).abs() < 1e-3,
+            "{key} {v} vs {}",
+            last[(k, 3)]
+        );
+    }
+}
+
+#[test]
 fn killed_publisher_is_reported_and_a_restart_begins_a_new_segment() {
     let (tmp, root) = dataset(40);
     let pre = prefix("restart");

@@ -63,36 +63,37 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         None => kitti::default_tr(),
     };
     let ep = Endpoints::open(&node_name("poses"), &cfg)?;
-    let subscriber = ep.pose_subscriber()?;
+    // The stream, or the newest-pose blackboard when `ipc.pose_output = "latest"`.
+    let mut source = houghlo::ipc::board::PoseSource::open(&ep)?;
     let listener = ep.pose_listener()?;
     let waitset = WaitSetBuilder::new().create::<ipc::Service>()?;
     let guard = waitset.attach_notification(&listener)?;
-    eprintln!("poses: ready: listening on `{}`", ep.names.poses);
+    let from = match ep.pose_output().stream() {
+        true => &ep.names.poses,
+        false => &ep.names.pose_latest,
+    };
+    eprintln!("poses: ready: listening on `{from}`");
     let mut got = 0u64;
     let mut poses = Vec::new();
     let mut failure = None;
     let on_wake = |id: WaitSetAttachmentId<ipc::Service>| {
         if id.has_event_from(&guard) {
             let _ = listener.try_wait(|_| {});
-            loop {
-                match subscriber.receive() {
-                    Ok(Some(s)) => {
-                        let p = *s.payload();
-                        if a.out.is_some() {
-                            poses.push(kitti::velo_to_cam(&p.matrix(), &tr));
-                        } else {
-                            println!("{}", format_line(&p, wall_ns()));
-                        }
-                        got += 1;
-                        if a.count.is_some_and(|n| got >= n) {
-                            return CallbackProgression::Stop;
-                        }
-                    }
-                    Ok(None) => break,
-                    Err(e) => {
-                        failure = Some(anyhow::anyhow!("receive pose: {e:?}"));
-                        return CallbackProgression::Stop;
-                    }
+            let stop = source.drain(&ep, |p| {
+                if a.out.is_some() {
+                    poses.push(kitti::velo_to_cam(&p.matrix(), &tr));
+                } else {
+                    println!("{}", format_line(p, wall_ns()));
+                }
+                got += 1;
+                a.count.is_none_or(|n| got < n)
+            });
+            match stop {
+                Ok(true) => return CallbackProgression::Stop,
+                Ok(false) => {}
+                Err(e) => {
+                    failure = Some(anyhow::anyhow!("{e}"));
+                    return CallbackProgression::Stop;
                 }
             }
         }

@@ -37,6 +37,8 @@ pub struct ServiceNames {
     pub sweep_event: String,
     pub poses: String,
     pub pose_event: String,
+    /// Blackboard of the newest pose (`ipc.pose_output = "latest"` / `"both"`).
+    pub pose_latest: String,
 }
 
 impl ServiceNames {
@@ -46,6 +48,7 @@ impl ServiceNames {
             sweep_event: format!("{prefix}/sweeps/event"),
             poses: format!("{prefix}/poses"),
             pose_event: format!("{prefix}/poses/event"),
+            pose_latest: format!("{prefix}/poses/latest"),
         }
     }
 }
@@ -125,6 +128,16 @@ impl Endpoints {
         let chunks = self.cfg.max_subscribers * (self.cfg.subscriber_buffer + SWEEP_BORROWED)
             + self.cfg.publisher_loans;
         chunks * (self.max_points * std::mem::size_of::<RawPoint>() + 128)
+    }
+
+    /// How the tracker publishes poses (`ipc.pose_output`).
+    pub fn pose_output(&self) -> crate::config::PoseOutput {
+        self.cfg.pose_output
+    }
+
+    /// Readers the pose blackboard accepts (`ipc.max_pose_subscribers`).
+    pub fn max_pose_readers(&self) -> usize {
+        self.cfg.max_pose_subscribers
     }
 
     pub fn sweep_publisher(&self) -> Result<SweepPublisher> {

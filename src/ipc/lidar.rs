@@ -349,7 +349,7 @@ pub fn publish(
 
 /// The publisher's view of the pose stream (for rate-0 pacing and latency).
 struct PoseTap {
-    subscriber: super::channel::PoseSubscriber,
+    source: super::board::PoseSource,
     listener: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
     last_seq: Option<u64>,
 }
@@ -357,15 +357,15 @@ struct PoseTap {
 impl PoseTap {
     fn new(ep: &Endpoints) -> Result<PoseTap> {
         Ok(PoseTap {
-            subscriber: ep.pose_subscriber()?,
+            source: super::board::PoseSource::open(ep)?,
             listener: ep.pose_listener()?,
             last_seq: None,
         })
     }
 
-    fn drain(&mut self, start_wall: u64, report: &mut PublishReport) {
-        while let Ok(Some(p)) = self.subscriber.receive() {
-            let p = *p.payload();
+    fn drain(&mut self, ep: &Endpoints, start_wall: u64, report: &mut PublishReport) {
+        let last_seq = &mut self.last_seq;
+        let r = self.source.drain(ep, |p| {
             // Only poses of sweeps this run sent (a pose stream may carry older ones).
             if p.sweep_sent_ns >= start_wall {
                 let now = wall_ns();
@@ -378,8 +378,13 @@ impl PoseTap {
                 }
                 report.poses += 1;
                 report.skipped_by_tracker = report.skipped_by_tracker.max(p.skipped_total);
-                self.last_seq = Some(self.last_seq.map_or(p.seq, |s| s.max(p.seq)));
+                *last_seq = Some(last_seq.map_or(p.seq, |s| s.max(p.seq)));
             }
+            true
+        });
+        // A broken pose channel only costs the pacing and the latency figures.
+        if let Err(e) = r {
+            tracing::warn!("pose tap: {e}");
         }
     }
 
@@ -394,7 +399,7 @@ impl PoseTap {
         report: &mut PublishReport,
     ) -> bool {
         loop {
-            self.drain(start_wall, report);
+            self.drain(ep, start_wall, report);
             if seq.is_some_and(|s| self.last_seq.is_some_and(|l| l >= s)) {
                 return false;
             }

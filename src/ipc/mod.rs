@@ -9,11 +9,15 @@
 //!   newest sweep wins, the publisher never blocks);
 //! - `<prefix>/sweeps/event`: event, notified after each sweep (the tracker's wake-up);
 //! - `<prefix>/poses`: publish-subscribe of [`messages::PoseMsg`];
-//! - `<prefix>/poses/event`: event, notified after each pose.
+//! - `<prefix>/poses/event`: event, notified after each pose;
+//! - `<prefix>/poses/latest`: blackboard holding the newest pose, when `ipc.pose_output` is
+//!   `"latest"` or `"both"` (allocation-free; see [`board`]).
 //!
-//! Modules: [`messages`] (wire types, validation), [`channel`] (QoS, ports), [`lidar`]
+//! Modules: [`messages`] (wire types, validation), [`channel`] (QoS, ports), [`board`]
+//! (the newest-pose blackboard, and [`board::PoseSource`] for readers), [`lidar`]
 //! (the publishing side: pacing, filling samples), [`tracker`] (the odometry service loop).
 
+pub mod board;
 pub mod channel;
 pub mod lidar;
 pub mod messages;

@@ -19,8 +19,10 @@
 //! the odometry's pool thread, so `push` hands no job across threads). After
 //! `TrackOptions::warmup` sweeps every sweep is counted with the [`crate::alloc`] counters
 //! (`houghlo track` writes them to `track.json`): receive -> push -> release allocates
-//! nothing (a test asserts 0); publishing the pose costs the one 48-byte box that
-//! iceoryx2 0.10 makes in every `loan` (`ChunkMutSharedState`) and frees in `send`.
+//! nothing (a test asserts 0); publishing the pose on the stream costs the one 48-byte box
+//! that iceoryx2 0.10 makes in every `loan` (`ChunkMutSharedState`) and frees in `send`,
+//! while the newest-pose blackboard (`ipc.pose_output = "latest"`) allocates nothing (a
+//! test asserts 0 for the whole receive -> push -> publish path).
 
 use std::time::Duration;
 
@@ -343,7 +345,15 @@ impl Tracker {
         }
         let subscriber = ep.sweep_subscriber()?;
         let listener = ep.sweep_listener()?;
-        let pose_pub = ep.pose_publisher()?;
+        let output = ep.pose_output();
+        let pose_pub = match output.stream() {
+            true => Some(ep.pose_publisher()?),
+            false => None,
+        };
+        let pose_board = match output.latest() {
+            true => Some(super::board::PoseBoardWriter::create(ep)?),
+            false => None,
+        };
         let pose_notifier = ep.pose_notifier()?;
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
@@ -422,7 +432,10 @@ impl Tracker {
                     drop(sample);
                     let a1 = crate::alloc::snapshot();
                     msg.pose_sent_ns = wall_ns();
-                    if let Err(e) = pose_pub.send_copy(msg) {
+                    if let Some(board) = &pose_board {
+                        board.update(msg);
+                    }
+                    if let Some(Err(e)) = pose_pub.as_ref().map(|p| p.send_copy(msg)) {
                         failure = Some(ipc_err("send pose", e));
                         return CallbackProgression::Stop;
                     }
