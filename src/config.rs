@@ -134,6 +134,9 @@ pub struct Hough {
     /// sampled differently, their triplets scatter like the global vote's, and the fine
     /// prior bins then hold 1-2 votes a peak (dropped frames; 0 = always coarse).
     pub prior_coarse_beyond: f64,
+    /// Triplets drawn in such a coarse prior vote (its gated correspondences hold more
+    /// inliers than the global vote's, so fewer draws find the peak).
+    pub prior_coarse_triplets: usize,
 }
 
 impl Default for Hough {
@@ -157,6 +160,7 @@ impl Default for Hough {
             global_trans_bin: 0.5,
             global_min_edge: 1.5,
             prior_coarse_beyond: 4.0,
+            prior_coarse_triplets: 250_000,
         }
     }
 }
@@ -495,6 +499,12 @@ impl Config {
         v.range("hough.global_trans_bin", h.global_trans_bin, 1e-4, 10.0)?;
         v.range("hough.global_min_edge", h.global_min_edge, 0.0, 1000.0)?;
         v.range("hough.prior_coarse_beyond", h.prior_coarse_beyond, 0.0, 1e6)?;
+        v.range(
+            "hough.prior_coarse_triplets",
+            h.prior_coarse_triplets as f64,
+            0.0,
+            1e9,
+        )?;
         v.range("hough.threads", h.threads as f64, 1.0, 256.0)?;
         v.range("hough.triplets", h.triplets as f64, 0.0, 1e9)?;
         v.range("hough.prior_triplets", h.prior_triplets as f64, 0.0, 1e9)?;

@@ -90,7 +90,6 @@ pub struct StageTimes {
     pub map_ms: f64,
 }
 
-/// Copies a vote's evidence into `h`.
 /// Whether candidate `b` (from the global vote) beats `a` (from the prior vote): a healthy
 /// ICP beats a failed one, else the larger inlier fraction.
 fn better(a: &Candidate, b: &Candidate) -> bool {
@@ -101,6 +100,7 @@ fn better(a: &Candidate, b: &Candidate) -> bool {
     }
 }
 
+/// Copies a vote's evidence into `h`.
 fn fill_vote_health(h: &mut Health, r: &RegistrationResult, global: bool) {
     h.peak_votes = r.votes;
     h.peak_ratio = r.peak_ratio.min(1e6) as f32;

@@ -147,6 +147,7 @@ struct Workspace {
     triplets: usize,
     prior_triplets: usize,
     prior_coarse_beyond: f64,
+    prior_coarse_triplets: usize,
     /// (rot_bin, trans_bin, min_edge m) with a prior and without one (global).
     bins_prior: (f64, f64, f32),
     bins_global: (f64, f64, f32),
@@ -223,6 +224,7 @@ impl Registration {
             triplets: h.triplets,
             prior_triplets: h.prior_triplets,
             prior_coarse_beyond: h.prior_coarse_beyond,
+            prior_coarse_triplets: h.prior_coarse_triplets,
             bins_prior: (h.rot_bin, h.trans_bin, (h.min_edge * v) as f32),
             bins_global: (
                 h.global_rot_bin,
@@ -405,7 +407,8 @@ impl Workspace {
             Some(p) if p.translation.vector.norm() <= self.prior_coarse_beyond => {
                 (self.prior_triplets, self.bins_prior)
             }
-            _ => (self.triplets, self.bins_global),
+            Some(_) => (self.prior_coarse_triplets, self.bins_global),
+            None => (self.triplets, self.bins_global),
         };
         self.hp.triplets = triplets;
         self.hp.rot_bin = rot_bin;
