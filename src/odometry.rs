@@ -381,10 +381,18 @@ impl Odometry {
         let t = Instant::now();
         let a = self.scan_to_map(&init, guess, h);
         stages.icp_ms = ms(t);
-        // A degenerate ICP after a strong vote is as likely a wrong basin as a tunnel (a
-        // prior vote that passed on chance triplets, ICP stuck at a 0.3 m residual with the
-        // rotation 3 deg off): the global vote gets its chance, and ICP judges the two.
-        if strong && a.status == Status::Ok {
+        // A degenerate ICP with a poor fit after a strong vote is a wrong basin more than a
+        // tunnel (a prior vote that passed on chance triplets, ICP stuck at a 0.28-0.29 m
+        // residual with the rotation 3 deg off, KITTI 00 step 5): the global vote gets its
+        // chance, and ICP judges the two. A degenerate sweep that fits well (an open road:
+        // residuals 0.05-0.12 m) is taken as is, without a second vote's time.
+        let poor_fit = a.health.icp_residual > 0.5 * self.cfg.max_icp_residual as f32;
+        let keep = match a.status {
+            Status::Ok => true,
+            Status::Degenerate => !poor_fit,
+            _ => false,
+        };
+        if strong && keep {
             return a;
         }
         // A global vote, no prior: recovery, or the first measured motion.
