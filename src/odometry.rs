@@ -381,17 +381,14 @@ impl Odometry {
         let t = Instant::now();
         let a = self.scan_to_map(&init, guess, h);
         stages.icp_ms = ms(t);
-        // A degenerate ICP with a poor fit after a strong vote is a wrong basin more than a
-        // tunnel (a prior vote that passed on chance triplets, ICP stuck at a 0.28-0.29 m
-        // residual with the rotation 3 deg off, KITTI 00 step 5): the global vote gets its
-        // chance, and ICP judges the two. A degenerate sweep that fits well (an open road:
-        // residuals 0.05-0.12 m) is taken as is, without a second vote's time.
+        // A poor fit (residual above half the limit) after a strong vote is a wrong basin
+        // more often than bad geometry: a prior vote that passed on chance triplets, ICP
+        // stuck at 0.2-0.29 m with the rotation 0.5-3.5 deg off (KITTI 00 step 5, flagged
+        // `ok` or `degenerate`). The global vote gets its chance and ICP judges the two.
+        // Good fits (0.05-0.12 m, also on an open road's degenerate sweeps) are taken as is:
+        // fewer than 0.3 % of sweeps pay for a second vote.
         let poor_fit = a.health.icp_residual > 0.5 * self.cfg.max_icp_residual as f32;
-        let keep = match a.status {
-            Status::Ok => true,
-            Status::Degenerate => !poor_fit,
-            _ => false,
-        };
+        let keep = matches!(a.status, Status::Ok | Status::Degenerate) && !poor_fit;
         if strong && keep {
             return a;
         }
