@@ -130,9 +130,10 @@ pub struct Hough {
     /// Shortest triangle edge (x v) in the global vote (longer edges: stabler rotations).
     pub global_min_edge: f64,
     /// A prior predicting more motion than this (m) votes with the global bins and
-    /// `triplets` (its correspondences still gated): keypoints of sweeps metres apart are
-    /// sampled differently, their triplets scatter like the global vote's, and the fine
-    /// prior bins then hold 1-2 votes a peak (dropped frames; 0 = always coarse).
+    /// `prior_coarse_triplets` draws (its correspondences still gated): keypoints of sweeps
+    /// metres apart are sampled differently, their triplets scatter like the global vote's,
+    /// and the fine prior bins then hold 1-2 votes a peak (dropped frames; 0 = every
+    /// moving prior).
     pub prior_coarse_beyond: f64,
     /// Triplets drawn in such a coarse prior vote (its gated correspondences hold more
     /// inliers than the global vote's, so fewer draws find the peak).

@@ -447,15 +447,7 @@ impl Odometry {
         let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
         let ir = self.reg.polish(src, tgt, &vote.transform);
         stages.icp_ms += ms(t);
-        let ratio = if ir.used > 0 {
-            ir.inliers as f64 / ir.used as f64
-        } else {
-            0.0
-        };
-        let healthy = motion::is_finite(&ir.pose)
-            && ir.residual.is_finite()
-            && ir.residual <= self.cfg.max_icp_residual
-            && ratio >= self.cfg.min_icp_inlier_ratio;
+        let (ratio, healthy) = self.icp_health(&ir);
         tracing::debug!(
             global,
             healthy,
@@ -494,6 +486,21 @@ impl Odometry {
         }
     }
 
+    /// Inlier fraction of an ICP result and whether it passes the health limits
+    /// (`odometry.max_icp_residual`, `min_icp_inlier_ratio`).
+    fn icp_health(&self, r: &IcpResult) -> (f64, bool) {
+        let ratio = if r.used > 0 {
+            r.inliers as f64 / r.used as f64
+        } else {
+            0.0
+        };
+        let good = motion::is_finite(&r.pose)
+            && r.residual.is_finite()
+            && r.residual <= self.cfg.max_icp_residual
+            && ratio >= self.cfg.min_icp_inlier_ratio;
+        (ratio, good)
+    }
+
     /// Health of a scan-to-map ICP result: the pose to use and its status. A failed ICP
     /// keeps the guess (`fallback`); a degenerate one keeps the guess along the directions
     /// the geometry does not constrain (`degenerate`).
@@ -503,21 +510,13 @@ impl Odometry {
         guess: &Isometry3<f64>,
         health: &mut Health,
     ) -> (Isometry3<f64>, Status) {
-        let ratio = if r.used > 0 {
-            r.inliers as f64 / r.used as f64
-        } else {
-            0.0
-        };
+        let (ratio, good) = self.icp_health(r);
         health.icp_inlier_ratio = ratio as f32;
         health.icp_residual = if r.residual.is_finite() {
             r.residual as f32
         } else {
             f32::MAX
         };
-        let good = motion::is_finite(&r.pose)
-            && r.residual.is_finite()
-            && r.residual <= self.cfg.max_icp_residual
-            && ratio >= self.cfg.min_icp_inlier_ratio;
         if !good {
             return (*guess, Status::Fallback);
         }

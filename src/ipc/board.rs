@@ -24,6 +24,13 @@ const KEY: u64 = 0;
 
 type Board = blackboard::PortFactory<ipc::Service, u64>;
 
+/// The board's name under the prefix, as text (for errors) and as a service name.
+fn board_name(ep: &Endpoints) -> Result<(&str, ServiceName)> {
+    let name = ep.names.pose_latest.as_str();
+    let sname = ServiceName::new(name).map_err(|e| ipc_err(format!("service `{name}`"), e))?;
+    Ok((name, sname))
+}
+
 /// The tracker's side. Field order is drop order: the entry before its writer before the
 /// service.
 pub struct PoseBoardWriter {
@@ -36,8 +43,7 @@ impl PoseBoardWriter {
     /// Creates the blackboard (or opens one that readers of a previous tracker keep alive)
     /// and its writer. A second live tracker on the same prefix fails here: one writer.
     pub fn create(ep: &Endpoints) -> Result<PoseBoardWriter> {
-        let name = &ep.names.pose_latest;
-        let sname = ServiceName::new(name).map_err(|e| ipc_err(format!("service `{name}`"), e))?;
+        let (name, sname) = board_name(ep)?;
         let created = ep
             .node
             .service_builder(&sname)
@@ -85,8 +91,7 @@ pub struct PoseBoardReader {
 impl PoseBoardReader {
     /// Opens the board; `None` while no tracker has created it yet.
     fn open(ep: &Endpoints) -> Result<Option<PoseBoardReader>> {
-        let name = &ep.names.pose_latest;
-        let sname = ServiceName::new(name).map_err(|e| ipc_err(format!("service `{name}`"), e))?;
+        let (name, sname) = board_name(ep)?;
         let board = match ep
             .node
             .service_builder(&sname)
