@@ -72,6 +72,24 @@ fn track_drift(seq: &Seq, lost: &[Status]) -> (f64, f64, usize) {
     (path_length(&seq.gt), max_position_error(&est, &seq.gt), n)
 }
 
+/// [`track_drift`] of `frames` sweeps simulated along the real KITTI trajectory `seq`
+/// (every `step`-th frame from `start`), counting `fallback` and `degenerate` sweeps as
+/// lost. `None` when ../shared is absent (the test then skips).
+fn kitti_track_drift(
+    seq: &str,
+    frames: usize,
+    step: usize,
+    start: usize,
+) -> Option<(f64, f64, usize)> {
+    let data = common::shared_data()?;
+    let spec = SimSpec::kitti(
+        data.join(format!("kitti-trajectories/poses/{seq}.txt")),
+        None,
+    );
+    let seq = simulate_spec(spec, frames, step, start);
+    Some(track_drift(&seq, &[Status::Fallback, Status::Degenerate]))
+}
+
 /// Largest position error over the sequence (m); poses share the origin (T_0 = I).
 fn max_position_error(est: &[PoseEstimate], gt: &[Isometry3<f64>]) -> f64 {
     est.iter()
@@ -339,12 +357,9 @@ fn ten_times_dropped_frames_still_track() {
 /// lever arm of a small heading error). Needs ../shared (the trajectory).
 #[test]
 fn step_five_along_kitti_06_keeps_track() {
-    let Some(data) = common::shared_data() else {
+    let Some((len, err, lost)) = kitti_track_drift("06", 60, 5, 600) else {
         return;
     };
-    let spec = SimSpec::kitti(data.join("kitti-trajectories/poses/06.txt"), None);
-    let seq = simulate_spec(spec, 60, 5, 600);
-    let (len, err, lost) = track_drift(&seq, &[Status::Fallback, Status::Degenerate]);
     eprintln!("06 step 5: {len:.1} m, max position error {err:.3} m, {lost} fallback/degenerate");
     assert!(err < 0.03 * len, "max position error {err} m over {len} m");
     assert!(lost <= 2, "{lost} fallback/degenerate sweeps");
@@ -356,12 +371,9 @@ fn step_ten_at_highway_speed_along_kitti_01_keeps_track() {
     // sweeps are 24-27 m apart. Without the coarse prior vote for long predicted motions
     // and the pairwise rescue of a failed scan-to-map ICP this stretch had a fallback
     // sweep and a 1.0 m error (0.27 %); with them, 0 and 0.08 m.
-    let Some(data) = common::shared_data() else {
+    let Some((len, err, lost)) = kitti_track_drift("01", 15, 10, 150) else {
         return;
     };
-    let spec = SimSpec::kitti(data.join("kitti-trajectories/poses/01.txt"), None);
-    let seq = simulate_spec(spec, 15, 10, 150);
-    let (len, err, lost) = track_drift(&seq, &[Status::Fallback, Status::Degenerate]);
     eprintln!("01 step 10: {len:.1} m, max position error {err:.3} m, {lost} fallback/degenerate");
     assert!(len > 300.0, "the stretch is {len} m");
     assert!(err < 0.001 * len, "max position error {err} m over {len} m");
