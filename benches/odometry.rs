@@ -1,5 +1,5 @@
 //! Whole `Odometry::push` (prepare, vote, ICP, map update) on 2 rayon threads
-//! (`hough.threads = 2`): on the real kitti-mini frames (frame 1 pushed after frame 0, and
+//! (`threads = 2`): on the real kitti-mini frames (frame 1 pushed after frame 0, and
 //! frame 2 after frames 0-1) and streaming over simulated urban sweeps. Only `push` is
 //! timed (`iter_custom`); loading, resets and the untimed history pushes are outside.
 //! `cargo bench --bench odometry`. The KITTI part is skipped when the shared data is absent.
@@ -14,7 +14,7 @@ use houghlo::{Config, RawPoint, Sweep};
 
 fn config() -> Config {
     let mut cfg = Config::default();
-    cfg.hough.threads = 2;
+    cfg.threads = 2;
     cfg
 }
 

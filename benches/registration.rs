@@ -1,4 +1,4 @@
-//! Registration benchmarks, 2 rayon threads (`hough.threads`): closed-form triplet
+//! Registration benchmarks, 2 rayon threads (`threads`): closed-form triplet
 //! transform vs SVD Kabsch, and on the real kitti-mini frames a per-stage table (median of
 //! repeated runs) for the global pair and the odometry step (prior, target prepared by the
 //! previous step), plus the ablation rows (bin centre / + re-fit / + ICP) against the ICP
@@ -10,7 +10,7 @@ use std::path::PathBuf;
 
 use criterion::Criterion;
 use houghlo::geometry::{Pose, kabsch_svd, pose_from, rre_deg, rte, triplet_transform};
-use houghlo::registration::{Registration, RegistrationResult};
+use houghlo::registration::{Registered, Registration, RegistrationReport};
 use houghlo::{Config, RawPoint};
 use nalgebra::{Matrix3, Point3, Vector3};
 
@@ -44,8 +44,8 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-fn stage_table(name: &str, runs: &[RegistrationResult], prepare: &[f64]) {
-    let col = |f: &dyn Fn(&RegistrationResult) -> f64| {
+fn stage_table(name: &str, runs: &[RegistrationReport], prepare: &[f64]) {
+    let col = |f: &dyn Fn(&RegistrationReport) -> f64| {
         let mut v: Vec<f64> = runs.iter().map(f).collect();
         median(&mut v)
     };
@@ -110,11 +110,11 @@ fn kitti_report() {
         "odometry step incl. preparing the new sweep: median {:.1} ms",
         median(&mut step)
     );
-    let r = runs.last().unwrap();
+    let t = runs.last().unwrap().transform_or(&Pose::identity());
     println!(
         "  odometry step error vs reference: RRE {:.3} deg RTE {:.3} m",
-        rre_deg(&r.transform, &reference(1)),
-        rte(&r.transform, &reference(1))
+        rre_deg(&t, &reference(1)),
+        rte(&t, &reference(1))
     );
     // Ablation: the three stages, errors against the references (no prior).
     println!("ablation (no prior), error vs ICP reference: RRE deg / RTE m");
@@ -126,12 +126,13 @@ fn kitti_report() {
     let mut results = Vec::new();
     for &(s, t, truth) in &pairs {
         let r = reg.register_raw(&frames[s], &frames[t], None);
-        results.push((s, t, truth, r));
+        let g = *r.registered().expect("kitti-mini pairs register");
+        results.push((s, t, truth, g));
     }
     for (label, get) in [
         (
             "bin centre",
-            (|r: &RegistrationResult| r.bin_centre) as fn(&RegistrationResult) -> Pose,
+            (|r: &Registered| r.bin_centre) as fn(&Registered) -> Pose,
         ),
         ("+ re-fit", |r| r.refit),
         ("+ ICP", |r| r.transform),

@@ -5,7 +5,7 @@
 //!   reads and ray casting are not in the latency;
 //! - only `push` is timed; per-stage times come from [`PoseEstimate::stages`];
 //! - the odometry runs its parallel stages on its registration workspace's rayon pool of
-//!   `hough.threads` threads: [`run`] sets that from [`Options::threads`] and then counts
+//!   `threads` threads: [`run`] sets that from [`Options::threads`] and then counts
 //!   the pool's threads in `/proc/self/task` (names `houghlo-reg-*`), failing when the count
 //!   differs;
 //! - allocations are counted around each `push` only (the [`crate::alloc`] counters, when
@@ -136,7 +136,7 @@ impl Sweeps {
 /// How to run the benchmark.
 #[derive(Clone, Copy, Debug)]
 pub struct Options {
-    /// Threads of the odometry's pool (sets `hough.threads`).
+    /// Threads of the odometry's pool (sets `threads`).
     pub threads: usize,
     /// Sweeps pushed before latency and allocations are recorded.
     pub warmup: usize,
@@ -258,7 +258,7 @@ pub struct Report {
 }
 
 /// Pushes every sweep of `data` through a new [`Odometry`] built from `cfg` with
-/// `hough.threads = opts.threads` and measures it (see the module documentation).
+/// `threads = opts.threads` and measures it (see the module documentation).
 pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
     if opts.threads == 0 {
         return Err(Error::Input("--threads must be at least 1".into()));
@@ -272,7 +272,7 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
     }
     let rss_after_load = rss(0)?;
     let mut cfg = cfg.clone();
-    cfg.hough.threads = opts.threads;
+    cfg.threads = opts.threads;
     let mut odo = Odometry::new(&cfg)?;
     let counting = alloc::is_installed();
 
@@ -288,7 +288,8 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
     let mut rss_curve = Vec::with_capacity(n / rss_every + 2);
     // The loop runs on the odometry's pool: `push` then hands no job across threads, so a
     // steady-state sweep allocates nothing (see `Odometry::push`).
-    odo.in_pool(|odo| -> Result<()> {
+    let pool = odo.pool();
+    pool.install(|| -> Result<()> {
         for i in 0..n {
             let sweep = Sweep {
                 seq: i as u64,

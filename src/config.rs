@@ -1,10 +1,16 @@
 //! Typed configuration, loaded from TOML (`configs/*.toml`).
 //!
+//! Each key is declared once, by the [`section!`] macro: its doc, its type, its default
+//! (= `configs/kitti.toml`, a Velodyne HDL-64E outdoors with the paper's KITTI values) and
+//! its valid range sit on one line, and the macro derives the struct, its `Default` and its
+//! range checks from that line. A file only needs the keys it changes. Unknown keys and
+//! out-of-range values are errors that name the file and the dotted key. Sections follow
+//! the pipeline: `threads`, `[capacity]`, `[preprocess]`, `[features]`, `[matching]`,
+//! `[hough]` (`[hough.global]`, `[hough.prior]`), `[refine]`, `[icp]` (`[icp.pair]`,
+//! `[icp.map]`), `[odometry]` (`[odometry.map]`), `[ipc]`.
+//!
 //! Every capacity of the pipeline lives in `[capacity]`: buffers are sized once from these
-//! numbers when a workspace is built, and never grown afterwards. Each section has defaults
-//! equal to `configs/kitti.toml` (a Velodyne HDL-64E outdoors, the paper's KITTI values), so a
-//! file only needs the keys it changes. Unknown keys and out-of-range values are errors that
-//! name the file and the dotted key.
+//! numbers when a workspace is built, and never grown afterwards.
 
 use std::path::{Path, PathBuf};
 
@@ -12,272 +18,127 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Config {
-    pub capacity: Capacity,
-    pub preprocess: Preprocess,
-    pub hough: Hough,
-    pub refine: Refine,
-    pub icp: Icp,
-    pub odometry: Odometry,
-    pub ipc: Ipc,
-    pub features: Features,
-    pub matching: Matching,
-}
-
-/// Fixed capacities. What happens when each is exceeded is documented on the field and in
-/// `configs/kitti.toml`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Capacity {
-    /// Raw points accepted per sweep. Extra points are truncated (the first `max_points` are
-    /// kept, in sensor order) and the truncation is reported.
-    pub max_points: usize,
-    /// Voxelised points per sweep. Voxels beyond it are not created (reported).
-    pub max_voxels: usize,
-    /// Feature correspondences per pair (both directions).
-    pub max_correspondences: usize,
-    /// Votes (triplets passing the tuple test) recorded per pair, split evenly over the
-    /// `hough.threads` workers; a worker whose share is full skips its further passing
-    /// triplets (counted). Drawing more triplets (`hough.triplets`) costs time, not memory.
-    pub max_triplets: usize,
-    /// Bins of the sparse Hough table (per worker). A vote for a new bin when the table is
-    /// full is dropped and counted, never the table grown.
-    pub hough_bins: usize,
-    /// Voxels of the odometry's local map; the oldest are evicted first.
-    pub map_voxels: usize,
-}
-
-impl Default for Capacity {
-    fn default() -> Self {
-        Capacity {
-            max_points: 200_000,
-            max_voxels: 60_000,
-            max_correspondences: 20_000,
-            max_triplets: 100_000,
-            hough_bins: 1 << 16,
-            map_voxels: 300_000,
+/// Declares a config section: a struct whose every field is one key, written once as
+/// `name: Type = default => check,` under its doc comment. `check` is `range(lo, hi)`
+/// (inclusive, finite), `section` (a nested section, checked under `parent.name`), or
+/// absent (booleans, enums, free values). The macro derives serde (unknown keys rejected,
+/// missing keys defaulted), `Default` and `check`, which reports the first violation by
+/// its dotted key.
+macro_rules! section {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident {
+            $(
+                $(#[$fmeta:meta])*
+                $field:ident : $ty:ty = $default:expr $(=> $check:ident $(($($arg:expr),*))?)? ,
+            )*
         }
+    ) => {
+        $(#[$meta])*
+        #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct $name {
+            $( $(#[$fmeta])* pub $field: $ty, )*
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                $name { $( $field: $default, )* }
+            }
+        }
+
+        impl $name {
+            /// Range checks of this section's keys (`path` is the section's dotted name).
+            pub(crate) fn check(&self, v: &mut Validator, path: &str) -> Result<()> {
+                $( $( check_key!(v, path, $field, self.$field, $check $(($($arg),*))?); )? )*
+                Ok(())
+            }
+        }
+    };
+}
+
+macro_rules! check_key {
+    ($v:ident, $path:ident, $key:ident, $val:expr, range($lo:expr, $hi:expr)) => {
+        $v.key_range(
+            $path,
+            stringify!($key),
+            Num::as_f64($val),
+            $lo as f64,
+            $hi as f64,
+        )?
+    };
+    ($v:ident, $path:ident, $key:ident, $val:expr, section) => {
+        $val.check($v, &join($path, stringify!($key)))?
+    };
+}
+
+/// Numbers a range check accepts.
+trait Num: Copy {
+    fn as_f64(self) -> f64;
+}
+macro_rules! impl_num {
+    ($($t:ty),*) => { $(impl Num for $t { fn as_f64(self) -> f64 { self as f64 } })* };
+}
+impl_num!(usize, u32, u64, f64);
+
+fn join(path: &str, key: &str) -> String {
+    if path.is_empty() {
+        key.to_string()
+    } else {
+        format!("{path}.{key}")
     }
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Preprocess {
-    /// Points closer than this (m) are dropped (the car itself).
-    pub min_range: f64,
-    /// Points farther than this (m) are dropped.
-    pub max_range: f64,
-    /// Voxel edge v (m); many other lengths are multiples of it.
-    pub voxel_size: f64,
-}
-
-impl Default for Preprocess {
-    fn default() -> Self {
-        Preprocess {
-            min_range: 3.0,
-            max_range: 100.0,
-            voxel_size: 0.3,
-        }
+section! {
+    /// The whole configuration, in pipeline order.
+    pub struct Config {
+        /// Threads of the odometry's (or a registration workspace's) rayon pool: every
+        /// parallel stage (normals, FPFH, matching, voting, ICP) runs on it.
+        threads: usize = 2 => range(1, 256),
+        capacity: Capacity = Capacity::default() => section,
+        preprocess: Preprocess = Preprocess::default() => section,
+        features: Features = Features::default() => section,
+        matching: Matching = Matching::default() => section,
+        hough: Hough = Hough::default() => section,
+        refine: Refine = Refine::default() => section,
+        icp: Icp = Icp::default() => section,
+        odometry: Odometry = Odometry::default() => section,
+        ipc: Ipc = Ipc::default() => section,
     }
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Hough {
-    /// Rotation bin width (rad, on the axis-angle vector).
-    pub rot_bin: f64,
-    /// Translation bin width (m).
-    pub trans_bin: f64,
-    /// Rayon workers for voting (each votes into its own table).
-    pub threads: usize,
-    /// Seed of the triplet sampler (runs are deterministic).
-    pub seed: u64,
-    /// Triplets drawn per pair (most fail the tuple test; only passing ones are stored, up
-    /// to `capacity.max_triplets`).
-    pub triplets: usize,
-    /// Tuple test: edge lengths must agree within this (x v); the paper's 3 v.
-    pub tuple_tolerance: f64,
-    /// Triangles with an edge shorter than this (x v) in either cloud are rejected.
-    pub min_edge: f64,
-    /// Gaussian smoothing of the table over the 3^6 neighbourhood before the peak.
-    pub smooth: bool,
-    /// Standard deviation of the smoothing kernel (bins).
-    pub smooth_sigma: f64,
-    /// Bins (most raw votes first) on which the smoothed score is evaluated.
-    pub smooth_candidates: usize,
-    /// Triplets voting within this many bins (Chebyshev) of the peak feed the re-fit.
-    pub inlier_radius: usize,
-    /// The second peak is the best bin farther than this many bins from the peak.
-    pub second_peak_radius: usize,
-    /// Draw triplets from the mutual nearest-neighbour correspondences only (when there
-    /// are at least 3); the re-fit consensus still uses all correspondences. The mutual
-    /// pairs have ~2x the inlier ratio, but on sweeps 10 m apart they also hold most of the
-    /// sensor-fixed artefacts (ground rings matched at the same place in both sweeps, which
-    /// vote for the identity): recall on the 1384 KITTI-protocol pairs 92.3 % with 100k
-    /// mutual triplets, 99.2 % with 1M from all pairs (`houghlo recall`, BENCHMARKS.md).
-    /// Off by default.
-    pub mutual_triplets: bool,
-    /// Triplets drawn per pair when a prior is given (prior-gated correspondences are
-    /// mostly inliers: most triplets pass the test, and far fewer are needed).
-    pub prior_triplets: usize,
-    /// Bin widths without a prior (global vote: coarse-to-fine). A triplet fitted on grid
-    /// keypoints scatters by ~0.05 rad / ~0.5 m, far wider than the fine bins, so the
-    /// global vote uses coarse bins; the re-fit and ICP then recover the precision.
-    pub global_rot_bin: f64,
-    pub global_trans_bin: f64,
-    /// Shortest triangle edge (x v) in the global vote (longer edges: stabler rotations).
-    pub global_min_edge: f64,
-    /// A prior predicting more motion than this (m) votes with the global bins and
-    /// `prior_coarse_triplets` draws (its correspondences still gated): keypoints of sweeps
-    /// metres apart are sampled differently, their triplets scatter like the global vote's,
-    /// and the fine prior bins then hold 1-2 votes a peak (dropped frames; 0 = every
-    /// moving prior).
-    pub prior_coarse_beyond: f64,
-    /// Triplets drawn in such a coarse prior vote (its gated correspondences hold more
-    /// inliers than the global vote's, so fewer draws find the peak).
-    pub prior_coarse_triplets: usize,
-}
-
-impl Default for Hough {
-    fn default() -> Self {
-        Hough {
-            rot_bin: 0.005,
-            trans_bin: 0.1,
-            threads: 2,
-            seed: 0x5eed,
-            triplets: 1_000_000,
-            tuple_tolerance: 3.0,
-            min_edge: 1.5,
-            smooth: true,
-            smooth_sigma: 1.0,
-            smooth_candidates: 1024,
-            inlier_radius: 2,
-            second_peak_radius: 5,
-            mutual_triplets: false,
-            prior_triplets: 10_000,
-            global_rot_bin: 0.05,
-            global_trans_bin: 0.5,
-            global_min_edge: 1.5,
-            prior_coarse_beyond: 4.0,
-            prior_coarse_triplets: 250_000,
-        }
+section! {
+    /// Fixed capacities. What happens when each is exceeded is documented on the field and
+    /// in `configs/kitti.toml`.
+    pub struct Capacity {
+        /// Raw points accepted per sweep. Extra points are truncated (the first `max_points`
+        /// are kept, in sensor order) and the truncation is reported.
+        max_points: usize = 200_000 => range(1, 16e6),
+        /// Voxelised points per sweep. Voxels beyond it are not created (reported).
+        max_voxels: usize = 60_000 => range(16, 4e6),
+        /// Feature correspondences per pair (both directions).
+        max_correspondences: usize = 20_000 => range(3, 4e6),
+        /// Votes (triplets passing the tuple test) recorded per pair, split evenly over the
+        /// workers; a worker whose share is full skips its further passing triplets
+        /// (counted). Drawing more triplets costs time, not memory.
+        max_triplets: usize = 100_000 => range(1, 64e6),
+        /// Bins of the sparse Hough table (per worker, a power of two). A vote for a new bin
+        /// when the table is full is dropped and counted, never the table grown.
+        hough_bins: usize = 1 << 16 => range(16, 64e6),
+        /// Voxels of the odometry's local map; the oldest are evicted first.
+        map_voxels: usize = 300_000 => range(16, 64e6),
     }
 }
 
-/// Refinement stages after the Hough peak (each can be switched off for the ablation:
-/// bin centre only / + re-fit / + ICP).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Refine {
-    /// Re-estimate the transform by weighted Procrustes on the correspondences of the
-    /// triplets that voted near the peak, then on the consensus set.
-    pub refit: bool,
-    /// Consensus rounds after the first re-fit: correspondences within `refit_threshold`
-    /// (x v) of the current estimate are re-fitted.
-    pub refit_iterations: usize,
-    pub refit_threshold: f64,
-    /// Point-to-plane ICP polish on the voxelised clouds.
-    pub icp: bool,
-}
-
-impl Default for Refine {
-    fn default() -> Self {
-        Refine {
-            refit: true,
-            refit_iterations: 3,
-            refit_threshold: 2.0,
-            icp: true,
-        }
-    }
-}
-
-/// Point-to-plane ICP (pair polish; also the odometry's scan-to-map ICP).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Icp {
-    pub max_iterations: usize,
-    /// Association radius (m); the ICP target map has voxels of twice this edge.
-    pub max_distance: f64,
-    /// Geman-McClure kernel scale (m).
-    pub kernel: f64,
-    /// Converged when an update is below both steps (rad, m).
-    pub min_rot_step: f64,
-    pub min_trans_step: f64,
-    /// Source points used per iteration (an even stride over the voxelised cloud).
-    pub max_points: usize,
-    /// Points kept per voxel of the ICP target map.
-    pub points_per_voxel: usize,
-}
-
-impl Default for Icp {
-    fn default() -> Self {
-        Icp {
-            max_iterations: 30,
-            max_distance: 0.5,
-            kernel: 0.1,
-            min_rot_step: 1e-5,
-            min_trans_step: 1e-4,
-            max_points: 5_000,
-            points_per_voxel: 10,
-        }
-    }
-}
-
-/// Streaming odometry: motion prior, health thresholds, local map.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Odometry {
-    /// Sweeps with fewer voxelised points than this are `degenerate`: the motion prior is
-    /// kept and the map is not updated.
-    pub min_points: usize,
-    /// Evidence of a Hough peak: the triplets that voted within `hough.inlier_radius` bins
-    /// of it. A prior-centred vote with less is weak (retry globally); a global vote with
-    /// less is not used.
-    pub min_peak_votes: u32,
-    /// ICP inlier fraction (matched / source points) below which the sweep is suspect.
-    pub min_icp_inlier_ratio: f64,
-    /// ICP RMS point-to-plane residual (m) above which the sweep is suspect.
-    pub max_icp_residual: f64,
-    /// A registered motion differing from the constant-velocity prediction by more than this
-    /// (m) while no global vote confirms it is not trusted.
-    pub max_prior_deviation: f64,
-    /// Map voxels farther than this (m) from the current pose are evicted.
-    pub map_radius: f64,
-    /// Points stored per map voxel.
-    pub map_points_per_voxel: usize,
-    /// Edge of a map voxel (m); also bounds the ICP association radius.
-    pub map_voxel_size: f64,
-    /// Scan-to-map ICP: association radius (m, at most `map_voxel_size`), Geman-McClure
-    /// scale (m), iterations, source points used (an even stride over the sweep).
-    pub icp_max_distance: f64,
-    pub icp_kernel: f64,
-    pub icp_max_iterations: usize,
-    pub icp_max_points: usize,
-    /// Sweeps whose ICP information has a smallest eigenvalue below this fraction of the
-    /// largest are geometrically degenerate (e.g. a tunnel): the motion prior is kept along
-    /// the degenerate direction and the sweep is flagged.
-    pub degeneracy_ratio: f64,
-}
-
-impl Default for Odometry {
-    fn default() -> Self {
-        Odometry {
-            min_points: 100,
-            min_peak_votes: 3,
-            min_icp_inlier_ratio: 0.5,
-            max_icp_residual: 0.3,
-            max_prior_deviation: 2.0,
-            map_radius: 100.0,
-            map_points_per_voxel: 20,
-            map_voxel_size: 1.0,
-            icp_max_distance: 1.0,
-            icp_kernel: 0.2,
-            icp_max_iterations: 20,
-            icp_max_points: 8_000,
-            degeneracy_ratio: 0.1,
-        }
+section! {
+    /// Range crop and voxel grid.
+    pub struct Preprocess {
+        /// Points closer than this (m) are dropped (the car itself).
+        min_range: f64 = 3.0 => range(0, 1e4),
+        /// Points farther than this (m) are dropped.
+        max_range: f64 = 100.0 => range(0.1, 1e4),
+        /// Voxel edge v (m); many other lengths are multiples of it.
+        voxel_size: f64 = 0.3 => range(0.01, 10),
     }
 }
 
@@ -294,96 +155,215 @@ pub enum KeypointMode {
     Grid,
 }
 
-/// Normals and FPFH. Radii are multiples of `preprocess.voxel_size` (v).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Features {
-    /// PCA normal radius (x v); every neighbour within it enters the PCA.
-    pub normal_radius: f64,
-    /// FPFH radius (x v); every neighbour within it enters the histogram. (Open3D's hybrid
-    /// search also caps the count; at one point per voxel and 5 v the cap of 100 is not
-    /// reached on surfaces, and no cap means no per-query buffer.)
-    pub fpfh_radius: f64,
-    pub keypoints: KeypointMode,
-    /// Edge of the keypoint grid for `keypoints = "grid"` (x v).
-    pub keypoint_voxel: f64,
-    /// Number of keypoints for `keypoints = "random"`.
-    pub keypoint_count: usize,
-    /// Seed of the random keypoint sampler.
-    pub seed: u64,
-    /// Keypoints whose normal has |z| above this (horizontal surfaces: the ground, roofs)
-    /// get no descriptor (1.0 keeps all). They stay in the FPFH support. Why: the ground's
-    /// scan rings sit at the same place in every sweep, so ground-to-ground matches vote
-    /// for the identity, and a plane constrains only z, roll and pitch, which ICP fixes.
-    /// The normal is in the sensor frame: this assumes a roughly level sensor.
-    pub max_keypoint_normal_z: f64,
-}
-
-impl Default for Features {
-    fn default() -> Self {
-        Features {
-            normal_radius: 3.0,
-            fpfh_radius: 10.0,
-            keypoints: KeypointMode::Grid,
-            keypoint_voxel: 3.0,
-            keypoint_count: 5000,
-            seed: 7,
-            max_keypoint_normal_z: 0.9,
-        }
+section! {
+    /// Normals and FPFH. Radii are multiples of `preprocess.voxel_size` (v).
+    pub struct Features {
+        /// PCA normal radius (x v); every neighbour within it enters the PCA.
+        normal_radius: f64 = 3.0 => range(0.5, 20),
+        /// FPFH radius (x v); every neighbour within it enters the histogram. (Open3D's
+        /// hybrid search also caps the count; at one point per voxel and 5 v the cap of 100
+        /// is not reached on surfaces, and no cap means no per-query buffer.)
+        fpfh_radius: f64 = 10.0 => range(0.5, 50),
+        /// Which points get a descriptor.
+        keypoints: KeypointMode = KeypointMode::Grid,
+        /// Edge of the keypoint grid for `keypoints = "grid"` (x v).
+        keypoint_voxel: f64 = 3.0 => range(1, 50),
+        /// Number of keypoints for `keypoints = "random"`.
+        keypoint_count: usize = 5000 => range(3, 4e6),
+        /// Seed of the random keypoint sampler.
+        seed: u64 = 7,
+        /// Keypoints whose normal has |z| above this (horizontal surfaces: the ground,
+        /// roofs) get no descriptor (1.0 keeps all). They stay in the FPFH support. Why: the
+        /// ground's scan rings sit at the same place in every sweep, so ground-to-ground
+        /// matches vote for the identity, and a plane constrains only z, roll and pitch,
+        /// which ICP fixes. The normal is in the sensor frame: this assumes a roughly level
+        /// sensor.
+        max_keypoint_normal_z: f64 = 0.9 => range(0, 1),
     }
 }
 
-/// Feature correspondences.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Matching {
-    /// Keep only mutual nearest neighbours (else the union of both directions).
-    pub mutual: bool,
-    /// Prior-gated mode: candidates lie within this radius (x v) of the predicted position,
-    /// or within `prior_radius_per_m` x the prior's translation when that is larger (a
-    /// constant-velocity prediction over a long gap is off by metres).
-    pub prior_radius: f64,
-    /// Gate radius (m) per metre of the prior's translation, when that exceeds
-    /// `prior_radius` (0: a fixed gate).
-    pub prior_radius_per_m: f64,
-}
-
-impl Default for Matching {
-    fn default() -> Self {
-        Matching {
-            mutual: false,
-            prior_radius: 10.0,
-            prior_radius_per_m: 1.0,
-        }
+section! {
+    /// Feature correspondences.
+    pub struct Matching {
+        /// Keep only mutual nearest neighbours (else the union of both directions).
+        mutual: bool = false,
+        /// Prior-gated mode: candidates lie within this radius (x v) of the predicted
+        /// position, or within `prior_radius_per_m` x the prior's translation when that is
+        /// larger (a constant-velocity prediction over a long gap is off by metres).
+        prior_radius: f64 = 10.0 => range(0.5, 1000),
+        /// Gate radius (m) per metre of the prior's translation, when that exceeds
+        /// `prior_radius` (0: a fixed gate).
+        prior_radius_per_m: f64 = 1.0 => range(0, 10),
     }
 }
 
-/// iceoryx2 transport (`houghlo publish` / `track` / `poses`). The largest sweep is
-/// `capacity.max_points` points. Shared memory per sweep publisher is about
-/// `max_subscribers * (subscriber_buffer + 1) + publisher_loans` chunks of
-/// `16 * capacity.max_points` bytes (all sides must use the same values).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Ipc {
-    /// Service name prefix: `<prefix>/sweeps`, `<prefix>/poses` (+ `/event`). Different
-    /// prefixes are fully isolated.
-    pub prefix: String,
-    /// Sweeps queued for the tracker. When it is full the oldest queued sweep is replaced
-    /// (safe overflow: the newest wins, the LiDAR process never blocks); 1 = lowest latency.
-    pub subscriber_buffer: usize,
-    /// Sweep subscribers (tracker + taps) a sweep service accepts.
-    pub max_subscribers: usize,
-    /// Sweep publishers at once (2 lets a restarted LiDAR process join before the dead one
-    /// is reaped).
-    pub max_publishers: usize,
-    /// Sweeps a publisher may fill at once.
-    pub publisher_loans: usize,
-    /// Poses queued per pose subscriber (the oldest is replaced when full).
-    pub pose_buffer: usize,
-    /// Pose subscribers a pose service accepts.
-    pub max_pose_subscribers: usize,
-    /// How the tracker publishes poses (every process on a prefix must agree).
-    pub pose_output: PoseOutput,
+section! {
+    /// Sparse 6-D Hough voting: what every vote shares (the tuple test, smoothing, peak).
+    /// The bins and draws of the two vote modes are in `[hough.global]` and `[hough.prior]`.
+    pub struct Hough {
+        /// Seed of the triplet sampler (runs are deterministic).
+        seed: u64 = 0x5eed,
+        /// Tuple test: edge lengths must agree within this (x v); the paper's 3 v.
+        tuple_tolerance: f64 = 3.0 => range(0.01, 100),
+        /// Gaussian smoothing of the table over the 3^6 neighbourhood before the peak.
+        smooth: bool = true,
+        /// Standard deviation of the smoothing kernel (bins).
+        smooth_sigma: f64 = 1.0 => range(0.05, 10),
+        /// Bins (most raw votes first) on which the smoothed score is evaluated (at most
+        /// `capacity.hough_bins`).
+        smooth_candidates: usize = 1024 => range(1, 64e6),
+        /// Triplets voting within this many bins (Chebyshev) of the peak feed the re-fit.
+        inlier_radius: usize = 2 => range(0, 100),
+        /// The second peak is the best bin farther than this many bins from the peak.
+        second_peak_radius: usize = 5 => range(1, 100),
+        /// Draw triplets from the mutual nearest-neighbour correspondences only (when there
+        /// are at least 3); the re-fit consensus still uses all correspondences. The mutual
+        /// pairs have ~2x the inlier ratio, but on sweeps 10 m apart they also hold most of
+        /// the sensor-fixed artefacts (ground rings matched at the same place in both
+        /// sweeps, which vote for the identity). Off by default.
+        mutual_triplets: bool = false,
+        global: GlobalVote = GlobalVote::default() => section,
+        prior: PriorVote = PriorVote::default() => section,
+    }
+}
+
+section! {
+    /// The global vote (no prior: the first motion, recovery, `houghlo register`). A
+    /// triplet fitted on grid keypoints scatters by ~0.05 rad / ~0.5 m, far wider than fine
+    /// bins, so it votes into coarse bins; the re-fit and ICP recover the precision.
+    pub struct GlobalVote {
+        /// Rotation bin width (rad, on the axis-angle vector).
+        rot_bin: f64 = 0.05 => range(1e-5, 1),
+        /// Translation bin width (m).
+        trans_bin: f64 = 0.5 => range(1e-4, 10),
+        /// Triangles with an edge shorter than this (x v) in either cloud are rejected
+        /// (longer edges: stabler rotations).
+        min_edge: f64 = 1.5 => range(0, 1000),
+        /// Triplets drawn (most fail the tuple test; only passing ones are stored, up to
+        /// `capacity.max_triplets`).
+        triplets: usize = 1_000_000 => range(0, 1e9),
+    }
+}
+
+section! {
+    /// The prior-centred vote of the odometry: correspondences gated around the predicted
+    /// motion, votes binned relative to it, so the table covers only the region around it.
+    pub struct PriorVote {
+        /// Rotation bin width (rad, on the axis-angle vector).
+        rot_bin: f64 = 0.005 => range(1e-5, 1),
+        /// Translation bin width (m).
+        trans_bin: f64 = 0.1 => range(1e-4, 10),
+        /// Triangles with an edge shorter than this (x v) in either cloud are rejected.
+        min_edge: f64 = 1.5 => range(0, 1000),
+        /// Triplets drawn (prior-gated correspondences are mostly inliers: most triplets
+        /// pass the test, and far fewer are needed than globally).
+        triplets: usize = 10_000 => range(0, 1e9),
+        /// A prior predicting more motion than this (m) votes with the global bins and
+        /// `coarse_triplets` draws (its correspondences still gated): keypoints of sweeps
+        /// metres apart are sampled differently, their triplets scatter like the global
+        /// vote's, and the fine bins then hold 1-2 votes a peak (dropped frames; 0 = every
+        /// moving prior).
+        coarse_beyond: f64 = 4.0 => range(0, 1e6),
+        /// Triplets drawn in such a coarse prior vote (its gated correspondences hold more
+        /// inliers than the global vote's, so fewer draws find the peak).
+        coarse_triplets: usize = 250_000 => range(0, 1e9),
+    }
+}
+
+section! {
+    /// Refinement stages after the Hough peak (each can be switched off for the ablation:
+    /// bin centre only / + re-fit / + ICP).
+    pub struct Refine {
+        /// Re-estimate the transform by weighted Procrustes on the correspondences of the
+        /// triplets that voted near the peak, then on the consensus set.
+        refit: bool = true,
+        /// Consensus rounds after the first re-fit: correspondences within
+        /// `refit_threshold` (x v) of the current estimate are re-fitted.
+        refit_iterations: usize = 3 => range(0, 100),
+        refit_threshold: f64 = 2.0 => range(0.01, 100),
+        /// Point-to-plane ICP polish of a pair (`[icp.pair]`) after the re-fit.
+        icp: bool = true,
+    }
+}
+
+section! {
+    /// Point-to-plane ICP with a Geman-McClure kernel, the solver of both uses: the pair
+    /// polish (`[icp.pair]`) and the odometry's scan-to-map ICP (`[icp.map]`).
+    pub struct Icp {
+        /// Converged when an update is below both steps (rad, m).
+        min_rot_step: f64 = 1e-5 => range(0, 1),
+        min_trans_step: f64 = 1e-4 => range(0, 10),
+        pair: PairIcp = PairIcp::default() => section,
+        map: MapIcp = MapIcp::default() => section,
+    }
+}
+
+section! {
+    /// ICP of a pair: the source cloud against the target cloud (registration's polish,
+    /// the odometry's pairwise rescue).
+    pub struct PairIcp {
+        max_iterations: usize = 30 => range(1, 1000),
+        /// Association radius (m); the target cloud goes into a voxel map of twice this
+        /// edge.
+        max_distance: f64 = 0.5 => range(0.01, 100),
+        /// Geman-McClure kernel scale (m).
+        kernel: f64 = 0.1 => range(1e-4, 100),
+        /// Source points used per iteration (an even stride over the voxelised cloud).
+        max_points: usize = 5_000 => range(6, 16e6),
+        /// Points kept per voxel of the target map.
+        points_per_voxel: usize = 10 => range(1, 1000),
+    }
+}
+
+section! {
+    /// Scan-to-map ICP of the odometry: the sweep against the local map (`[odometry.map]`).
+    pub struct MapIcp {
+        max_iterations: usize = 20 => range(1, 1e4),
+        /// Association radius (m, at most `odometry.map.voxel_size`).
+        max_distance: f64 = 1.0 => range(1e-3, 100),
+        /// Geman-McClure kernel scale (m).
+        kernel: f64 = 0.2 => range(1e-4, 100),
+        /// Source points used per iteration (an even stride over the voxelised sweep).
+        max_points: usize = 8_000 => range(6, 16e6),
+    }
+}
+
+section! {
+    /// Streaming odometry: the evidence a sweep needs, and the local map.
+    pub struct Odometry {
+        /// Sweeps with fewer voxelised points than this are `degenerate`: the motion prior
+        /// is kept and the map is not updated.
+        min_points: usize = 100 => range(3, 16e6),
+        /// Evidence of a Hough peak: the triplets that voted within `hough.inlier_radius`
+        /// bins of it. A prior-centred vote with less is weak (retry globally); a global
+        /// vote with less is not used.
+        min_peak_votes: u32 = 3 => range(1, 1e9),
+        /// ICP inlier fraction (matched / source points) below which the sweep is suspect.
+        min_icp_inlier_ratio: f64 = 0.5 => range(0, 1),
+        /// ICP RMS point-to-plane residual (m) above which the sweep is suspect.
+        max_icp_residual: f64 = 0.3 => range(1e-4, 100),
+        /// A registered motion differing from the constant-velocity prediction by more than
+        /// this (m) while no global vote confirms it is not trusted.
+        max_prior_deviation: f64 = 2.0 => range(1e-3, 1e3),
+        /// Sweeps whose ICP information has a smallest eigenvalue below this fraction of
+        /// the largest are geometrically degenerate (e.g. a tunnel): the motion prior is
+        /// kept along the degenerate direction and the sweep is flagged.
+        degeneracy_ratio: f64 = 0.1 => range(0, 1),
+        map: LocalMap = LocalMap::default() => section,
+    }
+}
+
+section! {
+    /// The odometry's local map (world frame, `capacity.map_voxels` voxels): the target of
+    /// scan-to-map ICP.
+    pub struct LocalMap {
+        /// Voxels farther than this (m) from the current pose are evicted.
+        radius: f64 = 100.0 => range(1, 1e4),
+        /// Points stored per voxel.
+        points_per_voxel: usize = 20 => range(1, 1e4),
+        /// Edge of a voxel (m); also bounds the ICP association radius.
+        voxel_size: f64 = 1.0 => range(0.01, 100),
+    }
 }
 
 /// The tracker's pose output (`ipc.pose_output`).
@@ -411,18 +391,32 @@ impl PoseOutput {
     }
 }
 
-impl Default for Ipc {
-    fn default() -> Self {
-        Ipc {
-            prefix: "houghlo/v1".to_string(),
-            subscriber_buffer: 1,
-            max_subscribers: 2,
-            max_publishers: 2,
-            publisher_loans: 2,
-            pose_buffer: 64,
-            max_pose_subscribers: 8,
-            pose_output: PoseOutput::Stream,
-        }
+section! {
+    /// iceoryx2 transport (`houghlo publish` / `track` / `poses`). The largest sweep is
+    /// `capacity.max_points` points. Shared memory per sweep publisher is about
+    /// `max_subscribers * (subscriber_buffer + 1) + publisher_loans` chunks of
+    /// `16 * capacity.max_points` bytes (all sides must use the same values).
+    pub struct Ipc {
+        /// Service name prefix: `<prefix>/sweeps`, `<prefix>/poses` (+ `/event`). Different
+        /// prefixes are fully isolated. 1-200 characters, not ending in `/`.
+        prefix: String = "houghlo/v1".to_string(),
+        /// Sweeps queued for the tracker. When it is full the oldest queued sweep is
+        /// replaced (safe overflow: the newest wins, the LiDAR process never blocks);
+        /// 1 = lowest latency.
+        subscriber_buffer: usize = 1 => range(1, 64),
+        /// Sweep subscribers (tracker + taps) a sweep service accepts.
+        max_subscribers: usize = 2 => range(1, 64),
+        /// Sweep publishers at once (2 lets a restarted LiDAR process join before the dead
+        /// one is reaped).
+        max_publishers: usize = 2 => range(1, 64),
+        /// Sweeps a publisher may fill at once.
+        publisher_loans: usize = 2 => range(1, 64),
+        /// Poses queued per pose subscriber (the oldest is replaced when full).
+        pose_buffer: usize = 64 => range(1, 65536),
+        /// Pose subscribers a pose service accepts.
+        max_pose_subscribers: usize = 8 => range(1, 64),
+        /// How the tracker publishes poses (every process on a prefix must agree).
+        pose_output: PoseOutput = PoseOutput::Stream,
     }
 }
 
@@ -462,175 +456,41 @@ impl Config {
         }
     }
 
-    /// Range checks; the first violation is returned with its dotted key.
+    /// Range checks of every key, then the rules that relate keys; the first violation is
+    /// returned with its dotted key.
     pub fn validate(&self, origin: &Path) -> Result<()> {
         let mut v = Validator {
             origin: origin.to_path_buf(),
         };
+        self.check(&mut v, "")?;
         let c = &self.capacity;
-        v.range("capacity.max_points", c.max_points as f64, 1.0, 16e6)?;
-        v.range("capacity.max_voxels", c.max_voxels as f64, 16.0, 4e6)?;
-        v.range(
-            "capacity.max_correspondences",
-            c.max_correspondences as f64,
-            3.0,
-            4e6,
-        )?;
-        v.range("capacity.max_triplets", c.max_triplets as f64, 1.0, 64e6)?;
-        v.range("capacity.hough_bins", c.hough_bins as f64, 16.0, 64e6)?;
         v.check(
             "capacity.hough_bins",
             c.hough_bins.is_power_of_two(),
             "must be a power of two",
         )?;
-        v.range("capacity.map_voxels", c.map_voxels as f64, 16.0, 64e6)?;
-        let p = &self.preprocess;
-        v.range("preprocess.min_range", p.min_range, 0.0, 1e4)?;
-        v.range("preprocess.max_range", p.max_range, 0.1, 1e4)?;
         v.check(
             "preprocess.max_range",
-            p.max_range > p.min_range,
+            self.preprocess.max_range > self.preprocess.min_range,
             "must be greater than preprocess.min_range",
         )?;
-        v.range("preprocess.voxel_size", p.voxel_size, 0.01, 10.0)?;
-        let h = &self.hough;
-        v.range("hough.rot_bin", h.rot_bin, 1e-5, 1.0)?;
-        v.range("hough.trans_bin", h.trans_bin, 1e-4, 10.0)?;
-        v.range("hough.global_rot_bin", h.global_rot_bin, 1e-5, 1.0)?;
-        v.range("hough.global_trans_bin", h.global_trans_bin, 1e-4, 10.0)?;
-        v.range("hough.global_min_edge", h.global_min_edge, 0.0, 1000.0)?;
-        v.range("hough.prior_coarse_beyond", h.prior_coarse_beyond, 0.0, 1e6)?;
-        v.range(
-            "hough.prior_coarse_triplets",
-            h.prior_coarse_triplets as f64,
-            0.0,
-            1e9,
-        )?;
-        v.range("hough.threads", h.threads as f64, 1.0, 256.0)?;
-        v.range("hough.triplets", h.triplets as f64, 0.0, 1e9)?;
-        v.range("hough.prior_triplets", h.prior_triplets as f64, 0.0, 1e9)?;
-        v.range("hough.tuple_tolerance", h.tuple_tolerance, 0.01, 100.0)?;
-        v.range("hough.min_edge", h.min_edge, 0.0, 1000.0)?;
-        v.range("hough.smooth_sigma", h.smooth_sigma, 0.05, 10.0)?;
         v.range(
             "hough.smooth_candidates",
-            h.smooth_candidates as f64,
+            self.hough.smooth_candidates as f64,
             1.0,
             c.hough_bins as f64,
         )?;
-        v.range("hough.inlier_radius", h.inlier_radius as f64, 0.0, 100.0)?;
-        v.range(
-            "hough.second_peak_radius",
-            h.second_peak_radius as f64,
-            1.0,
-            100.0,
-        )?;
-        let r = &self.refine;
-        v.range(
-            "refine.refit_iterations",
-            r.refit_iterations as f64,
-            0.0,
-            100.0,
-        )?;
-        v.range("refine.refit_threshold", r.refit_threshold, 0.01, 100.0)?;
-        let i = &self.icp;
-        v.range("icp.max_iterations", i.max_iterations as f64, 1.0, 1000.0)?;
-        v.range("icp.max_distance", i.max_distance, 0.01, 100.0)?;
-        v.range("icp.kernel", i.kernel, 1e-4, 100.0)?;
-        v.range("icp.min_rot_step", i.min_rot_step, 0.0, 1.0)?;
-        v.range("icp.min_trans_step", i.min_trans_step, 0.0, 10.0)?;
-        v.range("icp.max_points", i.max_points as f64, 6.0, 16e6)?;
-        v.range(
-            "icp.points_per_voxel",
-            i.points_per_voxel as f64,
-            1.0,
-            1000.0,
-        )?;
-        let f = &self.features;
-        v.range("features.normal_radius", f.normal_radius, 0.5, 20.0)?;
-        v.range("features.fpfh_radius", f.fpfh_radius, 0.5, 50.0)?;
-        v.range("features.keypoint_voxel", f.keypoint_voxel, 1.0, 50.0)?;
-        v.range(
-            "features.max_keypoint_normal_z",
-            f.max_keypoint_normal_z,
-            0.0,
-            1.0,
-        )?;
-        v.range("features.keypoint_count", f.keypoint_count as f64, 3.0, 4e6)?;
-        let m = &self.matching;
-        v.range("matching.prior_radius", m.prior_radius, 0.5, 1000.0)?;
-        v.range(
-            "matching.prior_radius_per_m",
-            m.prior_radius_per_m,
-            0.0,
-            10.0,
-        )?;
-        let o = &self.odometry;
-        v.range("odometry.min_points", o.min_points as f64, 3.0, 16e6)?;
-        v.range("odometry.min_peak_votes", o.min_peak_votes as f64, 1.0, 1e9)?;
-        v.range(
-            "odometry.min_icp_inlier_ratio",
-            o.min_icp_inlier_ratio,
-            0.0,
-            1.0,
-        )?;
-        v.range("odometry.max_icp_residual", o.max_icp_residual, 1e-4, 100.0)?;
-        v.range(
-            "odometry.max_prior_deviation",
-            o.max_prior_deviation,
-            1e-3,
-            1e3,
-        )?;
-        v.range("odometry.map_radius", o.map_radius, 1.0, 1e4)?;
-        v.range(
-            "odometry.map_points_per_voxel",
-            o.map_points_per_voxel as f64,
-            1.0,
-            1e4,
-        )?;
-        v.range("odometry.map_voxel_size", o.map_voxel_size, 0.01, 100.0)?;
-        v.range("odometry.icp_max_distance", o.icp_max_distance, 1e-3, 100.0)?;
-        v.range("odometry.icp_kernel", o.icp_kernel, 1e-4, 100.0)?;
-        v.range(
-            "odometry.icp_max_iterations",
-            o.icp_max_iterations as f64,
-            1.0,
-            1e4,
-        )?;
-        v.range(
-            "odometry.icp_max_points",
-            o.icp_max_points as f64,
-            6.0,
-            16e6,
-        )?;
-        v.range("odometry.degeneracy_ratio", o.degeneracy_ratio, 0.0, 1.0)?;
-        let i = &self.ipc;
+        let p = &self.ipc.prefix;
         v.check(
             "ipc.prefix",
-            !i.prefix.is_empty() && i.prefix.len() <= 200 && !i.prefix.ends_with('/'),
+            !p.is_empty() && p.len() <= 200 && !p.ends_with('/'),
             "must be 1-200 characters, not ending in `/`",
-        )?;
-        v.range(
-            "ipc.subscriber_buffer",
-            i.subscriber_buffer as f64,
-            1.0,
-            64.0,
-        )?;
-        v.range("ipc.max_subscribers", i.max_subscribers as f64, 1.0, 64.0)?;
-        v.range("ipc.max_publishers", i.max_publishers as f64, 1.0, 64.0)?;
-        v.range("ipc.publisher_loans", i.publisher_loans as f64, 1.0, 64.0)?;
-        v.range("ipc.pose_buffer", i.pose_buffer as f64, 1.0, 65536.0)?;
-        v.range(
-            "ipc.max_pose_subscribers",
-            i.max_pose_subscribers as f64,
-            1.0,
-            64.0,
         )?;
         Ok(())
     }
 }
 
-/// Small helper so each range check is one line and names its key.
+/// Names the file and the dotted key of a failed check.
 pub struct Validator {
     pub origin: PathBuf,
 }
@@ -647,9 +507,19 @@ impl Validator {
             })
         }
     }
+
     pub fn range(&mut self, key: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
         let ok = value.is_finite() && value >= lo && value <= hi;
         self.check(key, ok, &format!("{value} is out of range [{lo}, {hi}]"))
+    }
+
+    /// [`range`](Self::range) of `key` in section `path`; the dotted key is only formed
+    /// when the check fails.
+    fn key_range(&mut self, path: &str, key: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
+        if value.is_finite() && value >= lo && value <= hi {
+            return Ok(());
+        }
+        self.range(&join(path, key), value, lo, hi)
     }
 }
 
@@ -666,9 +536,41 @@ mod tests {
 
     #[test]
     fn out_of_range_is_named() {
-        let err = Config::from_toml("[hough]\nrot_bin = -1.0\n", Path::new("y.toml")).unwrap_err();
+        let err =
+            Config::from_toml("[hough.prior]\nrot_bin = -1.0\n", Path::new("y.toml")).unwrap_err();
         let s = err.to_string();
-        assert!(s.contains("y.toml") && s.contains("hough.rot_bin"), "{s}");
+        assert!(
+            s.contains("y.toml") && s.contains("hough.prior.rot_bin"),
+            "{s}"
+        );
+        let err = Config::from_toml("threads = 0\n", Path::new("z.toml")).unwrap_err();
+        assert!(err.to_string().contains("`threads`"), "{err}");
+        let err = Config::from_toml("[icp.map]\nkernel = 1e9\n", Path::new("w.toml")).unwrap_err();
+        assert!(err.to_string().contains("icp.map.kernel"), "{err}");
+    }
+
+    #[test]
+    fn nested_sections_keep_their_own_defaults() {
+        // A partial nested section keeps the defaults of its other keys (not another
+        // section's): the pair ICP and the map ICP differ.
+        let cfg = Config::from_toml("[icp.pair]\nkernel = 0.3\n", Path::new("p.toml")).unwrap();
+        assert_eq!(cfg.icp.pair.kernel, 0.3);
+        assert_eq!(cfg.icp.pair.max_iterations, 30);
+        assert_eq!(cfg.icp.map, MapIcp::default());
+        assert_eq!(cfg.hough.global, GlobalVote::default());
+    }
+
+    #[test]
+    fn cross_key_rules_are_checked() {
+        let err =
+            Config::from_toml("[capacity]\nhough_bins = 1000\n", Path::new("b.toml")).unwrap_err();
+        assert!(err.to_string().contains("power of two"), "{err}");
+        let err = Config::from_toml(
+            "[preprocess]\nmin_range = 50.0\nmax_range = 40.0\n",
+            Path::new("r.toml"),
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("preprocess.max_range"), "{err}");
     }
 
     #[test]

@@ -15,7 +15,8 @@ use crate::cloud::Point;
 use crate::geometry::Pose;
 use crate::map::VoxelMap;
 
-/// ICP settings (from the config's `[icp]` section).
+/// ICP settings: one solver configured in `[icp]`, used for a pair ([`IcpParams::pair`])
+/// and scan-to-map ([`IcpParams::map`]).
 #[derive(Clone, Debug)]
 pub struct IcpParams {
     pub max_iterations: usize,
@@ -49,6 +50,36 @@ pub struct IcpResult {
     /// Weighted Gauss-Newton information (J^T W J) of the last iteration: its eigenvalues
     /// show geometric degeneracy (rotation first, then translation).
     pub information: Matrix6<f64>,
+}
+
+impl IcpParams {
+    /// A pair: the source cloud against the target cloud (`[icp]` + `[icp.pair]`).
+    pub fn pair(cfg: &crate::Config) -> IcpParams {
+        let (i, p) = (&cfg.icp, &cfg.icp.pair);
+        IcpParams {
+            max_iterations: p.max_iterations,
+            max_distance: p.max_distance,
+            kernel: p.kernel,
+            min_rot_step: i.min_rot_step,
+            min_trans_step: i.min_trans_step,
+            max_points: p.max_points,
+            threads: cfg.threads,
+        }
+    }
+
+    /// Scan-to-map: the sweep against the odometry's local map (`[icp]` + `[icp.map]`).
+    pub fn map(cfg: &crate::Config) -> IcpParams {
+        let (i, m) = (&cfg.icp, &cfg.icp.map);
+        IcpParams {
+            max_iterations: m.max_iterations,
+            max_distance: m.max_distance,
+            kernel: m.kernel,
+            min_rot_step: i.min_rot_step,
+            min_trans_step: i.min_trans_step,
+            max_points: m.max_points,
+            threads: cfg.threads,
+        }
+    }
 }
 
 #[derive(Clone, Copy)]

@@ -23,12 +23,16 @@ pub mod matching;
 pub mod odometry;
 pub mod plot;
 pub mod ply;
+pub mod pool;
 pub mod recall;
 pub mod registration;
 pub mod sim;
 
 pub use config::Config;
 pub use error::{Error, Result};
+pub use odometry::{Health, Odometry, PoseEstimate, Status};
+pub use pool::Pool;
+pub use registration::Registration;
 
 /// One LiDAR return: x, y, z in metres (sensor frame), reflectance. Same layout as a KITTI
 /// `.bin` record and as the iceoryx2 sweep payload, so a sweep can be used where it lies.

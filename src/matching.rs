@@ -152,7 +152,7 @@ pub struct Matcher {
     panels: Vec<[f32; LANES]>,
     rows: Vec<Best>,
     /// Per-worker column minima, one [`ColPanel`] per target panel (one slot per thread,
-    /// `hough.threads`).
+    /// `threads`).
     cols: Vec<Vec<ColPanel>>,
     row_nn: Vec<u32>,
     col_nn: Vec<u32>,
@@ -164,7 +164,7 @@ impl Matcher {
     pub fn new(cfg: &Config) -> Matcher {
         let k = cfg.capacity.max_voxels;
         let kp = k.div_ceil(LANES) * LANES;
-        let threads = cfg.hough.threads.max(1);
+        let threads = cfg.threads.max(1);
         Matcher {
             mutual_only: cfg.matching.mutual,
             prior_radius: (cfg.matching.prior_radius * cfg.preprocess.voxel_size) as f32,
@@ -189,7 +189,7 @@ impl Matcher {
     }
 
     /// Exact feature nearest neighbours both ways over all keypoints (no prior).
-    /// Uses the current rayon pool (at most `hough.threads` workers). Allocates nothing.
+    /// Uses the current rayon pool (at most `threads` workers). Allocates nothing.
     /// Feature sets larger than `capacity.max_voxels` are cut to that many keypoints.
     pub fn global(&mut self, src: &FeatureSet, tgt: &FeatureSet, out: &mut Correspondences) {
         out.clear();

@@ -1,17 +1,30 @@
 //! Streaming odometry: one sweep in, one pose out.
 //!
-//! Per sweep (see [`Odometry::push`]):
-//! 1. **predict** the motion with a constant-velocity prior ([`motion::ConstantVelocity`]);
+//! Per sweep, [`Odometry::push`] runs five named steps:
+//! 1. **predict** the motion with a constant-velocity model ([`motion::ConstantVelocity`]);
 //! 2. **prepare** the sweep once (crop, voxel grid, normals, FPFH) into a registration slot;
-//! 3. **vote** against the previous sweep relative to the prediction (bounded Hough table),
-//!    re-fit on the peak's inliers; a weak vote is retried globally (no prior);
-//! 4. **ICP** the sweep against the local map from the voted pose (scan-to-map, what makes
-//!    ICP odometry precise);
-//! 5. **chain** the pose, update the prior and the bounded local map.
+//! 3. **estimate** its pose by the registration strategies, in order:
+//!    the *prior vote* (a Hough vote against the previous sweep relative to the
+//!    prediction, then ICP against the local map from its peak), the *global vote* (no
+//!    prior, then ICP against the map; the better of the two is kept), and the *pairwise
+//!    rescue* (when the map does not cover the sweep: the usable vote polished by ICP
+//!    against the previous sweep);
+//! 4. **update the motion model** with the measured motion (or coast on the prediction);
+//! 5. **update the map** (bounded voxel map) and keep the sweep as the next vote target.
 //!
 //! Every sweep gets an estimate with a [`Status`] and its evidence ([`Health`]): degenerate
 //! input keeps the motion prior and is flagged, never dropped, never NaN. All buffers are
 //! sized from the config in [`Odometry::new`]; `push` allocates nothing in steady state.
+//!
+//! ```no_run
+//! use houghlo::{Config, Odometry, Sweep};
+//!
+//! let mut odo = Odometry::new(&Config::default())?;
+//! let points: Vec<[f32; 4]> = Vec::new(); // x, y, z, reflectance (sensor frame)
+//! let est = odo.push(&Sweep { seq: 0, stamp_ns: 0, points: &points });
+//! println!("{} {:?}", est.status.as_str(), est.pose.translation.vector);
+//! # Ok::<(), houghlo::Error>(())
+//! ```
 
 pub mod motion;
 pub mod record;
@@ -20,9 +33,11 @@ use std::time::Instant;
 
 use nalgebra::{Isometry3, Matrix3};
 
+use crate::geometry::Pose;
 use crate::icp::{self, IcpParams, IcpResult};
 use crate::map::VoxelMap;
-use crate::registration::{Prepared, Registration, RegistrationResult};
+use crate::pool::Pool;
+use crate::registration::{Prepared, Registration, RegistrationReport};
 use crate::{Config, Result, Sweep};
 
 use motion::ConstantVelocity;
@@ -90,25 +105,6 @@ pub struct StageTimes {
     pub map_ms: f64,
 }
 
-/// Whether candidate `b` (from the global vote) beats `a` (from the prior vote): a healthy
-/// ICP beats a failed one, else the larger inlier fraction.
-fn better(a: &Candidate, b: &Candidate) -> bool {
-    match (a.status, b.status) {
-        (_, Status::Fallback) => false,
-        (Status::Fallback, _) => true,
-        _ => b.health.icp_inlier_ratio > a.health.icp_inlier_ratio,
-    }
-}
-
-/// Copies a vote's evidence into `h`.
-fn fill_vote_health(h: &mut Health, r: &RegistrationResult, global: bool) {
-    h.peak_votes = r.votes;
-    h.peak_ratio = r.peak_ratio.min(1e6) as f32;
-    h.inliers = r.inliers as u32;
-    h.dropped_votes = r.dropped_votes + r.out_of_range_votes;
-    h.global_vote = global;
-}
-
 #[derive(Clone, Copy, Debug)]
 pub struct PoseEstimate {
     pub seq: u64,
@@ -124,6 +120,7 @@ pub struct PoseEstimate {
     pub stages: StageTimes,
 }
 
+/// See the module documentation.
 pub struct Odometry {
     cfg: crate::config::Odometry,
     /// Pairwise registration workspace (features, prior-centred / global Hough vote,
@@ -151,12 +148,63 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// A registration candidate for the sweep: where ICP started from and what it gave.
+/// Runs `f`, adding its wall time (ms) to `acc`.
+fn timed<R>(acc: &mut f64, f: impl FnOnce() -> R) -> R {
+    let t = Instant::now();
+    let r = f();
+    *acc += ms(t);
+    r
+}
+
+/// The motion predicted for a sweep before it is measured.
+struct Prediction {
+    /// Sweep-to-sweep motion of the constant-velocity model.
+    delta: Isometry3<f64>,
+    /// The sweep's predicted world pose. On the first sweep the pose is only carried
+    /// forward: the first sweep defines the world frame.
+    guess: Isometry3<f64>,
+    first: bool,
+}
+
+/// A vote against the target sweep and what the odometry may use of it.
+struct Vote {
+    report: RegistrationReport,
+    /// Source -> target, when the peak has the evidence (`odometry.min_peak_votes`) and,
+    /// for a prior vote, agrees with the prediction (`odometry.max_prior_deviation`).
+    usable: Option<Pose>,
+    /// No prior: the global vote.
+    global: bool,
+}
+
+/// A registration candidate for the sweep: its pose and what backs it.
 #[derive(Clone, Copy)]
 struct Candidate {
     pose: Isometry3<f64>,
     status: Status,
     health: Health,
+}
+
+impl Health {
+    /// This health with a vote's evidence.
+    fn with_vote(mut self, v: &Vote) -> Health {
+        let s = &v.report.vote;
+        self.peak_votes = s.votes;
+        self.peak_ratio = s.peak_ratio.min(1e6) as f32;
+        self.inliers = v.report.registered().map_or(0, |r| r.inliers as u32);
+        self.dropped_votes = s.dropped_votes + s.out_of_range_votes;
+        self.global_vote = v.global;
+        self
+    }
+}
+
+/// Whether candidate `b` (from the global vote) beats `a` (from the prior vote): a healthy
+/// ICP beats a failed one, else the larger inlier fraction.
+fn better(a: &Candidate, b: &Candidate) -> bool {
+    match (a.status, b.status) {
+        (_, Status::Fallback) => false,
+        (Status::Fallback, _) => true,
+        _ => b.health.icp_inlier_ratio > a.health.icp_inlier_ratio,
+    }
 }
 
 impl Odometry {
@@ -175,18 +223,10 @@ impl Odometry {
             target_pose: None,
             map: VoxelMap::new(
                 cfg.capacity.map_voxels,
-                o.map_voxel_size,
-                o.map_points_per_voxel,
+                o.map.voxel_size,
+                o.map.points_per_voxel,
             ),
-            icp: IcpParams {
-                max_iterations: o.icp_max_iterations,
-                max_distance: o.icp_max_distance,
-                kernel: o.icp_kernel,
-                min_rot_step: 1e-5,
-                min_trans_step: 1e-4,
-                max_points: o.icp_max_points,
-                threads: cfg.hough.threads,
-            },
+            icp: IcpParams::map(cfg),
             pose: Isometry3::identity(),
             prior: ConstantVelocity::default(),
             prior_trusted: false,
@@ -227,110 +267,46 @@ impl Odometry {
         self.map.len()
     }
 
+    /// The odometry's thread pool. `push` runs each sweep as one job on it; from outside
+    /// the pool that job goes through rayon's injector queue, which allocates a ~1.5 KB
+    /// block per 63 jobs. A streaming loop run inside [`Pool::install`] hands nothing
+    /// across threads and allocates nothing per sweep:
+    ///
+    /// ```no_run
+    /// # use houghlo::{Config, Odometry, Sweep};
+    /// # let sweeps: Vec<Vec<[f32; 4]>> = Vec::new();
+    /// let mut odo = Odometry::new(&Config::default())?;
+    /// let pool = odo.pool();
+    /// pool.install(|| {
+    ///     for (i, points) in sweeps.iter().enumerate() {
+    ///         let sweep = Sweep { seq: i as u64, stamp_ns: i as u64 * 100_000_000, points };
+    ///         let _pose = odo.push(&sweep);
+    ///     }
+    /// });
+    /// # Ok::<(), houghlo::Error>(())
+    /// ```
+    pub fn pool(&self) -> Pool {
+        self.reg.pool()
+    }
+
     /// Registers one sweep and returns its pose. Never fails: degenerate input keeps the
-    /// motion prior and is flagged. Allocates nothing once the buffers are warm.
+    /// motion prior and is flagged. Allocates nothing once the buffers are warm (see
+    /// [`pool`](Self::pool)).
     pub fn push(&mut self, sweep: &Sweep) -> PoseEstimate {
-        // One job on the registration pool for the whole sweep, so the stages' own
-        // `install`s run inline. From outside the pool that one job goes through rayon's
-        // injector queue, which allocates a ~1.5 KB block per 63 jobs (freed once drained);
-        // inside `in_pool` nothing is handed across threads and nothing is allocated.
-        let pool = self.reg.shared_pool();
+        // One job on the pool for the whole sweep, so the stages' own `install`s run inline.
+        let pool = self.reg.pool();
         pool.install(|| self.push_on_pool(sweep))
     }
 
-    /// The odometry's thread pool (for a caller that must run its own loop on it, see
-    /// `Tracker::in_pool`).
-    pub fn pool_handle(&self) -> std::sync::Arc<rayon::ThreadPool> {
-        self.reg.shared_pool()
-    }
-
-    /// Runs `f` on a thread of the odometry's pool. A streaming loop that calls `push`
-    /// inside it allocates nothing per sweep in steady state (see `push`).
-    pub fn in_pool<R: Send>(&mut self, f: impl FnOnce(&mut Odometry) -> R + Send) -> R {
-        let pool = self.reg.shared_pool();
-        pool.install(|| f(self))
-    }
-
+    /// The five steps of the module documentation, one a line.
     fn push_on_pool(&mut self, sweep: &Sweep) -> PoseEstimate {
         let t0 = Instant::now();
         let mut stages = StageTimes::default();
-        let first = self.sweeps == 0;
-        // On the first sweep the prediction (standing still, or a seeded motion) is only
-        // carried forward: the first sweep defines the world frame.
-        let predicted = self.prior.predict(sweep.stamp_ns);
-        let guess = if first {
-            self.pose
-        } else {
-            motion::chain(&self.pose, &predicted)
-        };
-
-        let cur = self.cur;
-        self.reg.prepare(sweep.points, &mut self.slots[cur]);
-        stages.prepare_ms = self.slots[cur].prepare_ms;
-        let n = self.slots[cur].cloud.len();
-        let mut health = Health {
-            points: n as u32,
-            ..Health::default()
-        };
-
-        let c = match self.target_pose {
-            _ if n < self.cfg.min_points => {
-                // Empty or tiny sweep: nothing to register, the prior is all we have.
-                Candidate {
-                    pose: guess,
-                    status: Status::Degenerate,
-                    health,
-                }
-            }
-            Some(target_pose) if !self.map.is_empty() => {
-                self.register(&guess, &target_pose, health, &mut stages)
-            }
-            _ => {
-                // First usable sweep (or the map was lost): it defines the map.
-                Candidate {
-                    pose: guess,
-                    status: if first { Status::Ok } else { Status::Fallback },
-                    health,
-                }
-            }
-        };
-        health = c.health;
-        let new_pose = if motion::is_finite(&c.pose) {
-            c.pose
-        } else {
-            guess
-        };
-        let delta = motion::chain(&self.pose.inverse(), &new_pose);
-        match c.status {
-            // The first sweep measures no motion: the prior stays untrusted.
-            Status::Ok | Status::Recovered if !first => {
-                self.prior.update(&delta, sweep.stamp_ns);
-                self.prior_trusted = true;
-            }
-            Status::Fallback => {
-                self.prior.coast(&predicted, sweep.stamp_ns);
-                self.prior_trusted = false;
-            }
-            _ => self.prior.coast(&predicted, sweep.stamp_ns),
-        }
-        self.pose = new_pose;
-
-        let t = Instant::now();
-        if n >= self.cfg.min_points {
-            let centre = icp::position(&self.pose);
-            self.map.remove_far(&centre, self.cfg.map_radius);
-            // A fallback pose is only a prediction: it must not corrupt the map (unless
-            // there is no map to corrupt yet).
-            if c.status != Status::Fallback || self.map.is_empty() {
-                let s = &self.slots[cur];
-                self.map
-                    .insert(&s.cloud.points, &s.cloud.normals, &self.pose);
-            }
-            // This sweep becomes the next vote target.
-            self.target_pose = Some(self.pose);
-            self.cur = 1 - cur;
-        }
-        stages.map_ms = ms(t);
+        let prediction = self.predict(sweep.stamp_ns);
+        let points = self.prepare(sweep, &mut stages);
+        let c = self.estimate(&prediction, points, &mut stages);
+        let delta = self.update_motion(&prediction, &c, sweep.stamp_ns);
+        timed(&mut stages.map_ms, || self.update_map(c.status, points));
         self.sweeps += 1;
         PoseEstimate {
             seq: sweep.seq,
@@ -338,152 +314,246 @@ impl Odometry {
             pose: self.pose,
             delta,
             status: c.status,
-            health,
+            health: c.health,
             latency_ms: ms(t0),
             stages,
         }
     }
 
-    /// Vote against the target sweep relative to the prediction, ICP against the map from
-    /// there; when the vote is weak or ICP fails, vote globally (no prior) and keep the
-    /// better of the two by ICP. The prediction is tried even when it is not trusted (the
-    /// first motion, the sensor assumed standing still; or after a fallback): the 3 m prior
-    /// gate holds a car's first ~1 m, and a weak vote still falls through to the global
-    /// vote (on real KITTI this cut the first motion from 134 to 45 ms).
+    /// Step 1: the constant-velocity prediction for a sweep stamped `stamp_ns`.
+    fn predict(&self, stamp_ns: u64) -> Prediction {
+        let delta = self.prior.predict(stamp_ns);
+        let first = self.sweeps == 0;
+        let guess = if first {
+            self.pose
+        } else {
+            motion::chain(&self.pose, &delta)
+        };
+        Prediction {
+            delta,
+            guess,
+            first,
+        }
+    }
+
+    /// Step 2: crop, voxel grid, normals and features into the current slot; returns the
+    /// voxelised points.
+    fn prepare(&mut self, sweep: &Sweep, stages: &mut StageTimes) -> usize {
+        let slot = &mut self.slots[self.cur];
+        self.reg.prepare(sweep.points, slot);
+        stages.prepare_ms = slot.prepare_ms;
+        slot.cloud.len()
+    }
+
+    /// Step 3: the sweep's pose, always finite.
+    fn estimate(&mut self, p: &Prediction, points: usize, stages: &mut StageTimes) -> Candidate {
+        let health = Health {
+            points: points as u32,
+            ..Health::default()
+        };
+        let kept = |status| Candidate {
+            pose: p.guess,
+            status,
+            health,
+        };
+        let c = match self.target_pose {
+            // Empty or tiny sweep: nothing to register, the prior is all we have.
+            _ if points < self.cfg.min_points => kept(Status::Degenerate),
+            Some(target) if !self.map.is_empty() => self.register(p, &target, health, stages),
+            // First usable sweep (or the map was lost): it defines the map.
+            _ if p.first => kept(Status::Ok),
+            _ => kept(Status::Fallback),
+        };
+        if motion::is_finite(&c.pose) {
+            c
+        } else {
+            Candidate { pose: p.guess, ..c }
+        }
+    }
+
+    /// Step 4: chains the estimate and feeds the motion model. A measured motion updates
+    /// it (the first sweep measures none, so the model stays untrusted); a fallback coasts
+    /// on the prediction and distrusts it; anything else coasts.
+    fn update_motion(&mut self, p: &Prediction, c: &Candidate, stamp_ns: u64) -> Pose {
+        let delta = motion::chain(&self.pose.inverse(), &c.pose);
+        match c.status {
+            Status::Ok | Status::Recovered if !p.first => {
+                self.prior.update(&delta, stamp_ns);
+                self.prior_trusted = true;
+            }
+            Status::Fallback => {
+                self.prior.coast(&p.delta, stamp_ns);
+                self.prior_trusted = false;
+            }
+            _ => self.prior.coast(&p.delta, stamp_ns),
+        }
+        self.pose = c.pose;
+        delta
+    }
+
+    /// Step 5: the map around the new pose, and the sweep as the next vote target.
+    fn update_map(&mut self, status: Status, points: usize) {
+        if points < self.cfg.min_points {
+            return;
+        }
+        let centre = icp::position(&self.pose);
+        self.map.remove_far(&centre, self.cfg.map.radius);
+        // A fallback pose is only a prediction: it must not corrupt the map (unless there
+        // is no map to corrupt yet).
+        if status != Status::Fallback || self.map.is_empty() {
+            let s = &self.slots[self.cur];
+            self.map
+                .insert(&s.cloud.points, &s.cloud.normals, &self.pose);
+        }
+        self.target_pose = Some(self.pose);
+        self.cur = 1 - self.cur;
+    }
+
+    /// The registration strategies in order; each gives a candidate, and the first good
+    /// one wins. The prediction is tried even when it is not trusted (the first motion,
+    /// the sensor assumed standing still; or after a fallback): the prior gate holds a
+    /// car's first metre, and a weak vote falls through to the global vote.
     fn register(
         &mut self,
-        guess: &Isometry3<f64>,
-        target_pose: &Isometry3<f64>,
+        p: &Prediction,
+        target: &Isometry3<f64>,
         health: Health,
-        stages: &mut StageTimes,
+        st: &mut StageTimes,
     ) -> Candidate {
-        let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
-        // Prediction as a source -> target transform (the target may be several sweeps back
-        // when sweeps in between were unusable).
-        let rel_prior = target_pose.inverse() * guess;
-        let t = Instant::now();
-        let r = self.reg.register(src, tgt, Some(&rel_prior));
-        stages.vote_ms = ms(t);
-        // The evidence is the triplets within `hough.inlier_radius` of the peak, as for the
-        // global vote: with the fine prior bins the raw peak bin often holds only 2-3 of
-        // them, and judging by it sent ~5 % of step-1 sweeps to a needless global retry
-        // (the latency tail).
-        let strong = r.success
-            && r.peak_triplets >= self.cfg.min_peak_votes
-            && motion::difference(&rel_prior, &r.transform).0 <= self.cfg.max_prior_deviation;
-        let mut h = health;
-        fill_vote_health(&mut h, &r, false);
-        let init = if strong {
-            motion::chain(target_pose, &r.transform)
-        } else {
-            *guess
-        };
-        let t = Instant::now();
-        let a = self.scan_to_map(&init, guess, h);
-        stages.icp_ms = ms(t);
-        // A poor fit (residual above half the limit) after a strong vote is a wrong basin
-        // more often than bad geometry: a prior vote that passed on chance triplets, ICP
-        // stuck at 0.2-0.29 m with the rotation 0.5-3.5 deg off (KITTI 00 step 5, flagged
-        // `ok` or `degenerate`). The global vote gets its chance and ICP judges the two.
-        // Good fits (0.05-0.12 m, also on an open road's degenerate sweeps) are taken as is:
-        // fewer than 0.3 % of sweeps pay for a second vote.
-        let poor_fit = a.health.icp_residual > 0.5 * self.cfg.max_icp_residual as f32;
-        let keep = matches!(a.status, Status::Ok | Status::Degenerate) && !poor_fit;
-        if strong && keep {
+        // The prediction as a source -> target transform (the target may be several
+        // sweeps back when sweeps in between were unusable).
+        let rel_prior = target.inverse() * p.guess;
+        let prior = self.vote(Some(&rel_prior), st);
+        let a = self.scan_to_map(target, &prior, &p.guess, health, st);
+        if prior.usable.is_some() && self.fits(&a) {
             return a;
         }
-        // A global vote, no prior: recovery, or the first measured motion.
-        let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
-        let t = Instant::now();
-        let g = self.reg.register(src, tgt, None);
-        stages.vote_ms += ms(t);
-        // The global vote's evidence is reported even when it is too weak to use.
-        let mut health = health;
-        fill_vote_health(&mut health, &g, true);
-        tracing::debug!(
-            success = g.success,
-            peak_triplets = g.peak_triplets,
-            ratio = g.peak_ratio,
-            failure = g.failure,
-            "global vote"
-        );
-        // Coarse global bins: the triplets within `hough.inlier_radius` of the peak are its
-        // evidence (its raw bin alone may hold 1-2 of them); scan-to-map ICP then judges.
-        let b = if g.success && g.peak_triplets >= self.cfg.min_peak_votes {
-            let t = Instant::now();
-            let init = motion::chain(target_pose, &g.transform);
-            let c = self.scan_to_map(&init, guess, health);
-            stages.icp_ms += ms(t);
-            Some(c)
+        let global = self.vote(None, st);
+        let b = (global.usable.is_some())
+            .then(|| self.scan_to_map(target, &global, &p.guess, health, st));
+        let best = self.choose(a, b);
+        if best.status != Status::Fallback {
+            return best;
+        }
+        let usable = if global.usable.is_some() {
+            &global
         } else {
-            None
+            &prior
         };
-        let trusted = self.prior_trusted;
+        self.pairwise_rescue(target, usable, health, st)
+            .unwrap_or(best)
+    }
+
+    /// A Hough vote of the current sweep against the target, relative to `prior` when
+    /// given (else global).
+    fn vote(&mut self, prior: Option<&Pose>, st: &mut StageTimes) -> Vote {
+        let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
+        let report = timed(&mut st.vote_ms, || self.reg.register(src, tgt, prior));
+        let cfg = &self.cfg;
+        let agrees =
+            |t: &Pose| prior.is_none_or(|p| motion::difference(p, t).0 <= cfg.max_prior_deviation);
+        let usable = report
+            .registered()
+            .filter(|_| report.vote.peak_triplets >= cfg.min_peak_votes)
+            .map(|r| r.transform)
+            .filter(agrees);
+        tracing::debug!(
+            global = prior.is_none(),
+            usable = usable.is_some(),
+            peak_triplets = report.vote.peak_triplets,
+            ratio = report.vote.peak_ratio,
+            failure = report.outcome.err().map(|f| f.to_string()),
+            "vote"
+        );
+        Vote {
+            report,
+            usable,
+            global: prior.is_none(),
+        }
+    }
+
+    /// Whether a prior vote's ICP result is taken as is. A poor fit (residual above half
+    /// the limit) after a strong vote is a wrong basin more often than bad geometry (a
+    /// prior vote that passed on chance triplets, ICP stuck with the rotation degrees off),
+    /// so it gets the global vote's chance; good fits, also on an open road's degenerate
+    /// sweeps, are kept.
+    fn fits(&self, c: &Candidate) -> bool {
+        let poor = c.health.icp_residual > 0.5 * self.cfg.max_icp_residual as f32;
+        matches!(c.status, Status::Ok | Status::Degenerate) && !poor
+    }
+
+    /// The better of the prior vote's and the global vote's candidates; a healthy global
+    /// result while the prior was trusted means the prior vote missed: `recovered`.
+    fn choose(&self, a: Candidate, b: Option<Candidate>) -> Candidate {
         let mut best = match b {
             Some(b) if better(&a, &b) => b,
             _ => a,
         };
-        if best.status == Status::Ok && trusted && best.health.global_vote {
+        if best.status == Status::Ok && self.prior_trusted && best.health.global_vote {
             best.status = Status::Recovered;
         }
-        if best.status != Status::Fallback {
-            return best;
-        }
-        // Scan-to-map ICP failed from both votes. When the sweeps are far apart (dropped
-        // frames at speed, a turn) the map may simply not cover what this sweep sees, and
-        // a map never updated after a fallback never recovers. The pairwise registration
-        // still measures the motion: the usable vote (global first), polished by ICP
-        // against the previous sweep, is used when that ICP passes the same health limits,
-        // so the map is refreshed from a measured pose.
-        let global_ok = g.success && g.peak_triplets >= self.cfg.min_peak_votes;
-        let (vote, global) = if global_ok {
-            (&g, true)
-        } else if strong {
-            (&r, false)
-        } else {
-            return best;
-        };
-        let t = Instant::now();
-        let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
-        let ir = self.reg.polish(src, tgt, &vote.transform);
-        stages.icp_ms += ms(t);
-        let (ratio, healthy) = self.icp_health(&ir);
-        tracing::debug!(
-            global,
-            healthy,
-            ratio,
-            residual = ir.residual,
-            "pairwise ICP"
-        );
-        if !healthy {
-            return best;
-        }
-        fill_vote_health(&mut health, vote, global);
-        health.icp_inlier_ratio = ratio as f32;
-        health.icp_residual = ir.residual as f32;
-        Candidate {
-            pose: motion::chain(target_pose, &ir.pose),
-            status: Status::Recovered,
-            health,
-        }
+        best
     }
 
-    /// Scan-to-map ICP of the current sweep from `init`, judged.
+    /// Scan-to-map ICP of the current sweep from the vote's peak (from the prediction
+    /// when the vote is not usable), judged.
     fn scan_to_map(
         &self,
-        init: &Isometry3<f64>,
+        target: &Isometry3<f64>,
+        vote: &Vote,
         guess: &Isometry3<f64>,
-        mut health: Health,
+        health: Health,
+        st: &mut StageTimes,
     ) -> Candidate {
+        let init = vote.usable.map_or(*guess, |t| motion::chain(target, &t));
         let src = &self.slots[self.cur].cloud.points;
-        let (map, icp) = (&self.map, &self.icp);
-        let r = self.reg.pool().install(|| icp::align(map, src, init, icp));
+        let r = timed(&mut st.icp_ms, || {
+            icp::align(&self.map, src, &init, &self.icp)
+        });
+        let mut health = health.with_vote(vote);
         let (pose, status) = self.judge_icp(&r, guess, &mut health);
         Candidate {
             pose,
             status,
             health,
         }
+    }
+
+    /// Scan-to-map ICP failed from both votes. When the sweeps are far apart (dropped
+    /// frames at speed, a turn) the map may simply not cover what this sweep sees, and a
+    /// map never updated after a fallback never recovers. The pairwise registration still
+    /// measures the motion: the usable vote, polished by ICP against the previous sweep,
+    /// is used when that ICP passes the same health limits, so the map is refreshed from
+    /// a measured pose.
+    fn pairwise_rescue(
+        &mut self,
+        target: &Isometry3<f64>,
+        vote: &Vote,
+        health: Health,
+        st: &mut StageTimes,
+    ) -> Option<Candidate> {
+        let t = vote.usable?;
+        let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
+        let ir = timed(&mut st.icp_ms, || self.reg.polish(src, tgt, &t));
+        let (ratio, healthy) = self.icp_health(&ir);
+        tracing::debug!(
+            global = vote.global,
+            healthy,
+            ratio,
+            residual = ir.residual,
+            "pairwise ICP"
+        );
+        if !healthy {
+            return None;
+        }
+        let mut health = health.with_vote(vote);
+        health.icp_inlier_ratio = ratio as f32;
+        health.icp_residual = ir.residual as f32;
+        Some(Candidate {
+            pose: motion::chain(target, &ir.pose),
+            status: Status::Recovered,
+            health,
+        })
     }
 
     /// Inlier fraction of an ICP result and whether it passes the health limits
@@ -531,25 +601,20 @@ impl Odometry {
         }
         let mut pose = r.pose;
         let mut degenerate = false;
-        {
-            let min = eig.eigenvalues.min();
-            health.degeneracy = (min / max).max(0.0) as f32;
-            let dt = guess.translation.vector - pose.translation.vector;
-            for k in 0..3 {
-                if eig.eigenvalues[k] < self.cfg.degeneracy_ratio * max {
-                    let v = eig.eigenvectors.column(k);
-                    pose.translation.vector += v * v.dot(&dt);
-                    degenerate = true;
-                }
+        health.degeneracy = (eig.eigenvalues.min() / max).max(0.0) as f32;
+        let dt = guess.translation.vector - pose.translation.vector;
+        for k in 0..3 {
+            if eig.eigenvalues[k] < self.cfg.degeneracy_ratio * max {
+                let v = eig.eigenvectors.column(k);
+                pose.translation.vector += v * v.dot(&dt);
+                degenerate = true;
             }
         }
-        (
-            pose,
-            if degenerate {
-                Status::Degenerate
-            } else {
-                Status::Ok
-            },
-        )
+        let status = if degenerate {
+            Status::Degenerate
+        } else {
+            Status::Ok
+        };
+        (pose, status)
     }
 }

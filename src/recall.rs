@@ -13,7 +13,7 @@
 //!
 //! Timing is honest in the way of `houghlo bench`: sweeps are ray-cast before the clock
 //! starts; the pair time is `prepare(source) + prepare(target) + register` on the
-//! workspace's pool of `hough.threads` threads, whose size is checked by running a job on
+//! workspace's pool of `threads` threads, whose size is checked by running a job on
 //! each of its threads.
 
 use std::path::{Path, PathBuf};
@@ -25,7 +25,7 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::geometry::{Pose, rre_deg, rte};
 use crate::odometry::record::Percentiles;
-use crate::registration::{Registration, RegistrationResult};
+use crate::registration::{Failure, Registration, RegistrationReport};
 use crate::sim::{ScenePreset, SimConfig, SimSpec, Simulator};
 use crate::{Config, RawPoint};
 
@@ -111,7 +111,7 @@ pub struct Options {
     pub frames: Option<usize>,
     pub preset: ScenePreset,
     pub seed: u64,
-    /// Threads of the registration pool (sets `hough.threads`; verified).
+    /// Threads of the registration pool (sets `threads`; verified).
     pub threads: usize,
 }
 
@@ -166,7 +166,7 @@ pub struct PairRecord {
     pub correspondences: usize,
     pub inliers: usize,
     /// Why registration reported failure (`None` when it returned a transform).
-    pub failure: Option<&'static str>,
+    pub failure: Option<Failure>,
     /// prepare(source) + prepare(target) + register (ms).
     pub time_ms: f64,
     pub prepare_ms: f64,
@@ -257,7 +257,7 @@ pub struct Thresholds {
     pub rre_deg: f64,
 }
 
-/// Runs the benchmark over `seqs` with the registration of `cfg` (its `hough.threads`
+/// Runs the benchmark over `seqs` with the registration of `cfg` (its `threads`
 /// replaced by `opts.threads`). `progress` is called after every pair.
 pub fn run(
     cfg: &Config,
@@ -269,7 +269,7 @@ pub fn run(
         return Err(Error::Input("--threads must be at least 1".into()));
     }
     let mut cfg = cfg.clone();
-    cfg.hough.threads = opts.threads;
+    cfg.threads = opts.threads;
     let mut reg = Registration::new(&cfg)?;
     let (mut ps, mut pt) = (reg.new_prepared(), reg.new_prepared());
     let (mut a, mut b): (Vec<RawPoint>, Vec<RawPoint>) = (Vec::new(), Vec::new());
@@ -293,7 +293,7 @@ pub fn run(
             sim.sweep_into(j, &mut b);
             let truth = sim.pose_velo(j).inverse() * sim.pose_velo(i);
             let t0 = Instant::now();
-            let r = reg.in_pool(|reg| {
+            let r = reg.pool().install(|| {
                 reg.prepare(&a, &mut ps);
                 reg.prepare(&b, &mut pt);
                 reg.register(&ps, &pt, None)
@@ -368,7 +368,7 @@ pub fn run(
 /// job is broadcast to every pool thread and their ids counted (other pools in the same
 /// process, as in a test binary, do not disturb this check, unlike counting names in /proc).
 fn verify_threads(reg: &Registration, threads: usize) -> Result<()> {
-    let ran = reg.pool().broadcast(|_| std::thread::current().id());
+    let ran = reg.pool().broadcast(|| std::thread::current().id());
     let mut ids = Vec::with_capacity(ran.len());
     for id in ran {
         if !ids.contains(&id) {
@@ -397,25 +397,27 @@ fn record(
     seq: &str,
     (i, j): (usize, usize),
     truth: &Pose,
-    r: &RegistrationResult,
+    r: &RegistrationReport,
     points: [usize; 2],
     time_ms: f64,
     prepare_ms: f64,
 ) -> PairRecord {
+    // A failed pair is scored at the identity (no prior was given).
+    let (reg, id) = (r.registered(), Pose::identity());
     PairRecord {
         seq: seq.to_string(),
         source: i,
         target: j,
         distance_m: truth.translation.vector.norm(),
         points,
-        bin_centre: PairError::of(&r.bin_centre, truth),
-        refit: PairError::of(&r.refit, truth),
-        final_: PairError::of(&r.transform, truth),
-        peak_triplets: r.peak_triplets,
-        peak_ratio: r.peak_ratio,
-        correspondences: r.correspondences,
-        inliers: r.inliers,
-        failure: r.failure,
+        bin_centre: PairError::of(&reg.map_or(id, |g| g.bin_centre), truth),
+        refit: PairError::of(&reg.map_or(id, |g| g.refit), truth),
+        final_: PairError::of(&reg.map_or(id, |g| g.transform), truth),
+        peak_triplets: r.vote.peak_triplets,
+        peak_ratio: r.vote.peak_ratio,
+        correspondences: r.vote.correspondences,
+        inliers: reg.map_or(0, |g| g.inliers),
+        failure: r.outcome.err(),
         time_ms,
         prepare_ms,
         matching_ms: r.time_ms.matching,

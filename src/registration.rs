@@ -4,23 +4,23 @@
 //! ```text
 //! prepare(raw, slot)            cloud::Preprocessor + features::FpfhExtractor
 //! register(source, target, prior)
+//!   mode       VoteModes::select: global, prior-centred, or coarse prior-centred bins
 //!   matching   Matcher::global, or Matcher::with_prior when a prior is given
-//!   voting     hough::Hough::vote (relative to the prior when given)
+//!   voting     hough::Hough::vote (relative to the prior when given), peak
 //!   refit      weighted Procrustes on the peak triplets' correspondences, then consensus
-//!   icp        icp::align of the source cloud against the target's VoxelMap
+//!   polish     icp::align of the source cloud against the target's VoxelMap
 //! ```
 //!
 //! Every buffer lives in [`Registration`] or a [`Prepared`] slot and is sized once from the
 //! [`Config`]; a pair allocates nothing after warm-up. All parallel work runs on the
-//! workspace's own rayon pool (`hough.threads` threads). A [`Prepared`] slot is independent
-//! of the pair, so the odometry prepares each sweep once and swaps slots: the previous
-//! sweep's cloud and features are reused as the next target.
+//! workspace's own rayon pool (`threads` threads). A [`Prepared`] slot is independent of
+//! the pair, so the odometry prepares each sweep once and swaps slots: the previous sweep's
+//! cloud and features are reused as the next target.
 //!
 //! The transform maps SOURCE points into the TARGET frame. Input that cannot be registered
-//! (too few points, no correspondences, no triplet passing the test) gives a result with
-//! `success = false`, a reason, and the prior (or identity) as transform — never a panic or
-//! a NaN. Over-capacity input is truncated by the documented rules of each stage
-//! (`capacity.*` in the config) and reported in the stats.
+//! gives a [`Failure`] the caller can match on, beside the vote statistics and stage times
+//! of [`RegistrationReport`] — never a panic or a NaN. Over-capacity input is truncated by
+//! the documented rules of each stage (`capacity.*` in the config) and reported.
 
 use std::time::Instant;
 
@@ -30,10 +30,11 @@ use crate::cloud::{Cloud, PreprocessStats, Preprocessor};
 use crate::config::Config;
 use crate::features::{FeatureSet, FpfhExtractor};
 use crate::geometry::{Pose, weighted_procrustes};
-use crate::hough::{Hough, HoughParams};
+use crate::hough::{Hough, HoughParams, HoughSummary};
 use crate::icp::{IcpParams, IcpResult, align};
 use crate::map::VoxelMap;
 use crate::matching::{Correspondences, Matcher};
+use crate::pool::Pool;
 use crate::{RawPoint, Result};
 
 /// Fewest voxelised points a cloud needs to be registered.
@@ -61,15 +62,30 @@ pub struct StageTimes {
     pub total: f64,
 }
 
-/// Outcome of registering one pair.
-#[derive(Clone, Copy, Debug, Serialize)]
-pub struct RegistrationResult {
-    /// Source -> target. The prior (or identity) when `success` is false.
-    #[serde(skip)]
-    pub transform: Pose,
-    pub success: bool,
-    /// Why the pair could not be registered (`None` on success).
-    pub failure: Option<&'static str>,
+/// Why a pair could not be registered.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum Failure {
+    /// A cloud has fewer than [`MIN_POINTS`] voxelised points.
+    #[error("too few points after preprocessing")]
+    TooFewPoints,
+    /// Fewer than 3 feature correspondences: no triplet can be drawn.
+    #[error("fewer than 3 correspondences")]
+    TooFewCorrespondences,
+    /// Triplets were drawn, none passed the tuple test: no vote, no peak.
+    #[error("no triplet passed the tuple test")]
+    NoTripletPassed,
+}
+
+impl Serialize for Failure {
+    /// As its message (the reports' `failure` field is a string).
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+/// What the vote saw; reported whether or not the pair registered.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct VoteStats {
     /// Raw votes in the peak bin, and of the second peak.
     pub votes: u32,
     pub second_votes: u32,
@@ -78,7 +94,7 @@ pub struct RegistrationResult {
     pub peak_score: f64,
     pub second_score: f64,
     pub peak_ratio: f64,
-    /// Triplets that voted within `hough.inlier_radius` of the peak.
+    /// Triplets that voted within `hough.inlier_radius` of the peak: its evidence.
     pub peak_triplets: u32,
     pub correspondences: usize,
     pub correspondences_dropped: usize,
@@ -91,50 +107,95 @@ pub struct RegistrationResult {
     /// full.
     pub unrecorded_votes: u32,
     pub bins: u32,
+}
+
+/// What the ICP polish of a pair did.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct PolishStats {
+    /// RMS residual (m), matched points, iterations.
+    pub residual: f64,
+    pub inliers: usize,
+    pub iterations: usize,
+    pub converged: bool,
+}
+
+/// A registered pair.
+#[derive(Clone, Copy, Debug)]
+pub struct Registered {
+    /// Source -> target: the polished transform (or the re-fit when the polish is off or
+    /// failed).
+    pub transform: Pose,
+    /// The intermediate estimates, for the ablation: the peak's bin centre and the re-fit.
+    pub bin_centre: Pose,
+    pub refit: Pose,
     /// Correspondences within `refine.refit_threshold x v` of the re-fitted transform.
     pub inliers: usize,
-    /// ICP: RMS residual (m), matched points, iterations (NaN / 0 when ICP is off).
-    pub icp_residual: f64,
-    pub icp_inliers: usize,
-    pub icp_iterations: usize,
-    pub icp_converged: bool,
-    /// Intermediate estimates for the ablation: the peak's bin centre and the re-fit.
-    #[serde(skip)]
-    pub bin_centre: Pose,
-    #[serde(skip)]
-    pub refit: Pose,
+    /// `None` when `refine.icp` is off.
+    pub polish: Option<PolishStats>,
+}
+
+/// Outcome of registering one pair, with the vote's statistics and the stage times.
+#[derive(Clone, Copy, Debug)]
+pub struct RegistrationReport {
+    pub outcome: std::result::Result<Registered, Failure>,
+    pub vote: VoteStats,
     pub time_ms: StageTimes,
 }
 
-impl RegistrationResult {
-    fn failed(prior: Option<&Pose>, why: &'static str) -> RegistrationResult {
-        let t = prior.copied().unwrap_or_else(Pose::identity);
-        RegistrationResult {
-            transform: t,
-            success: false,
-            failure: Some(why),
-            votes: 0,
-            second_votes: 0,
-            peak_score: 0.0,
-            second_score: 0.0,
-            peak_ratio: 0.0,
-            peak_triplets: 0,
-            correspondences: 0,
-            correspondences_dropped: 0,
-            triplets_tested: 0,
-            triplets_passed: 0,
-            dropped_votes: 0,
-            out_of_range_votes: 0,
-            unrecorded_votes: 0,
-            bins: 0,
-            inliers: 0,
-            icp_residual: f64::NAN,
-            icp_inliers: 0,
-            icp_iterations: 0,
-            icp_converged: false,
-            bin_centre: t,
-            refit: t,
-            time_ms: StageTimes::default(),
+impl RegistrationReport {
+    /// The registered pair, if any.
+    pub fn registered(&self) -> Option<&Registered> {
+        self.outcome.as_ref().ok()
+    }
+
+    /// The transform when registered, else `fallback` (the prior, or the identity).
+    pub fn transform_or(&self, fallback: &Pose) -> Pose {
+        self.registered().map_or(*fallback, |r| r.transform)
+    }
+}
+
+/// The three votes a pair can run, as data: the global vote (no prior), the
+/// prior-centred vote with fine bins, and the coarse prior-centred vote for long predicted
+/// motions (`[hough.global]`, `[hough.prior]`).
+struct VoteModes {
+    global: HoughParams,
+    prior: HoughParams,
+    coarse_prior: HoughParams,
+    coarse_beyond: f64,
+}
+
+impl VoteModes {
+    fn new(cfg: &Config) -> VoteModes {
+        let (h, v) = (&cfg.hough, cfg.preprocess.voxel_size);
+        let mode = |rot_bin: f64, trans_bin: f64, min_edge: f64, triplets: usize| HoughParams {
+            rot_bin,
+            trans_bin,
+            tuple_tol: (h.tuple_tolerance * v) as f32,
+            min_edge: (min_edge * v) as f32,
+            triplets,
+            seed: h.seed,
+            smooth: h.smooth,
+            smooth_sigma: h.smooth_sigma,
+            smooth_candidates: h.smooth_candidates,
+            inlier_radius: h.inlier_radius as i32,
+            second_peak_radius: h.second_peak_radius as i32,
+        };
+        let (g, p) = (&h.global, &h.prior);
+        VoteModes {
+            global: mode(g.rot_bin, g.trans_bin, g.min_edge, g.triplets),
+            prior: mode(p.rot_bin, p.trans_bin, p.min_edge, p.triplets),
+            coarse_prior: mode(g.rot_bin, g.trans_bin, g.min_edge, p.coarse_triplets),
+            coarse_beyond: p.coarse_beyond,
+        }
+    }
+
+    /// Fine bins only for a prior of small motion: keypoints of sweeps metres apart are
+    /// sampled differently and their triplets scatter like the global vote's.
+    fn select(&self, prior: Option<&Pose>) -> &HoughParams {
+        match prior {
+            Some(p) if p.translation.vector.norm() <= self.coarse_beyond => &self.prior,
+            Some(_) => &self.coarse_prior,
+            None => &self.global,
         }
     }
 }
@@ -144,14 +205,9 @@ struct Workspace {
     voxel: f64,
     refine: crate::config::Refine,
     mutual_triplets: bool,
-    triplets: usize,
-    prior_triplets: usize,
-    prior_coarse_beyond: f64,
-    prior_coarse_triplets: usize,
-    /// (rot_bin, trans_bin, min_edge m) with a prior and without one (global).
-    bins_prior: (f64, f64, f32),
-    bins_global: (f64, f64, f32),
-    hp: HoughParams,
+    /// Triplets voting within this many bins of the peak feed the re-fit.
+    inlier_radius: i32,
+    modes: VoteModes,
     ip: IcpParams,
     pre: Preprocessor,
     fpfh: FpfhExtractor,
@@ -160,16 +216,17 @@ struct Workspace {
     hough: Hough,
     /// Votes of the peak triplets per correspondence (re-fit weights).
     weights: Vec<u32>,
+    /// The target cloud of the pair polish.
     map: VoxelMap,
 }
 
 /// The registration workspace. See the module documentation.
 pub struct Registration {
-    pool: std::sync::Arc<rayon::ThreadPool>,
+    pool: Pool,
     ws: Workspace,
     /// Slots of [`Registration::register_raw`], made by its first call: a caller that
     /// prepares its own slots (the odometry) does not pay for them (~340 B a voxel of
-    /// `capacity.max_voxels`, 20 MB by default).
+    /// `capacity.max_voxels`).
     slots: Option<Box<[Prepared; 2]>>,
 }
 
@@ -177,83 +234,22 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// Runs `f`, adding its wall time (ms) to `acc`.
+fn timed<R>(acc: &mut f64, f: impl FnOnce() -> R) -> R {
+    let t = Instant::now();
+    let r = f();
+    *acc += ms(t);
+    r
+}
+
 impl Registration {
     /// Builds the workspace: every buffer sized from `cfg`, and a rayon pool of
-    /// `hough.threads` threads.
+    /// `threads` threads.
     pub fn new(cfg: &Config) -> Result<Registration> {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(cfg.hough.threads)
-            .thread_name(|i| format!("houghlo-reg-{i}"))
-            .build()
-            .map_err(|e| {
-                crate::Error::Input(format!("cannot start the registration thread pool: {e}"))
-            })?;
-        let v = cfg.preprocess.voxel_size;
-        let h = &cfg.hough;
-        let hp = HoughParams {
-            rot_bin: h.rot_bin,
-            trans_bin: h.trans_bin,
-            tuple_tol: (h.tuple_tolerance * v) as f32,
-            min_edge: (h.min_edge * v) as f32,
-            triplets: h.triplets,
-            seed: h.seed,
-            smooth: h.smooth,
-            smooth_sigma: h.smooth_sigma,
-            smooth_candidates: h.smooth_candidates,
-            inlier_radius: h.inlier_radius as i32,
-            second_peak_radius: h.second_peak_radius as i32,
-        };
-        let i = &cfg.icp;
-        let ip = IcpParams {
-            max_iterations: i.max_iterations,
-            max_distance: i.max_distance,
-            kernel: i.kernel,
-            min_rot_step: i.min_rot_step,
-            min_trans_step: i.min_trans_step,
-            max_points: i.max_points,
-            threads: h.threads,
-        };
-        let pre = Preprocessor::new(cfg);
-        let fpfh = FpfhExtractor::new(cfg);
-        let matcher = Matcher::new(cfg);
-        let corr = matcher.new_correspondences();
-        let ws = Workspace {
-            voxel: v,
-            refine: cfg.refine.clone(),
-            mutual_triplets: h.mutual_triplets,
-            triplets: h.triplets,
-            prior_triplets: h.prior_triplets,
-            prior_coarse_beyond: h.prior_coarse_beyond,
-            prior_coarse_triplets: h.prior_coarse_triplets,
-            bins_prior: (h.rot_bin, h.trans_bin, (h.min_edge * v) as f32),
-            bins_global: (
-                h.global_rot_bin,
-                h.global_trans_bin,
-                (h.global_min_edge * v) as f32,
-            ),
-            hough: Hough::new(
-                h.threads,
-                cfg.capacity.hough_bins,
-                cfg.capacity.max_triplets,
-                h.smooth_candidates,
-            ),
-            weights: vec![0; cfg.capacity.max_correspondences],
-            // Voxels of twice the association radius: a query visits at most 8 of them.
-            map: VoxelMap::new(
-                cfg.capacity.max_voxels,
-                2.0 * i.max_distance,
-                i.points_per_voxel,
-            ),
-            hp,
-            ip,
-            pre,
-            fpfh,
-            matcher,
-            corr,
-        };
+        let pool = Pool::new(cfg.threads)?;
         Ok(Registration {
-            pool: std::sync::Arc::new(pool),
-            ws,
+            pool,
+            ws: Workspace::new(cfg),
             slots: None,
         })
     }
@@ -268,30 +264,12 @@ impl Registration {
         }
     }
 
-    /// The ICP settings (for the odometry's scan-to-map ICP with its own [`VoxelMap`]).
-    pub fn icp_params(&self) -> &IcpParams {
-        &self.ws.ip
-    }
-
-    /// The workspace's thread pool (run other parallel work of the same sweep on it).
-    pub fn pool(&self) -> &rayon::ThreadPool {
-        &self.pool
-    }
-
-    /// A handle on the workspace's thread pool, to run a closure that borrows the owner of
-    /// this workspace mutably on it (see `Odometry::in_pool`).
-    pub fn shared_pool(&self) -> std::sync::Arc<rayon::ThreadPool> {
-        std::sync::Arc::clone(&self.pool)
-    }
-
-    /// Runs `f` on a thread of the workspace's pool. Each public call (`prepare`,
-    /// `register`, ...) made from outside the pool hands one job to rayon's global queue,
-    /// whose block list allocates one ~1.5 KB block per 63 jobs; calls made inside `in_pool`
-    /// run inline and allocate nothing. A streaming loop (odometry) should run its
-    /// per-sweep calls inside `in_pool` to be strictly allocation-free.
-    pub fn in_pool<R: Send>(&mut self, f: impl FnOnce(&mut Registration) -> R + Send) -> R {
-        let pool = std::sync::Arc::clone(&self.pool);
-        pool.install(|| f(self))
+    /// The workspace's thread pool. Each call (`prepare`, `register`, ...) made from
+    /// outside the pool hands one job to rayon's global queue, whose block list allocates
+    /// one ~1.5 KB block per 63 jobs; calls made inside [`Pool::install`] run inline and
+    /// allocate nothing, so a streaming loop runs there.
+    pub fn pool(&self) -> Pool {
+        self.pool.clone()
     }
 
     /// Crop, voxelise, normals and features of `raw` into `out`. Allocates nothing.
@@ -308,14 +286,14 @@ impl Registration {
         source: &Prepared,
         target: &Prepared,
         prior: Option<&Pose>,
-    ) -> RegistrationResult {
+    ) -> RegistrationReport {
         let ws = &mut self.ws;
         self.pool.install(|| ws.register(source, target, prior))
     }
 
     /// Point-to-plane ICP of `source` against `target` (source -> target) from `init`, with
-    /// the `[icp]` parameters: the polish `register` applies when `refine.icp` is on, for
-    /// a caller that registered with it off. Allocates nothing.
+    /// the `[icp.pair]` parameters: the polish `register` applies when `refine.icp` is on,
+    /// for a caller that registered with it off. Allocates nothing.
     pub fn polish(&mut self, source: &Prepared, target: &Prepared, init: &Pose) -> IcpResult {
         let ws = &mut self.ws;
         self.pool.install(|| ws.polish(source, target, init))
@@ -328,7 +306,7 @@ impl Registration {
         source: &[RawPoint],
         target: &[RawPoint],
         prior: Option<&Pose>,
-    ) -> RegistrationResult {
+    ) -> RegistrationReport {
         if self.slots.is_none() {
             self.slots = Some(Box::new([self.new_prepared(), self.new_prepared()]));
         }
@@ -354,6 +332,36 @@ impl Registration {
 }
 
 impl Workspace {
+    fn new(cfg: &Config) -> Workspace {
+        let ip = IcpParams::pair(cfg);
+        let matcher = Matcher::new(cfg);
+        Workspace {
+            voxel: cfg.preprocess.voxel_size,
+            refine: cfg.refine.clone(),
+            mutual_triplets: cfg.hough.mutual_triplets,
+            inlier_radius: cfg.hough.inlier_radius as i32,
+            modes: VoteModes::new(cfg),
+            hough: Hough::new(
+                cfg.threads,
+                cfg.capacity.hough_bins,
+                cfg.capacity.max_triplets,
+                cfg.hough.smooth_candidates,
+            ),
+            weights: vec![0; cfg.capacity.max_correspondences],
+            // Voxels of twice the association radius: a query visits at most 8 of them.
+            map: VoxelMap::new(
+                cfg.capacity.max_voxels,
+                2.0 * ip.max_distance,
+                cfg.icp.pair.points_per_voxel,
+            ),
+            ip,
+            pre: Preprocessor::new(cfg),
+            fpfh: FpfhExtractor::new(cfg),
+            corr: matcher.new_correspondences(),
+            matcher,
+        }
+    }
+
     fn prepare(&mut self, raw: &[RawPoint], out: &mut Prepared) {
         let t0 = Instant::now();
         out.stats = self.pre.run(raw, &mut out.cloud);
@@ -365,129 +373,114 @@ impl Workspace {
         out.prepare_ms = ms(t0);
     }
 
-    /// Point-to-plane ICP of `src` against `tgt` from `init` (`[icp]` parameters).
-    fn polish(&mut self, src: &Prepared, tgt: &Prepared, init: &Pose) -> IcpResult {
-        self.map.clear();
-        self.map
-            .insert(&tgt.cloud.points, &tgt.cloud.normals, &Pose::identity());
-        align(&self.map, &src.cloud.points, init, &self.ip)
-    }
-
+    /// The pipeline of the module documentation, one labelled step a line.
     fn register(
         &mut self,
         src: &Prepared,
         tgt: &Prepared,
         prior: Option<&Pose>,
-    ) -> RegistrationResult {
+    ) -> RegistrationReport {
         let t0 = Instant::now();
-        let mut times = StageTimes::default();
-        if src.cloud.len() < MIN_POINTS || tgt.cloud.len() < MIN_POINTS {
-            let mut r = RegistrationResult::failed(prior, "too few points after preprocessing");
-            r.time_ms.total = ms(t0);
-            return r;
+        let (mut vote, mut t) = (VoteStats::default(), StageTimes::default());
+        let outcome = (|| {
+            if src.cloud.len() < MIN_POINTS || tgt.cloud.len() < MIN_POINTS {
+                return Err(Failure::TooFewPoints);
+            }
+            timed(&mut t.matching, || {
+                self.match_features(src, tgt, prior, &mut vote)
+            });
+            let centre = timed(&mut t.voting, || self.vote(src, tgt, prior, &mut vote))?;
+            let (refit, inliers) = timed(&mut t.refit, || self.refit(src, tgt, &centre));
+            let (transform, polish) = timed(&mut t.icp, || self.polish_if_on(src, tgt, &refit));
+            Ok(Registered {
+                transform,
+                bin_centre: centre,
+                refit,
+                inliers,
+                polish,
+            })
+        })();
+        t.total = ms(t0);
+        RegistrationReport {
+            outcome,
+            vote,
+            time_ms: t,
         }
-        // Correspondences.
-        let t = Instant::now();
+    }
+
+    /// Feature correspondences, gated around the prior when there is one.
+    fn match_features(
+        &mut self,
+        src: &Prepared,
+        tgt: &Prepared,
+        prior: Option<&Pose>,
+        vote: &mut VoteStats,
+    ) {
+        let (s, t) = (&src.features, &tgt.features);
         match prior {
-            Some(p) => self
-                .matcher
-                .with_prior(&src.features, &tgt.features, p, &mut self.corr),
-            None => self
-                .matcher
-                .global(&src.features, &tgt.features, &mut self.corr),
+            Some(p) => self.matcher.with_prior(s, t, p, &mut self.corr),
+            None => self.matcher.global(s, t, &mut self.corr),
         }
-        times.matching = ms(t);
+        vote.correspondences = self.corr.pairs.len();
+        vote.correspondences_dropped = self.corr.dropped;
+    }
+
+    /// Triplet voting in the mode the prior selects; the peak's bin centre.
+    fn vote(
+        &mut self,
+        src: &Prepared,
+        tgt: &Prepared,
+        prior: Option<&Pose>,
+        vote: &mut VoteStats,
+    ) -> std::result::Result<Pose, Failure> {
         let pairs = &self.corr.pairs;
-        // Voting.
-        let t = Instant::now();
         // Mutual pairs come first in the list, so their indices are the same in both.
         let m = self.corr.mutual.min(pairs.len());
-        // Fine bins only for a prior of small motion (see `hough.prior_coarse_beyond`).
-        let (triplets, (rot_bin, trans_bin, min_edge)) = match prior {
-            Some(p) if p.translation.vector.norm() <= self.prior_coarse_beyond => {
-                (self.prior_triplets, self.bins_prior)
-            }
-            Some(_) => (self.prior_coarse_triplets, self.bins_global),
-            None => (self.triplets, self.bins_global),
-        };
-        self.hp.triplets = triplets;
-        self.hp.rot_bin = rot_bin;
-        self.hp.trans_bin = trans_bin;
-        self.hp.min_edge = min_edge;
         let voters = if self.mutual_triplets && m >= 3 {
             &pairs[..m]
         } else {
             &pairs[..]
         };
-        let hs = self.hough.vote(
-            &src.cloud.points,
-            &tgt.cloud.points,
-            voters,
-            prior,
-            &self.hp,
-        );
-        times.voting = ms(t);
-        let mut r = RegistrationResult::failed(prior, "");
-        r.correspondences = pairs.len();
-        r.correspondences_dropped = self.corr.dropped;
-        r.triplets_tested = hs.tested;
-        r.triplets_passed = hs.passed;
-        r.dropped_votes = hs.dropped;
-        r.unrecorded_votes = hs.unrecorded;
-        r.out_of_range_votes = hs.out_of_range;
-        r.bins = hs.bins;
-        let Some(centre) = hs.peak else {
-            r.failure = Some(if pairs.len() < 3 {
-                "fewer than 3 correspondences"
-            } else {
-                "no triplet passed the tuple test"
-            });
-            r.time_ms = times;
-            r.time_ms.total = ms(t0);
-            return r;
-        };
-        r.votes = hs.peak_votes;
-        r.second_votes = hs.second_votes;
-        r.peak_score = hs.peak_score;
-        r.second_score = hs.second_score;
-        r.peak_ratio = if hs.second_score > 0.0 {
-            hs.peak_score / hs.second_score
-        } else {
-            f64::INFINITY
-        };
-        r.peak_triplets = hs.neighbourhood_votes;
-        r.bin_centre = centre;
-        let mut est = centre;
-        // Re-fit.
-        let t = Instant::now();
+        let hp = self.modes.select(prior);
+        let hs = self
+            .hough
+            .vote(&src.cloud.points, &tgt.cloud.points, voters, prior, hp);
+        *vote = vote_stats(&hs, vote.correspondences, vote.correspondences_dropped);
+        match hs.peak {
+            Some(centre) => Ok(centre),
+            None if pairs.len() < 3 => Err(Failure::TooFewCorrespondences),
+            None => Err(Failure::NoTripletPassed),
+        }
+    }
+
+    /// Weighted Procrustes on the correspondences of the peak's triplets, then consensus
+    /// rounds; returns the estimate and its inlier count.
+    fn refit(&mut self, src: &Prepared, tgt: &Prepared, centre: &Pose) -> (Pose, usize) {
+        let pairs = &self.corr.pairs;
         let thr2 = ((self.refine.refit_threshold * self.voxel) as f32).powi(2);
         let (sp, tp) = (&src.cloud.points, &tgt.cloud.points);
+        let is_inlier = |e: &nalgebra::Isometry3<f32>, a: u32, b: u32| {
+            (e * sp[a as usize] - tp[b as usize]).norm_squared() < thr2
+        };
+        let mut est = *centre;
         if self.refine.refit {
             let w = &mut self.weights[..pairs.len()];
             w.fill(0);
-            self.hough
-                .for_each_peak_triplet(self.hp.inlier_radius, |tri| {
-                    for &c in tri {
-                        w[c as usize] += 1;
-                    }
-                });
-            let it = pairs
-                .iter()
-                .zip(w.iter())
-                .map(|(&(a, b), &w)| (sp[a as usize], tp[b as usize], w as f64));
+            self.hough.for_each_peak_triplet(self.inlier_radius, |tri| {
+                for &c in tri {
+                    w[c as usize] += 1;
+                }
+            });
+            let it = pairs.iter().zip(w.iter());
+            let it = it.map(|(&(a, b), &w)| (sp[a as usize], tp[b as usize], w as f64));
             if let Some(p) = weighted_procrustes(it) {
                 est = p;
             }
             for _ in 0..self.refine.refit_iterations {
                 let e32 = est.cast::<f32>();
                 let it = pairs.iter().map(|&(a, b)| {
-                    let (p, q) = (sp[a as usize], tp[b as usize]);
-                    let w = if (e32 * p - q).norm_squared() < thr2 {
-                        1.0
-                    } else {
-                        0.0
-                    };
-                    (p, q, w)
+                    let w = if is_inlier(&e32, a, b) { 1.0 } else { 0.0 };
+                    (sp[a as usize], tp[b as usize], w)
                 });
                 match weighted_procrustes(it) {
                     Some(p) => est = p,
@@ -496,30 +489,68 @@ impl Workspace {
             }
         }
         let e32 = est.cast::<f32>();
-        r.inliers = pairs
-            .iter()
-            .filter(|&&(a, b)| (e32 * sp[a as usize] - tp[b as usize]).norm_squared() < thr2)
-            .count();
-        r.refit = est;
-        times.refit = ms(t);
-        // ICP polish against the target cloud.
-        if self.refine.icp {
-            let t = Instant::now();
-            let ir = self.polish(src, tgt, &est);
-            if ir.inliers >= 6 && ir.pose.translation.vector.iter().all(|v| v.is_finite()) {
-                est = ir.pose;
-            }
-            r.icp_residual = ir.residual;
-            r.icp_inliers = ir.inliers;
-            r.icp_iterations = ir.iterations;
-            r.icp_converged = ir.converged;
-            times.icp = ms(t);
+        (
+            est,
+            pairs
+                .iter()
+                .filter(|&&(a, b)| is_inlier(&e32, a, b))
+                .count(),
+        )
+    }
+
+    /// The ICP polish when `refine.icp` is on; a polish that matched too little or left
+    /// the finite range keeps the re-fit.
+    fn polish_if_on(
+        &mut self,
+        src: &Prepared,
+        tgt: &Prepared,
+        refit: &Pose,
+    ) -> (Pose, Option<PolishStats>) {
+        if !self.refine.icp {
+            return (*refit, None);
         }
-        r.transform = est;
-        r.success = true;
-        r.failure = None;
-        r.time_ms = times;
-        r.time_ms.total = ms(t0);
-        r
+        let ir = self.polish(src, tgt, refit);
+        let usable = ir.inliers >= 6 && ir.pose.translation.vector.iter().all(|v| v.is_finite());
+        let stats = PolishStats {
+            residual: ir.residual,
+            inliers: ir.inliers,
+            iterations: ir.iterations,
+            converged: ir.converged,
+        };
+        (if usable { ir.pose } else { *refit }, Some(stats))
+    }
+
+    /// Point-to-plane ICP of `src` against `tgt` from `init` (`[icp.pair]` parameters).
+    fn polish(&mut self, src: &Prepared, tgt: &Prepared, init: &Pose) -> IcpResult {
+        self.map.clear();
+        self.map
+            .insert(&tgt.cloud.points, &tgt.cloud.normals, &Pose::identity());
+        align(&self.map, &src.cloud.points, init, &self.ip)
+    }
+}
+
+/// The vote's statistics from the Hough summary and the correspondence counts.
+fn vote_stats(hs: &HoughSummary, correspondences: usize, dropped: usize) -> VoteStats {
+    VoteStats {
+        votes: hs.peak_votes,
+        second_votes: hs.second_votes,
+        peak_score: hs.peak_score,
+        second_score: hs.second_score,
+        peak_ratio: if hs.second_score > 0.0 {
+            hs.peak_score / hs.second_score
+        } else if hs.peak.is_some() {
+            f64::INFINITY
+        } else {
+            0.0
+        },
+        peak_triplets: hs.neighbourhood_votes,
+        correspondences,
+        correspondences_dropped: dropped,
+        triplets_tested: hs.tested,
+        triplets_passed: hs.passed,
+        dropped_votes: hs.dropped,
+        out_of_range_votes: hs.out_of_range,
+        unrecorded_votes: hs.unrecorded,
+        bins: hs.bins,
     }
 }

@@ -35,7 +35,9 @@ fn steady_state_push_allocates_nothing() {
     };
     // 34 measured sweeps: more than the 63 / 3 cross-thread jobs after which rayon's
     // injector queue would allocate if a stage handed work across threads.
-    let counted = odo.in_pool(|odo| {
+    let pool = odo.pool();
+    let counted = pool.install(|| {
+        let odo = &mut odo;
         for i in 0..warm {
             push(i, odo);
         }

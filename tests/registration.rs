@@ -7,7 +7,7 @@ use houghlo::Config;
 use houghlo::cloud::Point;
 use houghlo::geometry::{Pose, pose_from, rre_deg, rte};
 use houghlo::hough::{Hough, HoughParams};
-use houghlo::registration::Registration;
+use houghlo::registration::{Failure, Registration};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -262,20 +262,20 @@ fn random_transforms_up_to_30_deg_and_10_m() {
         );
         let source = sweep(100 + k, &truth);
         let r = reg.register_raw(&source, &target, None);
-        assert!(r.success, "{r:?}");
-        let (e_r, e_t) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
+        let g = r.registered().unwrap_or_else(|| panic!("{r:?}"));
+        let (e_r, e_t) = (rre_deg(&g.transform, &truth), rte(&g.transform, &truth));
         eprintln!(
             "pair {k}: yaw {:.1} deg, {:.1} m -> RRE {e_r:.3} deg RTE {:.3} m (votes {}, score {:.1}/{:.1}, corr {}, passed {}, inliers {}, icp {:.3})",
             yaw.to_degrees(),
             dist,
             e_t,
-            r.votes,
-            r.peak_score,
-            r.second_score,
-            r.correspondences,
-            r.triplets_passed,
-            r.inliers,
-            r.icp_residual
+            r.vote.votes,
+            r.vote.peak_score,
+            r.vote.second_score,
+            r.vote.correspondences,
+            r.vote.triplets_passed,
+            g.inliers,
+            g.polish.map_or(f64::NAN, |p| p.residual)
         );
         assert!(
             e_r < 0.2 && e_t < 0.05,
@@ -295,11 +295,9 @@ fn yaw_180_without_prior() {
     );
     let source = sweep(7, &truth);
     let r = reg.register_raw(&source, &target, None);
-    let (e_r, e_t) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
-    assert!(
-        r.success && e_r < 0.2 && e_t < 0.05,
-        "RRE {e_r} RTE {e_t}: {r:?}"
-    );
+    let g = r.registered().unwrap_or_else(|| panic!("{r:?}"));
+    let (e_r, e_t) = (rre_deg(&g.transform, &truth), rte(&g.transform, &truth));
+    assert!(e_r < 0.2 && e_t < 0.05, "RRE {e_r} RTE {e_t}: {r:?}");
 }
 
 #[test]
@@ -308,13 +306,13 @@ fn empty_and_tiny_input_fail_cleanly() {
     let mut reg = registration(&cfg);
     let target = sweep(1, &Pose::identity());
     let r = reg.register_raw(&[], &target, None);
-    assert!(!r.success && r.failure.is_some());
-    assert!(r.transform.translation.vector.iter().all(|v| v.is_finite()));
+    assert_eq!(r.outcome.err(), Some(Failure::TooFewPoints), "{r:?}");
     let tiny = [[5.0f32, 0.0, 0.0, 0.0], [0.0, 5.0, 0.0, 0.0]];
     let prior = pose_from(&Vector3::zeros(), &Vector3::new(1.0, 0.0, 0.0));
     let r = reg.register_raw(&tiny, &tiny, Some(&prior));
-    assert!(!r.success);
-    assert_eq!(r.transform, prior);
+    assert_eq!(r.outcome.err(), Some(Failure::TooFewPoints), "{r:?}");
+    assert_eq!(r.transform_or(&prior), prior);
+    assert_eq!(r.vote.triplets_tested, 0);
 }
 
 /// kitti-mini references (DESIGN.md): T maps points of frame k+1 into frame k.
@@ -349,18 +347,18 @@ fn kitti_mini_matches_icp_references() {
         (2, 0, reference(0) * reference(1)),
     ] {
         let r = reg.register_raw(&scans[s], &scans[t], None);
-        let (e_r, e_t) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
+        let g = r.registered().unwrap_or_else(|| panic!("{r:?}"));
+        let (e_r, e_t) = (rre_deg(&g.transform, &truth), rte(&g.transform, &truth));
         eprintln!(
             "{s}->{t}: RRE {e_r:.3} deg RTE {e_t:.3} m (bin centre {:.3} deg {:.3} m, refit {:.3} deg {:.3} m), votes {} inliers {} time {:.0} ms",
-            rre_deg(&r.bin_centre, &truth),
-            rte(&r.bin_centre, &truth),
-            rre_deg(&r.refit, &truth),
-            rte(&r.refit, &truth),
-            r.votes,
-            r.inliers,
+            rre_deg(&g.bin_centre, &truth),
+            rte(&g.bin_centre, &truth),
+            rre_deg(&g.refit, &truth),
+            rte(&g.refit, &truth),
+            r.vote.votes,
+            g.inliers,
             r.time_ms.total
         );
-        assert!(r.success, "{r:?}");
         assert!(
             e_r < 0.1 && e_t < 0.03,
             "{s}->{t}: RRE {e_r} deg RTE {e_t} m: {r:?}"
@@ -434,21 +432,22 @@ fn global_vote_registers_sweeps_metres_apart() {
         reg.prepare(&a, &mut ps);
         reg.prepare(&b, &mut pt);
         let r = reg.register(&ps, &pt, None);
-        let (vr, vt) = (rre_deg(&r.refit, &truth), rte(&r.refit, &truth));
-        let (fr, ft) = (rre_deg(&r.transform, &truth), rte(&r.transform, &truth));
+        let g = r.registered().unwrap_or_else(|| panic!("{r:?}"));
+        let (vr, vt) = (rre_deg(&g.refit, &truth), rte(&g.refit, &truth));
+        let (fr, ft) = (rre_deg(&g.transform, &truth), rte(&g.transform, &truth));
+        let v = &r.vote;
         eprintln!(
             "frames {i}->{j} ({:.1} m): vote+refit {vt:.3} m {vr:.2} deg, final {ft:.4} m {fr:.3} deg, votes {}, peak triplets {}, ratio {:.1}",
             truth.translation.vector.norm(),
-            r.votes,
-            r.peak_triplets,
-            r.peak_ratio
+            v.votes,
+            v.peak_triplets,
+            v.peak_ratio
         );
-        assert!(r.success, "{r:?}");
         assert!(vt < 0.6 && vr < 5.0, "vote {vt} m {vr} deg: {r:?}");
         assert!(ft < 0.05 && fr < 0.2, "final {ft} m {fr} deg: {r:?}");
-        assert!(r.peak_triplets >= cfg.odometry.min_peak_votes, "{r:?}");
+        assert!(v.peak_triplets >= cfg.odometry.min_peak_votes, "{r:?}");
         // The vote itself is unambiguous: several triplets share the raw peak bin and it
         // stands well above the second peak (fine bins here: 1 vote, ratio 2-7).
-        assert!(r.votes >= 2 && r.peak_ratio >= 5.0, "weak peak: {r:?}");
+        assert!(v.votes >= 2 && v.peak_ratio >= 5.0, "weak peak: {r:?}");
     }
 }

@@ -71,16 +71,17 @@ fn registering_a_pair_allocates_nothing_after_warm_up() {
         reg.prepare(&sweeps[k], &mut a);
         reg.prepare(&sweeps[k + 1], &mut b);
         let r = reg.register(&b, &a, None);
-        assert!(r.success, "{r:?}");
+        assert!(r.registered().is_some(), "{r:?}");
         reg.register(&b, &a, Some(&truth));
         reg.register_raw(&sweeps[k + 1], &sweeps[k], None);
     }
     // Counted: pairs in odometry order (swap slots, reuse the previous sweep) and global
     // mode, on all threads of the workspace's pool. The loop runs inside the pool, as a
     // streaming caller should: a call from outside hands one job to rayon's global queue,
-    // which allocates a block every 63 jobs (see `Registration::in_pool`).
+    // which allocates a block every 63 jobs (see `Registration::pool`).
     let before = houghlo::alloc::snapshot();
-    reg.in_pool(|reg| {
+    let pool = reg.pool();
+    pool.install(|| {
         for k in 0..6 {
             let (prev, next) = if k % 2 == 0 {
                 (&mut a, &mut b)

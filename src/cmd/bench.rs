@@ -48,7 +48,7 @@ pub struct Args {
     /// Sweeps pushed before latency and allocations are recorded.
     #[arg(long, default_value_t = 5)]
     pub warmup: usize,
-    /// Threads of the odometry's rayon pool (sets `hough.threads`; verified).
+    /// Threads of the odometry's rayon pool (sets `threads`; verified).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
     /// Sample RSS every this many sweeps.

@@ -34,7 +34,7 @@ pub struct Args {
     /// Simulator seed (scene and noise).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Threads of the registration pool (sets `hough.threads`; verified).
+    /// Threads of the registration pool (sets `threads`; verified).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
     /// Registration config (defaults = configs/kitti.toml).

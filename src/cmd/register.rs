@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use houghlo::geometry::{from_row_major, rotvec, to_row_major};
+use houghlo::geometry::{Pose, from_row_major, rotvec, to_row_major};
 use houghlo::registration::Registration;
 use houghlo::{Config, RawPoint};
 
@@ -61,34 +61,58 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (ps, pt) = reg
         .last_prepared()
         .expect("register_raw fills the internal slots");
+    // A failed pair reports the prior (or the identity) as its transform.
+    let fallback = prior.unwrap_or_else(Pose::identity);
+    let transform = r.transform_or(&fallback);
+    let reg_ok = r.registered();
+    let polish = reg_ok.and_then(|g| g.polish);
     if args.json {
-        let mut v = serde_json::to_value(r)?;
+        let mut v = serde_json::to_value(r.vote)?;
         let o = v.as_object_mut().expect("a struct serialises to an object");
+        o.insert("success".into(), reg_ok.is_some().into());
+        o.insert("failure".into(), serde_json::to_value(r.outcome.err())?);
+        o.insert("inliers".into(), reg_ok.map_or(0, |g| g.inliers).into());
+        o.insert(
+            "icp_residual".into(),
+            serde_json::to_value(polish.map_or(f64::NAN, |p| p.residual))?,
+        );
+        o.insert("icp_inliers".into(), polish.map_or(0, |p| p.inliers).into());
+        o.insert(
+            "icp_iterations".into(),
+            polish.map_or(0, |p| p.iterations).into(),
+        );
+        o.insert(
+            "icp_converged".into(),
+            polish.is_some_and(|p| p.converged).into(),
+        );
+        o.insert("time_ms".into(), serde_json::to_value(r.time_ms)?);
         o.insert(
             "transform".into(),
-            serde_json::json!(to_row_major(&r.transform)),
+            serde_json::json!(to_row_major(&transform)),
         );
+        let bin_centre = reg_ok.map_or(fallback, |g| g.bin_centre);
         o.insert(
             "bin_centre".into(),
-            serde_json::json!(to_row_major(&r.bin_centre)),
+            serde_json::json!(to_row_major(&bin_centre)),
         );
-        o.insert("refit".into(), serde_json::json!(to_row_major(&r.refit)));
+        let refit = reg_ok.map_or(fallback, |g| g.refit);
+        o.insert("refit".into(), serde_json::json!(to_row_major(&refit)));
         o.insert("source_stats".into(), serde_json::to_value(ps.stats)?);
         o.insert("target_stats".into(), serde_json::to_value(pt.stats)?);
         o.insert("source_features".into(), ps.features.len().into());
         o.insert("target_features".into(), pt.features.len().into());
         println!("{}", serde_json::to_string(&v)?);
     } else {
-        let m = to_row_major(&r.transform);
-        let rv = rotvec(&r.transform.rotation).map(f64::to_degrees);
-        if r.success {
+        let m = to_row_major(&transform);
+        let rv = rotvec(&transform.rotation).map(f64::to_degrees);
+        if let Err(why) = r.outcome {
+            println!("FAILED: {why}");
+        } else {
             println!(
                 "registered {} -> {}",
                 args.source.display(),
                 args.target.display()
             );
-        } else {
-            println!("FAILED: {}", r.failure.unwrap_or("unknown"));
         }
         println!("transform (source -> target), row-major 4x4:");
         for row in m.chunks(4) {
@@ -97,7 +121,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 row[0], row[1], row[2], row[3]
             );
         }
-        let t = r.transform.translation.vector;
+        let t = transform.translation.vector;
         println!(
             "t = ({:.4}, {:.4}, {:.4}) m, rotvec = ({:.4}, {:.4}, {:.4}) deg",
             t.x, t.y, t.z, rv.x, rv.y, rv.z
@@ -110,22 +134,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pt.stats.voxels,
             ps.features.len(),
             pt.features.len(),
-            r.correspondences
+            r.vote.correspondences
         );
         println!(
             "votes {} (second {}, ratio {:.2}), triplets {} / {} passed, dropped votes {}, inliers {}",
-            r.votes,
-            r.second_votes,
-            r.peak_ratio,
-            r.triplets_passed,
-            r.triplets_tested,
-            r.dropped_votes,
-            r.inliers
+            r.vote.votes,
+            r.vote.second_votes,
+            r.vote.peak_ratio,
+            r.vote.triplets_passed,
+            r.vote.triplets_tested,
+            r.vote.dropped_votes,
+            reg_ok.map_or(0, |g| g.inliers)
         );
-        println!(
-            "icp residual {:.4} m, {} matched, {} iterations",
-            r.icp_residual, r.icp_inliers, r.icp_iterations
-        );
+        if let Some(p) = polish {
+            println!(
+                "icp residual {:.4} m, {} matched, {} iterations",
+                p.residual, p.inliers, p.iterations
+            );
+        }
         let tm = r.time_ms;
         println!(
             "time ms: total {:.1} (prepare {:.1} + {:.1}, matching {:.1}, voting {:.1}, refit {:.1}, icp {:.1})",
@@ -138,8 +164,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             tm.icp
         );
     }
-    if !r.success {
-        anyhow::bail!("registration failed: {}", r.failure.unwrap_or("unknown"));
+    if let Err(why) = r.outcome {
+        anyhow::bail!("registration failed: {why}");
     }
     Ok(())
 }

@@ -215,7 +215,7 @@ impl Tracker {
     /// [`Tracker::run`] inside it: the ports never leave that thread (they are not `Send`),
     /// and every `push` then runs inline, allocating nothing (see `Odometry::push`).
     pub fn in_pool<R: Send>(&mut self, f: impl FnOnce(&mut Tracker) -> R + Send) -> R {
-        let pool = self.odometry.pool_handle();
+        let pool = self.odometry.pool();
         pool.install(|| f(self))
     }
 

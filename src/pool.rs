@@ -1,0 +1,45 @@
+//! The thread pool every parallel stage of a workspace runs on.
+//!
+//! One pool per [`Registration`](crate::registration::Registration) (and so per
+//! [`Odometry`](crate::Odometry)), of `threads` threads named `houghlo-reg-N`, so a caller
+//! controls exactly how many cores houghlo uses and `houghlo bench` can count them. Work
+//! handed to it from outside goes through rayon's injector queue, which allocates a
+//! ~1.5 KB block per 63 jobs; a loop run inside [`Pool::install`] hands nothing across
+//! threads, so a streaming loop that pushes sweeps there allocates nothing per sweep.
+
+use std::sync::Arc;
+
+use crate::{Error, Result};
+
+/// A shared handle on a workspace's rayon pool (cloning it clones an `Arc`).
+#[derive(Clone)]
+pub struct Pool(Arc<rayon::ThreadPool>);
+
+/// Thread name prefix of every pool thread.
+pub const THREAD_PREFIX: &str = "houghlo-reg-";
+
+impl Pool {
+    pub(crate) fn new(threads: usize) -> Result<Pool> {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("{THREAD_PREFIX}{i}"))
+            .build()
+            .map(|p| Pool(Arc::new(p)))
+            .map_err(|e| Error::Input(format!("cannot start the thread pool: {e}")))
+    }
+
+    /// Runs `f` on a thread of the pool and waits for it (inline when already there).
+    pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        self.0.install(f)
+    }
+
+    /// Threads of the pool.
+    pub fn threads(&self) -> usize {
+        self.0.current_num_threads()
+    }
+
+    /// Runs `f` once on every thread of the pool (e.g. to check which OS threads they are).
+    pub fn broadcast<R: Send>(&self, f: impl Fn() -> R + Sync) -> Vec<R> {
+        self.0.broadcast(|_| f())
+    }
+}
