@@ -24,6 +24,7 @@ pub mod odometry;
 pub mod plot;
 pub mod ply;
 pub mod pool;
+pub mod pose_writer;
 pub mod recall;
 pub mod registration;
 pub mod sim;

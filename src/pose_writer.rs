@@ -1,0 +1,244 @@
+//! Trajectory files written off the hot thread: the odometry thread hands each pose to a
+//! writer thread through a lock-free single-producer single-consumer queue
+//! (`heapless::spsc`, capacity [`QUEUE`], a compile-time bound: no allocation, no lock),
+//! and the writer thread appends it to the segment's KITTI poses file as it arrives, so a
+//! crash loses at most the poses still queued, and file I/O never stalls a sweep.
+//!
+//! Files: segment 0 goes to `poses.txt`, segment `N > 0` to `poses_segN.txt`, one KITTI
+//! line (cam0 frame, via `Tr`) per pose, in order. When the queue is full (the disk is
+//! slower than the sensor for [`QUEUE`] sweeps), the producer waits for room: no pose is
+//! dropped; the waits are counted ([`Producer::stalls`]).
+
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use heapless::spsc;
+use nalgebra::{Isometry3, Matrix4};
+
+use crate::error::{Error, Result};
+use crate::kitti;
+
+/// Poses the queue holds: at 10 Hz, 25 s of sweeps before the producer has to wait.
+pub const QUEUE: usize = 256;
+
+/// One pose handed to the writer.
+#[derive(Clone, Copy, Debug)]
+pub struct PoseRecord {
+    pub segment: u64,
+    pub seq: u64,
+    /// Velodyne frame of the sweep -> the segment's world frame.
+    pub pose: Isometry3<f64>,
+}
+
+/// The queue's storage; [`write_in_background`] splits it into the two ends.
+pub type Queue = spsc::Queue<PoseRecord, QUEUE>;
+
+/// The odometry thread's end.
+pub struct Producer<'q> {
+    tx: spsc::Producer<'q, PoseRecord>,
+    writer: std::thread::Thread,
+    stalls: u64,
+}
+
+impl Producer<'_> {
+    /// Queues a pose for the writer; waits (yielding) while the queue is full. Allocates
+    /// nothing.
+    pub fn send(&mut self, mut rec: PoseRecord) {
+        loop {
+            match self.tx.enqueue(rec) {
+                Ok(()) => break,
+                Err(back) => {
+                    rec = back;
+                    self.stalls += 1;
+                    self.writer.unpark();
+                    std::thread::yield_now();
+                }
+            }
+        }
+        self.writer.unpark();
+    }
+
+    /// Times `send` found the queue full.
+    pub fn stalls(&self) -> u64 {
+        self.stalls
+    }
+}
+
+/// What the writer thread wrote.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Written {
+    /// Files written, in segment order, with their pose counts.
+    pub files: Vec<(PathBuf, u64)>,
+}
+
+/// The file of segment `segment` in `dir`.
+pub fn segment_file(dir: &Path, segment: u64) -> PathBuf {
+    if segment == 0 {
+        dir.join("poses.txt")
+    } else {
+        dir.join(format!("poses_seg{segment}.txt"))
+    }
+}
+
+/// Runs `work` with the producer end of `queue` while a scoped writer thread appends the
+/// poses to files in `dir` (`tr`: velodyne -> cam0). When `work` returns, the writer
+/// drains the queue and closes the files; the result of `work` and what was written are
+/// returned. A write error stops the writer and is returned after `work` ends (the
+/// producer then never blocks: a failed writer drains the queue and discards).
+pub fn write_in_background<R: Send>(
+    queue: &mut Queue,
+    dir: &Path,
+    tr: &Matrix4<f64>,
+    work: impl FnOnce(&mut Producer<'_>) -> R + Send,
+) -> (R, Result<Written>) {
+    let (tx, rx) = queue.split();
+    let done = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        let writer = std::thread::Builder::new()
+            .name("houghlo-writer".into())
+            .spawn_scoped(s, || drain(rx, dir, tr, &done))
+            .expect("spawning the pose writer thread");
+        let mut producer = Producer {
+            tx,
+            writer: writer.thread().clone(),
+            stalls: 0,
+        };
+        let r = work(&mut producer);
+        done.store(true, Ordering::Release);
+        writer.thread().unpark();
+        let written = writer
+            .join()
+            .unwrap_or_else(|_| Err(Error::Input("the pose writer thread panicked".into())));
+        (r, written)
+    })
+}
+
+/// The writer thread: dequeue, append, flush when the queue runs dry.
+fn drain(
+    mut rx: spsc::Consumer<'_, PoseRecord>,
+    dir: &Path,
+    tr: &Matrix4<f64>,
+    done: &AtomicBool,
+) -> Result<Written> {
+    let mut files: Vec<(PathBuf, u64, BufWriter<std::fs::File>)> = Vec::new();
+    let mut failed: Option<Error> = None;
+    loop {
+        // Read `done` before draining: a pose queued before `done` was set is seen below.
+        let finished = done.load(Ordering::Acquire);
+        while let Some(rec) = rx.dequeue() {
+            if failed.is_none()
+                && let Err(e) = append(&mut files, dir, tr, &rec)
+            {
+                failed = Some(e);
+            }
+        }
+        for (path, _, w) in &mut files {
+            if failed.is_none()
+                && let Err(e) = w.flush()
+            {
+                failed = Some(Error::io(path.as_path(), e));
+            }
+        }
+        if finished {
+            break;
+        }
+        std::thread::park_timeout(Duration::from_millis(50));
+    }
+    match failed {
+        Some(e) => Err(e),
+        None => Ok(Written {
+            files: files.into_iter().map(|(p, n, _)| (p, n)).collect(),
+        }),
+    }
+}
+
+fn append(
+    files: &mut Vec<(PathBuf, u64, BufWriter<std::fs::File>)>,
+    dir: &Path,
+    tr: &Matrix4<f64>,
+    rec: &PoseRecord,
+) -> Result<()> {
+    let path = segment_file(dir, rec.segment);
+    let k = match files.iter().position(|(p, _, _)| *p == path) {
+        Some(k) => k,
+        None => {
+            let f = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
+            files.push((path, 0, BufWriter::new(f)));
+            files.len() - 1
+        }
+    };
+    let (path, n, w) = &mut files[k];
+    let cam = kitti::velo_to_cam(&rec.pose.to_homogeneous(), tr);
+    writeln!(w, "{}", kitti::format_pose(&cam)).map_err(|e| Error::io(path.as_path(), e))?;
+    *n += 1;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    fn pose(x: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(x, 0.5 * x, -x),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.01 * x),
+        )
+    }
+
+    #[test]
+    fn every_pose_reaches_its_segment_file_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let tr = kitti::default_tr();
+        let mut q = Queue::new();
+        // More poses than the queue holds: the producer must wait, never drop.
+        let n = 3 * QUEUE as u64;
+        let (stalls, written) = write_in_background(&mut q, dir.path(), &tr, |p| {
+            for i in 0..n {
+                let segment = u64::from(i >= 2 * QUEUE as u64);
+                p.send(PoseRecord {
+                    segment,
+                    seq: i,
+                    pose: pose(i as f64),
+                });
+            }
+            p.stalls()
+        });
+        let written = written.unwrap();
+        let s0 = segment_file(dir.path(), 0);
+        let s1 = segment_file(dir.path(), 1);
+        assert_eq!(
+            written.files,
+            vec![(s0.clone(), 2 * QUEUE as u64), (s1.clone(), QUEUE as u64)]
+        );
+        let a = kitti::read_poses(&s0).unwrap();
+        let b = kitti::read_poses(&s1).unwrap();
+        for (i, m) in a.iter().chain(&b).enumerate() {
+            let want = kitti::velo_to_cam(&pose(i as f64).to_homogeneous(), &tr);
+            assert!((m - want).abs().max() < 1e-12, "pose {i}");
+        }
+        eprintln!("{stalls} stalls");
+    }
+
+    #[test]
+    fn an_unwritable_directory_is_reported_and_the_producer_never_blocks() {
+        let tr = kitti::default_tr();
+        let mut q = Queue::new();
+        let missing = Path::new("/nonexistent/houghlo-writer-test");
+        let (sent, written) = write_in_background(&mut q, missing, &tr, |p| {
+            for i in 0..(2 * QUEUE as u64) {
+                p.send(PoseRecord {
+                    segment: 0,
+                    seq: i,
+                    pose: pose(0.0),
+                });
+            }
+            2 * QUEUE
+        });
+        assert_eq!(sent, 2 * QUEUE);
+        let err = written.unwrap_err().to_string();
+        assert!(err.contains("houghlo-writer-test/poses.txt"), "{err}");
+    }
+}
