@@ -13,9 +13,10 @@ use houghlo::sim::{ScenePreset, SimSpec, Simulator};
 use houghlo::{Config, RawPoint, Sweep};
 
 fn config() -> Config {
-    let mut cfg = Config::default();
-    cfg.threads = 2;
-    cfg
+    Config {
+        threads: 2,
+        ..Config::default()
+    }
 }
 
 fn kitti_frames() -> Option<Vec<Vec<RawPoint>>> {

@@ -8,6 +8,7 @@ use anyhow::Context;
 use houghlo::ipc::Endpoints;
 use houghlo::ipc::tracker::{TrackOptions, Tracker};
 use houghlo::kitti;
+use houghlo::pose_writer::{self, PoseRecord, Queue as PoseQueue};
 
 use super::publish::{IpcArgs, node_name};
 
@@ -42,46 +43,52 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(out) = &a.out {
         std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     }
-    let mut tracker = Tracker::new(&cfg, a.out.is_some())?;
+    let mut tracker = Tracker::new(&cfg)?;
     let opts = TrackOptions {
         count: a.count,
         delay: Duration::from_millis(a.delay_ms),
         reap_interval: Duration::from_millis(a.reap_ms.max(10)),
-        record: a.out.is_some(),
         ..TrackOptions::default()
     };
     // The whole service loop runs on the odometry's pool thread, ports included: then a
     // sweep's receive -> push allocates nothing (`track.json` counts it, and the one
     // allocation iceoryx2 0.10 makes per pose publish separately).
-    let result = tracker.in_pool(|tracker| {
-        let ep = Endpoints::open(&node_name("track"), &cfg)?;
-        tracker.run(&ep, &opts, &mut |e| eprintln!("track: {e}"))
+    let serve = |tracker: &mut Tracker, poses: &mut (dyn FnMut(PoseRecord) + Send)| {
+        tracker.in_pool(|tracker| {
+            let ep = Endpoints::open(&node_name("track"), &cfg)?;
+            tracker.run(&ep, &opts, &mut |e| eprintln!("track: {e}"), poses)
+        })
+    };
+    let Some(out) = &a.out else {
+        serve(&mut tracker, &mut |_| {})?;
+        print_counts(&tracker);
+        return Ok(());
+    };
+    // With --out, each pose goes to its segment's file as it is tracked, written by a
+    // writer thread: file I/O stays off the odometry thread, and poses written before a
+    // failure are kept.
+    let mut queue = PoseQueue::new();
+    let (result, written) = pose_writer::write_in_background(&mut queue, out, &tr, |p| {
+        let r = serve(&mut tracker, &mut |rec| p.send(rec));
+        (r, p.stalls())
     });
-    // Write what was tracked even when the loop failed.
-    if let Some(out) = &a.out {
-        for seg in &tracker.segments {
-            let name = if seg.id == 0 {
-                "poses.txt".to_string()
-            } else {
-                format!("poses_seg{}.txt", seg.id)
-            };
-            let cam: Vec<_> = seg
-                .poses
-                .iter()
-                .map(|p| kitti::velo_to_cam(p, &tr))
-                .collect();
-            kitti::write_poses(&out.join(&name), &cam)?;
-        }
-        let json = out.join("track.json");
-        let text = serde_json::to_string_pretty(&tracker.counts)?;
-        std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
-    }
+    let (result, stalls) = result;
+    let json = out.join("track.json");
+    let mut counts = serde_json::to_value(tracker.counts)?;
+    counts["pose_writer_stalls"] = stalls.into();
+    let text = serde_json::to_string_pretty(&counts)?;
+    std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
+    written?;
     result?;
+    print_counts(&tracker);
+    Ok(())
+}
+
+fn print_counts(tracker: &Tracker) {
     let c = &tracker.counts;
     println!(
         "track: {} poses ({} tracked, {} rejected), {} skipped, {} non-finite points cleaned, \
          {} segment(s), {} publisher(s) lost",
         c.poses, c.accepted, c.rejected, c.skipped, c.cleaned_points, c.segments, c.publishers_lost
     );
-    Ok(())
 }

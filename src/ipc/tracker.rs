@@ -28,12 +28,12 @@ use std::time::Duration;
 
 use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::prelude::*;
-use nalgebra::Matrix4;
 
 use super::channel::Endpoints;
 use super::ipc_err;
 use super::messages::*;
 use crate::odometry::Odometry;
+use crate::pose_writer::PoseRecord;
 use crate::{Config, RawPoint, Result, Sweep};
 
 /// What the tracker tells its user (the CLI prints these).
@@ -123,15 +123,6 @@ impl std::fmt::Display for TrackEvent {
     }
 }
 
-/// Poses of one segment (velodyne frame, world = the segment's first sweep).
-#[derive(Clone, Debug, Default)]
-pub struct Segment {
-    pub id: u64,
-    pub first_seq: u64,
-    pub seqs: Vec<u64>,
-    pub poses: Vec<Matrix4<f64>>,
-}
-
 /// Totals over a tracker's life.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct TrackCounts {
@@ -160,8 +151,6 @@ pub struct TrackOptions {
     pub delay: Duration,
     /// How often dead nodes are reaped and publishers counted.
     pub reap_interval: Duration,
-    /// Keep the poses per segment (for `--out`).
-    pub record: bool,
     /// Sweeps before allocations are counted.
     pub warmup: u64,
 }
@@ -172,7 +161,6 @@ impl Default for TrackOptions {
             count: None,
             delay: Duration::ZERO,
             reap_interval: Duration::from_secs(1),
-            record: false,
             warmup: 5,
         }
     }
@@ -188,15 +176,10 @@ pub struct Tracker {
     last_pose: nalgebra::Isometry3<f64>,
     segment: u64,
     pub counts: TrackCounts,
-    record: bool,
-    /// Poses reserved per recorded segment (`TrackOptions::count`), so recording does not
-    /// grow a vector mid-run.
-    record_reserve: usize,
-    pub segments: Vec<Segment>,
 }
 
 impl Tracker {
-    pub fn new(cfg: &Config, record: bool) -> Result<Tracker> {
+    pub fn new(cfg: &Config) -> Result<Tracker> {
         Ok(Tracker {
             odometry: Odometry::new(cfg)?,
             max_points: cfg.capacity.max_points,
@@ -205,9 +188,6 @@ impl Tracker {
             last_pose: nalgebra::Isometry3::identity(),
             segment: 0,
             counts: TrackCounts::default(),
-            record,
-            record_reserve: 0,
-            segments: Vec::new(),
         })
     }
 
@@ -252,14 +232,6 @@ impl Tracker {
             self.counts.segments += 1;
             self.last_pose = nalgebra::Isometry3::identity();
             msg.flags |= POSE_NEW_SEGMENT;
-            if self.record {
-                self.segments.push(Segment {
-                    id: self.segment,
-                    first_seq: h.seq,
-                    seqs: Vec::with_capacity(self.record_reserve),
-                    poses: Vec::with_capacity(self.record_reserve),
-                });
-            }
             events(TrackEvent::NewSegment {
                 segment: self.segment,
                 seq: h.seq,
@@ -321,23 +293,31 @@ impl Tracker {
         self.counts.poses += 1;
         msg.skipped_total = self.counts.skipped;
         msg.rejected_total = self.counts.rejected;
-        if self.record
-            && let Some(seg) = self.segments.last_mut()
-        {
-            seg.seqs.push(h.seq);
-            seg.poses.push(msg.matrix());
-        }
         msg
     }
 
+    /// The pose of the last handled sweep as a record for a trajectory file (a rejected
+    /// sweep repeats the segment's last pose).
+    pub fn last_record(&self) -> PoseRecord {
+        PoseRecord {
+            segment: self.segment,
+            seq: self.last_seq.unwrap_or(0),
+            pose: self.last_pose,
+        }
+    }
+
     /// Serves sweeps on `ep` until `opts.count` poses were published or SIGINT/SIGTERM.
+    /// `poses` gets every pose after it is published (e.g. a [`pose_writer`] producer, so
+    /// the trajectory file is written off this thread).
+    ///
+    /// [`pose_writer`]: crate::pose_writer
     pub fn run(
         &mut self,
         ep: &Endpoints,
         opts: &TrackOptions,
         events: &mut dyn FnMut(TrackEvent),
+        poses: &mut dyn FnMut(PoseRecord),
     ) -> Result<()> {
-        self.record_reserve = opts.count.unwrap_or(0).min(1 << 20) as usize;
         let counting = crate::alloc::is_installed();
         if counting {
             self.counts.allocs_receive_push = Some(0);
@@ -443,6 +423,7 @@ impl Tracker {
                         failure = Some(ipc_err("notify pose", e));
                         return CallbackProgression::Stop;
                     }
+                    poses(self.last_record());
                     if counting && self.counts.poses > opts.warmup {
                         let a2 = crate::alloc::snapshot();
                         let ours = a1.since(&a0).allocs;
@@ -487,7 +468,7 @@ mod tests {
     }
 
     fn tracker() -> Tracker {
-        Tracker::new(&Config::default(), true).unwrap()
+        Tracker::new(&Config::default()).unwrap()
     }
 
     #[test]
@@ -502,14 +483,15 @@ mod tests {
         assert_eq!(a.flags & POSE_NEW_SEGMENT, POSE_NEW_SEGMENT);
         push(&mut t, 1, false, &mut ev);
         let c = push(&mut t, 4, false, &mut ev);
+        let r = t.last_record();
+        assert_eq!((r.segment, r.seq), (0, 4));
         assert_eq!((c.skipped_before, c.skipped_total, c.segment), (2, 2, 0));
         let d = push(&mut t, 0, true, &mut ev);
         assert_eq!(d.segment, 1);
         assert_eq!(d.flags, POSE_NEW_SEGMENT | POSE_NEW_PUBLISHER);
         assert_eq!(d.skipped_before, 0);
         assert_eq!(t.counts.segments, 2);
-        assert_eq!(t.segments.len(), 2);
-        assert_eq!(t.segments[0].seqs, vec![0, 1, 4]);
+        assert_eq!(t.last_record().segment, 1);
         assert!(ev.contains(&TrackEvent::Skipped { seq: 4, count: 2 }));
     }
 
@@ -552,6 +534,6 @@ mod tests {
         h.flags = SWEEP_DISCONTINUITY;
         let m = t.handle(&h, &pts, false, &mut |_| {}, &mut || {});
         assert_eq!(m.segment, 1);
-        assert_eq!(m.matrix(), Matrix4::identity());
+        assert_eq!(m.matrix(), nalgebra::Matrix4::identity());
     }
 }
