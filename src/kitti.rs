@@ -172,15 +172,21 @@ pub fn read_poses(path: &Path) -> Result<Vec<Matrix4<f64>>> {
 /// Formats one pose as a KITTI line (shortest round-trip representation of each value).
 pub fn format_pose(m: &Matrix4<f64>) -> String {
     let mut s = String::with_capacity(200);
+    write_pose_fields(&mut s, m).expect("writing to a String cannot fail");
+    s
+}
+
+/// Writes the 12 values of a KITTI line (no newline) into `w`; allocates nothing.
+pub fn write_pose_fields(w: &mut impl std::fmt::Write, m: &Matrix4<f64>) -> std::fmt::Result {
     for r in 0..3 {
         for c in 0..4 {
-            if !s.is_empty() {
-                s.push(' ');
+            if r + c > 0 {
+                w.write_char(' ')?;
             }
-            s.push_str(&format!("{:e}", m[(r, c)]));
+            write!(w, "{:e}", m[(r, c)])?;
         }
     }
-    s
+    Ok(())
 }
 
 /// Writes poses in the KITTI format. Values round-trip exactly through [`read_poses`].

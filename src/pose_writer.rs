@@ -122,19 +122,19 @@ fn drain(
     tr: &Matrix4<f64>,
     done: &AtomicBool,
 ) -> Result<Written> {
-    let mut files: Vec<(PathBuf, u64, BufWriter<std::fs::File>)> = Vec::new();
+    let mut files = Files::default();
     let mut failed: Option<Error> = None;
     loop {
         // Read `done` before draining: a pose queued before `done` was set is seen below.
         let finished = done.load(Ordering::Acquire);
         while let Some(rec) = rx.dequeue() {
             if failed.is_none()
-                && let Err(e) = append(&mut files, dir, tr, &rec)
+                && let Err(e) = files.append(dir, tr, &rec)
             {
                 failed = Some(e);
             }
         }
-        for (path, _, w) in &mut files {
+        for (path, _, w) in &mut files.open {
             if failed.is_none()
                 && let Err(e) = w.flush()
             {
@@ -149,31 +149,72 @@ fn drain(
     match failed {
         Some(e) => Err(e),
         None => Ok(Written {
-            files: files.into_iter().map(|(p, n, _)| (p, n)).collect(),
+            files: files.open.into_iter().map(|(p, n, _)| (p, n)).collect(),
         }),
     }
 }
 
-fn append(
-    files: &mut Vec<(PathBuf, u64, BufWriter<std::fs::File>)>,
-    dir: &Path,
-    tr: &Matrix4<f64>,
-    rec: &PoseRecord,
-) -> Result<()> {
-    let path = segment_file(dir, rec.segment);
-    let k = match files.iter().position(|(p, _, _)| *p == path) {
-        Some(k) => k,
-        None => {
-            let f = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
-            files.push((path, 0, BufWriter::new(f)));
-            files.len() - 1
+/// The open segment files. Appending a pose allocates nothing (the line is formatted
+/// straight into the file's buffer): the process's allocation counters, which `houghlo
+/// track` reads around each sweep, see no writer activity between segment changes.
+#[derive(Default)]
+struct Files {
+    /// (path, poses written, writer) per segment seen, in order of first pose.
+    open: Vec<(PathBuf, u64, BufWriter<std::fs::File>)>,
+    /// Segment and index into `open` of the last pose.
+    current: Option<(u64, usize)>,
+}
+
+impl Files {
+    fn append(&mut self, dir: &Path, tr: &Matrix4<f64>, rec: &PoseRecord) -> Result<()> {
+        let k = match self.current {
+            Some((seg, k)) if seg == rec.segment => k,
+            _ => self.open_segment(dir, rec.segment)?,
+        };
+        let (path, n, w) = &mut self.open[k];
+        let cam = kitti::velo_to_cam(&rec.pose.to_homogeneous(), tr);
+        let mut line = IoFmt { w, err: None };
+        let ok = kitti::write_pose_fields(&mut line, &cam)
+            .and_then(|()| std::fmt::Write::write_char(&mut line, '\n'));
+        if ok.is_err() {
+            let e = line
+                .err
+                .unwrap_or_else(|| std::io::Error::other("formatting failed"));
+            return Err(Error::io(path.as_path(), e));
         }
-    };
-    let (path, n, w) = &mut files[k];
-    let cam = kitti::velo_to_cam(&rec.pose.to_homogeneous(), tr);
-    writeln!(w, "{}", kitti::format_pose(&cam)).map_err(|e| Error::io(path.as_path(), e))?;
-    *n += 1;
-    Ok(())
+        *n += 1;
+        Ok(())
+    }
+
+    fn open_segment(&mut self, dir: &Path, segment: u64) -> Result<usize> {
+        let path = segment_file(dir, segment);
+        let k = match self.open.iter().position(|(p, _, _)| *p == path) {
+            Some(k) => k,
+            None => {
+                let f = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
+                self.open.push((path, 0, BufWriter::new(f)));
+                self.open.len() - 1
+            }
+        };
+        self.current = Some((segment, k));
+        Ok(k)
+    }
+}
+
+/// `fmt::Write` over an `io::Write` (formatting without an intermediate `String`); keeps
+/// the I/O error that `fmt::Error` cannot carry.
+struct IoFmt<'a, W: Write> {
+    w: &'a mut W,
+    err: Option<std::io::Error>,
+}
+
+impl<W: Write> std::fmt::Write for IoFmt<'_, W> {
+    fn write_str(&mut self, s: &str) -> std::fmt::Result {
+        self.w.write_all(s.as_bytes()).map_err(|e| {
+            self.err = Some(e);
+            std::fmt::Error
+        })
+    }
 }
 
 #[cfg(test)]
