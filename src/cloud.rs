@@ -16,6 +16,7 @@
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
+use crate::table::{FixedTable, VoxelKey};
 use crate::{Config, RawPoint};
 
 /// A 3-D point (m).
@@ -63,7 +64,8 @@ pub struct PreprocessStats {
     pub input: usize,
     /// Raw points beyond `capacity.max_points` (the first `max_points` are used).
     pub truncated: usize,
-    /// Points outside `[min_range, max_range]` or non-finite.
+    /// Points outside `[min_range, max_range]` or non-finite, or (never, for a valid
+    /// config: `max_range / voxel_size <= 1e6` cells) beyond the voxel key range.
     pub cropped: usize,
     /// Points dropped because their voxel was new while the cloud was full
     /// (`capacity.max_voxels`): voxels are created in input order until the cloud is full,
@@ -89,7 +91,9 @@ pub struct Preprocessor {
     inv_voxel: f32,
     max_points: usize,
     normal_radius: f32,
-    voxels: CellTable,
+    /// Voxel key -> index into `sums` / `counts`. Full: a new voxel is refused and its
+    /// points counted in `voxel_overflow_points` (the cloud has no room for it anyway).
+    voxels: FixedTable,
     sums: Vec<[f64; 3]>,
     counts: Vec<u32>,
     grid: NeighbourGrid,
@@ -105,7 +109,7 @@ impl Preprocessor {
             inv_voxel: (1.0 / p.voxel_size) as f32,
             max_points: cfg.capacity.max_points,
             normal_radius: (cfg.features.normal_radius * p.voxel_size) as f32,
-            voxels: CellTable::new(max_voxels),
+            voxels: FixedTable::new(max_voxels),
             sums: Vec::with_capacity(max_voxels),
             counts: Vec::with_capacity(max_voxels),
             grid: NeighbourGrid::new(max_voxels),
@@ -114,7 +118,7 @@ impl Preprocessor {
 
     /// A cloud with capacity `capacity.max_voxels`.
     pub fn new_cloud(&self) -> Cloud {
-        Cloud::with_capacity(self.voxels.max_entries)
+        Cloud::with_capacity(self.voxels.capacity())
     }
 
     /// Crop + voxel grid + normals: `raw` -> `out` (cleared first). Allocates nothing.
@@ -139,7 +143,7 @@ impl Preprocessor {
         };
         // Never more voxels than the output cloud can hold (a caller-made cloud may be
         // smaller than `capacity.max_voxels`).
-        let limit = self.voxels.max_entries.min(out.capacity());
+        let limit = self.voxels.capacity().min(out.capacity());
         for p in &raw[..take] {
             let (x, y, z) = (p[0], p[1], p[2]);
             let r2 = x * x + y * y + z * z;
@@ -148,16 +152,17 @@ impl Preprocessor {
                 stats.cropped += 1;
                 continue;
             }
-            let key = pack(
-                (x * self.inv_voxel).floor() as i32,
-                (y * self.inv_voxel).floor() as i32,
-                (z * self.inv_voxel).floor() as i32,
-            );
+            // Beyond the key range: far outside any valid `max_range`, cropped as well.
+            let Some(key) = VoxelKey::of(&Point::new(x, y, z), self.inv_voxel) else {
+                stats.cropped += 1;
+                continue;
+            };
             let next = self.sums.len() as u32;
-            let id = match self.voxels.get(key) {
+            let id = match self.voxels.get(key.key()) {
                 Some(id) => id,
                 None if (next as usize) < limit => {
-                    self.voxels.insert_new(key, next);
+                    let inserted = self.voxels.insert(key.key(), next);
+                    debug_assert!(inserted.is_ok(), "limit <= capacity");
                     self.sums.push([0.0; 3]);
                     self.counts.push(0);
                     next
@@ -306,95 +311,18 @@ pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Option<Vector3<f64>> {
     Some(best.normalize())
 }
 
-const EMPTY: u64 = u64::MAX;
-
-/// Packs integer cell coordinates into a u64 (21 bits each, offset 2^20; bit 63 stays 0,
-/// so no key equals `EMPTY`). Coordinates beyond +-2^20 cells wrap: cropped clouds never
-/// get there (max_range / voxel_size <= 1e6), and grid queries check distances anyway.
-#[inline]
-fn pack(x: i32, y: i32, z: i32) -> u64 {
-    const OFF: i32 = 1 << 20;
-    const M: u64 = (1 << 21) - 1;
-    ((x.wrapping_add(OFF) as u64 & M) << 42)
-        | ((y.wrapping_add(OFF) as u64 & M) << 21)
-        | (z.wrapping_add(OFF) as u64 & M)
-}
-
-/// Open-addressing hash table cell key -> u32 with a fixed number of entries, at most half
-/// full (linear probing stays short). Cleared by resetting only the used slots.
-struct CellTable {
-    keys: Vec<u64>,
-    vals: Vec<u32>,
-    used: Vec<u32>,
-    shift: u32,
-    mask: usize,
-    max_entries: usize,
-}
-
-impl CellTable {
-    fn new(max_entries: usize) -> CellTable {
-        let size = (2 * max_entries).next_power_of_two().max(16);
-        CellTable {
-            keys: vec![EMPTY; size],
-            vals: vec![0; size],
-            used: Vec::with_capacity(max_entries),
-            shift: 64 - size.trailing_zeros(),
-            mask: size - 1,
-            max_entries,
-        }
-    }
-
-    fn clear(&mut self) {
-        for &s in &self.used {
-            self.keys[s as usize] = EMPTY;
-        }
-        self.used.clear();
-    }
-
-    fn len(&self) -> usize {
-        self.used.len()
-    }
-
-    #[inline]
-    fn home(&self, key: u64) -> usize {
-        // Fibonacci hashing: the top bits of key * 2^64 / phi.
-        (key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> self.shift) as usize
-    }
-
-    #[inline]
-    fn get(&self, key: u64) -> Option<u32> {
-        let mut s = self.home(key);
-        loop {
-            let k = self.keys[s];
-            if k == key {
-                return Some(self.vals[s]);
-            }
-            if k == EMPTY {
-                return None;
-            }
-            s = (s + 1) & self.mask;
-        }
-    }
-
-    /// Inserts a key known to be absent; the caller keeps `len() < max_entries`.
-    #[inline]
-    fn insert_new(&mut self, key: u64, val: u32) {
-        debug_assert!(self.len() < self.max_entries);
-        let mut s = self.home(key);
-        while self.keys[s] != EMPTY {
-            s = (s + 1) & self.mask;
-        }
-        self.keys[s] = key;
-        self.vals[s] = val;
-        self.used.push(s as u32);
-    }
-}
-
 /// Fixed-capacity 3-D neighbour grid (a hashed uniform grid, cell = search radius, points
 /// sorted by cell). Rebuilt per cloud into the same storage; queries visit the 27 cells
 /// around the query point.
+///
+/// Points beyond the voxel key range (+-[`VoxelKey::LIMIT`] cells) or non-finite are not
+/// indexed, and a query there finds nothing; cells are at least half a voxel and the config
+/// keeps `max_range` within 1e6 such cells, so a cropped cloud never has such points.
 pub struct NeighbourGrid {
-    cells: CellTable,
+    /// Cell key -> cell index (order of each cell's first point). Never full: it holds
+    /// `max_points` cells and a build indexes at most `max_points` points.
+    cells: FixedTable,
+    /// Cell of each input point (`NO_CELL`: not indexed).
     cell_of: Vec<u32>,
     start: Vec<u32>,
     fill: Vec<u32>,
@@ -404,11 +332,13 @@ pub struct NeighbourGrid {
     max_points: usize,
 }
 
+const NO_CELL: u32 = u32::MAX;
+
 impl NeighbourGrid {
     /// Storage for up to `max_points` points.
     pub fn new(max_points: usize) -> NeighbourGrid {
         NeighbourGrid {
-            cells: CellTable::new(max_points),
+            cells: FixedTable::new(max_points),
             cell_of: Vec::with_capacity(max_points),
             start: Vec::with_capacity(max_points + 1),
             fill: Vec::with_capacity(max_points + 1),
@@ -428,15 +358,6 @@ impl NeighbourGrid {
         self.sorted.is_empty()
     }
 
-    #[inline]
-    fn key(&self, q: &Point) -> (i32, i32, i32) {
-        (
-            (q.x * self.inv_cell).floor() as i32,
-            (q.y * self.inv_cell).floor() as i32,
-            (q.z * self.inv_cell).floor() as i32,
-        )
-    }
-
     /// Indexes `points` (at most `max_points`; extra points are ignored) with cell edge
     /// `cell` (m); radius queries are exact for radii <= `cell`. Allocates nothing.
     pub fn build(&mut self, points: &[Point], cell: f32) {
@@ -446,14 +367,16 @@ impl NeighbourGrid {
         self.cell_of.clear();
         self.start.clear();
         for p in &points[..n] {
-            let (x, y, z) = self.key(p);
-            let key = pack(x, y, z);
-            let c = match self.cells.get(key) {
+            let Some(key) = VoxelKey::of(p, self.inv_cell) else {
+                self.cell_of.push(NO_CELL);
+                continue;
+            };
+            let c = match self.cells.get(key.key()) {
                 Some(c) => c,
                 None => {
-                    // At most n <= max_points cells: always fits.
                     let c = self.start.len() as u32;
-                    self.cells.insert_new(key, c);
+                    let inserted = self.cells.insert(key.key(), c);
+                    debug_assert!(inserted.is_ok(), "at most max_points cells");
                     self.start.push(0);
                     c
                 }
@@ -461,7 +384,8 @@ impl NeighbourGrid {
             self.cell_of.push(c);
             self.start[c as usize] += 1;
         }
-        // Exclusive prefix sum: start[c] = first slot of cell c, start[ncells] = n.
+        // Exclusive prefix sum: start[c] = first slot of cell c, start[ncells] = indexed
+        // points.
         let mut acc = 0u32;
         for s in self.start.iter_mut() {
             let c = *s;
@@ -472,13 +396,16 @@ impl NeighbourGrid {
         self.fill.clear();
         self.fill.extend_from_slice(&self.start);
         self.sorted.clear();
-        self.sorted.resize(n, Point::origin());
+        self.sorted.resize(acc as usize, Point::origin());
         self.sorted_idx.clear();
-        self.sorted_idx.resize(n, 0);
+        self.sorted_idx.resize(acc as usize, 0);
         for (i, p) in points[..n].iter().enumerate() {
-            let c = self.cell_of[i] as usize;
-            let slot = self.fill[c] as usize;
-            self.fill[c] += 1;
+            let c = self.cell_of[i];
+            if c == NO_CELL {
+                continue;
+            }
+            let slot = self.fill[c as usize] as usize;
+            self.fill[c as usize] += 1;
             self.sorted[slot] = *p;
             self.sorted_idx[slot] = i as u32;
         }
@@ -491,17 +418,14 @@ impl NeighbourGrid {
         if self.sorted.is_empty() {
             return;
         }
+        let Some(centre) = VoxelKey::of(q, self.inv_cell) else {
+            return;
+        };
         let r2 = radius * radius;
-        let (cx, cy, cz) = self.key(q);
         for dx in -1..=1 {
             for dy in -1..=1 {
                 for dz in -1..=1 {
-                    let key = pack(
-                        cx.wrapping_add(dx),
-                        cy.wrapping_add(dy),
-                        cz.wrapping_add(dz),
-                    );
-                    if let Some(c) = self.cells.get(key) {
+                    if let Some(c) = self.cells.get(centre.neighbour([dx, dy, dz])) {
                         let (a, b) = (
                             self.start[c as usize] as usize,
                             self.start[c as usize + 1] as usize,

@@ -3,10 +3,12 @@
 //! `floor(r / b_r), floor(t / b_t)`, optional Gaussian smoothing, peak and second peak.
 //!
 //! Bounded by construction:
-//! - the table of each worker holds at most `capacity.hough_bins` bins (open addressing with
-//!   2x as many slots, so the load factor never exceeds 1/2). A vote for a new bin when the
-//!   table is full is dropped and counted (`dropped`); the table never grows. Worker tables
-//!   are merged into worker 0's table with the same rule.
+//! - the table of each worker ([`FixedTable`]) holds at most `capacity.hough_bins` bins. A
+//!   vote for a new bin when the table is full is dropped and counted (`dropped`): the
+//!   votes already cast decide the peak, and a bin first seen that late is unlikely to be
+//!   it. The table never grows. Worker tables are merged into worker 0's table with the
+//!   same rule, in insertion order (the table's iteration order), so the merged table and
+//!   the candidate list do not depend on the hash.
 //! - the key packs three 11-bit rotation fields and three 10-bit translation fields into a
 //!   u64 (`|r| / b_r < 1023`, `|t| / b_t < 511`; with the KITTI bins: all rotations and
 //!   +-51 m, and relative to a prior the offset from the prediction). A vote outside that
@@ -33,10 +35,12 @@ use rand_pcg::Pcg64Mcg;
 
 use crate::cloud::Point;
 use crate::geometry::{Pose, from_rotvec, rotvec, triplet_transform};
+use crate::table::FixedTable;
 
 /// Triplets per RNG chunk (the unit of work distribution).
 pub const CHUNK: usize = 1024;
-const EMPTY: u64 = u64::MAX;
+/// No peak (a key `pack` never produces: bit 63 stays 0).
+const NO_KEY: u64 = u64::MAX;
 const ROT_BITS: u32 = 11;
 const TRANS_BITS: u32 = 10;
 const SHIFTS: [u32; 6] = [0, 11, 22, 33, 43, 53];
@@ -97,94 +101,6 @@ pub struct HoughSummary {
     pub bins: u32,
 }
 
-/// Fixed-capacity open-addressing table: packed 6-D key -> votes. Linear probing, at most
-/// `max_bins` entries in `>= 2 * max_bins` slots; the occupied slots are listed so clearing
-/// and iteration cost O(bins), not O(slots).
-struct BinTable {
-    keys: Vec<u64>,
-    counts: Vec<u32>,
-    used: Vec<u32>,
-    mask: usize,
-    max_bins: usize,
-}
-
-#[inline]
-fn hash(key: u64) -> u64 {
-    // Fibonacci hashing of a SplitMix-style mix (keys differ in low bits of every field).
-    let mut x = key ^ (key >> 31);
-    x = x.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    x ^ (x >> 29)
-}
-
-impl BinTable {
-    fn new(max_bins: usize) -> BinTable {
-        let slots = (2 * max_bins).next_power_of_two();
-        BinTable {
-            keys: vec![EMPTY; slots],
-            counts: vec![0; slots],
-            used: Vec::with_capacity(max_bins),
-            mask: slots - 1,
-            max_bins,
-        }
-    }
-
-    /// Adds `n` votes; false (nothing stored) when the key is new and the table is full.
-    #[inline]
-    fn add(&mut self, key: u64, n: u32) -> bool {
-        let mut s = hash(key) as usize & self.mask;
-        loop {
-            let k = self.keys[s];
-            if k == key {
-                self.counts[s] += n;
-                return true;
-            }
-            if k == EMPTY {
-                if self.used.len() >= self.max_bins {
-                    return false;
-                }
-                self.keys[s] = key;
-                self.counts[s] = n;
-                self.used.push(s as u32);
-                return true;
-            }
-            s = (s + 1) & self.mask;
-        }
-    }
-
-    #[inline]
-    fn get(&self, key: u64) -> u32 {
-        let mut s = hash(key) as usize & self.mask;
-        loop {
-            let k = self.keys[s];
-            if k == key {
-                return self.counts[s];
-            }
-            if k == EMPTY {
-                return 0;
-            }
-            s = (s + 1) & self.mask;
-        }
-    }
-
-    fn clear(&mut self) {
-        for &s in &self.used {
-            self.keys[s as usize] = EMPTY;
-            self.counts[s as usize] = 0;
-        }
-        self.used.clear();
-    }
-
-    fn len(&self) -> usize {
-        self.used.len()
-    }
-
-    fn entries(&self) -> impl Iterator<Item = (u64, u32)> + '_ {
-        self.used
-            .iter()
-            .map(|&s| (self.keys[s as usize], self.counts[s as usize]))
-    }
-}
-
 /// Packs 6 bin indices; `None` when a field is out of range. Field values are kept in
 /// `[1, 2^bits - 2]` so a +-1 neighbour never leaves its field, which lets neighbours be
 /// formed by adding a signed packed offset.
@@ -220,7 +136,8 @@ fn chebyshev(a: &[i32; 6], b: &[i32; 6]) -> i32 {
 
 /// One worker's state: its table and counters.
 struct Worker {
-    table: BinTable,
+    /// Packed 6-D key -> votes.
+    table: FixedTable,
     /// (key, correspondence indices) of every vote cast, in draw order; capacity fixed.
     rec: Vec<(u64, [u32; 3])>,
     dropped: u32,
@@ -263,7 +180,7 @@ impl Hough {
         Hough {
             workers: (0..threads)
                 .map(|_| Worker {
-                    table: BinTable::new(max_bins),
+                    table: FixedTable::new(max_bins),
                     rec: Vec::with_capacity(max_votes.div_ceil(threads)),
                     dropped: 0,
                     out_of_range: 0,
@@ -275,7 +192,7 @@ impl Hough {
             scores: Vec::with_capacity(max_candidates.min(max_bins)),
             kernel: Vec::with_capacity(729),
             kernel_sigma: f64::NAN,
-            peak_key: EMPTY,
+            peak_key: NO_KEY,
             prior: None,
         }
     }
@@ -310,7 +227,7 @@ impl Hough {
         prior: Option<&Pose>,
         p: &HoughParams,
     ) -> HoughSummary {
-        self.peak_key = EMPTY;
+        self.peak_key = NO_KEY;
         self.prior = prior.copied();
         for w in &mut self.workers {
             w.table.clear();
@@ -345,7 +262,7 @@ impl Hough {
         let base = &mut first[0];
         for w in rest.iter() {
             for (k, c) in w.table.entries() {
-                if !base.table.add(k, c) {
+                if base.table.add(k, c).is_err() {
                     base.dropped += c;
                 }
             }
@@ -359,7 +276,7 @@ impl Hough {
         summary.out_of_range = base.out_of_range;
         summary.passed = base.passed;
         summary.bins = base.table.len() as u32;
-        if base.table.len() == 0 {
+        if base.table.is_empty() {
             return summary;
         }
         self.find_peak(p, &mut summary);
@@ -390,15 +307,14 @@ impl Hough {
             let mut s = 0.0;
             for &(off, w) in &self.kernel {
                 let nk = (key as i64 + off) as u64;
-                let c = table.get(nk);
-                if c > 0 {
+                if let Some(c) = table.get(nk) {
                     s += w * c as f64;
                 }
             }
             s
         };
         self.scores.clear();
-        let mut best = (f64::MIN, EMPTY, 0u32);
+        let mut best = (f64::MIN, NO_KEY, 0u32);
         let better = |s: f64, k: u64, b: &(f64, u64, u32)| s > b.0 || (s == b.0 && k < b.1);
         for &(raw, key) in &self.cand {
             let s = score(key, raw);
@@ -408,7 +324,7 @@ impl Hough {
             }
         }
         let peak_idx = unpack(best.1);
-        let mut second = (0.0f64, EMPTY, 0u32);
+        let mut second = (0.0f64, NO_KEY, 0u32);
         for (&(raw, key), &s) in self.cand.iter().zip(&self.scores) {
             if chebyshev(&unpack(key), &peak_idx) > p.second_peak_radius && better(s, key, &second)
             {
@@ -442,7 +358,7 @@ impl Hough {
     /// Calls `f(triplet correspondences)` for every triplet of the last vote whose bin lies
     /// within `radius` bins (Chebyshev) of the peak.
     pub fn for_each_peak_triplet(&self, radius: i32, mut f: impl FnMut(&[u32; 3])) {
-        if self.peak_key == EMPTY {
+        if self.peak_key == NO_KEY {
             return;
         }
         let peak = unpack(self.peak_key);
@@ -550,7 +466,7 @@ fn vote_range(w: &mut Worker, start: usize, end: usize, inp: &VoteInput) {
         match pack(idx) {
             None => w.out_of_range += 1,
             Some(k) => {
-                if w.table.add(k, 1) {
+                if w.table.add(k, 1).is_ok() {
                     w.rec.push((k, [a as u32, b as u32, c as u32]));
                 } else {
                     w.dropped += 1;
@@ -590,21 +506,5 @@ mod tests {
             let b = unpack(k);
             assert!((0..6).all(|d| (a[d] - b[d]).abs() <= 1), "{a:?} vs {b:?}");
         }
-    }
-
-    #[test]
-    fn table_is_bounded_and_counts() {
-        let mut t = BinTable::new(4);
-        for k in 0..4u64 {
-            assert!(t.add(k * 7, 1));
-        }
-        assert!(t.add(7, 2));
-        assert!(!t.add(1000, 1));
-        assert_eq!(t.get(7), 3);
-        assert_eq!(t.get(1000), 0);
-        assert_eq!(t.len(), 4);
-        t.clear();
-        assert_eq!(t.len(), 0);
-        assert_eq!(t.get(7), 0);
     }
 }

@@ -26,6 +26,7 @@ pub mod ply;
 pub mod recall;
 pub mod registration;
 pub mod sim;
+pub mod table;
 
 pub use config::Config;
 pub use error::{Error, Result};

@@ -25,9 +25,7 @@ use nalgebra::Point3;
 
 use crate::cloud::{Normal, Point};
 use crate::geometry::Pose;
-
-const EMPTY: u64 = u64::MAX;
-const FIELD: i64 = 1 << 20;
+use crate::table::{FixedTable, VoxelKey};
 
 /// What an insert did.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -38,7 +36,8 @@ pub struct InsertStats {
     /// point (normal: the map is saturated there).
     pub skipped: usize,
     /// Points not stored because their voxel did not exist and could not be created (map
-    /// full after evicting the oldest voxels), or outside the key range (+-1e6 voxels).
+    /// full after evicting the oldest voxels), or outside the key range
+    /// (+-[`VoxelKey::LIMIT`] voxels) or non-finite.
     pub dropped: usize,
     /// Voxels evicted (oldest first) to make room.
     pub evicted: usize,
@@ -60,10 +59,9 @@ pub struct VoxelMap {
     per_voxel: usize,
     min_spacing2: f32,
     capacity: usize,
-    /// Open addressing: (voxel key, dense index); 2x capacity slots, linear probing,
-    /// backward-shift deletion (no tombstones).
-    slots: Vec<(u64, u32)>,
-    mask: usize,
+    /// Voxel key -> dense index. Never refuses a key: the map checks `len() < capacity`
+    /// (evicting first, see the module documentation) before it creates a voxel.
+    index: FixedTable,
     /// Dense voxel arrays (len = voxels in use).
     vox_key: Vec<u64>,
     vox_count: Vec<u16>,
@@ -75,20 +73,12 @@ pub struct VoxelMap {
     stamp: u32,
 }
 
-#[inline]
-fn hash(key: u64) -> usize {
-    let mut x = key ^ (key >> 29);
-    x = x.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    (x ^ (x >> 32)) as usize
-}
-
 impl VoxelMap {
     /// A map of at most `capacity` voxels of edge `voxel_size` (m), `points_per_voxel`
     /// points each. Allocates all storage now.
     pub fn new(capacity: usize, voxel_size: f64, points_per_voxel: usize) -> VoxelMap {
         let capacity = capacity.max(1);
         let per_voxel = points_per_voxel.clamp(1, u16::MAX as usize);
-        let slots = (2 * capacity).next_power_of_two();
         let voxel = voxel_size as f32;
         VoxelMap {
             voxel,
@@ -96,8 +86,7 @@ impl VoxelMap {
             per_voxel,
             min_spacing2: voxel * voxel / per_voxel as f32,
             capacity,
-            slots: vec![(EMPTY, 0); slots],
-            mask: slots - 1,
+            index: FixedTable::new(capacity),
             vox_key: Vec::with_capacity(capacity),
             vox_count: Vec::with_capacity(capacity),
             vox_stamp: Vec::with_capacity(capacity),
@@ -128,17 +117,7 @@ impl VoxelMap {
 
     /// Removes everything (O(voxels in use)).
     pub fn clear(&mut self) {
-        if self.vox_key.len() * 8 >= self.slots.len() {
-            self.slots.fill((EMPTY, 0));
-        } else {
-            // Few voxels: delete them one by one (backward shift keeps probe chains valid;
-            // blanking slots in arbitrary order would not).
-            for i in 0..self.vox_key.len() {
-                if let Some(s) = self.find_slot(self.vox_key[i]) {
-                    self.slot_remove(s);
-                }
-            }
-        }
+        self.index.clear();
         self.vox_key.clear();
         self.vox_count.clear();
         self.vox_stamp.clear();
@@ -146,76 +125,18 @@ impl VoxelMap {
     }
 
     #[inline]
-    fn coords(&self, p: &Point) -> Option<[i64; 3]> {
-        let c = [
-            (p.x * self.inv).floor() as i64,
-            (p.y * self.inv).floor() as i64,
-            (p.z * self.inv).floor() as i64,
-        ];
-        c.iter().all(|v| v.abs() < FIELD - 1).then_some(c)
-    }
-
-    #[inline]
-    fn key(c: [i64; 3]) -> u64 {
-        ((c[0] + FIELD) as u64) | (((c[1] + FIELD) as u64) << 21) | (((c[2] + FIELD) as u64) << 42)
-    }
-
-    #[inline]
-    fn find_slot(&self, key: u64) -> Option<usize> {
-        let mut s = hash(key) & self.mask;
-        loop {
-            let (k, _) = self.slots[s];
-            if k == key {
-                return Some(s);
-            }
-            if k == EMPTY {
-                return None;
-            }
-            s = (s + 1) & self.mask;
-        }
-    }
-
-    #[inline]
     fn find(&self, key: u64) -> Option<usize> {
-        self.find_slot(key).map(|s| self.slots[s].1 as usize)
-    }
-
-    fn slot_remove(&mut self, mut i: usize) {
-        let mut j = i;
-        loop {
-            j = (j + 1) & self.mask;
-            let (k, _) = self.slots[j];
-            if k == EMPTY {
-                break;
-            }
-            let h = hash(k) & self.mask;
-            // The entry at j may move to the hole i unless its home h lies cyclically in
-            // (i, j].
-            let stays = if i <= j {
-                i < h && h <= j
-            } else {
-                i < h || h <= j
-            };
-            if !stays {
-                self.slots[i] = self.slots[j];
-                i = j;
-            }
-        }
-        self.slots[i] = (EMPTY, 0);
+        self.index.get(key).map(|v| v as usize)
     }
 
     /// Removes dense voxel `v` (swap-remove: the last voxel moves into `v`).
     fn remove_voxel(&mut self, v: usize) {
-        let key = self.vox_key[v];
-        if let Some(s) = self.find_slot(key) {
-            self.slot_remove(s);
-        }
+        self.index.remove(self.vox_key[v]);
         self.n_points -= self.vox_count[v] as usize;
         let last = self.vox_key.len() - 1;
         if v != last {
-            let lk = self.vox_key[last];
-            if let Some(s) = self.find_slot(lk) {
-                self.slots[s].1 = v as u32;
+            if let Some(i) = self.index.get_mut(self.vox_key[last]) {
+                *i = v as u32;
             }
             let k = self.per_voxel;
             let n = self.vox_count[last] as usize;
@@ -297,11 +218,11 @@ impl VoxelMap {
             } else {
                 Normal::zeros()
             };
-            let Some(c) = self.coords(&q) else {
+            let Some(key) = VoxelKey::of(&q, self.inv) else {
                 st.dropped += 1;
                 continue;
             };
-            let key = Self::key(c);
+            let key = key.key();
             let v = match self.find(key) {
                 Some(v) => v,
                 None => {
@@ -310,11 +231,8 @@ impl VoxelMap {
                         continue;
                     }
                     let v = self.len();
-                    let mut s = hash(key) & self.mask;
-                    while self.slots[s].0 != EMPTY {
-                        s = (s + 1) & self.mask;
-                    }
-                    self.slots[s] = (key, v as u32);
+                    let inserted = self.index.insert(key, v as u32);
+                    debug_assert!(inserted.is_ok(), "len() < capacity");
                     self.vox_key.push(key);
                     self.vox_count.push(0);
                     self.vox_stamp.push(self.stamp);
@@ -345,22 +263,23 @@ impl VoxelMap {
     #[inline]
     pub fn nearest(&self, q: &Point, max_dist: f32) -> Option<Neighbour> {
         let r = max_dist.min(self.voxel);
-        let c = self.coords(q)?;
+        let centre = VoxelKey::of(q, self.inv)?;
+        let c = centre.cell();
         // Per axis: the own voxel first, then the neighbours whose face the ball crosses
-        // (one when r <= voxel / 2, else possibly both), with the gap to that face.
-        let mut axes = [[(0i64, 0.0f32); 3]; 3];
+        // (one when r <= voxel / 2, else possibly both), with the offset to that voxel and
+        // the gap to that face.
+        let mut axes = [[(0i32, 0.0f32); 3]; 3];
         let mut counts = [1usize; 3];
         for d in 0..3 {
             let x = q[d] * self.inv - c[d] as f32;
-            axes[d][0] = (c[d], 0.0);
             let lo = x * self.voxel;
             let hi = (1.0 - x) * self.voxel;
             if lo < r {
-                axes[d][counts[d]] = (c[d] - 1, lo * lo);
+                axes[d][counts[d]] = (-1, lo * lo);
                 counts[d] += 1;
             }
             if hi < r {
-                axes[d][counts[d]] = (c[d] + 1, hi * hi);
+                axes[d][counts[d]] = (1, hi * hi);
                 counts[d] += 1;
             }
         }
@@ -374,7 +293,7 @@ impl VoxelMap {
                     if gx + gy + gz >= best2 {
                         continue;
                     }
-                    let Some(v) = self.find(Self::key([x, y, z])) else {
+                    let Some(v) = self.find(centre.neighbour([x, y, z])) else {
                         continue;
                     };
                     let base = v * k;
