@@ -550,6 +550,16 @@ impl Config {
         v.range("features.normal_radius", f.normal_radius, 0.5, 20.0)?;
         v.range("features.fpfh_radius", f.fpfh_radius, 0.5, 50.0)?;
         v.range("features.keypoint_voxel", f.keypoint_voxel, 1.0, 50.0)?;
+        // Every grid over a cropped cloud (voxels, normal and FPFH neighbour grids; the
+        // keypoint grid and the prior gate are coarser) stays inside the voxel key range
+        // (`table::VoxelKey::LIMIT`, 1048574 cells), so no cropped point is ever rejected.
+        let min_cell = p.voxel_size * f.normal_radius.min(f.fpfh_radius).min(1.0);
+        v.check(
+            "preprocess.max_range",
+            p.max_range / min_cell <= 1e6,
+            "must be at most 1e6 x the smallest grid cell \
+             (preprocess.voxel_size x min(1, features.normal_radius, features.fpfh_radius))",
+        )?;
         v.range(
             "features.max_keypoint_normal_z",
             f.max_keypoint_normal_z,
