@@ -67,7 +67,9 @@ impl Default for Capacity {
 pub struct Preprocess {
     /// Points closer than this (m) are dropped (the car itself).
     pub min_range: f64,
-    /// Points farther than this (m) are dropped.
+    /// Points farther than this (m) are dropped. At most 1e6 times the smallest grid cell
+    /// (`voxel_size x min(1, features.normal_radius, features.fpfh_radius)`), the range of
+    /// the voxel key.
     pub max_range: f64,
     /// Voxel edge v (m); many other lengths are multiples of it.
     pub voxel_size: f64,
@@ -679,6 +681,20 @@ mod tests {
         let err = Config::from_toml("[hough]\nrot_bin = -1.0\n", Path::new("y.toml")).unwrap_err();
         let s = err.to_string();
         assert!(s.contains("y.toml") && s.contains("hough.rot_bin"), "{s}");
+    }
+
+    #[test]
+    fn grid_cells_stay_inside_the_voxel_key_range() {
+        // 1e4 m over 0.005 m normal-grid cells: 2e6 cells, beyond the key range.
+        let fine = "[preprocess]\nmax_range = 1e4\nvoxel_size = 0.01\n";
+        let err = Config::from_toml(
+            &format!("{fine}[features]\nnormal_radius = 0.5\n"),
+            Path::new("z.toml"),
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("preprocess.max_range"), "{err}");
+        // 1e4 m over 0.01 m voxels: 1e6 cells, accepted.
+        Config::from_toml(fine, Path::new("z.toml")).unwrap();
     }
 
     #[test]
