@@ -28,6 +28,7 @@ pub mod pose_writer;
 pub mod recall;
 pub mod registration;
 pub mod sim;
+pub mod table;
 
 pub use config::Config;
 pub use error::{Error, Result};
