@@ -135,7 +135,9 @@ section! {
     pub struct Preprocess {
         /// Points closer than this (m) are dropped (the car itself).
         min_range: f64 = 3.0 => range(0, 1e4),
-        /// Points farther than this (m) are dropped.
+        /// Points farther than this (m) are dropped. At most 1e6 times the smallest grid
+        /// cell (`voxel_size x min(1, features.normal_radius, features.fpfh_radius)`), the
+        /// range of the voxel key.
         max_range: f64 = 100.0 => range(0.1, 1e4),
         /// Voxel edge v (m); many other lengths are multiples of it.
         voxel_size: f64 = 0.3 => range(0.01, 10),
@@ -474,6 +476,17 @@ impl Config {
             self.preprocess.max_range > self.preprocess.min_range,
             "must be greater than preprocess.min_range",
         )?;
+        // Every grid over a cropped cloud (voxels, normal and FPFH neighbour grids; the
+        // keypoint grid and the prior gate are coarser) stays inside the voxel key range
+        // (`table::VoxelKey::LIMIT`, 1048574 cells), so no cropped point is ever rejected.
+        let (p, f) = (&self.preprocess, &self.features);
+        let min_cell = p.voxel_size * f.normal_radius.min(f.fpfh_radius).min(1.0);
+        v.check(
+            "preprocess.max_range",
+            p.max_range / min_cell <= 1e6,
+            "must be at most 1e6 x the smallest grid cell \
+             (preprocess.voxel_size x min(1, features.normal_radius, features.fpfh_radius))",
+        )?;
         v.range(
             "hough.smooth_candidates",
             self.hough.smooth_candidates as f64,
@@ -571,6 +584,20 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("preprocess.max_range"), "{err}");
+    }
+
+    #[test]
+    fn grid_cells_stay_inside_the_voxel_key_range() {
+        // 1e4 m over 0.005 m normal-grid cells: 2e6 cells, beyond the key range.
+        let fine = "[preprocess]\nmax_range = 1e4\nvoxel_size = 0.01\n";
+        let err = Config::from_toml(
+            &format!("{fine}[features]\nnormal_radius = 0.5\n"),
+            Path::new("z.toml"),
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("preprocess.max_range"), "{err}");
+        // 1e4 m over 0.01 m voxels: 1e6 cells, accepted.
+        Config::from_toml(fine, Path::new("z.toml")).unwrap();
     }
 
     #[test]
