@@ -689,3 +689,57 @@ fn kitti_front_end_report() {
         }
     });
 }
+
+/// The two nearest-neighbour structures of the per-sweep path (the neighbour grid of the
+/// front end and the voxel map of ICP) against a k-d tree (kiddo) as the reference: the
+/// same nearest distance whenever the tree's nearest point lies within the query radius,
+/// and no result otherwise.
+#[test]
+fn nearest_neighbours_match_a_kd_tree() {
+    use houghlo::geometry::Pose;
+    use houghlo::map::VoxelMap;
+    use kiddo::{ImmutableKdTree, SquaredEuclidean};
+    let cfg = Config::default();
+    let mut pre = Preprocessor::new(&cfg);
+    let mut cloud = pre.new_cloud();
+    pre.voxelize(&scene(11, 30.0, 0.05), &mut cloud);
+    let pts = &cloud.points;
+    let coords: Vec<[f32; 3]> = pts.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&coords).unwrap();
+    let one = std::num::NonZero::new(1).unwrap();
+    let (radius, edge) = (0.45f32, 1.0f32);
+    let mut grid = NeighbourGrid::new(pts.len());
+    grid.build(pts, radius);
+    // Voxels of `edge` keep up to 1000 points each: the map stores every point of the
+    // cloud (none closer than its spacing rule allows is skipped, checked below).
+    let mut map = VoxelMap::new(pts.len(), edge as f64, 1000);
+    let st = map.insert(pts, &[], &Pose::identity());
+    assert_eq!(st.added + st.skipped, pts.len());
+    let mut rng = Rng(5);
+    let (mut hits, mut checked) = (0, 0);
+    for _ in 0..2000 {
+        let i = ((rng.range(0.0, 1.0) * pts.len() as f32) as usize).min(pts.len() - 1);
+        let q = pts[i] + Vector3::new(rng.range(-0.4, 0.4), rng.range(-0.4, 0.4), rng.range(-0.4, 0.4));
+        let nn = tree
+            .query(&[q.x, q.y, q.z])
+            .nearest_n::<SquaredEuclidean<f32>>(one)
+            .execute();
+        let want = nn[0].distance;
+        let near = want <= radius * radius;
+        let got = grid.nearest(&q, radius).map(|(_, d2)| d2);
+        match got {
+            Some(d2) => assert!((d2 - want).abs() <= 1e-5 * (1.0 + want), "grid {d2} vs tree {want}"),
+            None => assert!(!near, "grid missed a neighbour at {want}"),
+        }
+        if st.skipped == 0 {
+            let got = map.nearest(&q, radius).map(|n| n.dist2);
+            match got {
+                Some(d2) => assert!((d2 - want).abs() <= 1e-5 * (1.0 + want), "map {d2} vs tree {want}"),
+                None => assert!(!near, "map missed a neighbour at {want}"),
+            }
+        }
+        hits += usize::from(near);
+        checked += 1;
+    }
+    assert!(hits > checked / 2, "{hits} of {checked} queries had a neighbour");
+}
