@@ -15,10 +15,11 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use houghlo::ipc::Endpoints;
-use houghlo::ipc::lidar::{self, PublishOptions, SimSource};
+use houghlo::ipc::lidar::{self, PublishOptions};
 use houghlo::ipc::messages::{SweepHeader, wall_ns};
 use houghlo::odometry::record::Percentiles;
 use houghlo::sim::{ScenePreset, SimSpec, Simulator};
+use houghlo::source::SimSource;
 use houghlo::{Config, RawPoint};
 use iceoryx2::prelude::*;
 

@@ -1,8 +1,8 @@
 //! Latency, memory and allocation benchmark of [`Odometry::push`] (`houghlo bench`).
 //!
 //! The measurement is built to be honest on a small computer:
-//! - every sweep is loaded into memory first ([`Sweeps::kitti`], [`Sweeps::sim`]), so disk
-//!   reads and ray casting are not in the latency;
+//! - every sweep is loaded into memory first ([`Sweeps::load`] from any
+//!   [`SweepSource`]), so disk reads and ray casting are not in the latency;
 //! - only `push` is timed; per-stage times come from [`PoseEstimate::stages`];
 //! - the odometry runs its parallel stages on its registration workspace's rayon pool of
 //!   `hough.threads` threads: [`run`] sets that from [`Options::threads`] and then counts
@@ -23,7 +23,7 @@ use crate::error::{Error, Result};
 use crate::eval::{self, Metrics};
 use crate::odometry::record::{Percentiles, StatusCounts};
 use crate::odometry::{Odometry, PoseEstimate};
-use crate::sim::{SimSpec, Simulator};
+use crate::source::SweepSource;
 use crate::{Config, RawPoint, Sweep, kitti};
 
 /// Latency budget of a 10 Hz sensor (ms).
@@ -44,76 +44,27 @@ pub struct Sweeps {
 }
 
 impl Sweeps {
-    /// Loads frames `start, start + step, ...` (at most `frames`) of KITTI sequence `seq`
-    /// under `root`, each cut to `max_points`.
-    pub fn kitti(
-        root: &Path,
-        seq: &str,
-        start: usize,
-        frames: Option<usize>,
-        step: usize,
-        max_points: usize,
-    ) -> Result<Sweeps> {
-        let ds = kitti::Dataset::open(root, seq)?;
-        let idx = ds.frame_indices(start, frames, step);
-        if idx.is_empty() {
-            return Err(Error::Input(format!(
-                "{}: no frames selected (sequence {seq} has {} frames, start {start})",
-                root.display(),
-                ds.len()
-            )));
+    /// Reads every frame of `src` into memory, each cut to `max_points` (as the odometry's
+    /// sweep buffer would cut it).
+    pub fn load(src: &mut dyn SweepSource, max_points: usize) -> Result<Sweeps> {
+        if src.is_empty() {
+            return Err(Error::Input(format!("{}: no frames", src.describe())));
         }
-        let mut points = Vec::with_capacity(idx.len());
+        let n = src.len();
+        let mut buf = vec![[0.0f32; 4]; max_points];
+        let mut points = Vec::with_capacity(n);
         let mut truncated = 0;
-        for &i in &idx {
-            let (mut p, _) = kitti::read_bin(&ds.scans[i])?;
-            if p.len() > max_points {
-                p.truncate(max_points);
-                truncated += 1;
-            }
-            points.push(p);
+        for i in 0..n {
+            let filled = src.fill(i, &mut buf)?;
+            truncated += usize::from(filled.truncated > 0);
+            points.push(buf[..filled.kept].to_vec());
         }
         Ok(Sweeps {
-            source: format!(
-                "kitti {} seq {seq}: {} frames from {start} step {step}",
-                root.display(),
-                idx.len()
-            ),
+            source: src.describe(),
             points,
-            stamps_ns: idx.iter().map(|&i| ds.stamp_ns(i)).collect(),
-            gt_cam: ds.gt_for(&idx),
-            tr: ds.tr,
-            truncated,
-        })
-    }
-
-    /// Renders every sweep of `spec` (`label` names it in the report), each cut to
-    /// `max_points`.
-    pub fn sim(spec: &SimSpec, label: &str, max_points: usize) -> Result<Sweeps> {
-        let mut sim = Simulator::new(spec)?;
-        if sim.is_empty() {
-            return Err(Error::Input(format!(
-                "{label}: the simulated route has no sweeps"
-            )));
-        }
-        let mut points = Vec::with_capacity(sim.len());
-        let mut truncated = 0;
-        for i in 0..sim.len() {
-            let mut p = Vec::with_capacity(sim.max_points());
-            sim.sweep_into(i, &mut p);
-            if p.len() > max_points {
-                p.truncate(max_points);
-                truncated += 1;
-            }
-            p.shrink_to_fit();
-            points.push(p);
-        }
-        Ok(Sweeps {
-            source: format!("{label}: {} sweeps", sim.len()),
-            stamps_ns: (0..sim.len()).map(|i| sim.stamp_ns(i)).collect(),
-            gt_cam: Some((0..sim.len()).map(|i| sim.pose_cam(i)).collect()),
-            tr: sim.tr(),
-            points,
+            stamps_ns: (0..n).map(|i| src.stamp_ns(i)).collect(),
+            gt_cam: (0..n).map(|i| src.gt_cam(i)).collect(),
+            tr: src.tr(),
             truncated,
         })
     }

@@ -1,10 +1,16 @@
 //! houghlo: LiDAR odometry by sparse 6D Hough voting.
 //!
 //! Data flow of one sweep (see `README.md` and the module docs):
-//! `kitti`/`sim`/`ipc` produce a sweep (`&[[f32; 4]]`, x y z reflectance) ->
-//! [`odometry::Odometry::push`] -> `registration` (`cloud` voxel grid + normals ->
-//! `features` FPFH -> `matching` correspondences -> `hough` triplet voting -> re-fit -> `icp`)
-//! -> a chained pose -> poses file / iceoryx2 pose stream / `eval` metric.
+//! a [`source::SweepSource`] (`kitti`, `sim`) or `ipc` produces a sweep (`&[[f32; 4]]`,
+//! x y z reflectance) -> [`odometry::Odometry::push`] -> `registration` (`cloud` voxel
+//! grid + normals -> `features` FPFH -> `matching` correspondences -> `hough` triplet
+//! voting -> re-fit -> `icp`) -> a chained pose -> poses file / iceoryx2 pose stream / `eval` metric.
+//! [`pipeline::run`] is the offline loop (`replay`, `demo`).
+//!
+//! Cargo features (see `Cargo.toml`): without any, the crate is the embeddable odometry
+//! core; `sim` adds the simulator, `source::SimSource` and the `recall` benchmark, `ipc`
+//! the iceoryx2 transport, `plot` the trajectory PNGs, `cli` (default) all of them and the
+//! `houghlo` binary.
 
 pub mod alloc;
 pub mod bench;
@@ -16,16 +22,22 @@ pub mod features;
 pub mod geometry;
 pub mod hough;
 pub mod icp;
+#[cfg(feature = "ipc")]
 pub mod ipc;
 pub mod kitti;
 pub mod map;
 pub mod matching;
 pub mod odometry;
+pub mod pipeline;
+#[cfg(feature = "plot")]
 pub mod plot;
 pub mod ply;
+#[cfg(feature = "sim")]
 pub mod recall;
 pub mod registration;
+#[cfg(feature = "sim")]
 pub mod sim;
+pub mod source;
 
 pub use config::Config;
 pub use error::{Error, Result};

@@ -4,11 +4,20 @@
 
 use std::path::PathBuf;
 
-use houghlo::Config;
 use houghlo::bench::{self, Options, Sweeps};
 use houghlo::sim::ScenePreset;
+use houghlo::source::{KittiSource, SimSource};
+
+use super::args::{ConfigArg, JsonArg, WindowArgs};
+
+/// Simulated sweeps when `--frames` is not given.
+const DEFAULT_SIM_FRAMES: usize = 300;
 
 #[derive(clap::Args)]
+#[command(mut_arg("frames", |a| a.help(
+    "Sweeps to load (all of the sequence / 300 simulated when omitted). All are held in \
+     memory (~2 MB per 120k-point sweep) so reading is not timed"
+)))]
 pub struct Args {
     /// KITTI odometry root (holds `sequences/XX/`); needs `--seq`.
     #[arg(long, requires = "seq", conflicts_with = "sim")]
@@ -35,16 +44,8 @@ pub struct Args {
     /// With `--sim`: simulator seed (scene and noise).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Use every K-th pose / frame (dropped frames).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-    pub step: u64,
-    /// First pose / frame.
-    #[arg(long, default_value_t = 0)]
-    pub start: usize,
-    /// Sweeps to load (all of the sequence / 300 simulated when omitted). All are held in
-    /// memory (~2 MB per 120k-point sweep) so reading is not timed.
-    #[arg(long)]
-    pub frames: Option<usize>,
+    #[command(flatten)]
+    pub window: WindowArgs,
     /// Sweeps pushed before latency and allocations are recorded.
     #[arg(long, default_value_t = 5)]
     pub warmup: usize,
@@ -54,19 +55,17 @@ pub struct Args {
     /// Sample RSS every this many sweeps.
     #[arg(long, default_value_t = 100)]
     pub rss_every: usize,
-    /// Odometry config (defaults = configs/kitti.toml).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Print one JSON object instead of the table.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = Config::load(a.config.as_deref())?;
+    let cfg = a.config.load()?;
     if a.memory {
         let m = bench::memory(&cfg)?;
-        if a.json {
+        if a.json.json {
             println!("{}", m.json()?);
         } else {
             print!("{}", m.table());
@@ -76,7 +75,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let max_points = cfg.capacity.max_points;
     let data = match (&a.kitti, &a.seq) {
         (Some(root), Some(seq)) => {
-            Sweeps::kitti(root, seq, a.start, a.frames, a.step as usize, max_points)?
+            let mut src = KittiSource::open(root, seq, a.window.window(None))?;
+            Sweeps::load(&mut src, max_points)?
         }
         _ => {
             let spec = super::sim_spec(
@@ -84,19 +84,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 a.calib.clone(),
                 a.preset,
                 a.seed,
-                a.start,
-                a.frames.unwrap_or(300),
-                a.step,
+                a.window.window(Some(DEFAULT_SIM_FRAMES)),
             );
-            let route = a
-                .trajectory
-                .as_ref()
-                .map_or("built-in route".to_string(), |t| t.display().to_string());
-            let label = format!(
-                "sim {:?} along {route}, seed {}, start {}, step {}",
-                a.preset, a.seed, a.start, a.step
-            );
-            Sweeps::sim(&spec, &label, max_points)?
+            Sweeps::load(&mut SimSource::from_spec(&spec)?, max_points)?
         }
     };
     if data.truncated > 0 {
@@ -111,7 +101,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         rss_every: a.rss_every,
     };
     let report = bench::run(&cfg, &data, &opts)?;
-    if a.json {
+    if a.json.json {
         println!("{}", report.json()?);
     } else {
         print!("{}", report.table());

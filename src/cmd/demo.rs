@@ -4,17 +4,21 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use houghlo::odometry::{Odometry, record};
+use houghlo::kitti;
 use houghlo::sim::{ScenePreset, Simulator};
-use houghlo::{Config, Sweep, kitti};
+use houghlo::source::SimSource;
 
-use super::replay::{plot, progress};
+use super::args::{ConfigArg, JsonArg, WindowArgs};
+use super::offline::{self, Files};
 
+// `--frames` has a default here (the shared group's is "all"): a demo needs no options.
 #[derive(clap::Args)]
+#[command(mut_arg("frames", |a| a
+    .help("Sweeps to simulate (at most the route's length)")
+    .default_value("300")))]
 pub struct Args {
-    /// Sweeps to simulate (at most the route's length).
-    #[arg(long, default_value_t = 300)]
-    pub frames: usize,
+    #[command(flatten)]
+    pub window: WindowArgs,
     /// KITTI ground-truth poses file (cam0) to drive along instead of the built-in route.
     #[arg(long)]
     pub trajectory: Option<PathBuf>,
@@ -24,24 +28,16 @@ pub struct Args {
     /// Scene around the route.
     #[arg(long, value_enum, default_value_t = ScenePreset::Urban)]
     pub preset: ScenePreset,
-    /// Use every K-th pose (dropped frames: K x 0.1 s between sweeps).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-    pub step: u64,
-    /// First pose of the trajectory.
-    #[arg(long, default_value_t = 0)]
-    pub start: usize,
     /// Simulator seed (scene and noise).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Output directory: demo.txt (estimate, cam0), demo_gt.txt, demo_stats.csv, demo.png.
     #[arg(long, default_value = "houghlo-demo")]
     pub out: PathBuf,
-    /// Odometry config (defaults = configs/kitti.toml).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Print one JSON object (metrics + latency + status counts) instead of tables.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    #[command(flatten)]
+    pub json: JsonArg,
     /// Run the simulator and the odometry as two processes over iceoryx2 shared memory
     /// (`houghlo publish --sim` and `houghlo track`), built-in route only.
     #[arg(long, conflicts_with_all = ["trajectory", "calib", "json"])]
@@ -52,76 +48,46 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.ipc {
         return run_ipc(&a);
     }
-    let cfg = Config::load(a.config.as_deref())?;
+    let cfg = a.config.load()?;
+    let window = a.window.window(None);
     let spec = super::sim_spec(
         a.trajectory.as_deref(),
         a.calib.clone(),
         a.preset,
         a.seed,
-        a.start,
-        a.frames,
-        a.step,
+        window,
     );
-    let mut sim = Simulator::new(&spec)?;
-    let mut odo = Odometry::new(&cfg)?;
-    let mut buf = Vec::with_capacity(sim.max_points());
-    let mut estimates = Vec::with_capacity(sim.len());
-    let mut gt = Vec::with_capacity(sim.len());
-    let bar = progress(sim.len());
-    for i in 0..sim.len() {
-        sim.sweep_into(i, &mut buf);
-        let n = buf.len().min(cfg.capacity.max_points);
-        let sweep = Sweep {
-            seq: i as u64,
-            stamp_ns: sim.stamp_ns(i),
-            points: &buf[..n],
-        };
-        estimates.push(odo.push(&sweep));
-        gt.push(sim.pose_cam(i));
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-
-    let tr = sim.tr();
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let est_cam: Vec<_> = estimates
-        .iter()
-        .map(|e| kitti::velo_to_cam(&e.pose.to_homogeneous(), &tr))
-        .collect();
-    let poses_path = a.out.join("demo.txt");
-    let gt_path = a.out.join("demo_gt.txt");
-    let csv_path = a.out.join("demo_stats.csv");
+    let mut src = SimSource::from_spec(&spec)?;
+    let run = offline::run(&cfg, &mut src)?;
+    let files = Files::new(&a.out, "demo", true);
+    let written = offline::write(&run, &files)?;
     let png_path = a.out.join("demo.png");
-    kitti::write_poses(&poses_path, &est_cam)?;
-    kitti::write_poses(&gt_path, &gt)?;
-    let frames: Vec<usize> = (0..sim.len()).map(|i| sim.source_index(i)).collect();
-    record::write_stats_csv(&csv_path, &frames, &estimates)?;
-    let report = record::Report::new(Some(&gt), &est_cam, &estimates)?;
-    let plotted = plot(&png_path, Some(&gt), &est_cam, "houghlo demo", &report);
+    let plotted = offline::plot(&png_path, &run, &written, "houghlo demo");
     if let Err(e) = &plotted {
         tracing::warn!("no plot: {e:#}");
     }
-    if a.json {
-        println!("{}", report.json()?);
+    if a.json.json {
+        println!("{}", written.report.json()?);
         return Ok(());
     }
+    let gt_path = files.gt.as_ref().expect("demo writes its ground truth");
     println!(
         "simulated {} sweeps ({:?} scene, step {}) and ran them through the odometry",
-        sim.len(),
+        run.estimates.len(),
         a.preset,
-        a.step
+        a.window.step
     );
-    print!("{}", report.table());
-    println!("estimate (KITTI cam0 poses): {}", poses_path.display());
+    print!("{}", written.report.table());
+    println!("estimate (KITTI cam0 poses): {}", files.poses.display());
     println!("ground truth:                {}", gt_path.display());
-    println!("per-sweep stats:             {}", csv_path.display());
+    println!("per-sweep stats:             {}", files.stats.display());
     if plotted.is_ok() {
         println!("trajectory plot:             {}", png_path.display());
     }
     println!(
         "re-evaluate with: houghlo eval --gt {} --est {}",
         gt_path.display(),
-        poses_path.display()
+        files.poses.display()
     );
     Ok(())
 }
@@ -134,7 +100,7 @@ fn run_ipc(a: &Args) -> anyhow::Result<()> {
     use std::process::Command;
 
     anyhow::ensure!(
-        a.step == 1,
+        a.window.step == 1,
         "--ipc streams every sweep of the route: drop --step"
     );
     let exe = std::env::current_exe().context("locating the houghlo binary")?;
@@ -146,11 +112,15 @@ fn run_ipc(a: &Args) -> anyhow::Result<()> {
         .to_possible_value()
         .map(|v| v.get_name().to_string())
         .unwrap_or_else(|| "urban".into());
-    let spec = super::sim_spec(None, None, a.preset, a.seed, a.start, a.frames, 1);
+    let window = houghlo::source::Window {
+        step: 1,
+        ..a.window.window(None)
+    };
+    let spec = super::sim_spec(None, None, a.preset, a.seed, window);
     let sim = Simulator::new(&spec)?;
     let n = sim.len();
 
-    let config_args: Vec<String> = match &a.config {
+    let config_args: Vec<String> = match &a.config.config {
         Some(c) => vec!["--config".into(), c.display().to_string()],
         None => Vec::new(),
     };
@@ -175,7 +145,7 @@ fn run_ipc(a: &Args) -> anyhow::Result<()> {
             "--seed",
             &a.seed.to_string(),
             "--start",
-            &a.start.to_string(),
+            &window.start.to_string(),
         ])
         .args(["--frames", &n.to_string()])
         .args(&config_args)

@@ -5,6 +5,8 @@ use std::path::{Path, PathBuf};
 
 use houghlo::{eval, plot};
 
+use super::args::JsonArg;
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Ground-truth poses, KITTI format (12 numbers a line, 3x4 row-major, camera frame).
@@ -13,9 +15,8 @@ pub struct Args {
     /// Estimated poses, same format and exactly one per ground-truth frame.
     #[arg(long)]
     pub est: PathBuf,
-    /// Print exactly one JSON object on stdout instead of the table.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub json: JsonArg,
     /// Also draw a top-down (x-z) plot of both trajectories into this PNG.
     #[arg(long, value_name = "PNG")]
     pub plot: Option<PathBuf>,
@@ -34,7 +35,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         plot::trajectory_png(png, &gt, &est, &title)?;
         tracing::info!("plot written to {}", png.display());
     }
-    if args.json {
+    if args.json.json {
         println!("{}", serde_json::to_string(&metrics)?);
     } else {
         print!("{}", metrics.table());

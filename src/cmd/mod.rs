@@ -1,6 +1,8 @@
+pub mod args;
 pub mod bench;
 pub mod demo;
 pub mod eval;
+pub mod offline;
 pub mod poses;
 pub mod publish;
 pub mod recall;
@@ -12,18 +14,17 @@ pub mod track;
 use std::path::{Path, PathBuf};
 
 use houghlo::sim::{ScenePreset, SimConfig, SimSpec};
+use houghlo::source::Window;
 
 /// The simulated drive described by the route options shared by `demo` and `bench --sim`:
 /// a KITTI ground-truth file (with its calib) or the built-in route, a scene preset, a seed,
-/// and the window `start`, `frames`, `step`.
+/// and the window of poses.
 pub fn sim_spec(
     trajectory: Option<&Path>,
     calib: Option<PathBuf>,
     preset: ScenePreset,
     seed: u64,
-    start: usize,
-    frames: usize,
-    step: u64,
+    window: Window,
 ) -> SimSpec {
     let mut spec = match trajectory {
         Some(t) => SimSpec::kitti(t, calib),
@@ -31,8 +32,6 @@ pub fn sim_spec(
     };
     spec.config = SimConfig::preset(preset);
     spec.seed = seed;
-    spec.start = start;
-    spec.frames = Some(frames);
-    spec.step = step as usize;
+    window.apply(&mut spec);
     spec
 }

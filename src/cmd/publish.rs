@@ -5,13 +5,17 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
+use houghlo::Config;
 use houghlo::ipc::Endpoints;
-use houghlo::ipc::lidar::{self, KittiSource, PublishOptions, SimSource, SweepSource};
+use houghlo::ipc::lidar::{self, PublishOptions};
 use houghlo::odometry::record::Percentiles;
-use houghlo::sim::{ScenePreset, SimSpec, Simulator};
-use houghlo::{Config, kitti};
+use houghlo::sim::{ScenePreset, SimSpec};
+use houghlo::source::{KittiSource, SimSource, SweepSource};
+
+use super::args::{ConfigArg, WindowArgs};
 
 #[derive(clap::Args)]
+#[command(mut_arg("frames", |a| a.help("At most this many frames (per pass with --loop)")))]
 pub struct Args {
     /// KITTI odometry root (holds `sequences/XX/`); each `.bin` is read straight into the
     /// shared-memory sample.
@@ -29,12 +33,8 @@ pub struct Args {
     /// Seed of --sim.
     #[arg(long, default_value_t = 0, requires = "sim")]
     pub seed: u64,
-    /// First frame.
-    #[arg(long, default_value_t = 0)]
-    pub start: usize,
-    /// At most this many frames (per pass with --loop).
-    #[arg(long)]
-    pub frames: Option<usize>,
+    #[command(flatten)]
+    pub window: WindowArgs,
     /// Sweeps per second; 0 = as fast as the tracker keeps up (each sweep is sent when the
     /// pose of the previous one arrived; the next is read meanwhile).
     #[arg(long, default_value_t = 10.0)]
@@ -58,10 +58,12 @@ pub struct Args {
 /// `--config` and `--prefix`, shared by `publish`, `track` and `poses` (processes on one
 /// prefix must agree on both).
 #[derive(clap::Args)]
+#[command(mut_arg("config", |a| a.help(
+    "Config file (defaults = configs/kitti.toml): [ipc] and capacity.max_points"
+)))]
 pub struct IpcArgs {
-    /// Config file (defaults = configs/kitti.toml): [ipc] and capacity.max_points.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub config: ConfigArg,
     /// Service prefix (overrides ipc.prefix).
     #[arg(long)]
     pub prefix: Option<String>,
@@ -70,7 +72,7 @@ pub struct IpcArgs {
 impl IpcArgs {
     /// Loads the config and applies `--prefix`.
     pub fn config(&self) -> anyhow::Result<Config> {
-        ipc_config(self.config.as_deref(), self.prefix.as_deref())
+        ipc_config(self.config.config.as_deref(), self.prefix.as_deref())
     }
 }
 
@@ -95,23 +97,22 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.rate
     );
     let cfg = a.ipc.config()?;
+    let window = a.window.window(None);
     let mut source: Box<dyn SweepSource> = if let Some(root) = &a.kitti {
         let seq = a.seq.as_deref().context("--kitti needs --seq XX")?;
-        let ds = kitti::Dataset::open(root, seq)?;
-        Box::new(KittiSource::new(ds, a.start, a.frames))
+        Box::new(KittiSource::open(root, seq, window)?)
     } else {
-        let spec = SimSpec {
-            start: a.start,
-            frames: a.frames,
+        let mut spec = SimSpec {
             seed: a.seed,
             ..SimSpec::preset(a.scene.unwrap_or(ScenePreset::Urban))
         };
-        Box::new(SimSource::new(Simulator::new(&spec)?))
+        window.apply(&mut spec);
+        Box::new(SimSource::from_spec(&spec)?)
     };
     anyhow::ensure!(
         !source.is_empty(),
         "no frames selected (--start {} is past the end)",
-        a.start
+        window.start
     );
     let ep = Endpoints::open(&node_name("publish"), &cfg)?;
     let opts = PublishOptions {

@@ -6,9 +6,10 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use houghlo::Config;
 use houghlo::recall::{self, Options, Sequence};
 use houghlo::sim::ScenePreset;
+
+use super::args::{ConfigArg, JsonArg};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -37,19 +38,17 @@ pub struct Args {
     /// Threads of the registration pool (sets `hough.threads`; verified).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
-    /// Registration config (defaults = configs/kitti.toml).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub config: ConfigArg,
     /// Also write one CSV row per pair here.
     #[arg(long)]
     pub csv: Option<PathBuf>,
-    /// Print one JSON object instead of the table.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub json: JsonArg,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = Config::load(a.config.as_deref())?;
+    let cfg = a.config.load()?;
     let seqs = Sequence::from_dir(&a.trajectories, &a.seqs)?;
     let opts = Options {
         min_dist: a.min_dist,
@@ -74,7 +73,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(path) = &a.csv {
         write_csv(path, &report).with_context(|| format!("writing {}", path.display()))?;
     }
-    if a.json {
+    if a.json.json {
         println!("{}", report.json()?);
     } else {
         print!("{}", report.table());

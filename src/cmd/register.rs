@@ -4,9 +4,11 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use houghlo::RawPoint;
 use houghlo::geometry::{from_row_major, rotvec, to_row_major};
 use houghlo::registration::Registration;
-use houghlo::{Config, RawPoint};
+
+use super::args::{ConfigArg, JsonArg};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -14,15 +16,13 @@ pub struct Args {
     source: PathBuf,
     /// Target sweep (.bin or .ply).
     target: PathBuf,
-    /// Configuration file (default: the built-in KITTI values = configs/kitti.toml).
-    #[arg(long)]
-    config: Option<PathBuf>,
+    #[command(flatten)]
+    config: ConfigArg,
     /// Predicted source -> target transform: 16 numbers, row-major 4x4.
     #[arg(long, num_args = 16, value_name = "F", allow_negative_numbers = true)]
     prior: Option<Vec<f64>>,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: JsonArg,
 }
 
 fn read_points(path: &Path) -> anyhow::Result<Vec<RawPoint>> {
@@ -41,7 +41,7 @@ fn read_points(path: &Path) -> anyhow::Result<Vec<RawPoint>> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let cfg = Config::load(args.config.as_deref())?;
+    let cfg = args.config.load()?;
     let prior = match &args.prior {
         None => None,
         Some(v) => {
@@ -61,7 +61,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (ps, pt) = reg
         .last_prepared()
         .expect("register_raw fills the internal slots");
-    if args.json {
+    if args.json.json {
         let mut v = serde_json::to_value(r)?;
         let o = v.as_object_mut().expect("a struct serialises to an object");
         o.insert(

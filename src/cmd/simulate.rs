@@ -5,6 +5,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use houghlo::sim::{ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource};
 
+use super::args::WindowArgs;
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Dataset root: writes ROOT/sequences/SEQ/... and ROOT/poses/SEQ.txt.
@@ -28,15 +30,8 @@ pub struct Args {
     /// calib.txt whose Tr converts the trajectory (default: the KITTI seq 00-02 Tr).
     #[arg(long, requires = "trajectory")]
     calib: Option<PathBuf>,
-    /// First pose of the trajectory used.
-    #[arg(long, default_value_t = 0)]
-    start: usize,
-    /// At most this many frames.
-    #[arg(long)]
-    frames: Option<usize>,
-    /// Use every K-th pose (simulates dropped frames).
-    #[arg(long, default_value_t = 1)]
-    step: usize,
+    #[command(flatten)]
+    window: WindowArgs,
     /// Moving cars in the traffic lane (outliers).
     #[arg(long, default_value_t = 0)]
     dynamic: usize,
@@ -57,26 +52,18 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         },
         None => TrajectorySource::Builtin,
     };
-    let spec = SimSpec {
+    let mut spec = SimSpec {
         config,
         trajectory,
         seed: a.seed,
-        start: a.start,
-        frames: a.frames,
-        step: a.step,
         dynamic: a.dynamic,
+        ..SimSpec::default()
     };
+    a.window.window(None).apply(&mut spec);
     let t_setup = std::time::Instant::now();
     let mut sim = Simulator::new(&spec)?;
     let setup_s = t_setup.elapsed().as_secs_f64();
-    let bar = indicatif::ProgressBar::with_draw_target(
-        Some(sim.len() as u64),
-        indicatif::ProgressDrawTarget::stderr(),
-    );
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} sweeps {per_sec} eta {eta}")
-            .expect("valid template"),
-    );
+    let bar = super::offline::progress(sim.len());
     if a.bench {
         let mut buf = Vec::with_capacity(sim.max_points());
         let t0 = std::time::Instant::now();

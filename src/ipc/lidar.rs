@@ -12,111 +12,17 @@
 //!   tracker is connected, or no pose comes within `pose_timeout`, it sends anyway.
 //!
 //! Poses arriving meanwhile give the end-to-end latency (sweep sent -> pose received).
+//!
+//! Sweeps come from any [`SweepSource`] (`crate::source`: a KITTI sequence, the
+//! simulator); each is filled straight into its loaned sample.
 
 use std::time::{Duration, Instant};
 
 use super::channel::Endpoints;
 use super::ipc_err;
 use super::messages::*;
-use crate::kitti::{self, Dataset};
+use crate::source::SweepSource;
 use crate::{RawPoint, Result};
-
-/// Where sweeps come from. Frames are indexed `0..len()` within one pass.
-pub trait SweepSource {
-    fn len(&self) -> usize;
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    /// Points frame `i` holds before cleaning (sizes the loan).
-    fn points_in(&mut self, i: usize) -> Result<usize>;
-    /// Writes frame `i` into `buf` (at most `buf.len()` points); returns the points kept
-    /// at the front of `buf` and whether some were dropped as non-finite.
-    fn fill(&mut self, i: usize, buf: &mut [RawPoint]) -> Result<Filled>;
-    fn stamp_ns(&self, i: usize) -> u64;
-}
-
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Filled {
-    pub kept: usize,
-    pub cleaned: bool,
-}
-
-/// Frames of a KITTI sequence, each `.bin` read directly into the sample.
-pub struct KittiSource {
-    pub dataset: Dataset,
-    pub frames: Vec<usize>,
-}
-
-impl KittiSource {
-    pub fn new(dataset: Dataset, start: usize, frames: Option<usize>) -> KittiSource {
-        let frames = dataset.frame_indices(start, frames, 1);
-        KittiSource { dataset, frames }
-    }
-}
-
-impl SweepSource for KittiSource {
-    fn len(&self) -> usize {
-        self.frames.len()
-    }
-    fn points_in(&mut self, i: usize) -> Result<usize> {
-        kitti::bin_len(&self.dataset.scans[self.frames[i]])
-    }
-    fn fill(&mut self, i: usize, buf: &mut [RawPoint]) -> Result<Filled> {
-        let s = kitti::read_bin_into(&self.dataset.scans[self.frames[i]], buf)?;
-        Ok(Filled {
-            kept: s.kept,
-            cleaned: s.non_finite > 0,
-        })
-    }
-    fn stamp_ns(&self, i: usize) -> u64 {
-        self.dataset.stamp_ns(self.frames[i])
-    }
-}
-
-/// Simulated sweeps. The simulator renders into its own buffer (its API takes a `Vec`),
-/// which is then copied into the sample: one 2 MB copy (~0.2 ms) per sweep that a real
-/// driver or the KITTI source does not need.
-pub struct SimSource {
-    pub sim: crate::sim::Simulator,
-    buf: Vec<RawPoint>,
-    rendered: Option<usize>,
-}
-
-impl SimSource {
-    pub fn new(sim: crate::sim::Simulator) -> SimSource {
-        let buf = Vec::with_capacity(sim.max_points());
-        SimSource {
-            sim,
-            buf,
-            rendered: None,
-        }
-    }
-}
-
-impl SweepSource for SimSource {
-    fn len(&self) -> usize {
-        self.sim.len()
-    }
-    fn points_in(&mut self, i: usize) -> Result<usize> {
-        if self.rendered != Some(i) {
-            self.sim.sweep_into(i, &mut self.buf);
-            self.rendered = Some(i);
-        }
-        Ok(self.buf.len())
-    }
-    fn fill(&mut self, i: usize, buf: &mut [RawPoint]) -> Result<Filled> {
-        self.points_in(i)?;
-        let n = self.buf.len().min(buf.len());
-        buf[..n].copy_from_slice(&self.buf[..n]);
-        Ok(Filled {
-            kept: n,
-            cleaned: false,
-        })
-    }
-    fn stamp_ns(&self, i: usize) -> u64 {
-        self.sim.stamp_ns(i)
-    }
-}
 
 #[derive(Clone, Debug)]
 pub struct PublishOptions {

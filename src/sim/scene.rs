@@ -18,7 +18,8 @@ use crate::config::Validator;
 use crate::error::Result;
 
 /// Scene presets.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum ScenePreset {
     /// Dense street canyon: facades 6-20 m away, parked cars, poles, a few trees.

@@ -1,0 +1,57 @@
+//! Argument groups shared by several subcommands (`#[command(flatten)]`), so a flag has one
+//! name, default and meaning everywhere. A command that needs a more specific help line
+//! overrides it with `#[command(mut_arg(...))]`.
+
+use std::path::PathBuf;
+
+use houghlo::Config;
+use houghlo::source::Window;
+
+/// `--config`: the odometry config.
+#[derive(clap::Args)]
+pub struct ConfigArg {
+    /// Config file (defaults = configs/kitti.toml; a file only needs the keys it changes).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+impl ConfigArg {
+    /// The file given with `--config`, or the built-in default.
+    pub fn load(&self) -> anyhow::Result<Config> {
+        Ok(Config::load(self.config.as_deref())?)
+    }
+}
+
+/// `--start`, `--frames`, `--step`: which frames of a sequence or trajectory.
+#[derive(clap::Args)]
+pub struct WindowArgs {
+    /// First frame of the sequence (or pose of the trajectory).
+    #[arg(long, default_value_t = 0)]
+    pub start: usize,
+    /// At most this many sweeps (after --step).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Use every K-th frame / pose (dropped frames); the ground truth is subsampled the
+    /// same way.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub step: u64,
+}
+
+impl WindowArgs {
+    /// The window, with `default_frames` when `--frames` is not given.
+    pub fn window(&self, default_frames: Option<usize>) -> Window {
+        Window {
+            start: self.start,
+            frames: self.frames.or(default_frames),
+            step: self.step as usize,
+        }
+    }
+}
+
+/// `--json`: one machine-readable object on stdout (logs go to stderr).
+#[derive(clap::Args)]
+pub struct JsonArg {
+    /// Print exactly one JSON object on stdout instead of the tables.
+    #[arg(long)]
+    pub json: bool,
+}

@@ -1,0 +1,85 @@
+//! The offline run behind `houghlo replay` and `houghlo demo`: every sweep of a
+//! [`SweepSource`] through [`Odometry::push`] in order, with what is needed to write and
+//! score the trajectory afterwards (cam0 conversion, ground truth, dataset frame indices).
+//!
+//! It is the same `push` the IPC tracker runs; reading a sweep is outside `push`'s timing
+//! (`PoseEstimate::latency_ms`), and the sweep buffer is the caller's, reused.
+
+use nalgebra::Matrix4;
+
+use crate::odometry::record::Report;
+use crate::odometry::{Odometry, PoseEstimate};
+use crate::source::SweepSource;
+use crate::{Error, RawPoint, Result, Sweep, kitti};
+
+/// What an offline run produced, frame by frame.
+#[derive(Clone, Debug)]
+pub struct Run {
+    /// One estimate per sweep (`seq` = index in the source's window).
+    pub estimates: Vec<PoseEstimate>,
+    /// Frame of each sweep in the underlying recording (the stats CSV's `frame`).
+    pub frames: Vec<usize>,
+    /// Ground truth (cam0, first = identity) when the source knows it for every frame.
+    pub gt_cam: Option<Vec<Matrix4<f64>>>,
+    /// velodyne -> cam0 of the source.
+    pub tr: Matrix4<f64>,
+    /// Sweeps with more points than the buffer (the rest was ignored).
+    pub truncated: usize,
+    /// Sweeps from which non-finite points were dropped.
+    pub cleaned: usize,
+}
+
+impl Run {
+    /// The estimated poses in KITTI's cam0 convention (`Tr T Tr^-1`).
+    pub fn est_cam(&self) -> Vec<Matrix4<f64>> {
+        self.estimates
+            .iter()
+            .map(|e| kitti::velo_to_cam(&e.pose.to_homogeneous(), &self.tr))
+            .collect()
+    }
+
+    /// Metric (when ground truth exists), latency and status counts; `est_cam` is
+    /// [`Run::est_cam`].
+    pub fn report(&self, est_cam: &[Matrix4<f64>]) -> Result<Report> {
+        Report::new(self.gt_cam.as_deref(), est_cam, &self.estimates)
+    }
+}
+
+/// Pushes every frame of `src` through `odo`, each read into `buf` (its length is the
+/// largest sweep used; `capacity.max_points` is the natural size). `on_sweep` sees each
+/// estimate as it comes (a progress bar, a log line).
+pub fn run(
+    odo: &mut Odometry,
+    src: &mut dyn SweepSource,
+    buf: &mut [RawPoint],
+    on_sweep: &mut dyn FnMut(usize, &PoseEstimate),
+) -> Result<Run> {
+    if src.is_empty() {
+        return Err(Error::Input(format!("{}: no frames", src.describe())));
+    }
+    let n = src.len();
+    let mut estimates = Vec::with_capacity(n);
+    let mut frames = Vec::with_capacity(n);
+    let (mut truncated, mut cleaned) = (0, 0);
+    for i in 0..n {
+        let filled = src.fill(i, buf)?;
+        truncated += usize::from(filled.truncated > 0);
+        cleaned += usize::from(filled.cleaned);
+        let est = odo.push(&Sweep {
+            seq: i as u64,
+            stamp_ns: src.stamp_ns(i),
+            points: &buf[..filled.kept],
+        });
+        on_sweep(i, &est);
+        estimates.push(est);
+        frames.push(src.frame_index(i));
+    }
+    Ok(Run {
+        estimates,
+        frames,
+        gt_cam: (0..n).map(|i| src.gt_cam(i)).collect(),
+        tr: src.tr(),
+        truncated,
+        cleaned,
+    })
+}
