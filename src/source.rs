@@ -252,3 +252,79 @@ mod simulated {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A KITTI layout with `n` sweeps of `i + 1` points (sweep 1 has a NaN point) and
+    /// ground truth moving 1 m along z per frame.
+    fn dataset(root: &Path, n: usize) -> Vec<Matrix4<f64>> {
+        let seq = root.join("sequences/00");
+        std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+        std::fs::create_dir_all(root.join("poses")).unwrap();
+        let mut gt = Vec::new();
+        for i in 0..n {
+            let mut pts: Vec<RawPoint> = (0..=i).map(|k| [k as f32, 1.0, 2.0, 0.5]).collect();
+            if i == 1 {
+                pts[0][0] = f32::NAN;
+            }
+            kitti::write_bin(&seq.join(format!("velodyne/{i:06}.bin")), &pts).unwrap();
+            let mut p = Matrix4::identity();
+            p[(2, 3)] = i as f64;
+            gt.push(p);
+        }
+        kitti::write_calib(&seq.join("calib.txt"), &kitti::default_tr()).unwrap();
+        let times: Vec<f64> = (0..n).map(|i| i as f64 * 0.1).collect();
+        kitti::write_times(&seq.join("times.txt"), &times).unwrap();
+        kitti::write_poses(&root.join("poses/00.txt"), &gt).unwrap();
+        gt
+    }
+
+    #[test]
+    fn kitti_window_fills_the_callers_buffer_and_rebases_ground_truth() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 6);
+        let window = Window {
+            start: 1,
+            frames: Some(2),
+            step: 2,
+        };
+        let mut src = KittiSource::open(dir.path(), "00", window).unwrap();
+        assert_eq!(src.len(), 2);
+        assert_eq!((src.frame_index(0), src.frame_index(1)), (1, 3));
+        assert_eq!(src.stamp_ns(1), 300_000_000);
+        // Frame 1: two records, one NaN.
+        let mut buf = [[0.0f32; 4]; 3];
+        assert_eq!(src.points_in(0).unwrap(), 2);
+        let f = src.fill(0, &mut buf).unwrap();
+        assert_eq!((f.kept, f.cleaned, f.truncated), (1, true, 0));
+        assert_eq!(buf[0], [1.0, 1.0, 2.0, 0.5]);
+        // Frame 3: four records into a buffer of three.
+        let f = src.fill(1, &mut buf).unwrap();
+        assert_eq!((f.kept, f.cleaned, f.truncated), (3, false, 1));
+        // Ground truth relative to the window's first frame, as `Dataset::gt_for`.
+        assert_eq!(src.gt_cam(0), Some(Matrix4::identity()));
+        assert_eq!(src.gt_cam(1).unwrap()[(2, 3)], 2.0);
+        assert_eq!(src.tr(), kitti::default_tr());
+        assert!(src.describe().ends_with("seq 00: 2 frames from 1 step 2"));
+    }
+
+    #[test]
+    fn an_empty_kitti_window_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 2);
+        let window = Window {
+            start: 5,
+            ..Window::default()
+        };
+        let err = KittiSource::open(dir.path(), "00", window)
+            .err()
+            .expect("no frames")
+            .to_string();
+        assert!(
+            err.contains("no frames selected") && err.contains("2 sweeps"),
+            "{err}"
+        );
+    }
+}

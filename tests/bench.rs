@@ -1,6 +1,8 @@
 //! `houghlo bench --json` on a short simulated drive: the JSON contract, a verified thread
 //! count, and zero allocations per sweep in `Odometry::push` after warm-up (the binary
 //! installs the counting allocator).
+// Runs the `houghlo` binary.
+#![cfg(feature = "cli")]
 
 mod common;
 

@@ -374,6 +374,7 @@ fn accumulator_pools_segments_not_sequence_means() {
     assert_eq!(acc.metrics(), m);
 }
 
+#[cfg(feature = "cli")]
 #[test]
 fn cli_eval_json_and_plot() {
     let dir = tempfile::tempdir().unwrap();
@@ -432,6 +433,7 @@ fn cli_eval_json_and_plot() {
     );
 }
 
+#[cfg(feature = "cli")]
 fn assert_json_close(a: &serde_json::Value, b: &serde_json::Value) {
     use serde_json::Value;
     match (a, b) {

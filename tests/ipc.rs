@@ -1,6 +1,8 @@
 //! `houghlo publish` / `track` / `poses` as separate OS processes over iceoryx2. Each test
 //! uses its own service prefix (pid + test name), so tests run in parallel in isolation;
 //! every child is killed when its handle drops (a failed assertion leaves no process).
+// Runs the `houghlo` binary (iceoryx2 processes).
+#![cfg(feature = "cli")]
 
 mod common;
 

@@ -1,11 +1,14 @@
 //! Streaming odometry on simulated sequences (exact ground truth) and on the real
 //! kitti-mini frames.
+// Most of these run on simulated sequences.
+#![cfg(feature = "sim")]
 
 mod common;
 
 use houghlo::odometry::{Odometry, PoseEstimate, Status, motion};
 use houghlo::sim::{ScenePreset, SimSpec, Simulator};
-use houghlo::{Config, Sweep, kitti};
+use houghlo::source::{KittiSource, Window};
+use houghlo::{Config, Sweep, kitti, pipeline};
 use nalgebra::{Isometry3, Vector3};
 
 /// Simulated sweeps (pre-rendered) with their ground-truth velodyne poses.
@@ -247,20 +250,12 @@ fn kitti_mini_matches_icp_references() {
     let Some(data) = common::shared_data() else {
         return;
     };
-    let ds = kitti::Dataset::open(data.join("kitti-mini"), "00").unwrap();
+    let mut src = KittiSource::open(&data.join("kitti-mini"), "00", Window::default()).unwrap();
     let cfg = Config::default();
     let mut odo = Odometry::new(&cfg).unwrap();
     let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
-    let mut deltas = Vec::new();
-    for i in 0..ds.len() {
-        let st = kitti::read_bin_into(&ds.scans[i], &mut buf).unwrap();
-        let e = odo.push(&Sweep {
-            seq: i as u64,
-            stamp_ns: ds.stamp_ns(i),
-            points: &buf[..st.kept],
-        });
-        deltas.push(e.delta);
-    }
+    let run = pipeline::run(&mut odo, &mut src, &mut buf, &mut |_, _| {}).unwrap();
+    let deltas: Vec<_> = run.estimates.iter().map(|e| e.delta).collect();
     let refs = [
         ([0.684, 0.002, 0.008], [0.156, -0.073, 0.179]),
         ([0.698, 0.010, -0.000], [-0.046, -0.057, 0.227]),
@@ -287,6 +282,7 @@ fn kitti_mini_matches_icp_references() {
 
 /// `houghlo replay` on kitti-mini writes the cam0 trajectory, the stats CSV and one JSON
 /// object with the eval metrics, latency and status counts.
+#[cfg(feature = "cli")]
 #[test]
 fn replay_writes_poses_stats_and_json() {
     let Some(data) = common::shared_data() else {

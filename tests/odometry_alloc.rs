@@ -2,6 +2,8 @@
 //!
 //! Its own test binary: the global allocator counts every allocation of the process, so
 //! nothing else may run while the window is measured (one test in this file).
+// Simulated sweeps.
+#![cfg(feature = "sim")]
 
 use houghlo::odometry::Odometry;
 use houghlo::sim::{ScenePreset, SimSpec, Simulator};

@@ -372,6 +372,7 @@ fn kitti_mini_matches_icp_references() {
 /// first 500 frames of the real KITTI 00 trajectory register with no prior: every pair
 /// within the benchmark's 0.6 m / 5 deg, and after ICP within 5 cm / 0.2 deg. The full
 /// benchmark over 00-07 is `houghlo recall` (BENCHMARKS.md). Needs ../shared.
+#[cfg(feature = "sim")]
 #[test]
 fn kitti_protocol_pairs_register_without_prior() {
     let Some(data) = common::shared_data() else {
@@ -412,6 +413,7 @@ fn kitti_protocol_pairs_register_without_prior() {
 /// ~8 m apart on the built-in route register from the coarse global bins (re-fit within
 /// 0.6 m / 5 deg) and ICP polishes to 5 cm / 0.2 deg. With the fine prior bins the raw peak
 /// of such pairs held 1 vote (KITTI 00 step-10 odometry: 83 % drift; now 0.07 %).
+#[cfg(feature = "sim")]
 #[test]
 fn global_vote_registers_sweeps_metres_apart() {
     let cfg = Config::default();

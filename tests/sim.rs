@@ -1,5 +1,7 @@
 //! Simulator: determinism, ground-truth consistency, point counts, corridor clearance,
 //! trajectory errors, presets, real KITTI trajectories.
+// The simulator.
+#![cfg(feature = "sim")]
 
 mod common;
 
@@ -125,6 +127,7 @@ fn same_seed_same_bytes_different_seed_different_scene() {
     assert_ne!(other, Simulator::new(&spec).unwrap().sweep(0).points);
 }
 
+#[cfg(feature = "cli")]
 #[test]
 fn cli_writes_kitti_layout_deterministically() {
     let run = |dir: &Path| {

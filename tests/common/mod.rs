@@ -23,7 +23,9 @@ pub fn shared_data() -> Option<PathBuf> {
     None
 }
 
-/// Path of the built `houghlo` binary, for tests that run it as a process.
+/// Path of the built `houghlo` binary, for tests that run it as a process (it is built with
+/// the `cli` feature only).
+#[cfg(feature = "cli")]
 pub fn houghlo_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_houghlo"))
 }
