@@ -719,7 +719,12 @@ fn nearest_neighbours_match_a_kd_tree() {
     let (mut hits, mut checked) = (0, 0);
     for _ in 0..2000 {
         let i = ((rng.range(0.0, 1.0) * pts.len() as f32) as usize).min(pts.len() - 1);
-        let q = pts[i] + Vector3::new(rng.range(-0.4, 0.4), rng.range(-0.4, 0.4), rng.range(-0.4, 0.4));
+        let q = pts[i]
+            + Vector3::new(
+                rng.range(-0.4, 0.4),
+                rng.range(-0.4, 0.4),
+                rng.range(-0.4, 0.4),
+            );
         let nn = tree
             .query(&[q.x, q.y, q.z])
             .nearest_n::<SquaredEuclidean<f32>>(one)
@@ -728,18 +733,27 @@ fn nearest_neighbours_match_a_kd_tree() {
         let near = want <= radius * radius;
         let got = grid.nearest(&q, radius).map(|(_, d2)| d2);
         match got {
-            Some(d2) => assert!((d2 - want).abs() <= 1e-5 * (1.0 + want), "grid {d2} vs tree {want}"),
+            Some(d2) => assert!(
+                (d2 - want).abs() <= 1e-5 * (1.0 + want),
+                "grid {d2} vs tree {want}"
+            ),
             None => assert!(!near, "grid missed a neighbour at {want}"),
         }
         if st.skipped == 0 {
             let got = map.nearest(&q, radius).map(|n| n.dist2);
             match got {
-                Some(d2) => assert!((d2 - want).abs() <= 1e-5 * (1.0 + want), "map {d2} vs tree {want}"),
+                Some(d2) => assert!(
+                    (d2 - want).abs() <= 1e-5 * (1.0 + want),
+                    "map {d2} vs tree {want}"
+                ),
                 None => assert!(!near, "map missed a neighbour at {want}"),
             }
         }
         hits += usize::from(near);
         checked += 1;
     }
-    assert!(hits > checked / 2, "{hits} of {checked} queries had a neighbour");
+    assert!(
+        hits > checked / 2,
+        "{hits} of {checked} queries had a neighbour"
+    );
 }
