@@ -1,6 +1,6 @@
 //! Typed configuration, loaded from TOML (`configs/*.toml`).
 //!
-//! Each key is declared once, by the [`section!`] macro: its doc, its type, its default
+//! Each key is declared once, by the `section!` macro: its doc, its type, its default
 //! (= `configs/kitti.toml`, a Velodyne HDL-64E outdoors with the paper's KITTI values) and
 //! its valid range sit on one line, and the macro derives the struct, its `Default` and its
 //! range checks from that line. A file only needs the keys it changes. Unknown keys and

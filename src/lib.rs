@@ -1,52 +1,91 @@
-//! houghlo: LiDAR odometry by sparse 6D Hough voting.
+//! houghlo: LiDAR odometry by sparse 6D Hough voting (DHVR, ICCV 2021) for small computers.
 //!
-//! Data flow of one sweep (see `README.md` and the module docs):
-//! a [`source::SweepSource`] (`kitti`, `sim`) or `ipc` produces a sweep (`&[[f32; 4]]`,
-//! x y z reflectance) -> [`odometry::Odometry::push`] -> `registration` (`cloud` voxel
-//! grid + normals -> `features` FPFH -> `matching` correspondences -> `hough` triplet
-//! voting -> re-fit -> `icp`) -> a chained pose -> poses file / iceoryx2 pose stream / `eval` metric.
-//! [`pipeline::run`] is the offline loop (`replay`, `demo`).
+//! One sweep in, one pose out: [`Odometry::push`] predicts the motion, prepares the sweep
+//! (crop, voxel grid, normals, FPFH), estimates its pose (a Hough vote against the previous
+//! sweep, then ICP against a local map; a global vote when the prediction fails), and
+//! updates the motion model and the map. Every buffer is sized once from the [`Config`];
+//! `push` allocates nothing in steady state and never fails (a sweep it cannot register
+//! keeps the motion prior and says so in its [`Status`]).
+//!
+//! ```no_run
+//! use houghlo::{Config, KittiSource, Odometry, Sweep, SweepSource, Window};
+//!
+//! let cfg = Config::load(None)?; // the built-in defaults = configs/kitti.toml
+//! let mut odo = Odometry::new(&cfg)?;
+//! let mut source = KittiSource::open("/data/kitti".as_ref(), "00", Window::default())?;
+//! let mut points = vec![[0.0f32; 4]; cfg.capacity.max_points];
+//! for i in 0..source.len() {
+//!     let kept = source.fill(i, &mut points)?.kept;
+//!     let sweep = Sweep { seq: i as u64, stamp_ns: source.stamp_ns(i), points: &points[..kept] };
+//!     let est = odo.push(&sweep);
+//!     println!("{i} {} {:?}", est.status.as_str(), est.pose.translation.vector);
+//! }
+//! # Ok::<(), houghlo::Error>(())
+//! ```
+//!
+//! The API: [`Odometry`] and what it returns ([`PoseEstimate`], [`Status`], [`Health`]),
+//! the pairwise [`Registration`] ([`RegistrationReport`], [`Failure`]), the [`Config`], the
+//! sweep sources ([`SweepSource`], [`KittiSource`]; `SimSource` with `sim`), the offline
+//! loop ([`pipeline::run`]), KITTI I/O ([`kitti`]), the devkit metric ([`eval`]), the thread
+//! [`Pool`], and the trajectory [`pose_writer`]. The stage modules (`cloud`, `features`,
+//! `matching`, `hough`, `icp`, `map`, `table`) and the harnesses of the binary (`bench`,
+//! `recall`, `alloc`, `ply`) are public for the `houghlo` binary, the tests and the
+//! benches, hidden from the documentation, and carry no stability promise.
 //!
 //! Cargo features (see `Cargo.toml`): without any, the crate is the embeddable odometry
 //! core; `sim` adds the simulator, `source::SimSource` and the `recall` benchmark, `ipc`
 //! the iceoryx2 transport, `plot` the trajectory PNGs, `cli` (default) all of them and the
 //! `houghlo` binary.
 
-pub mod alloc;
-pub mod bench;
-pub mod cloud;
 pub mod config;
 pub mod error;
 pub mod eval;
-pub mod features;
 pub mod geometry;
-pub mod hough;
-pub mod icp;
 #[cfg(feature = "ipc")]
 pub mod ipc;
 pub mod kitti;
-pub mod map;
-pub mod matching;
 pub mod odometry;
 pub mod pipeline;
 #[cfg(feature = "plot")]
 pub mod plot;
-pub mod ply;
 pub mod pool;
 pub mod pose_writer;
-#[cfg(feature = "sim")]
-pub mod recall;
 pub mod registration;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod source;
+
+// The stages of the pipeline and the binary's harnesses (see the crate documentation).
+#[doc(hidden)]
+pub mod alloc;
+#[doc(hidden)]
+pub mod bench;
+#[doc(hidden)]
+pub mod cloud;
+#[doc(hidden)]
+pub mod features;
+#[doc(hidden)]
+pub mod hough;
+#[doc(hidden)]
+pub mod icp;
+#[doc(hidden)]
+pub mod map;
+#[doc(hidden)]
+pub mod matching;
+#[doc(hidden)]
+pub mod ply;
+#[cfg(feature = "sim")]
+#[doc(hidden)]
+pub mod recall;
+#[doc(hidden)]
 pub mod table;
 
 pub use config::Config;
 pub use error::{Error, Result};
 pub use odometry::{Health, Odometry, PoseEstimate, Status};
 pub use pool::Pool;
-pub use registration::Registration;
+pub use registration::{Failure, Registered, Registration, RegistrationReport};
+pub use source::{KittiSource, SweepSource, Window};
 
 /// One LiDAR return: x, y, z in metres (sensor frame), reflectance. Same layout as a KITTI
 /// `.bin` record and as the iceoryx2 sweep payload, so a sweep can be used where it lies.
@@ -56,7 +95,9 @@ pub type RawPoint = [f32; 4];
 /// shared-memory sample) plus its identity.
 #[derive(Clone, Copy, Debug)]
 pub struct Sweep<'a> {
+    /// The source's sweep counter.
     pub seq: u64,
+    /// Acquisition time (ns); the constant-velocity model scales its prediction by the gap.
     pub stamp_ns: u64,
     pub points: &'a [RawPoint],
 }

@@ -9,7 +9,7 @@
 //! Every pair is registered with **no prior** (the global vote), and judged as the paper
 //! does: a success has RTE < 0.6 m and RRE < 5 deg. The same run gives the ablation rows of
 //! the paper's Table 5 (the peak's bin centre, + re-fit, + ICP), because a
-//! [`RegistrationResult`] carries all three estimates.
+//! [`Registered`](crate::registration::Registered) carries all three estimates.
 //!
 //! Timing is honest in the way of `houghlo bench`: sweeps are ray-cast before the clock
 //! starts; the pair time is `prepare(source) + prepare(target) + register` on the
