@@ -3,7 +3,7 @@
 // Most of these run on simulated sequences.
 #![cfg(feature = "sim")]
 
-mod common;
+use crate::common;
 
 use houghlo::odometry::{Odometry, PoseEstimate, Status, motion};
 use houghlo::sim::{ScenePreset, SimSpec, Simulator};

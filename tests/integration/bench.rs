@@ -4,7 +4,7 @@
 // Runs the `houghlo` binary.
 #![cfg(feature = "cli")]
 
-mod common;
+use crate::common;
 
 use std::process::Command;
 

@@ -1,7 +1,7 @@
 //! Front end: voxel grid, normals, FPFH, correspondences (synthetic clouds built here, plus
 //! the real KITTI frames of `../shared/data/kitti-mini` when present).
 
-mod common;
+use crate::common;
 
 use std::collections::HashSet;
 

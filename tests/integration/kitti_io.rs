@@ -1,7 +1,7 @@
 //! KITTI I/O: .bin sweeps, poses, calib, times, the Dataset type and frame conversions.
 //! Every bad input must give an error that names the file (and the line where there is one).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

@@ -1,7 +1,7 @@
 //! Registration: Hough voting on synthetic correspondences, the full pipeline on synthetic
 //! structured scenes, and the real kitti-mini frames against the ICP references.
 
-mod common;
+use crate::common;
 
 use houghlo::Config;
 use houghlo::cloud::Point;

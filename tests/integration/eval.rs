@@ -1,6 +1,6 @@
 //! The evaluation metric (KITTI devkit, short variant, ATE, RPE) and `houghlo eval`.
 
-mod common;
+use crate::common;
 
 use houghlo::Error;
 use houghlo::eval::{self, Accumulator, KITTI_LENGTHS, SHORT_LENGTHS};

@@ -1,0 +1,13 @@
+//! The integration tests that need no allocator of their own and no quiet machine, in one
+//! binary: one link instead of six (the IPC tests, the simulator tests with their counting
+//! allocator and the allocation tests stay separate processes).
+
+#[path = "../common/mod.rs"]
+mod common;
+
+mod bench;
+mod eval;
+mod frontend;
+mod kitti_io;
+mod odometry;
+mod registration;
