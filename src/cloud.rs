@@ -145,39 +145,59 @@ impl Preprocessor {
         // smaller than `capacity.max_voxels`).
         let limit = self.voxels.capacity().min(out.capacity());
         for p in &raw[..take] {
-            let (x, y, z) = (p[0], p[1], p[2]);
-            let r2 = x * x + y * y + z * z;
-            // Written so that NaN fails the test and is cropped.
-            if !(r2 >= self.min_r2 && r2 <= self.max_r2) {
-                stats.cropped += 1;
-                continue;
-            }
-            // Beyond the key range: far outside any valid `max_range`, cropped as well.
-            let Some(key) = VoxelKey::of(&Point::new(x, y, z), self.inv_voxel) else {
-                stats.cropped += 1;
-                continue;
-            };
-            let next = self.sums.len() as u32;
-            let id = match self.voxels.get(key.key()) {
-                Some(id) => id,
-                None if (next as usize) < limit => {
-                    let inserted = self.voxels.insert(key.key(), next);
-                    debug_assert!(inserted.is_ok(), "limit <= capacity");
-                    self.sums.push([0.0; 3]);
-                    self.counts.push(0);
-                    next
-                }
-                None => {
-                    stats.voxel_overflow_points += 1;
-                    continue;
-                }
-            } as usize;
-            let s = &mut self.sums[id];
-            s[0] += x as f64;
-            s[1] += y as f64;
-            s[2] += z as f64;
-            self.counts[id] += 1;
+            self.add_point(p, limit, &mut stats);
         }
+        self.emit_centroids(out);
+        stats.voxels = out.len();
+        stats
+    }
+
+    /// Crops one raw point or adds it to its voxel's sums (counted in `stats` when dropped).
+    #[inline]
+    fn add_point(&mut self, p: &RawPoint, limit: usize, stats: &mut PreprocessStats) {
+        let (x, y, z) = (p[0], p[1], p[2]);
+        let r2 = x * x + y * y + z * z;
+        // Written so that NaN fails the test and is cropped.
+        if !(r2 >= self.min_r2 && r2 <= self.max_r2) {
+            stats.cropped += 1;
+            return;
+        }
+        // Beyond the key range: far outside any valid `max_range`, cropped as well.
+        let Some(key) = VoxelKey::of(&Point::new(x, y, z), self.inv_voxel) else {
+            stats.cropped += 1;
+            return;
+        };
+        let Some(id) = self.voxel_id(key.key(), limit) else {
+            stats.voxel_overflow_points += 1;
+            return;
+        };
+        let s = &mut self.sums[id];
+        s[0] += x as f64;
+        s[1] += y as f64;
+        s[2] += z as f64;
+        self.counts[id] += 1;
+    }
+
+    /// Index of the voxel `key` into `sums` / `counts`, created when new and fewer than
+    /// `limit` voxels exist; `None` when it is new and the cloud is full.
+    #[inline]
+    fn voxel_id(&mut self, key: u64, limit: usize) -> Option<usize> {
+        if let Some(id) = self.voxels.get(key) {
+            return Some(id as usize);
+        }
+        let next = self.sums.len();
+        if next >= limit {
+            return None;
+        }
+        let inserted = self.voxels.insert(key, next as u32);
+        debug_assert!(inserted.is_ok(), "limit <= capacity");
+        self.sums.push([0.0; 3]);
+        self.counts.push(0);
+        Some(next)
+    }
+
+    /// One point per voxel, the centroid of its points, in voxel creation order.
+    fn emit_centroids(&self, out: &mut Cloud) {
         for (s, &c) in self.sums.iter().zip(&self.counts) {
             let inv = 1.0 / c as f64;
             out.points.push(Point::new(
@@ -186,8 +206,6 @@ impl Preprocessor {
                 (s[2] * inv) as f32,
             ));
         }
-        stats.voxels = out.len();
-        stats
     }
 
     /// PCA normals for `cloud.points` into `cloud.normals` (all neighbours within
@@ -207,70 +225,97 @@ impl Preprocessor {
             .par_iter_mut()
             .enumerate()
             .with_min_len(256)
-            .map(|(i, out)| {
-                let p = points[i];
-                // Moments of the offsets from p (not of absolute coordinates: no
-                // cancellation at 100 m).
-                let mut cnt = 0u32;
-                let mut s = Vector3::<f64>::zeros();
-                let mut ss = [0.0f64; 6];
-                grid.for_each_within(&p, r, |j, _| {
-                    let d = (points[j as usize] - p).cast::<f64>();
-                    cnt += 1;
-                    s += d;
-                    ss[0] += d.x * d.x;
-                    ss[1] += d.x * d.y;
-                    ss[2] += d.x * d.z;
-                    ss[3] += d.y * d.y;
-                    ss[4] += d.y * d.z;
-                    ss[5] += d.z * d.z;
-                });
-                let normal = if cnt >= 3 {
-                    let k = 1.0 / cnt as f64;
-                    let m = s * k;
-                    let cov = Matrix3::new(
-                        ss[0] * k - m.x * m.x,
-                        ss[1] * k - m.x * m.y,
-                        ss[2] * k - m.x * m.z,
-                        ss[1] * k - m.x * m.y,
-                        ss[3] * k - m.y * m.y,
-                        ss[4] * k - m.y * m.z,
-                        ss[2] * k - m.x * m.z,
-                        ss[4] * k - m.y * m.z,
-                        ss[5] * k - m.z * m.z,
-                    );
-                    smallest_eigenvector(&cov)
-                } else {
-                    None
-                };
-                let towards_sensor = -p.coords;
-                match normal {
-                    Some(nrm) => {
-                        let nrm = nrm.cast::<f32>();
-                        *out = if nrm.dot(&towards_sensor) < 0.0 {
-                            -nrm
-                        } else {
-                            nrm
-                        };
-                        0usize
-                    }
-                    None => {
-                        *out = towards_sensor
-                            .try_normalize(1e-12)
-                            .unwrap_or_else(Normal::z);
-                        1
-                    }
-                }
-            })
+            .map(|(i, out)| point_normal(grid, points, points[i], r, out))
             .sum()
+    }
+}
+
+/// Offset moments of the neighbourhood of `p`: count, sum and the six distinct second
+/// moments (xx, xy, xz, yy, yz, zz). Offsets from `p`, not absolute coordinates, so there
+/// is no cancellation at 100 m.
+#[inline]
+fn moments(
+    grid: &NeighbourGrid,
+    points: &[Point],
+    p: Point,
+    r: f32,
+) -> (u32, Vector3<f64>, [f64; 6]) {
+    let mut cnt = 0u32;
+    let mut s = Vector3::<f64>::zeros();
+    let mut ss = [0.0f64; 6];
+    grid.for_each_within(&p, r, |j, _| {
+        let d = (points[j as usize] - p).cast::<f64>();
+        cnt += 1;
+        s += d;
+        ss[0] += d.x * d.x;
+        ss[1] += d.x * d.y;
+        ss[2] += d.x * d.z;
+        ss[3] += d.y * d.y;
+        ss[4] += d.y * d.z;
+        ss[5] += d.z * d.z;
+    });
+    (cnt, s, ss)
+}
+
+/// The covariance of `cnt` offsets from their sum `s` and second moments `ss`.
+#[inline]
+fn covariance(cnt: u32, s: &Vector3<f64>, ss: &[f64; 6]) -> Matrix3<f64> {
+    let k = 1.0 / cnt as f64;
+    let m = s * k;
+    Matrix3::new(
+        ss[0] * k - m.x * m.x,
+        ss[1] * k - m.x * m.y,
+        ss[2] * k - m.x * m.z,
+        ss[1] * k - m.x * m.y,
+        ss[3] * k - m.y * m.y,
+        ss[4] * k - m.y * m.z,
+        ss[2] * k - m.x * m.z,
+        ss[4] * k - m.y * m.z,
+        ss[5] * k - m.z * m.z,
+    )
+}
+
+/// The PCA normal of `p` into `out`, oriented towards the sensor; returns 1 when it falls
+/// back to the direction of the sensor (too few neighbours or a degenerate spread).
+#[inline]
+fn point_normal(
+    grid: &NeighbourGrid,
+    points: &[Point],
+    p: Point,
+    r: f32,
+    out: &mut Normal,
+) -> usize {
+    let (cnt, s, ss) = moments(grid, points, p, r);
+    let normal = if cnt >= 3 {
+        smallest_eigenvector(&covariance(cnt, &s, &ss))
+    } else {
+        None
+    };
+    let towards_sensor = -p.coords;
+    match normal {
+        Some(nrm) => {
+            let nrm = nrm.cast::<f32>();
+            *out = if nrm.dot(&towards_sensor) < 0.0 {
+                -nrm
+            } else {
+                nrm
+            };
+            0
+        }
+        None => {
+            *out = towards_sensor
+                .try_normalize(1e-12)
+                .unwrap_or_else(Normal::z);
+            1
+        }
     }
 }
 
 /// Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix, in closed form:
 /// eigenvalues by the trigonometric method (Smith 1961), the eigenvector as the largest
-/// cross product of two rows of `A - lambda I`. 0.35 us against 1.12 us for nalgebra's
-/// iterative `SymmetricEigen` (`benches/frontend.rs`, loaded machine) and agrees with it to
-/// 1e-6 in direction whenever the smallest eigenvalue is separated (test). `None` when the
+/// cross product of two rows of `A - lambda I`. About three times faster than nalgebra's
+/// iterative `SymmetricEigen` (figures in BENCHMARKS.md) and agrees with it to 1e-6 in
+/// direction whenever the smallest eigenvalue is separated (test). `None` when the
 /// matrix is zero, non-finite, or the smallest eigenvalue is (near) repeated, so the
 /// direction is undefined (a line or a single point).
 pub fn smallest_eigenvector(a: &Matrix3<f64>) -> Option<Vector3<f64>> {

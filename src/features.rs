@@ -11,13 +11,9 @@
 //! keypoint cloud itself, as if the sweep had been voxelised at that size).
 //!
 //! Default (`configs/kitti.toml`): `grid` with `keypoint_voxel = 3` and `fpfh_radius = 10`
-//! (x v). Measured on KITTI 00 frames 1 -> 0 (ICP reference transform, inlier = within 2 v,
-//! 2 threads on a heavily loaded machine, so times are inflated several-fold; compare them
-//! with each other): `all` (20k keypoints) FPFH ~210 ms, 22 % inliers globally, but 20k x
-//! 20k matching is seconds; `random 5000` ~190 ms (SPFH is still needed on nearly every
-//! point), 12.5 %; `grid 3v, r = 5 v` ~23 ms, 3.5 %; `grid 3v, r = 10 v` ~37 ms, 13.6 %
-//! (34 % of the mutual pairs, 39 % with the prior-gated matcher). The grid with a large
-//! radius gives the accuracy of 5000 random keypoints for a fifth of the time.
+//! (x v). `all` makes the matching quadratic in the whole cloud, and `random` still needs
+//! SPFH on nearly every point; the grid with a large radius gives the accuracy of 5000
+//! random keypoints for a fraction of the time (figures in BENCHMARKS.md).
 
 use rayon::prelude::*;
 
@@ -126,65 +122,26 @@ impl FpfhExtractor {
         } else {
             (pts, nrm)
         };
-        let r = self.radius;
-        self.grid.build(sp, r);
+        self.grid.build(sp, self.radius);
+        let sup = Support {
+            grid: &self.grid,
+            pts: sp,
+            nrm: sn,
+            r: self.radius,
+        };
         self.kp_sup.clear();
-        self.needed.clear();
         if grid_mode {
             self.kp_sup.extend(0..out.len() as u32);
         } else {
             self.kp_sup.extend_from_slice(&out.index);
         }
         if self.max_normal_z < 1.0 {
-            // Drop horizontal keypoints (see `features.max_keypoint_normal_z`), in place.
-            let mut w = 0;
-            for k in 0..out.index.len() {
-                let s = self.kp_sup[k];
-                if sn[s as usize].z.abs() <= self.max_normal_z {
-                    out.index[w] = out.index[k];
-                    out.points[w] = out.points[k];
-                    self.kp_sup[w] = s;
-                    w += 1;
-                }
-            }
-            out.index.truncate(w);
-            out.points.truncate(w);
-            self.kp_sup.truncate(w);
+            drop_horizontal(out, &mut self.kp_sup, sn, self.max_normal_z);
         }
-        if self.mode == KeypointMode::Random {
-            // SPFH only where an FPFH needs it: the keypoints and their neighbours.
-            self.needed.resize(sp.len(), false);
-            for &s in &self.kp_sup {
-                self.needed[s as usize] = true;
-                self.grid
-                    .for_each_within(&sp[s as usize], r, |j, _| self.needed[j as usize] = true);
-            }
-        } else {
-            self.needed.resize(sp.len(), true);
-        }
-        let grid = &self.grid;
-        let needed = &self.needed;
-        self.spfh.clear();
-        self.spfh.resize(sp.len(), [0.0; FPFH_BINS]);
-        self.spfh
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(128)
-            .for_each(|(i, h)| {
-                if needed[i] {
-                    *h = spfh(grid, sp, sn, i, r);
-                }
-            });
-        let spfh_all = &self.spfh;
-        let kp_sup = &self.kp_sup;
-        out.desc.resize(out.index.len(), [0.0; FPFH_BINS]);
-        out.desc
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(128)
-            .for_each(|(k, d)| {
-                *d = fpfh(grid, sp, spfh_all, kp_sup[k] as usize, r);
-            });
+        let random = self.mode == KeypointMode::Random;
+        mark_needed(&mut self.needed, &sup, &self.kp_sup, random);
+        compute_spfh(&mut self.spfh, &self.needed, &sup);
+        compute_fpfh(out, &self.spfh, &self.kp_sup, &sup);
     }
 
     /// Fills `out.index` and `out.points` (and the support cloud in grid mode).
@@ -235,6 +192,78 @@ impl FpfhExtractor {
         out.points
             .extend(out.index.iter().map(|&i| pts[i as usize]));
     }
+}
+
+/// The cloud the descriptors are computed on, its neighbour grid and the FPFH radius.
+struct Support<'a> {
+    grid: &'a NeighbourGrid,
+    pts: &'a [Point],
+    nrm: &'a [Normal],
+    r: f32,
+}
+
+/// Drops the keypoints whose normal is too close to vertical (horizontal surfaces, see
+/// `features.max_keypoint_normal_z`), in place and in order.
+fn drop_horizontal(out: &mut FeatureSet, kp_sup: &mut Vec<u32>, sn: &[Normal], max_z: f32) {
+    let mut w = 0;
+    for k in 0..out.index.len() {
+        let s = kp_sup[k];
+        if sn[s as usize].z.abs() <= max_z {
+            out.index[w] = out.index[k];
+            out.points[w] = out.points[k];
+            kp_sup[w] = s;
+            w += 1;
+        }
+    }
+    out.index.truncate(w);
+    out.points.truncate(w);
+    kp_sup.truncate(w);
+}
+
+/// Marks the support points whose SPFH an FPFH needs: with random keypoints only the
+/// keypoints and their neighbours (the rest of the cloud would be wasted work), otherwise
+/// every point (the keypoints cover the cloud).
+fn mark_needed(needed: &mut Vec<bool>, sup: &Support, kp_sup: &[u32], random: bool) {
+    needed.clear();
+    if !random {
+        needed.resize(sup.pts.len(), true);
+        return;
+    }
+    needed.resize(sup.pts.len(), false);
+    for &s in kp_sup {
+        needed[s as usize] = true;
+        sup.grid
+            .for_each_within(&sup.pts[s as usize], sup.r, |j, _| {
+                needed[j as usize] = true
+            });
+    }
+}
+
+/// The SPFH of every needed support point (zero elsewhere), over the rayon pool.
+fn compute_spfh(spfh_all: &mut Vec<Descriptor>, needed: &[bool], sup: &Support) {
+    spfh_all.clear();
+    spfh_all.resize(sup.pts.len(), [0.0; FPFH_BINS]);
+    spfh_all
+        .par_iter_mut()
+        .enumerate()
+        .with_min_len(128)
+        .for_each(|(i, h)| {
+            if needed[i] {
+                *h = spfh(sup.grid, sup.pts, sup.nrm, i, sup.r);
+            }
+        });
+}
+
+/// The FPFH of every keypoint into `out.desc`, over the rayon pool.
+fn compute_fpfh(out: &mut FeatureSet, spfh_all: &[Descriptor], kp_sup: &[u32], sup: &Support) {
+    out.desc.resize(out.index.len(), [0.0; FPFH_BINS]);
+    out.desc
+        .par_iter_mut()
+        .enumerate()
+        .with_min_len(128)
+        .for_each(|(k, d)| {
+            *d = fpfh(sup.grid, sup.pts, spfh_all, kp_sup[k] as usize, sup.r);
+        });
 }
 
 fn splitmix64(state: &mut u64) -> u64 {

@@ -259,7 +259,8 @@ where
         .then_some(pose)
 }
 
-/// Reference Kabsch by SVD (for tests and cross-checks; ~5x slower than [`horn_rotation`]).
+/// Reference Kabsch by SVD, for tests and cross-checks: [`horn_rotation`] is the faster one
+/// (figure in BENCHMARKS.md).
 pub fn kabsch_svd(s: &Matrix3<f64>) -> Matrix3<f64> {
     let svd = s.svd(true, true);
     let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());

@@ -134,6 +134,30 @@ fn chebyshev(a: &[i32; 6], b: &[i32; 6]) -> i32 {
     (0..6).map(|d| (a[d] - b[d]).abs()).max().unwrap_or(0)
 }
 
+/// Score of a bin: its raw votes, or with smoothing the kernel-weighted votes of its 3^6
+/// neighbourhood (exact lookups).
+#[inline]
+fn score(table: &FixedTable, kernel: &[(i64, f64)], smooth: bool, key: u64, raw: u32) -> f64 {
+    if !smooth {
+        return raw as f64;
+    }
+    let mut s = 0.0;
+    for &(off, w) in kernel {
+        let nk = (key as i64 + off) as u64;
+        if let Some(c) = table.get(nk) {
+            s += w * c as f64;
+        }
+    }
+    s
+}
+
+/// Higher score first, ties by the smaller key: the peak does not depend on the order of
+/// the candidates.
+#[inline]
+fn better(s: f64, k: u64, b: &(f64, u64, u32)) -> bool {
+    s > b.0 || (s == b.0 && k < b.1)
+}
+
 /// One worker's state: its table and counters.
 struct Worker {
     /// Packed 6-D key -> votes.
@@ -145,6 +169,46 @@ struct Worker {
     passed: u32,
     /// Passing triplets not voted because `rec` was full.
     unrecorded: u32,
+}
+
+impl Worker {
+    fn reset(&mut self) {
+        self.table.clear();
+        self.rec.clear();
+        self.dropped = 0;
+        self.out_of_range = 0;
+        self.passed = 0;
+        self.unrecorded = 0;
+    }
+
+    /// Counts one passing triplet's vote into bin `key` (`None`: out of the key range) and
+    /// records it; a new bin that does not fit is dropped.
+    #[inline]
+    fn cast(&mut self, key: Option<u64>, tri: [u32; 3]) {
+        match key {
+            None => self.out_of_range += 1,
+            Some(k) => {
+                if self.table.add(k, 1).is_ok() {
+                    self.rec.push((k, tri));
+                } else {
+                    self.dropped += 1;
+                }
+            }
+        }
+    }
+
+    /// Adds `other`'s bins (a bin that does not fit counts as dropped votes) and counters.
+    fn absorb(&mut self, other: &Worker) {
+        for (k, c) in other.table.entries() {
+            if self.table.add(k, c).is_err() {
+                self.dropped += c;
+            }
+        }
+        self.dropped += other.dropped;
+        self.out_of_range += other.out_of_range;
+        self.passed += other.passed;
+        self.unrecorded += other.unrecorded;
+    }
 }
 
 /// Inputs shared by the workers of one vote.
@@ -227,16 +291,7 @@ impl Hough {
         prior: Option<&Pose>,
         p: &HoughParams,
     ) -> HoughSummary {
-        self.peak_key = NO_KEY;
-        self.prior = prior.copied();
-        for w in &mut self.workers {
-            w.table.clear();
-            w.rec.clear();
-            w.dropped = 0;
-            w.out_of_range = 0;
-            w.passed = 0;
-            w.unrecorded = 0;
-        }
+        self.reset(prior);
         let n_tri = if pairs.len() < 3 { 0 } else { p.triplets };
         let mut summary = HoughSummary {
             tested: n_tri as u32,
@@ -252,45 +307,71 @@ impl Hough {
             prior_inv: prior.map(|x| x.inverse()),
             p,
         };
-        // Contiguous chunk ranges per worker.
-        let chunks = n_tri.div_ceil(CHUNK);
-        let nw = self.workers.len();
-        let bounds = |w: usize| ((w * chunks / nw) * CHUNK).min(n_tri);
-        run_workers(&mut self.workers, 0, &bounds, &input);
-        // Merge into worker 0 (worker order: deterministic).
-        let (first, rest) = self.workers.split_at_mut(1);
-        let base = &mut first[0];
-        for w in rest.iter() {
-            for (k, c) in w.table.entries() {
-                if base.table.add(k, c).is_err() {
-                    base.dropped += c;
-                }
-            }
-            base.dropped += w.dropped;
-            base.out_of_range += w.out_of_range;
-            base.passed += w.passed;
-            base.unrecorded += w.unrecorded;
-        }
-        summary.unrecorded = base.unrecorded;
-        summary.dropped = base.dropped;
-        summary.out_of_range = base.out_of_range;
-        summary.passed = base.passed;
-        summary.bins = base.table.len() as u32;
-        if base.table.is_empty() {
+        self.run_chunks(n_tri, &input);
+        self.merge_workers(&mut summary);
+        if self.workers[0].table.is_empty() {
             return summary;
         }
         self.find_peak(p, &mut summary);
         summary
     }
 
+    /// Forgets the last vote's peak and empties every worker.
+    fn reset(&mut self, prior: Option<&Pose>) {
+        self.peak_key = NO_KEY;
+        self.prior = prior.copied();
+        for w in &mut self.workers {
+            w.reset();
+        }
+    }
+
+    /// Gives each worker a contiguous range of whole chunks and votes them.
+    fn run_chunks(&mut self, n_tri: usize, input: &VoteInput) {
+        let chunks = n_tri.div_ceil(CHUNK);
+        let nw = self.workers.len();
+        let bounds = |w: usize| ((w * chunks / nw) * CHUNK).min(n_tri);
+        run_workers(&mut self.workers, 0, &bounds, input);
+    }
+
+    /// Merges every worker into worker 0 in worker order (deterministic: a bin dropped
+    /// from a full table is always the same one) and copies the counters to `summary`.
+    fn merge_workers(&mut self, summary: &mut HoughSummary) {
+        let (first, rest) = self.workers.split_at_mut(1);
+        let base = &mut first[0];
+        for w in rest.iter() {
+            base.absorb(w);
+        }
+        summary.unrecorded = base.unrecorded;
+        summary.dropped = base.dropped;
+        summary.out_of_range = base.out_of_range;
+        summary.passed = base.passed;
+        summary.bins = base.table.len() as u32;
+    }
+
     fn find_peak(&mut self, p: &HoughParams, summary: &mut HoughSummary) {
         if p.smooth {
             self.build_kernel(p.smooth_sigma);
         }
+        self.select_candidates(p);
+        let best = self.score_candidates(p);
+        let second = self.second_peak(p, best.1);
+        self.peak_key = best.1;
+        summary.peak_score = best.0;
+        summary.peak_votes = best.2;
+        summary.second_score = second.0;
+        summary.second_votes = second.2;
+        summary.peak = Some(self.bin_centre(best.1, p));
+        let mut near = 0u32;
+        self.for_each_peak_triplet(p.inlier_radius, |_| near += 1);
+        summary.neighbourhood_votes = near;
+    }
+
+    /// Keeps in `cand` the `smooth_candidates` bins with the most raw votes (ties by key,
+    /// so the set does not depend on the table's layout).
+    fn select_candidates(&mut self, p: &HoughParams) {
         let table = &self.workers[0].table;
         self.cand.clear();
         self.cand.extend(table.entries().map(|(k, c)| (c, k)));
-        // Most votes first, ties by key: deterministic.
         let order = |a: &(u32, u64), b: &(u32, u64)| b.0.cmp(&a.0).then(a.1.cmp(&b.1));
         let k = p
             .smooth_candidates
@@ -300,30 +381,27 @@ impl Hough {
             self.cand.select_nth_unstable_by(k - 1, order);
             self.cand.truncate(k);
         }
-        let score = |key: u64, raw: u32| -> f64 {
-            if !p.smooth {
-                return raw as f64;
-            }
-            let mut s = 0.0;
-            for &(off, w) in &self.kernel {
-                let nk = (key as i64 + off) as u64;
-                if let Some(c) = table.get(nk) {
-                    s += w * c as f64;
-                }
-            }
-            s
-        };
+    }
+
+    /// Scores every candidate into `scores` and returns the best as (score, key, raw votes).
+    fn score_candidates(&mut self, p: &HoughParams) -> (f64, u64, u32) {
+        let table = &self.workers[0].table;
         self.scores.clear();
         let mut best = (f64::MIN, NO_KEY, 0u32);
-        let better = |s: f64, k: u64, b: &(f64, u64, u32)| s > b.0 || (s == b.0 && k < b.1);
         for &(raw, key) in &self.cand {
-            let s = score(key, raw);
+            let s = score(table, &self.kernel, p.smooth, key, raw);
             self.scores.push(s);
             if better(s, key, &best) {
                 best = (s, key, raw);
             }
         }
-        let peak_idx = unpack(best.1);
+        best
+    }
+
+    /// The best candidate farther than `second_peak_radius` from the peak, as
+    /// (score, key, raw votes); zero score when there is none.
+    fn second_peak(&self, p: &HoughParams, peak_key: u64) -> (f64, u64, u32) {
+        let peak_idx = unpack(peak_key);
         let mut second = (0.0f64, NO_KEY, 0u32);
         for (&(raw, key), &s) in self.cand.iter().zip(&self.scores) {
             if chebyshev(&unpack(key), &peak_idx) > p.second_peak_radius && better(s, key, &second)
@@ -331,17 +409,7 @@ impl Hough {
                 second = (s, key, raw);
             }
         }
-        self.peak_key = best.1;
-        summary.peak_score = best.0;
-        summary.peak_votes = best.2;
-        summary.second_score = second.0;
-        summary.second_votes = second.2;
-        summary.peak = Some(self.bin_centre(best.1, p));
-        // Triplets near the peak.
-        let r = p.inlier_radius;
-        let mut near = 0u32;
-        self.for_each_peak_triplet(r, |_| near += 1);
-        summary.neighbourhood_votes = near;
+        second
     }
 
     fn bin_centre(&self, key: u64, p: &HoughParams) -> Pose {
@@ -408,72 +476,78 @@ fn chunk_rng(seed: u64, chunk: usize) -> Pcg64Mcg {
 
 /// Draws, tests and votes the triplets `start .. end` (global indices).
 fn vote_range(w: &mut Worker, start: usize, end: usize, inp: &VoteInput) {
-    let n = inp.pairs.len();
-    let p = inp.p;
-    let mut rng = chunk_rng(p.seed, start / CHUNK);
+    let mut rng = chunk_rng(inp.p.seed, start / CHUNK);
     for g in start..end {
         if g % CHUNK == 0 && g > start {
-            rng = chunk_rng(p.seed, g / CHUNK);
+            rng = chunk_rng(inp.p.seed, g / CHUNK);
         }
-        // With replacement across triplets, distinct within one (rejecting repeats). The
-        // first edge is tested before the third correspondence is drawn: most triplets fail
-        // there, and a rejected triplet's third member would not have changed that (the
-        // same test, fewer draws and loads).
-        let a = below(&mut rng, n);
-        let mut b = below(&mut rng, n);
-        while b == a {
-            b = below(&mut rng, n);
-        }
-        let (pa, qa) = inp.pairs[a];
-        let (pb, qb) = inp.pairs[b];
-        let (sa, sb) = (inp.src[pa as usize], inp.src[pb as usize]);
-        let (ta, tb) = (inp.tgt[qa as usize], inp.tgt[qb as usize]);
-        if !edge_ok(&sa, &sb, &ta, &tb, p.tuple_tol, p.min_edge) {
+        let Some((tri, ps, qs)) = draw_triplet(&mut rng, inp) else {
             continue;
-        }
-        let mut c = below(&mut rng, n);
-        while c == a || c == b {
-            c = below(&mut rng, n);
-        }
-        let (pc, qc) = inp.pairs[c];
-        let ps = [sa, sb, inp.src[pc as usize]];
-        let qs = [ta, tb, inp.tgt[qc as usize]];
-        if !edge_ok(&ps[1], &ps[2], &qs[1], &qs[2], p.tuple_tol, p.min_edge)
-            || !edge_ok(&ps[0], &ps[2], &qs[0], &qs[2], p.tuple_tol, p.min_edge)
-        {
-            continue;
-        }
+        };
         if w.rec.len() == w.rec.capacity() {
             w.unrecorded += 1;
             continue;
         }
-        let t = triplet_transform(&ps, &qs);
-        let d = match &inp.prior_inv {
-            Some(pi) => pi * t,
-            None => t,
-        };
-        let r = rotvec(&d.rotation);
-        let tv = d.translation.vector;
-        let idx = [
-            (r.x / p.rot_bin).floor() as i64,
-            (r.y / p.rot_bin).floor() as i64,
-            (r.z / p.rot_bin).floor() as i64,
-            (tv.x / p.trans_bin).floor() as i64,
-            (tv.y / p.trans_bin).floor() as i64,
-            (tv.z / p.trans_bin).floor() as i64,
-        ];
+        let idx = bin_index(&triplet_transform(&ps, &qs), inp);
         w.passed += 1;
-        match pack(idx) {
-            None => w.out_of_range += 1,
-            Some(k) => {
-                if w.table.add(k, 1).is_ok() {
-                    w.rec.push((k, [a as u32, b as u32, c as u32]));
-                } else {
-                    w.dropped += 1;
-                }
-            }
-        }
+        w.cast(pack(idx), tri);
     }
+}
+
+/// Draws one triplet of correspondences and applies the tuple test; `Some((indices,
+/// source points, target points))` when it passes. With replacement across triplets,
+/// distinct within one (rejecting repeats). The first edge is tested before the third
+/// correspondence is drawn: most triplets fail there, and a rejected triplet's third member
+/// would not have changed that (the same test, fewer draws and loads).
+#[inline]
+fn draw_triplet(rng: &mut Pcg64Mcg, inp: &VoteInput) -> Option<([u32; 3], [Point; 3], [Point; 3])> {
+    let n = inp.pairs.len();
+    let (tol, min_edge) = (inp.p.tuple_tol, inp.p.min_edge);
+    let a = below(rng, n);
+    let mut b = below(rng, n);
+    while b == a {
+        b = below(rng, n);
+    }
+    let (pa, qa) = inp.pairs[a];
+    let (pb, qb) = inp.pairs[b];
+    let (sa, sb) = (inp.src[pa as usize], inp.src[pb as usize]);
+    let (ta, tb) = (inp.tgt[qa as usize], inp.tgt[qb as usize]);
+    if !edge_ok(&sa, &sb, &ta, &tb, tol, min_edge) {
+        return None;
+    }
+    let mut c = below(rng, n);
+    while c == a || c == b {
+        c = below(rng, n);
+    }
+    let (pc, qc) = inp.pairs[c];
+    let ps = [sa, sb, inp.src[pc as usize]];
+    let qs = [ta, tb, inp.tgt[qc as usize]];
+    if !edge_ok(&ps[1], &ps[2], &qs[1], &qs[2], tol, min_edge)
+        || !edge_ok(&ps[0], &ps[2], &qs[0], &qs[2], tol, min_edge)
+    {
+        return None;
+    }
+    Some(([a as u32, b as u32, c as u32], ps, qs))
+}
+
+/// The 6-D bin of a triplet's transform `t`: relative to the prior when there is one.
+#[inline]
+fn bin_index(t: &Pose, inp: &VoteInput) -> [i64; 6] {
+    let d = match &inp.prior_inv {
+        Some(pi) => pi * t,
+        None => *t,
+    };
+    let r = rotvec(&d.rotation);
+    let tv = d.translation.vector;
+    let p = inp.p;
+    [
+        (r.x / p.rot_bin).floor() as i64,
+        (r.y / p.rot_bin).floor() as i64,
+        (r.z / p.rot_bin).floor() as i64,
+        (tv.x / p.trans_bin).floor() as i64,
+        (tv.y / p.trans_bin).floor() as i64,
+        (tv.z / p.trans_bin).floor() as i64,
+    ]
 }
 
 /// One edge of the paper's tuple test plus the degenerate-triangle rule: the lengths agree

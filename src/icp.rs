@@ -172,63 +172,36 @@ fn accumulate_par(ctx: &Ctx, range: std::ops::Range<usize>, parts: usize) -> Acc
 pub fn align(map: &VoxelMap, src: &[Point], init: &Pose, p: &IcpParams) -> IcpResult {
     let stride = src.len().div_ceil(p.max_points.max(1)).max(1);
     let used = src.len() / stride;
-    let max_d = (p.max_distance.min(map.voxel_size())) as f32;
-    let k2 = p.kernel * p.kernel;
-    let mut pose = *init;
-    let mut res = IcpResult {
-        pose,
-        residual: f64::NAN,
-        inliers: 0,
-        used,
-        iterations: 0,
-        converged: false,
-        information: Matrix6::zeros(),
-    };
+    let mut res = IcpResult::unsolved(init, used);
     if used < 6 || map.is_empty() {
         return res;
     }
-    // The linearisation context at a pose (f32 rotation and translation for the kernel).
-    let ctx_at = |pose: &Pose| Ctx {
+    let base = Ctx {
         map,
         src,
         stride,
-        rot: pose
-            .rotation
-            .to_rotation_matrix()
-            .into_inner()
-            .cast::<f32>(),
-        tr: pose.translation.vector.cast::<f32>(),
-        max_d,
-        k2,
+        rot: Matrix3::identity(),
+        tr: Vector3::zeros(),
+        max_d: (p.max_distance.min(map.voxel_size())) as f32,
+        k2: p.kernel * p.kernel,
     };
+    let mut pose = *init;
     for it in 0..p.max_iterations {
-        let acc = accumulate_par(&ctx_at(&pose), 0..used, p.threads);
+        let acc = accumulate_par(&base.at(&pose), 0..used, p.threads);
         res.iterations = it + 1;
         res.information = acc.h;
-        if acc.n < 6 {
-            break;
-        }
-        let Some(chol) = acc.h.cholesky() else {
+        let Some((w, v)) = solve_step(&acc) else {
             break;
         };
-        let delta = chol.solve(&(-acc.b));
-        if !delta.iter().all(|v| v.is_finite()) {
-            break;
-        }
-        let w = Vector3::new(delta[0], delta[1], delta[2]);
-        let v = Vector3::new(delta[3], delta[4], delta[5]);
-        let dq = UnitQuaternion::from_scaled_axis(w);
-        let mut rot = dq * pose.rotation;
-        rot.renormalize();
-        pose = Pose::from_parts(Translation3::from(dq * pose.translation.vector + v), rot);
+        pose = apply_step(&pose, &w, &v);
         if w.norm() < p.min_rot_step && v.norm() < p.min_trans_step {
             res.converged = true;
             break;
         }
     }
     res.pose = pose;
-    // Final statistics at the returned pose.
-    let acc = accumulate_par(&ctx_at(&pose), 0..used, p.threads);
+    // The statistics describe the returned pose, not the last linearisation point.
+    let acc = accumulate_par(&base.at(&pose), 0..used, p.threads);
     res.inliers = acc.n;
     res.residual = if acc.n > 0 {
         (acc.sq / acc.n as f64).sqrt()
@@ -236,6 +209,60 @@ pub fn align(map: &VoxelMap, src: &[Point], init: &Pose, p: &IcpParams) -> IcpRe
         f64::NAN
     };
     res
+}
+
+impl IcpResult {
+    /// The result of no iteration: `init` unchanged, nothing matched.
+    fn unsolved(init: &Pose, used: usize) -> IcpResult {
+        IcpResult {
+            pose: *init,
+            residual: f64::NAN,
+            inliers: 0,
+            used,
+            iterations: 0,
+            converged: false,
+            information: Matrix6::zeros(),
+        }
+    }
+}
+
+impl<'a> Ctx<'a> {
+    /// The linearisation context at `pose` (f32 rotation and translation for the kernel).
+    fn at(&self, pose: &Pose) -> Ctx<'a> {
+        Ctx {
+            rot: pose
+                .rotation
+                .to_rotation_matrix()
+                .into_inner()
+                .cast::<f32>(),
+            tr: pose.translation.vector.cast::<f32>(),
+            ..*self
+        }
+    }
+}
+
+/// The Gauss-Newton update (rotation `w`, translation `v`) of the normal equations in
+/// `acc`; `None` when too few points matched or the system is singular or not finite.
+fn solve_step(acc: &Acc) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    if acc.n < 6 {
+        return None;
+    }
+    let chol = acc.h.cholesky()?;
+    let delta = chol.solve(&(-acc.b));
+    if !delta.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let w = Vector3::new(delta[0], delta[1], delta[2]);
+    let v = Vector3::new(delta[3], delta[4], delta[5]);
+    Some((w, v))
+}
+
+/// `exp(w, v) * pose` (left perturbation, the one the Jacobians are taken for).
+fn apply_step(pose: &Pose, w: &Vector3<f64>, v: &Vector3<f64>) -> Pose {
+    let dq = UnitQuaternion::from_scaled_axis(*w);
+    let mut rot = dq * pose.rotation;
+    rot.renormalize();
+    Pose::from_parts(Translation3::from(dq * pose.translation.vector + v), rot)
 }
 
 /// The translation of `pose` applied to the origin, as a point (helper for map centring).

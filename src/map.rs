@@ -210,7 +210,6 @@ impl VoxelMap {
             .cast::<f32>();
         let tr = pose.translation.vector.cast::<f32>();
         let has_normals = normals.len() == points.len();
-        let k = self.per_voxel;
         for (i, p) in points.iter().enumerate() {
             let q = Point::from(rot * p.coords + tr);
             let n = if has_normals {
@@ -218,44 +217,64 @@ impl VoxelMap {
             } else {
                 Normal::zeros()
             };
-            let Some(key) = VoxelKey::of(&q, self.inv) else {
-                st.dropped += 1;
-                continue;
-            };
-            let key = key.key();
-            let v = match self.find(key) {
-                Some(v) => v,
-                None => {
-                    if self.len() >= self.capacity {
-                        st.dropped += 1;
-                        continue;
-                    }
-                    let v = self.len();
-                    let inserted = self.index.insert(key, v as u32);
-                    debug_assert!(inserted.is_ok(), "len() < capacity");
-                    self.vox_key.push(key);
-                    self.vox_count.push(0);
-                    self.vox_stamp.push(self.stamp);
-                    v
-                }
-            };
-            let cnt = self.vox_count[v] as usize;
-            let base = v * k;
-            let too_close = self.points[base..base + cnt]
-                .iter()
-                .any(|x| (x - q).norm_squared() < self.min_spacing2);
-            if cnt >= k || too_close {
-                st.skipped += 1;
-                continue;
-            }
-            self.points[base + cnt] = q;
-            self.normals[base + cnt] = n;
-            self.vox_count[v] += 1;
-            self.vox_stamp[v] = self.stamp;
-            self.n_points += 1;
-            st.added += 1;
+            self.insert_point(q, n, &mut st);
         }
         st
+    }
+
+    /// Stores one map-frame point in its voxel, unless the voxel cannot be created
+    /// (`dropped`) or is full or already has a point within `min_spacing` (`skipped`).
+    #[inline]
+    fn insert_point(&mut self, q: Point, n: Normal, st: &mut InsertStats) {
+        let Some(key) = VoxelKey::of(&q, self.inv) else {
+            st.dropped += 1;
+            return;
+        };
+        let Some(v) = self.find_or_create(key.key()) else {
+            st.dropped += 1;
+            return;
+        };
+        if !self.accepts(v, &q) {
+            st.skipped += 1;
+            return;
+        }
+        let slot = v * self.per_voxel + self.vox_count[v] as usize;
+        self.points[slot] = q;
+        self.normals[slot] = n;
+        self.vox_count[v] += 1;
+        self.vox_stamp[v] = self.stamp;
+        self.n_points += 1;
+        st.added += 1;
+    }
+
+    /// The voxel of `key`, created (stamped now, empty) when new; `None` when the map is
+    /// full.
+    #[inline]
+    fn find_or_create(&mut self, key: u64) -> Option<usize> {
+        if let Some(v) = self.find(key) {
+            return Some(v);
+        }
+        if self.len() >= self.capacity {
+            return None;
+        }
+        let v = self.len();
+        let inserted = self.index.insert(key, v as u32);
+        debug_assert!(inserted.is_ok(), "len() < capacity");
+        self.vox_key.push(key);
+        self.vox_count.push(0);
+        self.vox_stamp.push(self.stamp);
+        Some(v)
+    }
+
+    /// Whether voxel `v` takes `q`: it has a free slot and no point within `min_spacing`.
+    #[inline]
+    fn accepts(&self, v: usize, q: &Point) -> bool {
+        let cnt = self.vox_count[v] as usize;
+        let base = v * self.per_voxel;
+        cnt < self.per_voxel
+            && !self.points[base..base + cnt]
+                .iter()
+                .any(|x| (x - q).norm_squared() < self.min_spacing2)
     }
 
     /// The nearest stored point within `max_dist` of `q` (exact for
@@ -264,10 +283,41 @@ impl VoxelMap {
     pub fn nearest(&self, q: &Point, max_dist: f32) -> Option<Neighbour> {
         let r = max_dist.min(self.voxel);
         let centre = VoxelKey::of(q, self.inv)?;
+        let (axes, counts) = self.crossed_faces(q, &centre, r);
+        let mut best2 = r * r;
+        let mut best: Option<usize> = None;
+        for &(x, gx) in &axes[0][..counts[0]] {
+            for &(y, gy) in &axes[1][..counts[1]] {
+                for &(z, gz) in &axes[2][..counts[2]] {
+                    // A voxel whose box is farther than the best match so far cannot hold
+                    // a nearer point.
+                    if gx + gy + gz >= best2 {
+                        continue;
+                    }
+                    if let Some(v) = self.find(centre.neighbour([x, y, z])) {
+                        self.nearest_in_voxel(v, q, &mut best2, &mut best);
+                    }
+                }
+            }
+        }
+        best.map(|i| Neighbour {
+            point: self.points[i],
+            normal: self.normals[i],
+            dist2: best2,
+        })
+    }
+
+    /// Per axis: the own voxel first, then the neighbours whose face the ball of radius `r`
+    /// around `q` crosses (one when r <= voxel / 2, else possibly both), with the offset to
+    /// that voxel and the squared gap to that face; and the number of entries per axis.
+    #[inline]
+    fn crossed_faces(
+        &self,
+        q: &Point,
+        centre: &VoxelKey,
+        r: f32,
+    ) -> ([[(i32, f32); 3]; 3], [usize; 3]) {
         let c = centre.cell();
-        // Per axis: the own voxel first, then the neighbours whose face the ball crosses
-        // (one when r <= voxel / 2, else possibly both), with the offset to that voxel and
-        // the gap to that face.
         let mut axes = [[(0i32, 0.0f32); 3]; 3];
         let mut counts = [1usize; 3];
         for d in 0..3 {
@@ -283,36 +333,21 @@ impl VoxelMap {
                 counts[d] += 1;
             }
         }
-        let mut best2 = r * r;
-        let mut best: Option<usize> = None;
-        let k = self.per_voxel;
-        for &(x, gx) in &axes[0][..counts[0]] {
-            for &(y, gy) in &axes[1][..counts[1]] {
-                for &(z, gz) in &axes[2][..counts[2]] {
-                    // Skip voxels whose box is farther than the best match so far.
-                    if gx + gy + gz >= best2 {
-                        continue;
-                    }
-                    let Some(v) = self.find(centre.neighbour([x, y, z])) else {
-                        continue;
-                    };
-                    let base = v * k;
-                    let n = self.vox_count[v] as usize;
-                    for (j, p) in self.points[base..base + n].iter().enumerate() {
-                        let d2 = (p - q).norm_squared();
-                        if d2 < best2 {
-                            best2 = d2;
-                            best = Some(base + j);
-                        }
-                    }
-                }
+        (axes, counts)
+    }
+
+    /// Updates `best` / `best2` (slot and squared distance) with the points of voxel `v`.
+    #[inline]
+    fn nearest_in_voxel(&self, v: usize, q: &Point, best2: &mut f32, best: &mut Option<usize>) {
+        let base = v * self.per_voxel;
+        let n = self.vox_count[v] as usize;
+        for (j, p) in self.points[base..base + n].iter().enumerate() {
+            let d2 = (p - q).norm_squared();
+            if d2 < *best2 {
+                *best2 = d2;
+                *best = Some(base + j);
             }
         }
-        best.map(|i| Neighbour {
-            point: self.points[i],
-            normal: self.normals[i],
-            dist2: best2,
-        })
     }
 
     /// All stored points with their normals (map frame), voxel by voxel.

@@ -11,8 +11,8 @@
 //!   Why not `|a|^2 - 2 a.b + |b|^2` (a matrix product, ~2x fewer operations)? It is not
 //!   exact in f32, and FPFH of planar regions (most of a street) are near-identical, so
 //!   near ties are common: certifying the winner by its margin over the second-best and
-//!   re-checking the rest exactly was measured on KITTI to re-check 20-40 % of the queries,
-//!   which cost more than the expansion saved.
+//!   re-checking the rest exactly re-checks so many of the queries on KITTI that it costs
+//!   more than the expansion saves (figure in BENCHMARKS.md).
 //! - [`Matcher::with_prior`]: given a predicted transform (source -> target), candidates are
 //!   only the keypoints within `max(matching.prior_radius * v, matching.prior_radius_per_m *
 //!   |prior translation|)` of the predicted position (a 3-D
@@ -381,7 +381,8 @@ fn tile_avx2(
 
 /// Distances of rows `sd` (global indices from `r0`) to all packed targets, cache-blocked
 /// over target panels, updating the rows' minima (over targets) and this worker's column
-/// minima (over its rows). No fused multiply-add: bit-identical to [`dist2`].
+/// minima (over its rows). No fused multiply-add: bit-identical to [`dist2`]. The helpers
+/// are `inline(always)` so they compile inside `tile_avx2`'s target feature.
 #[inline(always)]
 fn tile(
     sd: &[Descriptor],
@@ -401,45 +402,9 @@ fn tile(
             let mut li = [[NONE; LANES]; ROWS];
             let row0 = (r0 + rb) as u32;
             for p in pb..pe {
-                let panel = &panels[p * FPFH_BINS..(p + 1) * FPFH_BINS];
-                let mut acc = [[0.0f32; LANES]; ROWS];
-                for d in 0..FPFH_BINS {
-                    let b = &panel[d];
-                    for r in 0..ROWS {
-                        let ar = a[r][d];
-                        for l in 0..LANES {
-                            let x = ar - b[l];
-                            acc[r][l] += x * x;
-                        }
-                    }
-                }
-                // Lanes see increasing target indices: strict < keeps the lowest on ties.
-                for r in 0..ROWS {
-                    for l in 0..LANES {
-                        let lt = acc[r][l] < lb[r][l];
-                        lb[r][l] = if lt { acc[r][l] } else { lb[r][l] };
-                        li[r][l] = if lt { (p * LANES + l) as u32 } else { li[r][l] };
-                    }
-                }
-                // Column minima over this tile's real rows, lane-wise (rows in increasing
-                // order and strict <: the lowest row wins ties), then into the panel's
-                // running minima (earlier tiles hold lower rows: strict < again). Padding
-                // lanes (targets beyond nt) are never read.
-                let mut cm = acc[0];
-                let mut ci = [row0; LANES];
-                for (r, acc_r) in acc.iter().enumerate().take(nr).skip(1) {
-                    for l in 0..LANES {
-                        let lt = acc_r[l] < cm[l];
-                        cm[l] = if lt { acc_r[l] } else { cm[l] };
-                        ci[l] = if lt { row0 + r as u32 } else { ci[l] };
-                    }
-                }
-                let c = &mut cols[p];
-                for l in 0..LANES {
-                    let lt = cm[l] < c.d[l];
-                    c.d[l] = if lt { cm[l] } else { c.d[l] };
-                    c.idx[l] = if lt { ci[l] } else { c.idx[l] };
-                }
+                let acc = panel_dist2(&a, &panels[p * FPFH_BINS..(p + 1) * FPFH_BINS]);
+                lane_row_minima(&acc, p, &mut lb, &mut li);
+                col_minima(&acc, nr, row0, &mut cols[p]);
             }
             for r in 0..nr {
                 let st = &mut rows[rb + r];
@@ -448,5 +413,61 @@ fn tile(
                 }
             }
         }
+    }
+}
+
+/// Squared distances of the `ROWS` rows `a` to the `LANES` targets of one panel.
+#[inline(always)]
+fn panel_dist2(a: &[Descriptor; ROWS], panel: &[[f32; LANES]]) -> [[f32; LANES]; ROWS] {
+    let mut acc = [[0.0f32; LANES]; ROWS];
+    for d in 0..FPFH_BINS {
+        let b = &panel[d];
+        for r in 0..ROWS {
+            let ar = a[r][d];
+            for l in 0..LANES {
+                let x = ar - b[l];
+                acc[r][l] += x * x;
+            }
+        }
+    }
+    acc
+}
+
+/// Each row's lane-wise minimum over panel `p` into `lb` / `li`. Lanes see increasing
+/// target indices: strict < keeps the lowest on ties.
+#[inline(always)]
+fn lane_row_minima(
+    acc: &[[f32; LANES]; ROWS],
+    p: usize,
+    lb: &mut [[f32; LANES]; ROWS],
+    li: &mut [[u32; LANES]; ROWS],
+) {
+    for r in 0..ROWS {
+        for l in 0..LANES {
+            let lt = acc[r][l] < lb[r][l];
+            lb[r][l] = if lt { acc[r][l] } else { lb[r][l] };
+            li[r][l] = if lt { (p * LANES + l) as u32 } else { li[r][l] };
+        }
+    }
+}
+
+/// Column minima over this tile's `nr` real rows, lane-wise (rows in increasing order and
+/// strict <: the lowest row wins ties), then into the panel's running minima `c` (earlier
+/// tiles hold lower rows: strict < again). Padding lanes (targets beyond nt) are never read.
+#[inline(always)]
+fn col_minima(acc: &[[f32; LANES]; ROWS], nr: usize, row0: u32, c: &mut ColPanel) {
+    let mut cm = acc[0];
+    let mut ci = [row0; LANES];
+    for (r, acc_r) in acc.iter().enumerate().take(nr).skip(1) {
+        for l in 0..LANES {
+            let lt = acc_r[l] < cm[l];
+            cm[l] = if lt { acc_r[l] } else { cm[l] };
+            ci[l] = if lt { row0 + r as u32 } else { ci[l] };
+        }
+    }
+    for l in 0..LANES {
+        let lt = cm[l] < c.d[l];
+        c.d[l] = if lt { cm[l] } else { c.d[l] };
+        c.idx[l] = if lt { ci[l] } else { c.idx[l] };
     }
 }
