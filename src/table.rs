@@ -29,15 +29,6 @@ impl std::fmt::Display for TableFull {
 
 impl std::error::Error for TableFull {}
 
-/// One slot: 16 bytes, so a probe reads key, value and list position from one cache line.
-#[derive(Clone, Copy)]
-struct Slot {
-    key: u64,
-    val: u32,
-    /// Index of this slot in `FixedTable::used` (meaningful while occupied).
-    pos: u32,
-}
-
 /// Fixed-capacity open-addressing map u64 -> u32.
 ///
 /// - At most `capacity()` entries in the next power of two >= `2 * capacity()` slots: the
@@ -52,8 +43,15 @@ struct Slot {
 ///   finds nothing.
 ///
 /// Nothing allocates after [`new`](Self::new).
+///
+/// Slots are stored as columns (keys, values, list positions): a probe reads only the keys,
+/// 8 bytes a slot, so a Hough table of 64k bins (128k slots, 1 MB of keys) stays in a 1 MB
+/// L2 cache through the smoothing pass's misses, where 16-byte slots would not.
 pub struct FixedTable {
-    slots: Vec<Slot>,
+    keys: Vec<u64>,
+    vals: Vec<u32>,
+    /// Index of each occupied slot in `used`.
+    pos: Vec<u32>,
     /// Occupied slot indices, in insertion order (swap-removed by `remove`).
     used: Vec<u32>,
     /// `64 - log2(slots)`: the home slot is the top bits of the hash.
@@ -73,14 +71,9 @@ impl FixedTable {
         // At least 2 slots, so the shift stays below 64.
         let size = (2 * max_entries).next_power_of_two().max(2);
         FixedTable {
-            slots: vec![
-                Slot {
-                    key: EMPTY,
-                    val: 0,
-                    pos: 0,
-                };
-                size
-            ],
+            keys: vec![EMPTY; size],
+            vals: vec![0; size],
+            pos: vec![0; size],
             used: Vec::with_capacity(max_entries),
             shift: 64 - size.trailing_zeros(),
             mask: size - 1,
@@ -108,7 +101,7 @@ impl FixedTable {
     /// Removes every entry (O(entries)).
     pub fn clear(&mut self) {
         for &s in &self.used {
-            self.slots[s as usize].key = EMPTY;
+            self.keys[s as usize] = EMPTY;
         }
         self.used.clear();
     }
@@ -128,7 +121,7 @@ impl FixedTable {
     fn probe(&self, key: u64) -> Result<usize, usize> {
         let mut s = self.home(key);
         loop {
-            let k = self.slots[s].key;
+            let k = self.keys[s];
             // EMPTY first: a lookup of the empty mark itself ends here, finding nothing.
             if k == EMPTY {
                 return Err(s);
@@ -144,23 +137,21 @@ impl FixedTable {
     #[inline]
     fn occupy(&mut self, s: usize, key: u64, val: u32) {
         assert!(key != EMPTY, "u64::MAX is not a FixedTable key");
-        self.slots[s] = Slot {
-            key,
-            val,
-            pos: self.used.len() as u32,
-        };
+        self.keys[s] = key;
+        self.vals[s] = val;
+        self.pos[s] = self.used.len() as u32;
         self.used.push(s as u32);
     }
 
     #[inline]
     pub fn get(&self, key: u64) -> Option<u32> {
-        self.probe(key).ok().map(|s| self.slots[s].val)
+        self.probe(key).ok().map(|s| self.vals[s])
     }
 
     #[inline]
     pub fn get_mut(&mut self, key: u64) -> Option<&mut u32> {
         match self.probe(key) {
-            Ok(s) => Some(&mut self.slots[s].val),
+            Ok(s) => Some(&mut self.vals[s]),
             Err(_) => None,
         }
     }
@@ -175,7 +166,7 @@ impl FixedTable {
     #[inline]
     pub fn insert(&mut self, key: u64, val: u32) -> Result<Option<u32>, TableFull> {
         match self.probe(key) {
-            Ok(s) => Ok(Some(std::mem::replace(&mut self.slots[s].val, val))),
+            Ok(s) => Ok(Some(std::mem::replace(&mut self.vals[s], val))),
             Err(_) if self.is_full() => Err(TableFull),
             Err(s) => {
                 self.occupy(s, key, val);
@@ -190,7 +181,7 @@ impl FixedTable {
     pub fn add(&mut self, key: u64, n: u32) -> Result<(), TableFull> {
         match self.probe(key) {
             Ok(s) => {
-                self.slots[s].val += n;
+                self.vals[s] += n;
                 Ok(())
             }
             Err(_) if self.is_full() => Err(TableFull),
@@ -205,18 +196,18 @@ impl FixedTable {
     /// order) takes the removed entry's place in that order.
     pub fn remove(&mut self, key: u64) -> Option<u32> {
         let mut hole = self.probe(key).ok()?;
-        let val = self.slots[hole].val;
-        let p = self.slots[hole].pos as usize;
+        let val = self.vals[hole];
+        let p = self.pos[hole] as usize;
         self.used.swap_remove(p);
         if let Some(&moved) = self.used.get(p) {
-            self.slots[moved as usize].pos = p as u32;
+            self.pos[moved as usize] = p as u32;
         }
         // Backward shift: walk the cluster after the hole and move back every entry whose
         // home does not lie cyclically in (hole, j], so every probe sequence stays unbroken.
         let mut j = hole;
         loop {
             j = (j + 1) & self.mask;
-            let k = self.slots[j].key;
+            let k = self.keys[j];
             if k == EMPTY {
                 break;
             }
@@ -227,21 +218,22 @@ impl FixedTable {
                 hole < h || h <= j
             };
             if !stays {
-                self.slots[hole] = self.slots[j];
-                self.used[self.slots[hole].pos as usize] = hole as u32;
+                self.keys[hole] = k;
+                self.vals[hole] = self.vals[j];
+                self.pos[hole] = self.pos[j];
+                self.used[self.pos[hole] as usize] = hole as u32;
                 hole = j;
             }
         }
-        self.slots[hole].key = EMPTY;
+        self.keys[hole] = EMPTY;
         Some(val)
     }
 
     /// (key, value) of every entry, in insertion order (see [`remove`](Self::remove)).
     pub fn entries(&self) -> impl ExactSizeIterator<Item = (u64, u32)> + '_ {
-        self.used.iter().map(|&s| {
-            let e = &self.slots[s as usize];
-            (e.key, e.val)
-        })
+        self.used
+            .iter()
+            .map(|&s| (self.keys[s as usize], self.vals[s as usize]))
     }
 }
 
@@ -472,8 +464,8 @@ mod tests {
     #[test]
     fn no_reallocation_after_new() {
         let mut t = FixedTable::new(1000);
-        let (slots, used) = (t.slots.capacity(), t.used.capacity());
-        let (ps, pu) = (t.slots.as_ptr(), t.used.as_ptr());
+        let (slots, used) = (t.keys.capacity(), t.used.capacity());
+        let (ps, pu) = (t.keys.as_ptr(), t.used.as_ptr());
         let mut state = 5;
         for _ in 0..3 {
             for _ in 0..5000 {
@@ -485,10 +477,10 @@ mod tests {
             }
             t.clear();
         }
-        assert_eq!((t.slots.capacity(), t.used.capacity()), (slots, used));
-        assert_eq!((t.slots.as_ptr(), t.used.as_ptr()), (ps, pu));
+        assert_eq!((t.keys.capacity(), t.used.capacity()), (slots, used));
+        assert_eq!((t.keys.as_ptr(), t.used.as_ptr()), (ps, pu));
         // Load <= 1/2.
-        assert_eq!(t.slots.len(), 2048);
+        assert_eq!(t.keys.len(), 2048);
     }
 
     #[test]
