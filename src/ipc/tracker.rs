@@ -220,6 +220,33 @@ impl Tracker {
         if new_publisher {
             msg.flags |= POSE_NEW_PUBLISHER;
         }
+        self.follow_sequence(h, new_publisher, &mut msg, events);
+        match validate_sweep(h, payload.len(), self.max_points) {
+            Err(reason) => {
+                self.counts.rejected += 1;
+                msg.status = STATUS_REJECTED;
+                msg.reject = reason.code();
+                msg.set_pose(&self.last_pose);
+                events(TrackEvent::Rejected { seq: h.seq, reason });
+            }
+            Ok(count) => self.track(h, &payload[..count], &mut msg, events, hold),
+        }
+        self.counts.poses += 1;
+        msg.skipped_total = self.counts.skipped;
+        msg.rejected_total = self.counts.rejected;
+        msg
+    }
+
+    /// Segment bookkeeping of a sweep by its `seq`: a sweep whose `seq` does not increase,
+    /// or that carries `SWEEP_DISCONTINUITY`, starts a new segment (the odometry is reset);
+    /// a gap counts skipped sweeps.
+    fn follow_sequence(
+        &mut self,
+        h: &SweepHeader,
+        new_publisher: bool,
+        msg: &mut PoseMsg,
+        events: &mut dyn FnMut(TrackEvent),
+    ) {
         let restart = match self.last_seq {
             None => true,
             Some(last) => h.seq <= last || h.flags & SWEEP_DISCONTINUITY != 0,
@@ -250,50 +277,44 @@ impl Tracker {
         }
         self.last_seq = Some(h.seq);
         msg.segment = self.segment;
+    }
 
-        match validate_sweep(h, payload.len(), self.max_points) {
-            Err(reason) => {
-                self.counts.rejected += 1;
-                msg.status = STATUS_REJECTED;
-                msg.reject = reason.code();
-                msg.set_pose(&self.last_pose);
-                events(TrackEvent::Rejected { seq: h.seq, reason });
-            }
-            Ok(count) => {
-                let points = &payload[..count];
-                let dirty = points.iter().filter(|p| !is_finite_point(p)).count();
-                let points: &[RawPoint] = if dirty == 0 {
-                    points
-                } else {
-                    // The only copy: compact the finite points into the preallocated buffer
-                    // (count <= max_points = its capacity, so this never reallocates).
-                    self.clean.clear();
-                    self.clean
-                        .extend(points.iter().filter(|p| is_finite_point(p)).copied());
-                    msg.cleaned_points = dirty as u32;
-                    self.counts.cleaned_points += dirty as u64;
-                    events(TrackEvent::Cleaned {
-                        seq: h.seq,
-                        points: dirty as u32,
-                    });
-                    &self.clean
-                };
-                let est = self.odometry.push(&Sweep {
-                    seq: h.seq,
-                    stamp_ns: h.stamp_ns,
-                    points,
-                });
-                hold();
-                msg.points = points.len() as u32;
-                msg.set_estimate(&est);
-                self.last_pose = est.pose;
-                self.counts.accepted += 1;
-            }
-        }
-        self.counts.poses += 1;
-        msg.skipped_total = self.counts.skipped;
-        msg.rejected_total = self.counts.rejected;
-        msg
+    /// Runs the odometry on a validated sweep's points. Non-finite points are the only
+    /// thing copied: a dirty sweep is compacted into the preallocated buffer.
+    fn track(
+        &mut self,
+        h: &SweepHeader,
+        points: &[RawPoint],
+        msg: &mut PoseMsg,
+        events: &mut dyn FnMut(TrackEvent),
+        hold: &mut dyn FnMut(),
+    ) {
+        let dirty = points.iter().filter(|p| !is_finite_point(p)).count();
+        let points: &[RawPoint] = if dirty == 0 {
+            points
+        } else {
+            // count <= max_points = the buffer's capacity: this never reallocates.
+            self.clean.clear();
+            self.clean
+                .extend(points.iter().filter(|p| is_finite_point(p)).copied());
+            msg.cleaned_points = dirty as u32;
+            self.counts.cleaned_points += dirty as u64;
+            events(TrackEvent::Cleaned {
+                seq: h.seq,
+                points: dirty as u32,
+            });
+            &self.clean
+        };
+        let est = self.odometry.push(&Sweep {
+            seq: h.seq,
+            stamp_ns: h.stamp_ns,
+            points,
+        });
+        hold();
+        msg.points = points.len() as u32;
+        msg.set_estimate(&est);
+        self.last_pose = est.pose;
+        self.counts.accepted += 1;
     }
 
     /// The pose of the last handled sweep as a record for a trajectory file (a rejected
