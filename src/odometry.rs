@@ -462,7 +462,7 @@ impl Odometry {
             usable = usable.is_some(),
             peak_triplets = report.vote.peak_triplets,
             ratio = report.vote.peak_ratio,
-            failure = report.outcome.err().map(|f| f.to_string()),
+            failure = ?report.outcome.err(),
             "vote"
         );
         Vote {

@@ -373,7 +373,7 @@ impl Workspace {
         out.prepare_ms = ms(t0);
     }
 
-    /// The pipeline of the module documentation, one labelled step a line.
+    /// Runs [`parts`](Self::parts) and reports it with its statistics and total time.
     fn register(
         &mut self,
         src: &Prepared,
@@ -382,30 +382,40 @@ impl Workspace {
     ) -> RegistrationReport {
         let t0 = Instant::now();
         let (mut vote, mut t) = (VoteStats::default(), StageTimes::default());
-        let outcome = (|| {
-            if src.cloud.len() < MIN_POINTS || tgt.cloud.len() < MIN_POINTS {
-                return Err(Failure::TooFewPoints);
-            }
-            timed(&mut t.matching, || {
-                self.match_features(src, tgt, prior, &mut vote)
-            });
-            let centre = timed(&mut t.voting, || self.vote(src, tgt, prior, &mut vote))?;
-            let (refit, inliers) = timed(&mut t.refit, || self.refit(src, tgt, &centre));
-            let (transform, polish) = timed(&mut t.icp, || self.polish_if_on(src, tgt, &refit));
-            Ok(Registered {
-                transform,
-                bin_centre: centre,
-                refit,
-                inliers,
-                polish,
-            })
-        })();
+        let outcome = self.parts(src, tgt, prior, &mut vote, &mut t);
         t.total = ms(t0);
         RegistrationReport {
             outcome,
             vote,
             time_ms: t,
         }
+    }
+
+    /// The pipeline of the module documentation, one labelled step a line.
+    fn parts(
+        &mut self,
+        src: &Prepared,
+        tgt: &Prepared,
+        prior: Option<&Pose>,
+        vote: &mut VoteStats,
+        t: &mut StageTimes,
+    ) -> std::result::Result<Registered, Failure> {
+        if src.cloud.len() < MIN_POINTS || tgt.cloud.len() < MIN_POINTS {
+            return Err(Failure::TooFewPoints);
+        }
+        timed(&mut t.matching, || {
+            self.match_features(src, tgt, prior, vote)
+        });
+        let centre = timed(&mut t.voting, || self.vote(src, tgt, prior, vote))?;
+        let (refit, inliers) = timed(&mut t.refit, || self.refit(src, tgt, &centre));
+        let (transform, polish) = timed(&mut t.icp, || self.polish_if_on(src, tgt, &refit));
+        Ok(Registered {
+            transform,
+            bin_centre: centre,
+            refit,
+            inliers,
+            polish,
+        })
     }
 
     /// Feature correspondences, gated around the prior when there is one.

@@ -164,8 +164,9 @@ mod simulated {
     use crate::{RawPoint, Result};
 
     /// Simulated sweeps. The simulator renders into its own buffer (its API takes a
-    /// `Vec`), which is then copied into the caller's: one 2 MB copy (~0.2 ms) per sweep
-    /// that a real driver or the KITTI source does not need.
+    /// `Vec`), which is then copied into the caller's: one copy of the sweep that a real
+    /// driver or the KITTI source does not need (its cost: BENCHMARKS.md, "Figures moved
+    /// out of code comments").
     pub struct SimSource {
         pub sim: Simulator,
         buf: Vec<RawPoint>,

@@ -45,8 +45,9 @@ impl std::error::Error for TableFull {}
 /// Nothing allocates after [`new`](Self::new).
 ///
 /// Slots are stored as columns (keys, values, list positions): a probe reads only the keys,
-/// 8 bytes a slot, so a Hough table of 64k bins (128k slots, 1 MB of keys) stays in a 1 MB
-/// L2 cache through the smoothing pass's misses, where 16-byte slots would not.
+/// half the bytes of a whole slot, so the Hough table's keys stay in the L2 cache through
+/// the smoothing pass's misses, where whole slots would not (sizes and the measured
+/// vote-stage effect: BENCHMARKS.md, "Architecture (session 4)").
 pub struct FixedTable {
     keys: Vec<u64>,
     vals: Vec<u32>,
