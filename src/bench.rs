@@ -242,11 +242,7 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
     let pool = odo.pool();
     pool.install(|| -> Result<()> {
         for i in 0..n {
-            let sweep = Sweep {
-                seq: i as u64,
-                stamp_ns: data.stamps_ns[i],
-                points: &data.points[i],
-            };
+            let sweep = Sweep::new(i as u64, data.stamps_ns[i], &data.points[i]);
             let a0 = alloc::snapshot();
             let t0 = Instant::now();
             let est = odo.push(&sweep);

@@ -32,6 +32,9 @@ pub struct Cloud {
     /// Unit normals oriented towards the sensor (the origin of the sweep's frame); filled by
     /// [`Preprocessor::estimate_normals`], same length as `points`.
     pub normals: Vec<Normal>,
+    /// Mean time (s from the stamp) of each voxel's raw points, when the sweep was
+    /// voxelised with per-point times (a deskewed raw sweep); else empty.
+    pub times: Vec<f32>,
 }
 
 impl Cloud {
@@ -40,6 +43,7 @@ impl Cloud {
         Cloud {
             points: Vec::with_capacity(capacity),
             normals: Vec::with_capacity(capacity),
+            times: Vec::with_capacity(capacity),
         }
     }
     pub fn len(&self) -> usize {
@@ -54,6 +58,7 @@ impl Cloud {
     pub fn clear(&mut self) {
         self.points.clear();
         self.normals.clear();
+        self.times.clear();
     }
 }
 
@@ -96,6 +101,8 @@ pub struct Preprocessor {
     voxels: FixedTable,
     sums: Vec<[f64; 3]>,
     counts: Vec<u32>,
+    /// Sum of the per-point times per voxel (when given).
+    tsums: Vec<f64>,
     grid: NeighbourGrid,
 }
 
@@ -112,6 +119,7 @@ impl Preprocessor {
             voxels: FixedTable::new(max_voxels),
             sums: Vec::with_capacity(max_voxels),
             counts: Vec::with_capacity(max_voxels),
+            tsums: Vec::with_capacity(max_voxels),
             grid: NeighbourGrid::new(max_voxels),
         }
     }
@@ -123,7 +131,18 @@ impl Preprocessor {
 
     /// Crop + voxel grid + normals: `raw` -> `out` (cleared first). Allocates nothing.
     pub fn run(&mut self, raw: &[RawPoint], out: &mut Cloud) -> PreprocessStats {
-        let mut stats = self.voxelize(raw, out);
+        self.run_timed(raw, None, out)
+    }
+
+    /// [`run`](Self::run), with the mean per-point time of each voxel in `out.times` when
+    /// `times` (one per raw point) is given.
+    pub fn run_timed(
+        &mut self,
+        raw: &[RawPoint],
+        times: Option<&[f32]>,
+        out: &mut Cloud,
+    ) -> PreprocessStats {
+        let mut stats = self.voxelize_timed(raw, times, out);
         stats.normal_fallbacks = self.estimate_normals(out);
         stats
     }
@@ -131,7 +150,19 @@ impl Preprocessor {
     /// Crop + voxel grid only (`out.normals` left empty). Voxels are emitted in the order
     /// of their first point in `raw`, so the output is deterministic.
     pub fn voxelize(&mut self, raw: &[RawPoint], out: &mut Cloud) -> PreprocessStats {
+        self.voxelize_timed(raw, None, out)
+    }
+
+    /// [`voxelize`](Self::voxelize), with voxel times from `times` (see
+    /// [`run_timed`](Self::run_timed)).
+    pub fn voxelize_timed(
+        &mut self,
+        raw: &[RawPoint],
+        times: Option<&[f32]>,
+        out: &mut Cloud,
+    ) -> PreprocessStats {
         out.clear();
+        self.tsums.clear();
         self.voxels.clear();
         self.sums.clear();
         self.counts.clear();
@@ -144,38 +175,61 @@ impl Preprocessor {
         // Never more voxels than the output cloud can hold (a caller-made cloud may be
         // smaller than `capacity.max_voxels`).
         let limit = self.voxels.capacity().min(out.capacity());
-        for p in &raw[..take] {
-            self.add_point(p, limit, &mut stats);
+        match times.filter(|t| t.len() >= take) {
+            None => {
+                for p in &raw[..take] {
+                    self.add_point(p, limit, &mut stats);
+                }
+            }
+            Some(times) => {
+                for (p, &t) in raw[..take].iter().zip(times) {
+                    if let Some(id) = self.add_point(p, limit, &mut stats) {
+                        if id == self.tsums.len() {
+                            self.tsums.push(0.0);
+                        }
+                        self.tsums[id] += t as f64;
+                    }
+                }
+                let t = self.tsums.iter().zip(&self.counts);
+                out.times.extend(t.map(|(s, &c)| (s / c as f64) as f32));
+            }
         }
         self.emit_centroids(out);
         stats.voxels = out.len();
         stats
     }
 
-    /// Crops one raw point or adds it to its voxel's sums (counted in `stats` when dropped).
+    /// Crops one raw point or adds it to its voxel's sums (counted in `stats` when dropped);
+    /// returns the voxel.
     #[inline]
-    fn add_point(&mut self, p: &RawPoint, limit: usize, stats: &mut PreprocessStats) {
+    fn add_point(
+        &mut self,
+        p: &RawPoint,
+        limit: usize,
+        stats: &mut PreprocessStats,
+    ) -> Option<usize> {
         let (x, y, z) = (p[0], p[1], p[2]);
         let r2 = x * x + y * y + z * z;
         // Written so that NaN fails the test and is cropped.
         if !(r2 >= self.min_r2 && r2 <= self.max_r2) {
             stats.cropped += 1;
-            return;
+            return None;
         }
         // Beyond the key range: far outside any valid `max_range`, cropped as well.
         let Some(key) = VoxelKey::of(&Point::new(x, y, z), self.inv_voxel) else {
             stats.cropped += 1;
-            return;
+            return None;
         };
         let Some(id) = self.voxel_id(key.key(), limit) else {
             stats.voxel_overflow_points += 1;
-            return;
+            return None;
         };
         let s = &mut self.sums[id];
         s[0] += x as f64;
         s[1] += y as f64;
         s[2] += z as f64;
         self.counts[id] += 1;
+        Some(id)
     }
 
     /// Index of the voxel `key` into `sums` / `counts`, created when new and fewer than

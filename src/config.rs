@@ -5,7 +5,7 @@
 //! its valid range sit on one line, and the macro derives the struct, its `Default` and its
 //! range checks from that line. A file only needs the keys it changes. Unknown keys and
 //! out-of-range values are errors that name the file and the dotted key. Sections follow
-//! the pipeline: `threads`, `[capacity]`, `[preprocess]`, `[features]`, `[matching]`,
+//! the pipeline: `threads`, `[capacity]`, `[deskew]`, `[preprocess]`, `[features]`, `[matching]`,
 //! `[hough]` (`[hough.global]`, `[hough.prior]`), `[refine]`, `[icp]` (`[icp.pair]`,
 //! `[icp.map]`), `[odometry]` (`[odometry.map]`), `[ipc]`.
 //!
@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::deskew::{DeskewMode, Spin};
 use crate::error::{Error, Result};
 
 /// Declares a config section: a struct whose every field is one key, written once as
@@ -96,6 +97,7 @@ section! {
         /// parallel stage (normals, FPFH, matching, voting, ICP) runs on it.
         threads: usize = 2 => range(1, 256),
         capacity: Capacity = Capacity::default() => section,
+        deskew: Deskew = Deskew::default() => section,
         preprocess: Preprocess = Preprocess::default() => section,
         features: Features = Features::default() => section,
         matching: Matching = Matching::default() => section,
@@ -127,6 +129,29 @@ section! {
         hough_bins: usize = 1 << 16 => range(16, 64e6),
         /// Voxels of the odometry's local map; the oldest are evicted first.
         map_voxels: usize = 300_000 => range(16, 64e6),
+    }
+}
+
+section! {
+    /// Motion compensation of raw sweeps (see `deskew`): every point moved to the sensor
+    /// frame at the sweep's stamp with the motion model's constant velocity.
+    pub struct Deskew {
+        /// `off` (already compensated, as KITTI odometry `.bin`), `azimuth` (time from the
+        /// azimuth and `spin`: raw sweeps without per-point time), `timestamps` (the
+        /// sweep's per-point times; none: not deskewed) or `auto` (timestamps when the sweep
+        /// has them, else off).
+        mode: DeskewMode = DeskewMode::Auto,
+        /// Spin direction seen from above (`clockwise` for Velodyne sensors).
+        spin: Spin = Spin::Clockwise,
+        /// Time of one turn (s): the sweep's span for `azimuth`.
+        period: f64 = 0.1 => range(0.005, 1),
+        /// Second pass: a sweep whose measured motion would move its points (at
+        /// `refine_range` m, half a turn from the stamp) by more than this (m) from where
+        /// the predicted motion put them is deskewed again with the measured motion and
+        /// polished by ICP. A value above any motion turns the pass off.
+        refine_above: f64 = 0.01 => range(0, 1e6),
+        /// Range (m) at which `refine_above` is measured.
+        refine_range: f64 = 30.0 => range(0, 1e4),
     }
 }
 

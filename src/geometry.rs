@@ -269,6 +269,75 @@ pub fn kabsch_svd(s: &Matrix3<f64>) -> Matrix3<f64> {
     v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose()
 }
 
+/// A rigid motion as a twist (the SE(3) logarithm): rotation vector `omega` and the
+/// translational part `v`, so that `se3_exp(s * twist)` moves along the same screw at a
+/// constant rate: the constant-velocity motion of a sensor during its sweep.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Twist {
+    pub omega: Vector3<f64>,
+    pub v: Vector3<f64>,
+}
+
+impl Twist {
+    /// This twist scaled by `s` (e.g. per second -> over `s` seconds).
+    pub fn scaled(&self, s: f64) -> Twist {
+        Twist {
+            omega: self.omega * s,
+            v: self.v * s,
+        }
+    }
+
+    pub fn is_zero(&self) -> bool {
+        self.omega == Vector3::zeros() && self.v == Vector3::zeros()
+    }
+}
+
+/// The coefficients `a = (1 - cos t) / t^2` and `b = (t - sin t) / t^3` of SE(3)'s `V`
+/// matrix, by Taylor series below 1e-4 rad where the closed forms cancel.
+fn v_coefficients(theta: f64) -> (f64, f64) {
+    let t2 = theta * theta;
+    if theta < 1e-4 {
+        (0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0)
+    } else {
+        (
+            (1.0 - theta.cos()) / t2,
+            (theta - theta.sin()) / (t2 * theta),
+        )
+    }
+}
+
+/// `exp` of a twist: `R = exp([omega]x)`, `t = V v` with
+/// `V = I + a [omega]x + b [omega]x^2`.
+pub fn se3_exp(x: &Twist) -> Pose {
+    let theta = x.omega.norm();
+    let (a, b) = v_coefficients(theta);
+    let w = x.omega.cross_matrix();
+    let v = Matrix3::identity() + w * a + w * w * b;
+    Isometry3::from_parts(Translation3::from(v * x.v), from_rotvec(&x.omega))
+}
+
+/// `log` of a pose (inverse of [`se3_exp`] for rotations below pi).
+pub fn se3_log(p: &Pose) -> Twist {
+    let omega = rotvec(&p.rotation);
+    let theta = omega.norm();
+    let (a, b) = v_coefficients(theta);
+    let w = omega.cross_matrix();
+    let v = Matrix3::identity() + w * a + w * w * b;
+    let t = p.translation.vector;
+    // V is invertible for |theta| < 2 pi; fall back to the translation itself otherwise.
+    let v_t = v.try_inverse().map_or(t, |vi| vi * t);
+    Twist { omega, v: v_t }
+}
+
+/// The pose a fraction `s` of the way from `a` to `b` along the screw joining them
+/// (`a exp(s log(a^-1 b))`): SE(3) interpolation.
+pub fn interpolate(a: &Pose, b: &Pose, s: f64) -> Pose {
+    let d = se3_log(&(a.inverse() * b));
+    let mut p = a * se3_exp(&d.scaled(s));
+    p.rotation.renormalize();
+    p
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -375,5 +444,26 @@ mod tests {
         bad = to_row_major(&p);
         bad[3] = f64::NAN;
         assert!(from_row_major(&bad).is_none());
+    }
+
+    #[test]
+    fn se3_log_inverts_exp_and_interpolates_a_screw() {
+        let p = pose_from(
+            &Vector3::new(0.01, -0.02, 0.3),
+            &Vector3::new(1.0, 0.2, -0.1),
+        );
+        let back = se3_exp(&se3_log(&p));
+        assert!(rte(&p, &back) < 1e-12 && rre_deg(&p, &back) < 1e-9);
+        // Two half steps along the screw compose to the whole step.
+        let half = interpolate(&Pose::identity(), &p, 0.5);
+        let whole = half * half;
+        assert!(rte(&p, &whole) < 1e-12 && rre_deg(&p, &whole) < 1e-9);
+        // Tiny motions go through the series.
+        let tiny = pose_from(
+            &Vector3::new(1e-7, 0.0, 2e-7),
+            &Vector3::new(1e-3, 0.0, 0.0),
+        );
+        assert!(rte(&tiny, &se3_exp(&se3_log(&tiny))) < 1e-15);
+        assert_eq!(se3_exp(&Twist::default()), Pose::identity());
     }
 }

@@ -2,7 +2,8 @@
 //!
 //! Per sweep, [`Odometry::push`] runs five named steps:
 //! 1. **predict** the motion with a constant-velocity model ([`motion::ConstantVelocity`]);
-//! 2. **prepare** the sweep once (crop, voxel grid, normals, FPFH) into a registration slot;
+//! 2. **prepare** the sweep once: deskew it with the predicted velocity when it is raw
+//!    ([`crate::deskew`]), then crop, voxel grid, normals and FPFH into a registration slot;
 //! 3. **estimate** its pose by the registration strategies, in order:
 //!    the *prior vote* (a Hough vote against the previous sweep relative to the
 //!    prediction, then ICP against the local map from its peak), the *global vote* (no
@@ -21,7 +22,7 @@
 //!
 //! let mut odo = Odometry::new(&Config::default())?;
 //! let points: Vec<[f32; 4]> = Vec::new(); // x, y, z, reflectance (sensor frame)
-//! let est = odo.push(&Sweep { seq: 0, stamp_ns: 0, points: &points });
+//! let est = odo.push(&Sweep::new(0, 0, &points));
 //! println!("{} {:?}", est.status.as_str(), est.pose.translation.vector);
 //! # Ok::<(), houghlo::Error>(())
 //! ```
@@ -33,7 +34,8 @@ use std::time::Instant;
 
 use nalgebra::{Isometry3, Matrix3};
 
-use crate::geometry::Pose;
+use crate::deskew::{Deskewed, Deskewer};
+use crate::geometry::{Pose, Twist, se3_log};
 use crate::icp::{self, IcpParams, IcpResult};
 use crate::map::VoxelMap;
 use crate::pool::Pool;
@@ -90,11 +92,15 @@ pub struct Health {
     pub degeneracy: f32,
     /// The estimate came from a global vote (no prior).
     pub global_vote: bool,
+    /// Whether the sweep was deskewed, and with which motion.
+    pub deskew: Deskewed,
 }
 
 /// Time per stage of one `push` (ms).
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct StageTimes {
+    /// Deskew (0 when the sweep is not deskewed).
+    pub deskew_ms: f64,
     /// Crop, voxel grid, normals, features.
     pub prepare_ms: f64,
     /// Correspondences, voting, peak, re-fit (both votes when a global retry ran).
@@ -123,6 +129,9 @@ pub struct PoseEstimate {
 /// See the module documentation.
 pub struct Odometry {
     cfg: crate::config::Odometry,
+    deskewer: Deskewer,
+    /// The velocity the current sweep was deskewed with (`None`: not deskewed).
+    deskewed_with: Option<Twist>,
     /// Pairwise registration workspace (features, prior-centred / global Hough vote,
     /// re-fit); its pair ICP is off, the odometry runs ICP against its map instead.
     reg: Registration,
@@ -217,6 +226,8 @@ impl Odometry {
         let slots = [reg.new_prepared(), reg.new_prepared()];
         Ok(Odometry {
             cfg: o.clone(),
+            deskewer: Deskewer::new(&cfg.deskew, cfg.capacity.max_points),
+            deskewed_with: None,
             reg,
             slots,
             cur: 0,
@@ -279,7 +290,7 @@ impl Odometry {
     /// let pool = odo.pool();
     /// pool.install(|| {
     ///     for (i, points) in sweeps.iter().enumerate() {
-    ///         let sweep = Sweep { seq: i as u64, stamp_ns: i as u64 * 100_000_000, points };
+    ///         let sweep = Sweep::new(i as u64, i as u64 * 100_000_000, points);
     ///         let _pose = odo.push(&sweep);
     ///     }
     /// });
@@ -303,8 +314,10 @@ impl Odometry {
         let t0 = Instant::now();
         let mut stages = StageTimes::default();
         let prediction = self.predict(sweep.stamp_ns);
-        let points = self.prepare(sweep, &mut stages);
-        let c = self.estimate(&prediction, points, &mut stages);
+        let (points, deskew) = self.prepare(sweep, &mut stages);
+        let mut c = self.estimate(&prediction, points, &mut stages);
+        c.health.deskew = deskew;
+        let c = self.redeskew(&prediction, c, sweep.stamp_ns, &mut stages);
         let delta = self.update_motion(&prediction, &c, sweep.stamp_ns);
         timed(&mut stages.map_ms, || self.update_map(c.status, points));
         self.sweeps += 1;
@@ -336,13 +349,79 @@ impl Odometry {
         }
     }
 
-    /// Step 2: crop, voxel grid, normals and features into the current slot; returns the
-    /// voxelised points.
-    fn prepare(&mut self, sweep: &Sweep, stages: &mut StageTimes) -> usize {
+    /// Step 2: deskew (a raw sweep, once a velocity is known), then crop, voxel grid,
+    /// normals and features into the current slot; returns the voxelised points.
+    fn prepare(&mut self, sweep: &Sweep, stages: &mut StageTimes) -> (usize, Deskewed) {
+        let t = Instant::now();
+        // Only a moving sensor smears its sweep; standing still (or not yet measured) the
+        // raw points are used as they are.
+        let velocity = self.prior.twist_per_second().filter(|v| !v.is_zero());
+        let d = self.deskewer.sweep(sweep, velocity.as_ref());
+        stages.deskew_ms = if d.deskewed == Deskewed::No {
+            0.0
+        } else {
+            ms(t)
+        };
         let slot = &mut self.slots[self.cur];
-        self.reg.prepare(sweep.points, slot);
+        self.reg.prepare_timed(d.points, d.times, slot);
+        // The deskew took the first `capacity.max_points` points: the rest still counts.
+        slot.stats.truncated += sweep.points.len() - d.points.len();
+        slot.stats.input = sweep.points.len();
         stages.prepare_ms = slot.prepare_ms;
-        slot.cloud.len()
+        // Timed points: deskewed with the velocity, or (none yet) standing still.
+        self.deskewed_with = d.times.map(|_| velocity.unwrap_or_default());
+        (slot.cloud.len(), d.deskewed)
+    }
+
+    /// Step 3b: a sweep deskewed with the predicted velocity, deskewed again with the
+    /// motion just measured (its points corrected in place) and polished by scan-to-map
+    /// ICP, when the two velocities move the sweep's points apart by more than
+    /// `deskew.refine_above` m. The prediction lags the sweep by a sweep (the motion
+    /// model's velocity was measured over the previous interval): through a turn or
+    /// braking that lag is centimetres at range.
+    fn redeskew(
+        &mut self,
+        p: &Prediction,
+        c: Candidate,
+        stamp_ns: u64,
+        st: &mut StageTimes,
+    ) -> Candidate {
+        let (Some(prior), Some(dt)) = (self.deskewed_with, self.prior.gap_s(stamp_ns)) else {
+            return c;
+        };
+        if !matches!(c.status, Status::Ok | Status::Recovered) || p.first {
+            return c;
+        }
+        let measured = se3_log(&(self.pose.inverse() * c.pose)).scaled(1.0 / dt);
+        if !self.deskewer.worth_correcting(&prior, &measured) {
+            return c;
+        }
+        let t = Instant::now();
+        if self.sweeps == 1 {
+            self.redeskew_first(&measured);
+        }
+        let slot = &mut self.slots[self.cur];
+        self.deskewer.correct(&prior, &measured, &mut slot.cloud);
+        st.deskew_ms += ms(t);
+        let src = &slot.cloud.points;
+        let r = timed(&mut st.icp_ms, || {
+            icp::align(&self.map, src, &c.pose, &self.icp)
+        });
+        let mut health = c.health;
+        let (pose, status) = self.judge_icp(&r, &c.pose, &mut health);
+        if status == Status::Fallback {
+            return c;
+        }
+        health.deskew = Deskewed::Measured;
+        Candidate {
+            pose,
+            status: if c.status == Status::Recovered {
+                c.status
+            } else {
+                status
+            },
+            health,
+        }
     }
 
     /// Step 3: the sweep's pose, always finite.
@@ -369,6 +448,23 @@ impl Odometry {
         } else {
             Candidate { pose: p.guess, ..c }
         }
+    }
+
+    /// The first sweep could not be deskewed (no motion was known) and is all the map
+    /// holds: with the first measured motion it is deskewed and the map rebuilt from it, so
+    /// its smear does not stay in the map for the next hundred metres.
+    fn redeskew_first(&mut self, measured: &Twist) {
+        let (Some(target), first) = (self.target_pose, &mut self.slots[1 - self.cur]) else {
+            return;
+        };
+        if first.cloud.times.len() != first.cloud.len() || first.cloud.is_empty() {
+            return;
+        }
+        self.deskewer
+            .correct(&Twist::default(), measured, &mut first.cloud);
+        self.map.clear();
+        self.map
+            .insert(&first.cloud.points, &first.cloud.normals, &target);
     }
 
     /// Step 4: chains the estimate and feeds the motion model. A measured motion updates

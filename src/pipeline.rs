@@ -61,15 +61,18 @@ pub fn run(
     let mut estimates = Vec::with_capacity(n);
     let mut frames = Vec::with_capacity(n);
     let (mut truncated, mut cleaned) = (0, 0);
+    let mut times = vec![0.0f32; buf.len()];
     for i in 0..n {
         let filled = src.fill(i, buf)?;
         truncated += usize::from(filled.truncated > 0);
         cleaned += usize::from(filled.cleaned);
-        let est = odo.push(&Sweep {
-            seq: i as u64,
-            stamp_ns: src.stamp_ns(i),
-            points: &buf[..filled.kept],
-        });
+        let timed = src.fill_times(i, &mut times)?;
+        let points = &buf[..filled.kept];
+        let sweep = Sweep::new(i as u64, src.stamp_ns(i), points);
+        let est = match timed {
+            Some(k) => odo.push(&sweep.with_times(&times[..k])),
+            None => odo.push(&sweep),
+        };
         on_sweep(i, &est);
         estimates.push(est);
         frames.push(src.frame_index(i));

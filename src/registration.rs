@@ -274,8 +274,14 @@ impl Registration {
 
     /// Crop, voxelise, normals and features of `raw` into `out`. Allocates nothing.
     pub fn prepare(&mut self, raw: &[RawPoint], out: &mut Prepared) {
+        self.prepare_timed(raw, None, out);
+    }
+
+    /// [`prepare`](Self::prepare), keeping each voxel's mean time (`out.cloud.times`) when
+    /// the points' `times` are given (a deskewed raw sweep).
+    pub fn prepare_timed(&mut self, raw: &[RawPoint], times: Option<&[f32]>, out: &mut Prepared) {
         let ws = &mut self.ws;
-        self.pool.install(|| ws.prepare(raw, out));
+        self.pool.install(|| ws.prepare(raw, times, out));
     }
 
     /// Registers `source` to `target` (transform: source -> target). With a `prior`
@@ -314,8 +320,8 @@ impl Registration {
         let [s, t] = self.slots.as_deref_mut().expect("made just above");
         self.pool.install(|| {
             let t0 = Instant::now();
-            ws.prepare(source, s);
-            ws.prepare(target, t);
+            ws.prepare(source, None, s);
+            ws.prepare(target, None, t);
             let mut r = ws.register(s, t, prior);
             r.time_ms.prepare_source = s.prepare_ms;
             r.time_ms.prepare_target = t.prepare_ms;
@@ -362,9 +368,9 @@ impl Workspace {
         }
     }
 
-    fn prepare(&mut self, raw: &[RawPoint], out: &mut Prepared) {
+    fn prepare(&mut self, raw: &[RawPoint], times: Option<&[f32]>, out: &mut Prepared) {
         let t0 = Instant::now();
-        out.stats = self.pre.run(raw, &mut out.cloud);
+        out.stats = self.pre.run_timed(raw, times, &mut out.cloud);
         if out.cloud.len() >= MIN_POINTS {
             self.fpfh.compute(&out.cloud, &mut out.features);
         } else {

@@ -46,6 +46,12 @@ pub trait SweepSource {
     /// the points kept at the front of `buf`, whether non-finite ones were dropped and how
     /// many did not fit.
     fn fill(&mut self, i: usize, buf: &mut [RawPoint]) -> Result<Filled>;
+    /// Per-point times of frame `i` (s from its stamp, see [`crate::Sweep::times`]), one for
+    /// each point [`fill`](Self::fill) kept, written to the front of `times`; returns how
+    /// many, or `None` when the source has no per-point time (motion-compensated sweeps).
+    fn fill_times(&mut self, _i: usize, _times: &mut [f32]) -> Result<Option<usize>> {
+        Ok(None)
+    }
     /// Timestamp of frame `i` (ns).
     fn stamp_ns(&self, i: usize) -> u64;
     /// Ground truth of frame `i` in KITTI's cam0 convention, relative to frame 0 of the
@@ -235,6 +241,16 @@ mod simulated {
                 cleaned: false,
                 truncated: self.buf.len() - n,
             })
+        }
+        fn fill_times(&mut self, i: usize, times: &mut [f32]) -> Result<Option<usize>> {
+            if !self.sim.motion_distortion() {
+                return Ok(None);
+            }
+            self.points_in(i)?;
+            let t = self.sim.times();
+            let n = t.len().min(times.len());
+            times[..n].copy_from_slice(&t[..n]);
+            Ok(Some(n))
         }
         fn stamp_ns(&self, i: usize) -> u64 {
             self.sim.stamp_ns(i)

@@ -5,6 +5,7 @@
 use std::path::PathBuf;
 
 use houghlo::Config;
+use houghlo::deskew::DeskewMode;
 use houghlo::source::Window;
 
 /// `--config`: the odometry config.
@@ -54,4 +55,35 @@ pub struct JsonArg {
     /// Print exactly one JSON object on stdout instead of the tables.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--deskew`: overrides `deskew.mode` of the config.
+#[derive(clap::Args)]
+pub struct DeskewArg {
+    /// Deskew raw sweeps: off, azimuth (time from the azimuth and `deskew.spin`: raw
+    /// sweeps without per-point time, e.g. KITTI raw as .bin), timestamps (the sweep's
+    /// per-point times), auto (timestamps when present, else off). Default: the config's
+    /// `deskew.mode` (auto).
+    #[arg(long, value_name = "MODE")]
+    pub deskew: Option<DeskewMode>,
+}
+
+impl DeskewArg {
+    /// `cfg` with `--deskew` applied.
+    pub fn apply(&self, mut cfg: Config) -> Config {
+        if let Some(m) = self.deskew {
+            cfg.deskew.mode = m;
+        }
+        cfg
+    }
+}
+
+/// `--motion-distortion`: raw simulated sweeps.
+#[derive(clap::Args)]
+pub struct DistortionArg {
+    /// Simulate raw sweeps: each column cast from the sensor pose at its firing time, the
+    /// points in the sensor frame of that time, with per-point times (off: motion-
+    /// compensated sweeps, as KITTI odometry's).
+    #[arg(long)]
+    pub motion_distortion: bool,
 }

@@ -8,7 +8,7 @@ use houghlo::bench::{self, Options, Sweeps};
 use houghlo::sim::ScenePreset;
 use houghlo::source::{KittiSource, SimSource};
 
-use super::args::{ConfigArg, JsonArg, WindowArgs};
+use super::args::{ConfigArg, DeskewArg, DistortionArg, JsonArg, WindowArgs};
 
 /// Simulated sweeps when `--frames` is not given.
 const DEFAULT_SIM_FRAMES: usize = 300;
@@ -58,11 +58,16 @@ pub struct Args {
     #[command(flatten)]
     pub config: ConfigArg,
     #[command(flatten)]
+    pub deskew: DeskewArg,
+    /// With `--sim`: raw sweeps (see `houghlo demo --motion-distortion`).
+    #[command(flatten)]
+    pub distortion: DistortionArg,
+    #[command(flatten)]
     pub json: JsonArg,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = a.config.load()?;
+    let cfg = a.deskew.apply(a.config.load()?);
     if a.memory {
         let m = bench::memory(&cfg)?;
         if a.json.json {
@@ -85,6 +90,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 a.preset,
                 a.seed,
                 a.window.window(Some(DEFAULT_SIM_FRAMES)),
+                a.distortion.motion_distortion,
             );
             Sweeps::load(&mut SimSource::from_spec(&spec)?, max_points)?
         }

@@ -8,7 +8,7 @@ use houghlo::kitti;
 use houghlo::sim::{ScenePreset, Simulator};
 use houghlo::source::SimSource;
 
-use super::args::{ConfigArg, JsonArg, WindowArgs};
+use super::args::{ConfigArg, DeskewArg, DistortionArg, JsonArg, WindowArgs};
 use super::offline::{self, Files};
 
 // `--frames` has a default here (the shared group's is "all"): a demo needs no options.
@@ -37,6 +37,10 @@ pub struct Args {
     #[command(flatten)]
     pub config: ConfigArg,
     #[command(flatten)]
+    pub deskew: DeskewArg,
+    #[command(flatten)]
+    pub distortion: DistortionArg,
+    #[command(flatten)]
     pub json: JsonArg,
     /// Run the simulator and the odometry as two processes over iceoryx2 shared memory
     /// (`houghlo publish --sim` and `houghlo track`), built-in route only.
@@ -48,7 +52,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.ipc {
         return run_ipc(&a);
     }
-    let cfg = a.config.load()?;
+    let cfg = a.deskew.apply(a.config.load()?);
     let window = a.window.window(None);
     let spec = super::sim_spec(
         a.trajectory.as_deref(),
@@ -56,6 +60,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.preset,
         a.seed,
         window,
+        a.distortion.motion_distortion,
     );
     let mut src = SimSource::from_spec(&spec)?;
     let run = offline::run(&cfg, &mut src)?;
@@ -116,7 +121,8 @@ fn run_ipc(a: &Args) -> anyhow::Result<()> {
         step: 1,
         ..a.window.window(None)
     };
-    let spec = super::sim_spec(None, None, a.preset, a.seed, window);
+    let distorted = a.distortion.motion_distortion;
+    let spec = super::sim_spec(None, None, a.preset, a.seed, window, distorted);
     let sim = Simulator::new(&spec)?;
     let n = sim.len();
 

@@ -25,6 +25,7 @@ pub fn sim_spec(
     preset: ScenePreset,
     seed: u64,
     window: Window,
+    motion_distortion: bool,
 ) -> SimSpec {
     let mut spec = match trajectory {
         Some(t) => SimSpec::kitti(t, calib),
@@ -32,6 +33,7 @@ pub fn sim_spec(
     };
     spec.config = SimConfig::preset(preset);
     spec.seed = seed;
+    spec = spec.raw(motion_distortion);
     window.apply(&mut spec);
     spec
 }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use houghlo::source::KittiSource;
 
-use super::args::{ConfigArg, JsonArg, WindowArgs};
+use super::args::{ConfigArg, DeskewArg, JsonArg, WindowArgs};
 use super::offline::{self, Files};
 
 #[derive(clap::Args)]
@@ -24,6 +24,8 @@ pub struct Args {
     #[command(flatten)]
     pub config: ConfigArg,
     #[command(flatten)]
+    pub deskew: DeskewArg,
+    #[command(flatten)]
     pub json: JsonArg,
     /// Write a trajectory plot (PNG) here.
     #[arg(long)]
@@ -31,7 +33,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = a.config.load()?;
+    let cfg = a.deskew.apply(a.config.load()?);
     let mut src = KittiSource::open(&a.kitti, &a.seq, a.window.window(None))?;
     let run = offline::run(&cfg, &mut src)?;
     let files = Files::new(&a.out, &a.seq, false);

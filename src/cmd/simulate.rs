@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use houghlo::sim::{ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource};
 
-use super::args::WindowArgs;
+use super::args::{DistortionArg, WindowArgs};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -35,6 +35,10 @@ pub struct Args {
     /// Moving cars in the traffic lane (outliers).
     #[arg(long, default_value_t = 0)]
     dynamic: usize,
+    /// Raw sweeps (written as .bin without per-point time: replay them with
+    /// `--deskew azimuth`).
+    #[command(flatten)]
+    distortion: DistortionArg,
     /// Measure sweeps per second on one thread instead of writing (no files).
     #[arg(long)]
     bench: bool,
@@ -58,7 +62,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         seed: a.seed,
         dynamic: a.dynamic,
         ..SimSpec::default()
-    };
+    }
+    .raw(a.distortion.motion_distortion);
     a.window.window(None).apply(&mut spec);
     let t_setup = std::time::Instant::now();
     let mut sim = Simulator::new(&spec)?;

@@ -305,11 +305,7 @@ impl Tracker {
             });
             &self.clean
         };
-        let est = self.odometry.push(&Sweep {
-            seq: h.seq,
-            stamp_ns: h.stamp_ns,
-            points,
-        });
+        let est = self.odometry.push(&Sweep::new(h.seq, h.stamp_ns, points));
         hold();
         msg.points = points.len() as u32;
         msg.set_estimate(&est);

@@ -5,6 +5,8 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
+use crate::geometry::{Twist, se3_log};
+
 /// `delta` "to the power" `s`: the rotation angle and the translation scaled by `s`
 /// (first order in the screw motion, exact for pure rotations or pure translations, and
 /// within millimetres for a car's per-sweep motion).
@@ -101,6 +103,18 @@ impl ConstantVelocity {
 
     pub fn velocity(&self) -> &Isometry3<f64> {
         &self.delta
+    }
+
+    /// Seconds from the last sweep to one stamped `stamp_ns`, when both are stamped.
+    pub fn gap_s(&self, stamp_ns: u64) -> Option<f64> {
+        let last = self.last_stamp_ns?;
+        (stamp_ns > last).then(|| (stamp_ns - last) as f64 * 1e-9)
+    }
+
+    /// The velocity as a twist per second, when the last motion's time base is known.
+    pub fn twist_per_second(&self) -> Option<Twist> {
+        let dt = self.delta_dt_ns.filter(|&dt| dt > 0)? as f64 * 1e-9;
+        Some(se3_log(&self.delta).scaled(1.0 / dt))
     }
 
     pub fn reset(&mut self) {

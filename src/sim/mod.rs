@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 use crate::RawPoint;
 use crate::config::Validator;
 use crate::error::{Error, Result};
-use crate::kitti;
+use crate::{geometry, kitti};
 
 pub use route::TrajectorySource;
 pub use scene::{SceneParams, ScenePreset};
@@ -150,6 +150,17 @@ pub struct SimSpec {
     pub step: usize,
     /// Moving cars in the traffic lane.
     pub dynamic: usize,
+    /// Raw sweeps: each column cast from the sensor pose at its firing time, its points in
+    /// the sensor frame of that time, with per-point times ([`Simulator::times`]). During a
+    /// sweep the sensor moves with the constant SE(3) velocity of the trajectory's central
+    /// difference around the stamp ([`route::Route::velocity`]). Off: every ray from the pose at the stamp,
+    /// as KITTI's motion-compensated odometry sweeps.
+    pub motion_distortion: bool,
+    /// Drive the trajectory with the jitter of its per-frame motion removed
+    /// ([`route::smoothed`]); the ground truth is the smoothed trajectory. On with
+    /// [`SimSpec::raw`]: a raw sweep moves the sensor during the sweep, and ground-truth
+    /// jitter would be motion no vehicle makes.
+    pub smooth_trajectory: bool,
 }
 
 impl Default for SimSpec {
@@ -162,6 +173,8 @@ impl Default for SimSpec {
             frames: None,
             step: 1,
             dynamic: 0,
+            motion_distortion: false,
+            smooth_trajectory: false,
         }
     }
 }
@@ -173,6 +186,14 @@ impl SimSpec {
             config: SimConfig::preset(p),
             ..SimSpec::default()
         }
+    }
+
+    /// This spec with raw (motion-distorted) sweeps along the smoothed trajectory, or
+    /// motion-compensated sweeps along the trajectory as given.
+    pub fn raw(mut self, raw: bool) -> SimSpec {
+        self.motion_distortion = raw;
+        self.smooth_trajectory = raw;
+        self
     }
 
     /// A KITTI ground-truth file (cam0 poses); `calib` gives `Tr` (seq 00-02's if `None`).
@@ -196,6 +217,11 @@ pub struct Simulator {
     first_inv: Isometry3<f64>,
     scene: scene::Scene,
     renderer: render::Renderer,
+    motion_distortion: bool,
+    /// Per-point times of the last rendered sweep (motion distortion only).
+    times: Vec<f32>,
+    /// Firing time of each column (s from the stamp).
+    column_times: Vec<f64>,
 }
 
 /// One simulated sweep with its ground truth (owned: for tests and tools; the
@@ -207,6 +233,8 @@ pub struct SimSweep {
     /// Sensor pose relative to the first frame (velodyne frame, T_0 = I).
     pub pose: Isometry3<f64>,
     pub points: Vec<RawPoint>,
+    /// Per-point times (s from the stamp); empty without motion distortion.
+    pub times: Vec<f32>,
 }
 
 impl Simulator {
@@ -218,6 +246,7 @@ impl Simulator {
             spec.frames,
             spec.step,
             SCENE_MARGIN,
+            spec.smooth_trajectory,
         )?;
         let scene = scene::Scene::generate(
             &spec.config.scene,
@@ -232,8 +261,19 @@ impl Simulator {
             road_m = scene.path.len(),
             "simulator ready"
         );
-        let renderer = render::Renderer::new(sensor::RangeImage::new(&spec.config.sensor));
+        let sensor = &spec.config.sensor;
+        let renderer = render::Renderer::new(sensor::RangeImage::new(sensor));
+        let column_times = (0..sensor.azimuth_steps)
+            .map(|c| sensor.column_time(c))
+            .collect();
         Ok(Simulator {
+            motion_distortion: spec.motion_distortion,
+            times: Vec::with_capacity(if spec.motion_distortion {
+                sensor.max_points()
+            } else {
+                0
+            }),
+            column_times,
             config: spec.config.clone(),
             seed: spec.seed,
             first_inv: route.poses[0].inverse(),
@@ -301,11 +341,25 @@ impl Simulator {
     /// frame. No allocation once `out` has [`Simulator::max_points`] capacity.
     pub fn sweep_into(&mut self, i: usize, out: &mut Vec<RawPoint>) {
         out.clear();
+        self.times.clear();
         let s = &self.config.sensor;
         let t = self.stamp_ns(i) as f64 * 1e-9;
-        self.renderer
-            .render(&self.scene, &self.route.poses[i], t, s.max_range);
+        let mid = self.route.poses[i];
+        if self.motion_distortion {
+            let velocity = self.route.velocity(i);
+            let times = &self.column_times;
+            let at = |c: usize| {
+                let mut p = mid * geometry::se3_exp(&velocity.scaled(times[c]));
+                p.rotation.renormalize();
+                p
+            };
+            self.renderer
+                .render_moving(&self.scene, &mid, at, t, s.max_range);
+        } else {
+            self.renderer.render(&self.scene, &mid, t, s.max_range);
+        }
         let r = &self.renderer;
+        let cols = r.img.cols;
         let src = self.route.source_index[i] as u64;
         let mut rng = Pcg64Mcg::seed_from_u64(
             self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
@@ -330,7 +384,21 @@ impl Simulator {
             let refl = m.albedo() * (0.25 + 0.75 * r.cos[p]) * (1.0 - 0.2 * t / max_r)
                 + s.reflectance_noise as f32 * gauss.next(&mut rng);
             out.push([d[0] * tn, d[1] * tn, d[2] * tn, refl.clamp(0.0, 1.0)]);
+            if self.motion_distortion {
+                self.times.push(self.column_times[p % cols] as f32);
+            }
         }
+    }
+
+    /// Per-point times (s from the stamp) of the last sweep rendered by
+    /// [`Simulator::sweep_into`], one per point; empty without motion distortion.
+    pub fn times(&self) -> &[f32] {
+        &self.times
+    }
+
+    /// Whether sweeps are motion-distorted (raw).
+    pub fn motion_distortion(&self) -> bool {
+        self.motion_distortion
     }
 
     /// Renders sweep `i` into a new buffer, with its pose and stamp.
@@ -342,6 +410,7 @@ impl Simulator {
             stamp_ns: self.stamp_ns(i),
             pose: self.pose_velo(i),
             points,
+            times: self.times.clone(),
         }
     }
 

@@ -29,9 +29,88 @@ struct Setup {
     b1: u16,
     c0: u16,
     ncols: u16,
+    /// cos / sin of the primitive's yaw and its centre (world), for rays from a moving
+    /// sensor.
+    yaw_cs: [f32; 2],
+    center: [f64; 3],
 }
 
 const DYNAMIC: u32 = 1 << 31;
+
+/// Where the rays of a sweep start and point, in the world and in a primitive's frame.
+trait Rays {
+    /// Origin and direction of pixel `p` (column `c`) in the frame of the primitive `s`.
+    fn local(&self, s: &Setup, p: usize, c: usize) -> ([f32; 3], [f32; 3]);
+    /// Origin and direction of pixel `p` (column `c`) in the world.
+    fn world(&self, p: usize, c: usize) -> ([f64; 3], [f64; 3]);
+}
+
+/// Every ray from one sensor pose (a motion-compensated sweep).
+struct Still<'a> {
+    dirs: &'a [[f32; 3]],
+    rs: [[f64; 3]; 3],
+    origin: [f64; 3],
+}
+
+impl Rays for Still<'_> {
+    #[inline]
+    fn local(&self, s: &Setup, p: usize, _c: usize) -> ([f32; 3], [f32; 3]) {
+        let (m, d) = (&s.m, self.dirs[p]);
+        let dl = [
+            m[0][0] * d[0] + m[0][1] * d[1] + m[0][2] * d[2],
+            m[1][0] * d[0] + m[1][1] * d[1] + m[1][2] * d[2],
+            m[2][0] * d[0] + m[2][1] * d[1] + m[2][2] * d[2],
+        ];
+        (s.o, dl)
+    }
+
+    #[inline]
+    fn world(&self, p: usize, _c: usize) -> ([f64; 3], [f64; 3]) {
+        let d = self.dirs[p];
+        let d = [d[0] as f64, d[1] as f64, d[2] as f64];
+        let r = &self.rs;
+        let dw = [
+            r[0][0] * d[0] + r[0][1] * d[1] + r[0][2] * d[2],
+            r[1][0] * d[0] + r[1][1] * d[1] + r[1][2] * d[2],
+            r[2][0] * d[0] + r[2][1] * d[1] + r[2][2] * d[2],
+        ];
+        (self.origin, dw)
+    }
+}
+
+/// Each column's rays from the sensor pose at its firing time (a raw sweep).
+struct Moving<'a> {
+    /// World direction per pixel.
+    wdirs: &'a [[f64; 3]],
+    /// World origin per column.
+    origins: &'a [[f64; 3]],
+}
+
+impl Rays for Moving<'_> {
+    #[inline]
+    fn local(&self, s: &Setup, p: usize, c: usize) -> ([f32; 3], [f32; 3]) {
+        let ([cy, sy], o, d) = (s.yaw_cs, self.origins[c], self.wdirs[p]);
+        let rel = [
+            (o[0] - s.center[0]) as f32,
+            (o[1] - s.center[1]) as f32,
+            (o[2] - s.center[2]) as f32,
+        ];
+        let d = [d[0] as f32, d[1] as f32, d[2] as f32];
+        (
+            [
+                cy * rel[0] + sy * rel[1],
+                -sy * rel[0] + cy * rel[1],
+                rel[2],
+            ],
+            [cy * d[0] + sy * d[1], -sy * d[0] + cy * d[1], d[2]],
+        )
+    }
+
+    #[inline]
+    fn world(&self, p: usize, c: usize) -> ([f64; 3], [f64; 3]) {
+        (self.origins[c], self.wdirs[p])
+    }
+}
 
 /// Reusable per-sweep buffers (sized once, from the sensor).
 pub struct Renderer {
@@ -44,72 +123,148 @@ pub struct Renderer {
     pub mat: Vec<u8>,
     setups: Vec<Setup>,
     moving: Vec<Prim>,
+    /// World ray direction per pixel and origin per column, for a moving sensor.
+    wdirs: Vec<[f64; 3]>,
+    origins: Vec<[f64; 3]>,
+    rots: Vec<[[f64; 3]; 3]>,
 }
 
 impl Renderer {
     pub fn new(img: RangeImage) -> Renderer {
         let n = img.dirs.len();
         Renderer {
-            img,
             depth: vec![f32::INFINITY; n],
             cos: vec![0.0; n],
             mat: vec![0; n],
             setups: Vec::with_capacity(16_384),
             moving: Vec::with_capacity(256),
+            wdirs: Vec::with_capacity(n),
+            origins: Vec::with_capacity(img.cols),
+            rots: Vec::with_capacity(img.cols),
+            img,
         }
     }
 
-    /// Fills the range image for the sensor at world pose `pose` at time `t` (s).
+    /// Fills the range image for the sensor at world pose `pose` at time `t` (s): every
+    /// ray from the one pose (a motion-compensated sweep).
     pub fn render(&mut self, scene: &Scene, pose: &Isometry3<f64>, t: f64, max_range: f64) {
-        self.depth.fill(f32::INFINITY);
-        let r = pose.rotation.to_rotation_matrix();
-        let rs = r.matrix();
-        let o = pose.translation.vector;
-        let rs_arr = [
-            [rs[(0, 0)], rs[(0, 1)], rs[(0, 2)]],
-            [rs[(1, 0)], rs[(1, 1)], rs[(1, 2)]],
-            [rs[(2, 0)], rs[(2, 1)], rs[(2, 2)]],
-        ];
-        let origin = [o.x, o.y, o.z];
+        let (rs, origin) = rows(pose);
+        self.collect(scene, pose, t, max_range, 0.0, 0.0);
+        let img = std::mem::replace(&mut self.img, RangeImage::empty());
+        let rays = Still {
+            dirs: &img.dirs,
+            rs,
+            origin,
+        };
+        self.trace(scene, &img, &rays, max_range);
+        self.img = img;
+    }
 
+    /// Fills the range image of a raw sweep: column `c` is cast from `column_pose(c)`, the
+    /// sensor's world pose at its firing time; `mid` is the pose at the stamp (the moving
+    /// cars are placed at time `t`).
+    pub fn render_moving(
+        &mut self,
+        scene: &Scene,
+        mid: &Isometry3<f64>,
+        column_pose: impl Fn(usize) -> Isometry3<f64>,
+        t: f64,
+        max_range: f64,
+    ) {
+        let cols = self.img.cols;
+        self.origins.clear();
+        self.rots.clear();
+        self.wdirs.clear();
+        let (mut shift, mut turn) = (0.0f64, 0.0f64);
+        for c in 0..cols {
+            let p = column_pose(c);
+            shift = shift.max((p.translation.vector - mid.translation.vector).norm());
+            turn = turn.max(p.rotation.angle_to(&mid.rotation));
+            let (r, o) = rows(&p);
+            self.rots.push(r);
+            self.origins.push(o);
+        }
+        for (k, d) in self.img.dirs.iter().enumerate() {
+            let r = &self.rots[k % cols];
+            let d = [d[0] as f64, d[1] as f64, d[2] as f64];
+            self.wdirs.push([
+                r[0][0] * d[0] + r[0][1] * d[1] + r[0][2] * d[2],
+                r[1][0] * d[0] + r[1][1] * d[1] + r[1][2] * d[2],
+                r[2][0] * d[0] + r[2][1] * d[1] + r[2][2] * d[2],
+            ]);
+        }
+        self.collect(scene, mid, t, max_range, shift, turn);
+        let img = std::mem::replace(&mut self.img, RangeImage::empty());
+        let (wdirs, origins) = (
+            std::mem::take(&mut self.wdirs),
+            std::mem::take(&mut self.origins),
+        );
+        let rays = Moving {
+            wdirs: &wdirs,
+            origins: &origins,
+        };
+        self.trace(scene, &img, &rays, max_range);
+        (self.wdirs, self.origins) = (wdirs, origins);
+        self.img = img;
+    }
+
+    /// The primitives near the sensor at `pose` with their image rectangles, nearest
+    /// first. A sensor that moves up to `shift` m and turns up to `turn` rad from `pose`
+    /// during the sweep widens each rectangle by the angle that motion can move it.
+    fn collect(
+        &mut self,
+        scene: &Scene,
+        pose: &Isometry3<f64>,
+        t: f64,
+        max_range: f64,
+        shift: f64,
+        turn: f64,
+    ) {
+        let (rs_arr, origin) = rows(pose);
         self.setups.clear();
         self.moving.clear();
         scene.moving_cars_at(t, &mut self.moving);
         let img = &self.img;
         let setups = &mut self.setups;
-        scene.for_each_near([o.x, o.y], max_range, |id| {
-            if let Some(s) = setup(
+        let reach = max_range + shift;
+        let mut add = |s: Option<Setup>| {
+            if let Some(s) = s {
+                setups.push(widen(s, img, shift, turn));
+            }
+        };
+        scene.for_each_near([origin[0], origin[1]], reach, |id| {
+            add(setup(
                 &scene.prims[id as usize],
                 id,
                 &rs_arr,
                 origin,
                 img,
-                max_range,
-            ) {
-                setups.push(s);
-            }
+                reach,
+            ));
         });
         for (i, p) in self.moving.iter().enumerate() {
-            if let Some(s) = setup(p, DYNAMIC | i as u32, &rs_arr, origin, img, max_range) {
-                setups.push(s);
-            }
+            add(setup(p, DYNAMIC | i as u32, &rs_arr, origin, img, reach));
         }
         // Nearest first; ties broken by id so the order is fixed.
         setups.sort_unstable_by(|a, b| a.key.total_cmp(&b.key).then(a.id.cmp(&b.id)));
+    }
 
+    /// Casts the rays against the collected primitives (z-buffer on the range), then the
+    /// ground where it is in front of what was hit.
+    fn trace(&mut self, scene: &Scene, img: &RangeImage, rays: &impl Rays, max_range: f64) {
+        self.depth.fill(f32::INFINITY);
         let cols = img.cols;
-        for s in setups.iter() {
+        for s in self.setups.iter() {
             let prim = if s.id & DYNAMIC != 0 {
                 &self.moving[(s.id & !DYNAMIC) as usize]
             } else {
                 &scene.prims[s.id as usize]
             };
-            let m = &s.m;
             for b in s.b0 as usize..s.b1 as usize {
                 let row = b * cols;
                 let mut c = s.c0 as usize;
                 for _ in 0..s.ncols {
-                    let p = row + c;
+                    let (p, col) = (row + c, c);
                     c += 1;
                     if c == cols {
                         c = 0;
@@ -117,13 +272,8 @@ impl Renderer {
                     if self.depth[p] <= s.key {
                         continue;
                     }
-                    let d = img.dirs[p];
-                    let dl = [
-                        m[0][0] * d[0] + m[0][1] * d[1] + m[0][2] * d[2],
-                        m[1][0] * d[0] + m[1][1] * d[1] + m[1][2] * d[2],
-                        m[2][0] * d[0] + m[2][1] * d[1] + m[2][2] * d[2],
-                    ];
-                    if let Some(h) = prim.intersect_local(s.o, dl)
+                    let (o, dl) = rays.local(s, p, col);
+                    if let Some(h) = prim.intersect_local(o, dl)
                         && h.t < self.depth[p]
                     {
                         self.depth[p] = h.t;
@@ -134,15 +284,9 @@ impl Renderer {
             }
         }
 
-        // Ground, where it is in front of what was hit.
         let range_cap = max_range * 1.02;
-        for (p, d) in img.dirs.iter().enumerate() {
-            let d = [d[0] as f64, d[1] as f64, d[2] as f64];
-            let dw = [
-                rs_arr[0][0] * d[0] + rs_arr[0][1] * d[1] + rs_arr[0][2] * d[2],
-                rs_arr[1][0] * d[0] + rs_arr[1][1] * d[1] + rs_arr[1][2] * d[2],
-                rs_arr[2][0] * d[0] + rs_arr[2][1] * d[1] + rs_arr[2][2] * d[2],
-            ];
+        for p in 0..img.dirs.len() {
+            let (origin, dw) = rays.world(p, p % cols);
             // Rays climbing faster than any road cannot meet the ground.
             if dw[2] > 0.15 {
                 continue;
@@ -155,6 +299,53 @@ impl Renderer {
             }
         }
     }
+}
+
+/// Rotation rows and origin of a pose.
+fn rows(pose: &Isometry3<f64>) -> ([[f64; 3]; 3], [f64; 3]) {
+    let r = pose.rotation.to_rotation_matrix();
+    let rs = r.matrix();
+    let o = pose.translation.vector;
+    (
+        [
+            [rs[(0, 0)], rs[(0, 1)], rs[(0, 2)]],
+            [rs[(1, 0)], rs[(1, 1)], rs[(1, 2)]],
+            [rs[(2, 0)], rs[(2, 1)], rs[(2, 2)]],
+        ],
+        [o.x, o.y, o.z],
+    )
+}
+
+/// `s` widened for a sensor that moves up to `shift` m and turns up to `turn` rad from
+/// the pose it was set up from: by the angle the primitive's nearest point can move in
+/// the image, in columns and beams; its range bound drops by `shift`. Near primitives
+/// (within `2 shift`) get every column and beam.
+fn widen(mut s: Setup, img: &RangeImage, shift: f64, turn: f64) -> Setup {
+    if shift == 0.0 && turn == 0.0 {
+        return s;
+    }
+    let r = s.key as f64;
+    let full = r <= 2.0 * shift;
+    let delta = if full {
+        std::f64::consts::PI
+    } else {
+        (shift / (r - shift)).atan() + turn
+    };
+    let cols = img.cols;
+    let extra = (delta * cols as f64 / std::f64::consts::TAU).ceil() as usize + 1;
+    if full || s.ncols as usize + 2 * extra >= cols {
+        s.c0 = 0;
+        s.ncols = cols as u16;
+    } else {
+        s.c0 = ((s.c0 as usize + cols - extra) % cols) as u16;
+        s.ncols += 2 * extra as u16;
+    }
+    let hi = img.elev[s.b0 as usize] as f64 + delta;
+    let lo = img.elev[s.b1 as usize - 1] as f64 - delta;
+    let (b0, b1) = img.beam_range(lo as f32, hi as f32);
+    (s.b0, s.b1) = (b0 as u16, b1 as u16);
+    s.key = (r - shift).max(0.0) as f32;
+    s
 }
 
 /// Projects a primitive's bounding box into the range image. `None` when it is out of
@@ -264,6 +455,8 @@ fn setup(
         b1: b1 as u16,
         c0: c0 as u16,
         ncols: ncols as u16,
+        yaw_cs: [cy as f32, sy as f32],
+        center: prim.center,
     })
 }
 

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 use crate::error::{Error, Result};
+use crate::geometry::{Twist, se3_exp, se3_log};
 use crate::kitti;
 
 /// Where the sensor poses come from.
@@ -41,6 +42,75 @@ pub struct Route {
     /// Sensor positions (world), about 1 m apart, covering the emitted frames with
     /// `margin` metres of road before and after: the scene is generated along it.
     pub path: Vec<[f64; 3]>,
+    /// The source trajectory's poses just before and after each emitted frame (0.1 s away;
+    /// at the ends of the trajectory, extrapolated with the motion on the other side).
+    pub before: Vec<Isometry3<f64>>,
+    pub after: Vec<Isometry3<f64>>,
+}
+
+impl Route {
+    /// The sensor's velocity (twist per second, sensor frame) around frame `i`: the SE(3)
+    /// central difference of its neighbours, `log(P_{i-1}^-1 P_{i+1}) / 0.2 s`.
+    ///
+    /// A raw sweep is cast with this constant velocity rather than by piecewise
+    /// interpolation between the 10 Hz poses: that would put a velocity kink at every stamp,
+    /// which no vehicle has and KITTI's ground truth is full of (its pose jitter changes the
+    /// yaw rate by ~2 deg/s from one frame to the next along seq 00, BENCHMARKS.md).
+    pub fn velocity(&self, i: usize) -> Twist {
+        se3_log(&(self.before[i].inverse() * self.after[i])).scaled(0.5 / SOURCE_DT)
+    }
+}
+
+/// Seconds between two poses of a source trajectory (KITTI's 10 Hz).
+pub const SOURCE_DT: f64 = 0.1;
+
+/// The trajectory with the jitter of its per-frame motions removed: each motion
+/// `P_k^-1 P_{k+1}`, as a twist, replaced by the binomial average [1 4 6 4 1] / 16 of it and
+/// its neighbours, and the poses re-chained from the first. Ground-truth trajectories carry
+/// the noise of their own measurement (KITTI's: the rotation rate changes by 0.4-0.8 deg/s
+/// about each axis from one frame to the next, roll changes uncorrelated, BENCHMARKS.md);
+/// a raw sweep cast along them would move the sensor with that noise, which no vehicle
+/// does. Sub-second motion (turns, braking) passes: the filter's cut-off is ~2 Hz.
+pub fn smoothed(all: &[Isometry3<f64>]) -> Vec<Isometry3<f64>> {
+    if all.len() < 3 {
+        return all.to_vec();
+    }
+    let twists: Vec<Twist> = all
+        .windows(2)
+        .map(|w| se3_log(&(w[0].inverse() * w[1])))
+        .collect();
+    const W: [f64; 5] = [1.0, 4.0, 6.0, 4.0, 1.0];
+    let mut out = Vec::with_capacity(all.len());
+    out.push(all[0]);
+    for k in 0..twists.len() {
+        let (mut sum, mut wsum) = (Twist::default(), 0.0);
+        for (j, w) in W.iter().enumerate() {
+            let Some(t) = (k + j).checked_sub(2).and_then(|i| twists.get(i)) else {
+                continue;
+            };
+            sum.omega += t.omega * *w;
+            sum.v += t.v * *w;
+            wsum += w;
+        }
+        let mut next = out[k] * se3_exp(&sum.scaled(1.0 / wsum));
+        next.rotation.renormalize();
+        out.push(next);
+    }
+    out
+}
+
+/// The poses before and after `all[i]`; a missing one mirrors the motion on the other
+/// side (constant velocity), a lone pose stands still.
+fn neighbours(all: &[Isometry3<f64>], i: usize) -> (Isometry3<f64>, Isometry3<f64>) {
+    let p = all[i];
+    let prev = i.checked_sub(1).map(|k| all[k]);
+    let next = all.get(i + 1).copied();
+    match (prev, next) {
+        (Some(a), Some(b)) => (a, b),
+        (Some(a), None) => (a, p * (a.inverse() * p)),
+        (None, Some(b)) => (p * (p.inverse() * b).inverse(), b),
+        (None, None) => (p, p),
+    }
 }
 
 /// A KITTI 3x4 pose as a rigid transform (rotation re-orthonormalised).
@@ -61,8 +131,9 @@ impl Route {
         frames: Option<usize>,
         step: usize,
         margin: f64,
+        smooth: bool,
     ) -> Result<Route> {
-        let (all, tr) = match src {
+        let (mut all, tr) = match src {
             TrajectorySource::Builtin => (builtin_route(), kitti::default_tr()),
             TrajectorySource::KittiFile { path, calib } => {
                 let tr = match calib {
@@ -77,6 +148,9 @@ impl Route {
             }
             TrajectorySource::Cam0 { poses, tr } => (cam_to_world(poses, tr, None)?, *tr),
         };
+        if smooth {
+            all = smoothed(&all);
+        }
         let step = step.max(1);
         if start >= all.len() {
             return Err(Error::Input(format!(
@@ -95,11 +169,14 @@ impl Route {
         let first = source_index[0];
         let last = *source_index.last().unwrap();
         let path = scene_path(&all, first, last, margin);
+        let (before, after) = source_index.iter().map(|&i| neighbours(&all, i)).unzip();
         Ok(Route {
             poses,
             source_index,
             tr,
             path,
+            before,
+            after,
         })
     }
 }

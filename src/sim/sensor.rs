@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::config::Validator;
+use crate::deskew::Spin;
 use crate::error::Result;
 
 /// `beams` elevations spread evenly from `top_deg` down to `bottom_deg` (inclusive).
@@ -40,6 +41,11 @@ pub struct SensorConfig {
     pub reflectance_noise: f64,
     /// Height of the sensor above the road (m).
     pub mount_height: f64,
+    /// Spin direction seen from above (the HDL-64E turns clockwise).
+    pub spin: Spin,
+    /// Time of one turn (s). A motion-distorted sweep (`SimSpec::motion_distortion`) is
+    /// cast over this span, facing +x at its stamp.
+    pub period: f64,
 }
 
 impl Default for SensorConfig {
@@ -65,6 +71,8 @@ impl Default for SensorConfig {
             dropout: 0.01,
             reflectance_noise: 0.03,
             mount_height: 1.73,
+            spin: Spin::Clockwise,
+            period: 0.1,
         }
     }
 }
@@ -106,6 +114,7 @@ impl SensorConfig {
         v.range("sensor.dropout", self.dropout, 0.0, 0.99)?;
         v.range("sensor.reflectance_noise", self.reflectance_noise, 0.0, 1.0)?;
         v.range("sensor.mount_height", self.mount_height, 0.1, 10.0)?;
+        v.range("sensor.period", self.period, 0.005, 1.0)?;
         Ok(())
     }
 
@@ -123,6 +132,13 @@ impl SensorConfig {
             }
         }
         e
+    }
+
+    /// Firing time of column `c` (s from the stamp): the sensor faces +x (column 0) at the
+    /// stamp and sweeps through the columns in its spin direction.
+    pub fn column_time(&self, c: usize) -> f64 {
+        let a = (std::f64::consts::TAU * c as f64 / self.azimuth_steps as f64) as f32;
+        self.spin.time_of(a.cos(), a.sin(), self.period as f32) as f64
     }
 
     /// Pixels of the range image (beams x azimuth steps): the most returns a sweep can
@@ -144,6 +160,16 @@ pub struct RangeImage {
 }
 
 impl RangeImage {
+    /// No beams, no columns (a placeholder while the image is borrowed).
+    pub fn empty() -> RangeImage {
+        RangeImage {
+            beams: 0,
+            cols: 0,
+            elev: Vec::new(),
+            dirs: Vec::new(),
+        }
+    }
+
     pub fn new(cfg: &SensorConfig) -> RangeImage {
         let mut elev: Vec<f32> = cfg
             .elevations_deg()

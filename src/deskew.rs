@@ -1,0 +1,498 @@
+//! Deskew: every point of a raw sweep moved into the sensor frame at the sweep's stamp.
+//!
+//! A spinning LiDAR measures each point at its own time during its turn, so a sweep taken
+//! while moving is smeared (1 m at 10 m/s over a 0.1 s turn) and twisted by the yaw rate.
+//! Given the sensor's motion over the sweep as a constant velocity (a twist per second,
+//! from the odometry's motion model), the point measured at offset `t` from the stamp lies
+//! at `exp(t xi) p` in the stamp's frame: that is the deskew (KISS-ICP's, in SE(3)).
+//!
+//! Conventions (the KITTI raw ones):
+//! - The stamp of a sweep is the moment the sensor faces forward (+x), mid-sweep; the pose
+//!   of a sweep is the sensor pose at its stamp.
+//! - Per-point time is an offset (s) from the stamp, negative for the first half of a turn.
+//! - Without per-point time, the time is the azimuth's: an HDL-64E spins clockwise seen from
+//!   above (azimuth decreasing), starting and ending facing backward (-x), so
+//!   `t = -atan2(y, x) / (2 pi) * period`; a counter-clockwise sensor has the opposite sign.
+//!
+//! The transforms along the sweep come from a table of [`STEPS`] poses sampled over the
+//! sweep's time span (built once per sweep), so a point costs one table look-up and one
+//! affine product, not an exponential.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use nalgebra::Isometry3;
+
+use crate::cloud::{Cloud, Normal, Point};
+use crate::geometry::{Twist, se3_exp};
+use crate::{RawPoint, Sweep};
+
+/// Which per-point times a sweep is deskewed with (`deskew.mode`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeskewMode {
+    /// No deskew: the sweep is already motion-compensated (KITTI odometry `.bin`).
+    Off,
+    /// Time from each point's azimuth and the sensor's spin (raw sweeps without per-point
+    /// time, e.g. KITTI raw stored as `.bin`).
+    Azimuth,
+    /// The sweep's per-point times; a sweep without them is not deskewed.
+    Timestamps,
+    /// Per-point times when the sweep has them, else off.
+    Auto,
+}
+
+impl DeskewMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DeskewMode::Off => "off",
+            DeskewMode::Azimuth => "azimuth",
+            DeskewMode::Timestamps => "timestamps",
+            DeskewMode::Auto => "auto",
+        }
+    }
+}
+
+impl std::str::FromStr for DeskewMode {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "off" => Ok(DeskewMode::Off),
+            "azimuth" => Ok(DeskewMode::Azimuth),
+            "timestamps" => Ok(DeskewMode::Timestamps),
+            "auto" => Ok(DeskewMode::Auto),
+            _ => Err(format!(
+                "unknown deskew mode {s:?} (off, azimuth, timestamps, auto)"
+            )),
+        }
+    }
+}
+
+/// Spin direction of the sensor seen from above (`deskew.spin`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Spin {
+    /// Azimuth decreasing over time (Velodyne HDL-64E, VLP-16, HDL-32E).
+    Clockwise,
+    /// Azimuth increasing over time.
+    Counterclockwise,
+}
+
+impl Spin {
+    /// Time offset (s) from the stamp of a point at `(x, y)`, for a sensor turning once per
+    /// `period` s and facing +x at the stamp: in `[-period/2, period/2]`.
+    #[inline]
+    pub fn time_of(self, x: f32, y: f32, period: f32) -> f32 {
+        let turn = y.atan2(x) * (period / std::f32::consts::TAU);
+        match self {
+            Spin::Clockwise => -turn,
+            Spin::Counterclockwise => turn,
+        }
+    }
+}
+
+/// Which motion a sweep was deskewed with (the pose message and the stats CSV report it).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Deskewed {
+    /// Not deskewed: deskew off, no per-point time, or no motion known yet.
+    #[default]
+    No,
+    /// With the motion model's prediction (constant velocity).
+    Prior,
+    /// Again with the motion measured on this sweep (the second pass).
+    Measured,
+}
+
+impl Deskewed {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Deskewed::No => "no",
+            Deskewed::Prior => "prior",
+            Deskewed::Measured => "measured",
+        }
+    }
+
+    /// The code carried by the IPC pose message.
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    pub fn from_code(c: u8) -> Deskewed {
+        match c {
+            1 => Deskewed::Prior,
+            2 => Deskewed::Measured,
+            _ => Deskewed::No,
+        }
+    }
+}
+
+/// Where the points' times come from.
+#[derive(Clone, Copy, Debug)]
+pub enum PointTimes<'a> {
+    /// Offsets from the stamp (s), one per point.
+    Given(&'a [f32]),
+    /// From the azimuth, with the sensor's spin and period.
+    Azimuth { spin: Spin, period: f32 },
+}
+
+impl<'a> PointTimes<'a> {
+    /// The times a sweep of `n` points is deskewed with under `mode`, given its per-point
+    /// `times` (ignored unless there is one per point); `None`: not deskewed.
+    pub fn choose(
+        mode: DeskewMode,
+        times: Option<&'a [f32]>,
+        n: usize,
+        spin: Spin,
+        period: f32,
+    ) -> Option<PointTimes<'a>> {
+        let given = times.filter(|t| t.len() == n).map(PointTimes::Given);
+        match mode {
+            DeskewMode::Off => None,
+            DeskewMode::Azimuth => Some(PointTimes::Azimuth { spin, period }),
+            DeskewMode::Timestamps | DeskewMode::Auto => given,
+        }
+    }
+
+    /// Time span `[lo, hi]` (s) the points cover. Given times are clamped to one second
+    /// either side of the stamp: a sweep is a fraction of that, and a corrupt time must not
+    /// stretch the table.
+    fn span(&self) -> (f32, f32) {
+        match *self {
+            PointTimes::Azimuth { period, .. } => (-0.5 * period, 0.5 * period),
+            PointTimes::Given(t) => {
+                let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                for &v in t {
+                    if v.is_finite() {
+                        lo = lo.min(v);
+                        hi = hi.max(v);
+                    }
+                }
+                if lo > hi {
+                    (0.0, 0.0)
+                } else {
+                    (lo.max(-1.0), hi.min(1.0))
+                }
+            }
+        }
+    }
+}
+
+/// Poses sampled along a sweep: at most half a step (0.05 ms for a 0.1 s sweep) from any
+/// point's time, 1.5 mm at 30 m/s.
+pub const STEPS: usize = 1024;
+
+/// Points processed per parallel task.
+const CHUNK: usize = 8192;
+
+/// A rigid transform as the rows of `[R | t]`, in f32 for the per-point product.
+type Affine = [[f32; 4]; 3];
+
+/// The deskew stage of the odometry: its config, its pose table (48 KB) and the buffer the
+/// deskewed sweep is written to (`capacity.max_points` points), allocated once.
+pub struct Deskewer {
+    cfg: crate::config::Deskew,
+    table: Box<[Affine]>,
+    t0: f32,
+    inv_step: f32,
+    out: Vec<RawPoint>,
+    /// Each deskewed point's time (the given one, or its azimuth's).
+    times: Vec<f32>,
+}
+
+/// A sweep after [`Deskewer::sweep`].
+pub struct Prepared<'s> {
+    /// Its points in the frame of its stamp (or as given, when not deskewed).
+    pub points: &'s [RawPoint],
+    /// The time of each point, when deskewed.
+    pub times: Option<&'s [f32]>,
+    pub deskewed: Deskewed,
+}
+
+impl Deskewer {
+    pub fn new(cfg: &crate::config::Deskew, max_points: usize) -> Deskewer {
+        Deskewer {
+            cfg: cfg.clone(),
+            table: vec![[[0.0; 4]; 3]; STEPS].into_boxed_slice(),
+            t0: 0.0,
+            inv_step: 0.0,
+            out: vec![[0.0; 4]; max_points],
+            times: vec![0.0; max_points],
+        }
+    }
+
+    /// The sweep's points in the frame of its stamp: its first `max_points` points moved
+    /// with `velocity` (twist per second) when `deskew.mode` and the sweep's times call
+    /// for it; else the sweep's own points, untouched. Without a velocity (not measured
+    /// yet) the points stay but their times are kept, so the sweep can be deskewed once its
+    /// motion is measured ([`correct`](Self::correct)). Allocates nothing.
+    pub fn sweep<'s>(&'s mut self, sweep: &Sweep<'s>, velocity: Option<&Twist>) -> Prepared<'s> {
+        let n = sweep.points.len().min(self.out.len());
+        // Times only count when there is one per point (then truncated with the points).
+        let times = sweep
+            .times
+            .filter(|t| t.len() == sweep.points.len())
+            .map(|t| &t[..n]);
+        let c = &self.cfg;
+        let chosen = PointTimes::choose(c.mode, times, n, c.spin, c.period as f32);
+        let Some(times) = chosen else {
+            return Prepared {
+                points: sweep.points,
+                times: None,
+                deskewed: Deskewed::No,
+            };
+        };
+        let Some(velocity) = velocity else {
+            let t = match times {
+                PointTimes::Given(t) => t,
+                PointTimes::Azimuth { spin, period } => {
+                    let pts = &sweep.points[..n];
+                    for (o, p) in self.times.iter_mut().zip(pts) {
+                        *o = spin.time_of(p[0], p[1], period);
+                    }
+                    &self.times[..n]
+                }
+            };
+            return Prepared {
+                points: &sweep.points[..n],
+                times: Some(t),
+                deskewed: Deskewed::No,
+            };
+        };
+        let (mut out, mut t) = (
+            std::mem::take(&mut self.out),
+            std::mem::take(&mut self.times),
+        );
+        self.apply_timed(
+            velocity,
+            times,
+            &sweep.points[..n],
+            &mut out[..n],
+            &mut t[..n],
+        );
+        (self.out, self.times) = (out, t);
+        Prepared {
+            points: &self.out[..n],
+            times: Some(&self.times[..n]),
+            deskewed: Deskewed::Prior,
+        }
+    }
+
+    /// Whether deskewing with `measured` instead of `prior` moves a point at
+    /// `deskew.refine_range` m, measured half a turn from the stamp, by more than
+    /// `deskew.refine_above` m (first order: the velocities' difference).
+    pub fn worth_correcting(&self, prior: &Twist, measured: &Twist) -> bool {
+        let c = &self.cfg;
+        let half = 0.5 * c.period;
+        let dv = (measured.v - prior.v).norm();
+        let dw = (measured.omega - prior.omega).norm();
+        (dv + dw * c.refine_range) * half > c.refine_above
+    }
+
+    /// Re-deskews a voxelised sweep that was deskewed with `prior` for the motion
+    /// `measured` since: each point (with its voxel's mean time in `cloud.times`) moves by
+    /// `exp(t measured) exp(-t prior)`, its normal turns with it. Allocates nothing.
+    pub fn correct(&mut self, prior: &Twist, measured: &Twist, cloud: &mut Cloud) {
+        let Cloud {
+            points,
+            normals,
+            times,
+        } = cloud;
+        if times.len() != points.len() {
+            return;
+        }
+        let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+        for &t in times.iter() {
+            lo = lo.min(t);
+            hi = hi.max(t);
+        }
+        if lo > hi {
+            return;
+        }
+        self.sample_with(
+            |t| se3_exp(&measured.scaled(t)) * se3_exp(&prior.scaled(-t)),
+            (lo, hi),
+        );
+        for (k, p) in points.iter_mut().enumerate() {
+            let a = self.at(times[k]);
+            let f = |r: &[f32; 4]| r[0] * p.x + r[1] * p.y + r[2] * p.z + r[3];
+            *p = Point::new(f(&a[0]), f(&a[1]), f(&a[2]));
+            if let Some(n) = normals.get_mut(k) {
+                let g = |r: &[f32; 4]| r[0] * n.x + r[1] * n.y + r[2] * n.z;
+                *n = Normal::new(g(&a[0]), g(&a[1]), g(&a[2]));
+            }
+        }
+    }
+
+    /// Moves `raw` into `out` (same length): each point to the sensor frame at the stamp,
+    /// for a sensor moving with `velocity` (twist per second; the pose at offset `t` from
+    /// the stamp is `exp(t velocity)`). Runs on the current rayon pool; allocates nothing.
+    pub fn apply(
+        &mut self,
+        velocity: &Twist,
+        times: PointTimes,
+        raw: &[RawPoint],
+        out: &mut [RawPoint],
+    ) {
+        let mut t = std::mem::take(&mut self.times);
+        if t.len() < raw.len() {
+            t.resize(raw.len(), 0.0); // only for a caller's sweep above `max_points`
+        }
+        self.apply_timed(velocity, times, raw, out, &mut t[..raw.len()]);
+        self.times = t;
+    }
+
+    /// [`apply`](Self::apply), writing each point's time to `tout`.
+    fn apply_timed(
+        &mut self,
+        velocity: &Twist,
+        times: PointTimes,
+        raw: &[RawPoint],
+        out: &mut [RawPoint],
+        tout: &mut [f32],
+    ) {
+        assert_eq!(
+            raw.len(),
+            out.len(),
+            "deskew needs an output point per input"
+        );
+        self.sample(velocity, times.span());
+        let this = &*self;
+        out.par_chunks_mut(CHUNK)
+            .zip(tout.par_chunks_mut(CHUNK))
+            .zip(raw.par_chunks(CHUNK))
+            .enumerate()
+            .for_each(|(c, ((o, to), r))| match times {
+                PointTimes::Given(t) => {
+                    let t = &t[c * CHUNK..c * CHUNK + r.len()];
+                    to.copy_from_slice(t);
+                    for ((o, p), &t) in o.iter_mut().zip(r).zip(t) {
+                        *o = this.moved(p, t);
+                    }
+                }
+                PointTimes::Azimuth { spin, period } => {
+                    for ((o, to), p) in o.iter_mut().zip(to.iter_mut()).zip(r) {
+                        *to = spin.time_of(p[0], p[1], period);
+                        *o = this.moved(p, *to);
+                    }
+                }
+            });
+    }
+
+    /// Fills the table with `exp(t velocity)` for `t` evenly over `[lo, hi]`.
+    fn sample(&mut self, velocity: &Twist, span: (f32, f32)) {
+        self.sample_with(|t| se3_exp(&velocity.scaled(t)), span);
+    }
+
+    /// Fills the table with `pose(t)` for `t` evenly over `[lo, hi]`.
+    fn sample_with(&mut self, pose: impl Fn(f64) -> Isometry3<f64>, (lo, hi): (f32, f32)) {
+        let step = (hi - lo) / (STEPS - 1) as f32;
+        self.t0 = lo;
+        self.inv_step = if step > 0.0 { 1.0 / step } else { 0.0 };
+        for (k, a) in self.table.iter_mut().enumerate() {
+            let t = lo as f64 + k as f64 * step as f64;
+            let p = pose(t).to_homogeneous();
+            for (i, row) in a.iter_mut().enumerate() {
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = p[(i, j)] as f32;
+                }
+            }
+        }
+    }
+
+    /// Point `p` measured at offset `t` (s), in the stamp's frame. A non-finite time takes
+    /// the first pose (the saturating cast maps NaN to 0).
+    #[inline]
+    fn moved(&self, p: &RawPoint, t: f32) -> RawPoint {
+        let a = self.at(t);
+        let f = |r: &[f32; 4]| r[0] * p[0] + r[1] * p[1] + r[2] * p[2] + r[3];
+        [f(&a[0]), f(&a[1]), f(&a[2]), p[3]]
+    }
+
+    /// The table's transform nearest to time `t`.
+    #[inline]
+    fn at(&self, t: f32) -> &Affine {
+        let k = (((t - self.t0) * self.inv_step + 0.5) as usize).min(STEPS - 1);
+        &self.table[k]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{Point3, Vector3};
+
+    use super::*;
+
+    #[test]
+    fn clockwise_time_runs_from_behind_through_forward() {
+        let p = 0.1;
+        let spin = Spin::Clockwise;
+        assert!(spin.time_of(1.0, 0.0, p).abs() < 1e-9);
+        // Left (+y, azimuth +90 deg) is passed a quarter turn before the stamp.
+        assert!((spin.time_of(0.0, 1.0, p) + 0.025).abs() < 1e-7);
+        assert!((spin.time_of(0.0, -1.0, p) - 0.025).abs() < 1e-7);
+        // Behind: the start (just left of -x) and the end (just right of it).
+        assert!((spin.time_of(-1.0, 1e-6, p) + 0.05).abs() < 1e-6);
+        assert!((spin.time_of(-1.0, -1e-6, p) - 0.05).abs() < 1e-6);
+        assert!((Spin::Counterclockwise.time_of(0.0, 1.0, p) - 0.025).abs() < 1e-7);
+    }
+
+    #[test]
+    fn zero_motion_is_the_identity() {
+        let raw: Vec<RawPoint> = (0..20_000)
+            .map(|i| {
+                let a = i as f32 * 0.01;
+                [10.0 * a.cos(), 10.0 * a.sin(), 0.1 * (i % 7) as f32, 0.5]
+            })
+            .collect();
+        let mut out = vec![[0.0; 4]; raw.len()];
+        let mut d = Deskewer::new(&Default::default(), 0);
+        let az = PointTimes::Azimuth {
+            spin: Spin::Clockwise,
+            period: 0.1,
+        };
+        d.apply(&Twist::default(), az, &raw, &mut out);
+        assert_eq!(raw, out);
+    }
+
+    #[test]
+    fn a_point_moves_by_the_motion_until_the_stamp() {
+        // 10 m/s forward, 0.5 rad/s yaw; a point measured 0.025 s before the stamp.
+        let vel = Twist {
+            omega: Vector3::new(0.0, 0.0, 0.5),
+            v: Vector3::new(10.0, 0.0, 0.0),
+        };
+        let raw = [[0.0, 20.0, 1.0, 0.3], [20.0, 0.0, 1.0, 0.3]];
+        let times = [-0.025f32, 0.0];
+        let mut out = [[0.0; 4]; 2];
+        Deskewer::new(&Default::default(), 2).apply(
+            &vel,
+            PointTimes::Given(&times),
+            &raw,
+            &mut out,
+        );
+        let want = se3_exp(&vel.scaled(-0.025)) * Point3::new(0.0, 20.0, 1.0);
+        let got = Point3::new(out[0][0], out[0][1], out[0][2]).cast::<f64>();
+        // Half a table step of motion at most: 0.025 s / 1023 * 10 m/s.
+        assert!((want - got).norm() < 3e-4, "{want} vs {got}");
+        // At the stamp nothing moves (it is a table sample), and the reflectance is kept.
+        assert!((out[1][0] - 20.0).abs() < 1e-5 && out[1][3] == 0.3);
+    }
+
+    #[test]
+    fn per_point_times_must_match_the_points() {
+        let t = [0.0f32; 3];
+        let choose = |m, times| PointTimes::choose(m, times, 3, Spin::Clockwise, 0.1);
+        assert!(choose(DeskewMode::Auto, Some(&t[..2])).is_none());
+        assert!(matches!(
+            choose(DeskewMode::Auto, Some(&t)),
+            Some(PointTimes::Given(_))
+        ));
+        assert!(choose(DeskewMode::Off, Some(&t)).is_none());
+        assert!(choose(DeskewMode::Timestamps, None).is_none());
+        assert!(matches!(
+            choose(DeskewMode::Azimuth, None),
+            Some(PointTimes::Azimuth { .. })
+        ));
+    }
+}
