@@ -38,11 +38,7 @@ fn kitti_frames() -> Option<Vec<Vec<RawPoint>>> {
 }
 
 fn sweep(points: &[RawPoint], i: usize) -> Sweep<'_> {
-    Sweep {
-        seq: i as u64,
-        stamp_ns: i as u64 * 100_000_000,
-        points,
-    }
+    Sweep::new(i as u64, i as u64 * 100_000_000, points)
 }
 
 fn bench_kitti(c: &mut Criterion) {

@@ -17,11 +17,7 @@ fn main() -> Result<(), houghlo::Error> {
         let mut worst: f64 = 0.0;
         for i in 0..sim.len() {
             sim.sweep_into(i, &mut points);
-            let sweep = Sweep {
-                seq: i as u64,
-                stamp_ns: sim.stamp_ns(i),
-                points: &points,
-            };
+            let sweep = Sweep::new(i as u64, sim.stamp_ns(i), &points);
             let est = odo.push(&sweep);
             let error = (est.pose.translation.vector - sim.pose_velo(i).translation.vector).norm();
             worst = worst.max(error);

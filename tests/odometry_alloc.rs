@@ -28,13 +28,8 @@ fn steady_state_push_allocates_nothing() {
     let mut odo = Odometry::new(&Config::default()).unwrap();
     // The rayon pool starts its threads (and allocates) on first use: warm it up too.
     let warm = 6;
-    let push = |i: usize, odo: &mut Odometry| {
-        odo.push(&Sweep {
-            seq: i as u64,
-            stamp_ns: stamps[i],
-            points: &sweeps[i],
-        })
-    };
+    let push =
+        |i: usize, odo: &mut Odometry| odo.push(&Sweep::new(i as u64, stamps[i], &sweeps[i]));
     // 34 measured sweeps: more than the 63 / 3 cross-thread jobs after which rayon's
     // injector queue would allocate if a stage handed work across threads.
     let pool = odo.pool();
@@ -49,11 +44,11 @@ fn steady_state_push_allocates_nothing() {
         for i in warm..sweeps.len() {
             push(i, odo);
         }
-        odo.push(&Sweep {
-            seq: 99,
-            stamp_ns: stamps[sweeps.len() - 1] + 100_000_000,
-            points: &empty,
-        });
+        odo.push(&Sweep::new(
+            99,
+            stamps[sweeps.len() - 1] + 100_000_000,
+            &empty,
+        ));
         houghlo::alloc::snapshot().since(&before)
     });
     let n = counted.allocs;

@@ -50,11 +50,7 @@ fn run(cfg: &Config, seq: &Seq, replace: impl Fn(usize) -> bool) -> Vec<PoseEsti
     (0..seq.sweeps.len())
         .map(|i| {
             let points: &[[f32; 4]] = if replace(i) { &empty } else { &seq.sweeps[i] };
-            odo.push(&Sweep {
-                seq: i as u64,
-                stamp_ns: seq.stamps[i],
-                points,
-            })
+            odo.push(&Sweep::new(i as u64, seq.stamps[i], points))
         })
         .collect()
 }
@@ -200,13 +196,7 @@ fn tunnel_is_flagged_and_does_not_diverge() {
     let d0 = seq.gt[0].inverse() * seq.gt[1];
     odo.seed_motion(&d0, seq.stamps[0].wrapping_sub(100_000_000));
     let est: Vec<PoseEstimate> = (0..seq.sweeps.len())
-        .map(|i| {
-            odo.push(&Sweep {
-                seq: i as u64,
-                stamp_ns: seq.stamps[i],
-                points: &seq.sweeps[i],
-            })
-        })
+        .map(|i| odo.push(&Sweep::new(i as u64, seq.stamps[i], &seq.sweeps[i])))
         .collect();
     assert_finite(&est);
     let flagged = est
