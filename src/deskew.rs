@@ -83,12 +83,34 @@ impl Spin {
     /// `period` s and facing +x at the stamp: in `[-period/2, period/2]`.
     #[inline]
     pub fn time_of(self, x: f32, y: f32, period: f32) -> f32 {
-        let turn = y.atan2(x) * (period / std::f32::consts::TAU);
+        let turn = atan2(y, x) * (period / std::f32::consts::TAU);
         match self {
             Spin::Clockwise => -turn,
             Spin::Counterclockwise => turn,
         }
     }
+}
+
+/// `atan2(y, x)` within 5e-6 rad (a 0.1 us time error at 10 Hz), branch-free so the
+/// per-point loop vectorises: `f32::atan2` costs ~5x more and dominated the azimuth deskew.
+/// The polynomial is the minimax fit of `atan` on [0, 1] of Nvidia's Cg reference; (0, 0)
+/// gives 0.
+#[inline]
+pub fn atan2(y: f32, x: f32) -> f32 {
+    use std::f32::consts::{FRAC_PI_2, PI};
+    let (ax, ay) = (x.abs(), y.abs());
+    let a = ax.min(ay) / ax.max(ay).max(f32::MIN_POSITIVE);
+    let s = a * a;
+    let mut r = -0.013_480_47f32;
+    r = r * s + 0.057_477_314;
+    r = r * s - 0.121_239_07;
+    r = r * s + 0.195_635_93;
+    r = r * s - 0.332_994_6;
+    r = r * s + 0.999_995_6;
+    r *= a;
+    let r = if ay > ax { FRAC_PI_2 - r } else { r };
+    let r = if x < 0.0 { PI - r } else { r };
+    if y < 0.0 { -r } else { r }
 }
 
 /// Which motion a sweep was deskewed with (the pose message and the stats CSV report it).
@@ -182,6 +204,9 @@ impl<'a> PointTimes<'a> {
 /// point's time, 1.5 mm at 30 m/s.
 pub const STEPS: usize = 1024;
 
+/// Motion over a sweep (m) below which the deskew leaves the points as they are.
+const NEGLIGIBLE: f64 = 1e-3;
+
 /// Points processed per parallel task.
 const CHUNK: usize = 8192;
 
@@ -192,7 +217,7 @@ type Affine = [[f32; 4]; 3];
 /// deskewed sweep is written to (`capacity.max_points` points), allocated once.
 pub struct Deskewer {
     cfg: crate::config::Deskew,
-    table: Box<[Affine]>,
+    table: Box<[Affine; STEPS]>,
     t0: f32,
     inv_step: f32,
     out: Vec<RawPoint>,
@@ -213,7 +238,7 @@ impl Deskewer {
     pub fn new(cfg: &crate::config::Deskew, max_points: usize) -> Deskewer {
         Deskewer {
             cfg: cfg.clone(),
-            table: vec![[[0.0; 4]; 3]; STEPS].into_boxed_slice(),
+            table: Box::new([[[0.0; 4]; 3]; STEPS]),
             t0: 0.0,
             inv_step: 0.0,
             out: vec![[0.0; 4]; max_points],
@@ -242,7 +267,9 @@ impl Deskewer {
                 deskewed: Deskewed::No,
             };
         };
-        let Some(velocity) = velocity else {
+        // A velocity that moves no point by a millimetre (a sensor at rest, its measured
+        // motion only noise) is not worth a pass over the sweep.
+        let Some(velocity) = velocity.filter(|v| self.reach(v) > NEGLIGIBLE) else {
             let t = match times {
                 PointTimes::Given(t) => t,
                 PointTimes::Azimuth { spin, period } => {
@@ -282,11 +309,17 @@ impl Deskewer {
     /// `deskew.refine_range` m, measured half a turn from the stamp, by more than
     /// `deskew.refine_above` m (first order: the velocities' difference).
     pub fn worth_correcting(&self, prior: &Twist, measured: &Twist) -> bool {
+        self.reach(&Twist {
+            omega: measured.omega - prior.omega,
+            v: measured.v - prior.v,
+        }) > self.cfg.refine_above
+    }
+
+    /// How far (m, first order) `velocity` moves a point at `deskew.refine_range` m over
+    /// half a turn.
+    fn reach(&self, velocity: &Twist) -> f64 {
         let c = &self.cfg;
-        let half = 0.5 * c.period;
-        let dv = (measured.v - prior.v).norm();
-        let dw = (measured.omega - prior.omega).norm();
-        (dv + dw * c.refine_range) * half > c.refine_above
+        (velocity.v.norm() + velocity.omega.norm() * c.refine_range) * 0.5 * c.period
     }
 
     /// Re-deskews a voxelised sweep that was deskewed with `prior` for the motion
@@ -371,9 +404,12 @@ impl Deskewer {
                     }
                 }
                 PointTimes::Azimuth { spin, period } => {
-                    for ((o, to), p) in o.iter_mut().zip(to.iter_mut()).zip(r) {
+                    // Times first, in a loop of their own: it vectorises.
+                    for (to, p) in to.iter_mut().zip(r) {
                         *to = spin.time_of(p[0], p[1], period);
-                        *o = this.moved(p, *to);
+                    }
+                    for ((o, &t), p) in o.iter_mut().zip(to.iter()).zip(r) {
+                        *o = this.moved(p, t);
                     }
                 }
             });
@@ -422,6 +458,22 @@ mod tests {
     use nalgebra::{Point3, Vector3};
 
     use super::*;
+
+    #[test]
+    fn fast_atan2_matches_the_library() {
+        let mut worst = 0.0f64;
+        for i in 0..100_000 {
+            let a = i as f64 * 0.000_127 - 6.4;
+            let r = 0.5 + (i % 13) as f64 * 7.0;
+            let (y, x) = ((r * a.sin()) as f32, (r * a.cos()) as f32);
+            let d = (atan2(y, x) as f64 - (y as f64).atan2(x as f64)).abs();
+            // The branch cut: pi and -pi are the same direction.
+            worst = worst.max(d.min((d - std::f64::consts::TAU).abs()));
+        }
+        assert!(worst < 5e-6, "worst error {worst} rad");
+        assert_eq!(atan2(0.0, 0.0), 0.0);
+        assert_eq!(atan2(0.0, 1.0), 0.0);
+    }
 
     #[test]
     fn clockwise_time_runs_from_behind_through_forward() {

@@ -355,7 +355,7 @@ impl Odometry {
         let t = Instant::now();
         // Only a moving sensor smears its sweep; standing still (or not yet measured) the
         // raw points are used as they are.
-        let velocity = self.prior.twist_per_second().filter(|v| !v.is_zero());
+        let velocity = self.prior.twist_per_second();
         let d = self.deskewer.sweep(sweep, velocity.as_ref());
         stages.deskew_ms = if d.deskewed == Deskewed::No {
             0.0
@@ -368,8 +368,9 @@ impl Odometry {
         slot.stats.truncated += sweep.points.len() - d.points.len();
         slot.stats.input = sweep.points.len();
         stages.prepare_ms = slot.prepare_ms;
-        // Timed points: deskewed with the velocity, or (none yet) standing still.
-        self.deskewed_with = d.times.map(|_| velocity.unwrap_or_default());
+        // Timed points: deskewed with the velocity, or (none yet, or negligible) not moved.
+        let applied = velocity.filter(|_| d.deskewed == Deskewed::Prior);
+        self.deskewed_with = d.times.map(|_| applied.unwrap_or_default());
         (slot.cloud.len(), d.deskewed)
     }
 
@@ -392,7 +393,7 @@ impl Odometry {
         if !matches!(c.status, Status::Ok | Status::Recovered) || p.first {
             return c;
         }
-        let measured = se3_log(&(self.pose.inverse() * c.pose)).scaled(1.0 / dt);
+        let measured = self.velocity_at_stamp(&(self.pose.inverse() * c.pose), dt);
         if !self.deskewer.worth_correcting(&prior, &measured) {
             return c;
         }
@@ -409,6 +410,14 @@ impl Odometry {
         });
         let mut health = c.health;
         let (pose, status) = self.judge_icp(&r, &c.pose, &mut health);
+        tracing::debug!(
+            ?status,
+            residual = r.residual,
+            inliers = r.inliers,
+            used = r.used,
+            old = c.health.icp_residual,
+            "redeskew"
+        );
         if status == Status::Fallback {
             return c;
         }
@@ -447,6 +456,23 @@ impl Odometry {
             c
         } else {
             Candidate { pose: p.guess, ..c }
+        }
+    }
+
+    /// The velocity at this sweep's stamp, from its measured motion `delta` over `dt` s:
+    /// that motion's mean velocity belongs to the middle of the interval, so it is
+    /// extrapolated half an interval on with the change since the motion model's velocity
+    /// (linear in time; through a turn's onset the mean alone lags the stamp by 0.05 s).
+    fn velocity_at_stamp(&self, delta: &Pose, dt: f64) -> Twist {
+        let mean = se3_log(delta).scaled(1.0 / dt);
+        let (Some(before), Some(dt0)) = (self.prior.twist_per_second(), self.prior.last_gap_s())
+        else {
+            return mean;
+        };
+        let k = dt / (dt + dt0);
+        Twist {
+            omega: mean.omega + (mean.omega - before.omega) * k,
+            v: mean.v + (mean.v - before.v) * k,
         }
     }
 

@@ -111,6 +111,13 @@ impl ConstantVelocity {
         (stamp_ns > last).then(|| (stamp_ns - last) as f64 * 1e-9)
     }
 
+    /// Seconds the last motion was measured over, when known.
+    pub fn last_gap_s(&self) -> Option<f64> {
+        self.delta_dt_ns
+            .filter(|&dt| dt > 0)
+            .map(|dt| dt as f64 * 1e-9)
+    }
+
     /// The velocity as a twist per second, when the last motion's time base is known.
     pub fn twist_per_second(&self) -> Option<Twist> {
         let dt = self.delta_dt_ns.filter(|&dt| dt > 0)? as f64 * 1e-9;

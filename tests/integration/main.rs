@@ -6,6 +6,7 @@
 mod common;
 
 mod bench;
+mod deskew;
 mod eval;
 mod frontend;
 mod kitti_io;
