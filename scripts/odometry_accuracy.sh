@@ -10,7 +10,9 @@
 # Env: OUT (default target/odometry-accuracy), STEPS (default "1 5 10"),
 #      PRESETS (default "urban"), DATA (default ../shared/data/kitti-trajectories),
 #      BIN (a prebuilt houghlo; default: build target/release/houghlo),
-#      CONFIG (a config file; default: the built-in defaults = configs/kitti.toml).
+#      CONFIG (a config file; default: the built-in defaults = configs/kitti.toml),
+#      RAW=1 (raw sweeps: `--motion-distortion`, deskewed by the default `deskew.mode`;
+#      the JSON line gets "raw":true).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 FRAMES=${1:-1000}
@@ -25,6 +27,8 @@ mkdir -p "$OUT"
 BIN=${BIN:-target/release/houghlo}
 conf=()
 [ -z "${CONFIG:-}" ] || conf=(--config "$CONFIG")
+raw=false
+[ -z "${RAW:-}" ] || { conf+=(--motion-distortion); raw=true; }
 for preset in $PRESETS; do
   for seq in $SEQS; do
     for step in $STEPS; do
@@ -33,7 +37,7 @@ for preset in $PRESETS; do
       dir="$OUT/${preset}_${seq}_step${step}"
       json=$("$BIN" demo --trajectory "$DATA/poses/$seq.txt" "${calib[@]}" \
         --preset "$preset" --step "$step" --frames "$FRAMES" --out "$dir" "${conf[@]}" --json)
-      line="{\"preset\":\"$preset\",\"seq\":\"$seq\",\"step\":$step,${json#\{}"
+      line="{\"preset\":\"$preset\",\"seq\":\"$seq\",\"step\":$step,\"raw\":$raw,${json#\{}"
       echo "$line" | tee -a "$OUT/accuracy.jsonl"
     done
   done

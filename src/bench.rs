@@ -34,6 +34,8 @@ pub struct Sweeps {
     /// What was loaded, for the report ("kitti 00 frames 0..3", "sim urban ...").
     pub source: String,
     pub points: Vec<Vec<RawPoint>>,
+    /// Per-point times of each sweep (empty when the source has none).
+    pub times: Vec<Vec<f32>>,
     pub stamps_ns: Vec<u64>,
     /// Ground truth (cam0 convention, first = identity) of the same sweeps.
     pub gt_cam: Option<Vec<Matrix4<f64>>>,
@@ -52,16 +54,21 @@ impl Sweeps {
         }
         let n = src.len();
         let mut buf = vec![[0.0f32; 4]; max_points];
+        let mut tbuf = vec![0.0f32; max_points];
         let mut points = Vec::with_capacity(n);
+        let mut times = Vec::with_capacity(n);
         let mut truncated = 0;
         for i in 0..n {
             let filled = src.fill(i, &mut buf)?;
             truncated += usize::from(filled.truncated > 0);
             points.push(buf[..filled.kept].to_vec());
+            let k = src.fill_times(i, &mut tbuf)?.unwrap_or(0);
+            times.push(tbuf[..k].to_vec());
         }
         Ok(Sweeps {
             source: src.describe(),
             points,
+            times,
             stamps_ns: (0..n).map(|i| src.stamp_ns(i)).collect(),
             gt_cam: (0..n).map(|i| src.gt_cam(i)).collect(),
             tr: src.tr(),
@@ -160,6 +167,8 @@ const POOL_THREAD_PREFIX: &str = "houghlo-reg-";
 /// Percentiles of each stage (ms) over the measured sweeps.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct StagePercentiles {
+    /// Deskew of raw sweeps (both passes; 0 for compensated sweeps).
+    pub deskew: Percentiles,
     pub prepare: Percentiles,
     pub vote: Percentiles,
     pub icp: Percentiles,
@@ -243,6 +252,10 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
     pool.install(|| -> Result<()> {
         for i in 0..n {
             let sweep = Sweep::new(i as u64, data.stamps_ns[i], &data.points[i]);
+            let sweep = match &data.times[i] {
+                t if t.is_empty() => sweep,
+                t => sweep.with_times(t),
+            };
             let a0 = alloc::snapshot();
             let t0 = Instant::now();
             let est = odo.push(&sweep);
@@ -295,6 +308,7 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
         latency_ms: Percentiles::of(&latency),
         latency_mean_ms: total_ms / measured as f64,
         stages_ms: StagePercentiles {
+            deskew: stage(|e| e.stages.deskew_ms),
             prepare: stage(|e| e.stages.prepare_ms),
             vote: stage(|e| e.stages.vote_ms),
             icp: stage(|e| e.stages.icp_ms),
@@ -367,6 +381,7 @@ impl Report {
                 p.p50, p.p95, p.p99, p.max
             );
         };
+        row("deskew", &self.stages_ms.deskew);
         row("prepare", &self.stages_ms.prepare);
         row("vote", &self.stages_ms.vote);
         row("icp", &self.stages_ms.icp);

@@ -1,14 +1,20 @@
 //! `houghlo register SOURCE TARGET`: registers two sweeps (KITTI `.bin` or `.ply`) by Hough
 //! voting and prints the transform mapping SOURCE points into the TARGET frame.
+//!
+//! Raw sweeps (`--deskew azimuth`): the pair is taken as consecutive, SOURCE one turn after
+//! TARGET (the odometry's order), both deskewed with one constant velocity: `--motion` (the
+//! sensor's motion over one turn), or, without it, the motion a first registration of the
+//! raw sweeps measures, after which the deskewed pair is registered again.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use houghlo::RawPoint;
-use houghlo::geometry::{Pose, from_row_major, rotvec, to_row_major};
-use houghlo::registration::Registration;
+use houghlo::deskew::{DeskewMode, Deskewer, PointTimes};
+use houghlo::geometry::{Pose, from_row_major, rotvec, se3_log, to_row_major};
+use houghlo::registration::{Registration, RegistrationReport};
+use houghlo::{Config, RawPoint};
 
-use super::args::{ConfigArg, JsonArg};
+use super::args::{ConfigArg, DeskewArg, JsonArg};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -21,8 +27,51 @@ pub struct Args {
     /// Predicted source -> target transform: 16 numbers, row-major 4x4.
     #[arg(long, num_args = 16, value_name = "F", allow_negative_numbers = true)]
     prior: Option<Vec<f64>>,
+    /// `off` or `azimuth` (.bin and .ply carry no per-point time, so `timestamps` and
+    /// `auto` mean off here).
+    #[command(flatten)]
+    deskew: DeskewArg,
+    /// With `--deskew azimuth`: the sensor's motion over one turn (the pose of SOURCE's
+    /// sensor in TARGET's frame for consecutive sweeps), 16 numbers, row-major 4x4. Without
+    /// it the raw pair's own registration gives it.
+    #[arg(long, num_args = 16, value_name = "F", allow_negative_numbers = true)]
+    motion: Option<Vec<f64>>,
     #[command(flatten)]
     json: JsonArg,
+}
+
+/// A rigid transform from 16 row-major numbers given with `flag`.
+fn rigid(v: &[f64], flag: &str) -> anyhow::Result<Pose> {
+    let a: [f64; 16] = v
+        .try_into()
+        .with_context(|| format!("{flag} needs exactly 16 numbers (row-major 4x4)"))?;
+    from_row_major(&a).with_context(|| {
+        format!("{flag} is not a rigid transform (rotation block must be orthonormal with det +1, last row 0 0 0 1)")
+    })
+}
+
+/// How the pair was deskewed (the `deskew` object of `--json`).
+#[derive(serde::Serialize)]
+struct DeskewReport {
+    mode: DeskewMode,
+    /// "given" (`--motion`), "measured" (a first registration of the raw pair) or "none".
+    motion: &'static str,
+}
+
+/// `src` and `tgt` moved to the frames of their stamps for a sensor moving by `motion` a
+/// turn (`deskew.period` s).
+fn deskew_pair(cfg: &Config, motion: &Pose, src: &mut [RawPoint], tgt: &mut [RawPoint]) {
+    let d = &cfg.deskew;
+    let velocity = se3_log(motion).scaled(1.0 / d.period);
+    let times = PointTimes::Azimuth {
+        spin: d.spin,
+        period: d.period as f32,
+    };
+    let mut deskewer = Deskewer::new(d, 0);
+    for points in [src, tgt] {
+        let raw = points.to_vec();
+        deskewer.apply(&velocity, times, &raw, points);
+    }
 }
 
 fn read_points(path: &Path) -> anyhow::Result<Vec<RawPoint>> {
@@ -41,23 +90,27 @@ fn read_points(path: &Path) -> anyhow::Result<Vec<RawPoint>> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let cfg = args.config.load()?;
-    let prior = match &args.prior {
-        None => None,
-        Some(v) => {
-            let a: [f64; 16] = v
-                .as_slice()
-                .try_into()
-                .context("--prior needs exactly 16 numbers (row-major 4x4)")?;
-            Some(from_row_major(&a).context(
-                "--prior is not a rigid transform (rotation block must be orthonormal with det +1, last row 0 0 0 1)",
-            )?)
-        }
-    };
-    let src = read_points(&args.source)?;
-    let tgt = read_points(&args.target)?;
+    let cfg = args.deskew.apply(args.config.load()?);
+    let prior = args
+        .prior
+        .as_deref()
+        .map(|v| rigid(v, "--prior"))
+        .transpose()?;
+    let motion = args
+        .motion
+        .as_deref()
+        .map(|v| rigid(v, "--motion"))
+        .transpose()?;
+    let azimuth = cfg.deskew.mode == DeskewMode::Azimuth;
+    anyhow::ensure!(
+        motion.is_none() || azimuth,
+        "--motion is the motion the azimuth deskew uses: add --deskew azimuth"
+    );
+    let mut src = read_points(&args.source)?;
+    let mut tgt = read_points(&args.target)?;
     let mut reg = Registration::new(&cfg)?;
-    let r = reg.register_raw(&src, &tgt, prior.as_ref());
+    let (r, deskew) = register(&cfg, &mut reg, motion, prior, &mut src, &mut tgt);
+    let r = &r;
     let (ps, pt) = reg
         .last_prepared()
         .expect("register_raw fills the internal slots");
@@ -101,6 +154,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         o.insert("target_stats".into(), serde_json::to_value(pt.stats)?);
         o.insert("source_features".into(), ps.features.len().into());
         o.insert("target_features".into(), pt.features.len().into());
+        o.insert("deskew".into(), serde_json::to_value(&deskew)?);
         println!("{}", serde_json::to_string(&v)?);
     } else {
         let m = to_row_major(&transform);
@@ -146,6 +200,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             r.vote.dropped_votes,
             reg_ok.map_or(0, |g| g.inliers)
         );
+        if deskew.motion != "none" {
+            println!(
+                "deskewed by azimuth with the {} motion (source one turn after target)",
+                deskew.motion
+            );
+        }
         if let Some(p) = polish {
             println!(
                 "icp residual {:.4} m, {} matched, {} iterations",
@@ -168,4 +228,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         anyhow::bail!("registration failed: {why}");
     }
     Ok(())
+}
+
+/// Registers the pair, deskewed first when `deskew.mode` is `azimuth`: with `motion`, or
+/// with the motion a registration of the raw pair measures (then registered again).
+fn register(
+    cfg: &Config,
+    reg: &mut Registration,
+    motion: Option<Pose>,
+    prior: Option<Pose>,
+    src: &mut [RawPoint],
+    tgt: &mut [RawPoint],
+) -> (RegistrationReport, DeskewReport) {
+    let mode = cfg.deskew.mode;
+    let none = DeskewReport {
+        mode,
+        motion: "none",
+    };
+    if mode != DeskewMode::Azimuth {
+        return (reg.register_raw(src, tgt, prior.as_ref()), none);
+    }
+    let (motion, how) = match motion {
+        Some(m) => (m, "given"),
+        None => {
+            let first = reg.register_raw(src, tgt, prior.as_ref());
+            match first.registered() {
+                Some(g) => (g.transform, "measured"),
+                None => return (first, none),
+            }
+        }
+    };
+    deskew_pair(cfg, &motion, src, tgt);
+    let r = reg.register_raw(src, tgt, prior.as_ref());
+    (r, DeskewReport { mode, motion: how })
 }
