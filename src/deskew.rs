@@ -226,10 +226,11 @@ pub struct Deskewer {
 }
 
 /// A sweep after [`Deskewer::sweep`].
-pub struct Prepared<'s> {
+pub struct DeskewedSweep<'s> {
     /// Its points in the frame of its stamp (or as given, when not deskewed).
     pub points: &'s [RawPoint],
-    /// The time of each point, when deskewed.
+    /// The time of each point, when the sweep is timed (deskewed now, or to be deskewed
+    /// once its motion is measured).
     pub times: Option<&'s [f32]>,
     pub deskewed: Deskewed,
 }
@@ -251,7 +252,11 @@ impl Deskewer {
     /// for it; else the sweep's own points, untouched. Without a velocity (not measured
     /// yet) the points stay but their times are kept, so the sweep can be deskewed once its
     /// motion is measured ([`correct`](Self::correct)). Allocates nothing.
-    pub fn sweep<'s>(&'s mut self, sweep: &Sweep<'s>, velocity: Option<&Twist>) -> Prepared<'s> {
+    pub fn sweep<'s>(
+        &'s mut self,
+        sweep: &Sweep<'s>,
+        velocity: Option<&Twist>,
+    ) -> DeskewedSweep<'s> {
         let n = sweep.points.len().min(self.out.len());
         // Times only count when there is one per point (then truncated with the points).
         let times = sweep
@@ -261,7 +266,7 @@ impl Deskewer {
         let c = &self.cfg;
         let chosen = PointTimes::choose(c.mode, times, n, c.spin, c.period as f32);
         let Some(times) = chosen else {
-            return Prepared {
+            return DeskewedSweep {
                 points: sweep.points,
                 times: None,
                 deskewed: Deskewed::No,
@@ -280,7 +285,7 @@ impl Deskewer {
                     &self.times[..n]
                 }
             };
-            return Prepared {
+            return DeskewedSweep {
                 points: &sweep.points[..n],
                 times: Some(t),
                 deskewed: Deskewed::No,
@@ -298,7 +303,7 @@ impl Deskewer {
             &mut t[..n],
         );
         (self.out, self.times) = (out, t);
-        Prepared {
+        DeskewedSweep {
             points: &self.out[..n],
             times: Some(&self.times[..n]),
             deskewed: Deskewed::Prior,

@@ -16,7 +16,7 @@
 //! let mut points = vec![[0.0f32; 4]; cfg.capacity.max_points];
 //! for i in 0..source.len() {
 //!     let kept = source.fill(i, &mut points)?.kept;
-//!     let sweep = Sweep { seq: i as u64, stamp_ns: source.stamp_ns(i), points: &points[..kept] };
+//!     let sweep = Sweep::new(i as u64, source.stamp_ns(i), &points[..kept]);
 //!     let est = odo.push(&sweep);
 //!     println!("{i} {} {:?}", est.status.as_str(), est.pose.translation.vector);
 //! }

@@ -98,8 +98,8 @@ fn bench_rejects_missing_kitti_root_with_its_path() {
 
 /// Every `capacity.*` key of `configs/kitti.toml` documents its memory ("# Memory: N B per
 /// ..." right above it), and `houghlo bench --memory` measures the same within 15 %: the
-/// documentation cannot drift from the code. `max_points` costs the odometry nothing (its
-/// 16 B a point live in the caller's sweep buffer, reported as `sweep_buffer_mb`).
+/// documentation cannot drift from the code. `max_points` costs the odometry its deskew
+/// buffers; the caller's sweep buffer (16 B a point) is reported as `sweep_buffer_mb`.
 #[test]
 fn capacity_memory_is_documented_and_measured() {
     let v = bench_json(&["--memory"]);
@@ -131,13 +131,8 @@ fn capacity_memory_is_documented_and_measured() {
         let measured = k["bytes_per_unit"].as_f64().unwrap();
         let doc = documented(key);
         if key == "max_points" {
-            assert!(
-                measured.abs() < 1.0,
-                "max_points costs the odometry {measured} B"
-            );
-            assert_eq!(doc, 16.0);
+            // The caller's sweep buffer comes on top of the odometry's deskew buffers.
             assert!((num(&v, &["sweep_buffer_mb"]) - 3.2).abs() < 1e-9, "{v}");
-            continue;
         }
         assert!(
             (measured - doc).abs() <= 0.15 * doc,
