@@ -422,11 +422,14 @@ section! {
     /// iceoryx2 transport (`houghlo publish` / `track` / `poses`). The largest sweep is
     /// `capacity.max_points` points. Shared memory per sweep publisher is about
     /// `max_subscribers * (subscriber_buffer + 1) + publisher_loans` chunks of
-    /// `16 * capacity.max_points` bytes (all sides must use the same values).
+    /// `20 * capacity.max_points` bytes: 16 B a point and 4 B for its time (all sides must
+    /// use the same values).
     pub struct Ipc {
         /// Service name prefix: `<prefix>/sweeps`, `<prefix>/poses` (+ `/event`). Different
-        /// prefixes are fully isolated. 1-200 characters, not ending in `/`.
-        prefix: String = "houghlo/v1".to_string(),
+        /// prefixes are fully isolated; the default names the wire version (`v2`: sweeps
+        /// with per-point times), so processes of another version do not meet by default.
+        /// 1-200 characters, not ending in `/`.
+        prefix: String = "houghlo/v2".to_string(),
         /// Sweeps queued for the tracker. When it is full the oldest queued sweep is
         /// replaced (safe overflow: the newest wins, the LiDAR process never blocks);
         /// 1 = lowest latency.

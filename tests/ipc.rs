@@ -12,8 +12,13 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use houghlo::ipc::Endpoints;
-use houghlo::ipc::messages::{STATUS_REJECTED, SweepHeader};
+use houghlo::deskew::Deskewed;
+use houghlo::ipc::messages::{
+    STATUS_REJECTED, SweepHeader, time_block_len, times_mut, validate_sweep,
+};
+use houghlo::ipc::{Endpoints, PoseMsg, Reject};
+use houghlo::sim::SimSpec;
+use houghlo::source::{SimSource, SweepSource};
 use houghlo::{Config, RawPoint, kitti};
 
 const TIMEOUT: Duration = Duration::from_secs(120);
@@ -665,4 +670,362 @@ fn demo_over_ipc_tracks_every_simulated_sweep() {
     assert_eq!(est.len(), 12);
     let m = houghlo::eval::evaluate(&gt, &est).unwrap();
     assert!(m.ate_rmse_m < 0.05, "ATE {} m over 12 sweeps", m.ate_rmse_m);
+}
+
+/// Raw simulated sweeps through `lidar::publish` and a `Tracker` in this process (each on
+/// its own thread and node): a tap on the sweep service reads back exactly the simulator's
+/// points and per-point times, and the poses say the sweeps were deskewed once the
+/// odometry knows a velocity.
+#[test]
+fn published_times_round_trip_exactly_and_poses_report_the_deskew() {
+    use houghlo::ipc::lidar::{self, PublishOptions};
+    use houghlo::ipc::tracker::{TrackOptions, Tracker};
+
+    let n = 6;
+    let mut cfg = Config::default();
+    cfg.ipc.prefix = prefix("timed");
+    // Every sweep fits in each queue: the tap must not lose one to safe overflow.
+    cfg.ipc.subscriber_buffer = 8;
+    let spec = SimSpec {
+        frames: Some(n),
+        ..SimSpec::default()
+    }
+    .raw(true);
+
+    let tcfg = cfg.clone();
+    let tracker = std::thread::spawn(move || {
+        let mut t = Tracker::new(&tcfg).unwrap();
+        let opts = TrackOptions {
+            count: Some(n as u64),
+            ..TrackOptions::default()
+        };
+        t.in_pool(|t| {
+            let ep = Endpoints::open("houghlo-test-timed-track", &tcfg)?;
+            t.run(&ep, &opts, &mut |_| {}, &mut |_| {})
+        })
+        .unwrap();
+        t.counts
+    });
+    let ep = Endpoints::open("houghlo-test-timed-tap", &cfg).unwrap();
+    let t0 = Instant::now();
+    while ep.sweep_subscribers() == 0 {
+        assert!(t0.elapsed() < TIMEOUT, "tracker never subscribed");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // The tap joins before the publisher starts, and reads while it runs.
+    let tap = ep.sweep_subscriber().unwrap();
+    let pose_sub = ep.pose_subscriber().unwrap();
+    let (pcfg, pspec) = (cfg.clone(), spec.clone());
+    let publisher = std::thread::spawn(move || {
+        let ep = Endpoints::open("houghlo-test-timed-publish", &pcfg).unwrap();
+        let mut source = SimSource::from_spec(&pspec).unwrap();
+        let opts = PublishOptions {
+            rate_hz: 0.0,
+            ..PublishOptions::default()
+        };
+        lidar::publish(&ep, &mut source, &opts, &mut |e| eprintln!("publish: {e}")).unwrap()
+    });
+
+    // What the simulator made, frame by frame, against what the tap receives.
+    let mut want = SimSource::from_spec(&spec).unwrap();
+    let mut pts = vec![[0.0f32; 4]; cfg.capacity.max_points];
+    let mut times = vec![0.0f32; cfg.capacity.max_points];
+    let bits = |t: &[f32]| t.iter().map(|t| t.to_bits()).collect::<Vec<_>>();
+    let mut poses: Vec<PoseMsg> = Vec::new();
+    let t0 = Instant::now();
+    let mut i = 0;
+    while i < n || poses.len() < n {
+        assert!(t0.elapsed() < TIMEOUT, "{i} sweeps, {} poses", poses.len());
+        while let Some(p) = pose_sub.receive().unwrap() {
+            poses.push(*p.payload());
+        }
+        let Some(s) = tap.receive().unwrap() else {
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
+        };
+        let h = *s.user_header();
+        assert_eq!(h.seq, i as u64, "the tap lost a sweep");
+        let layout = validate_sweep(&h, s.payload().len(), cfg.capacity.max_points).unwrap();
+        let kept = want.fill(i, &mut pts).unwrap().kept;
+        let timed = want.fill_times(i, &mut times).unwrap();
+        assert_eq!((timed, h.time_count as usize), (Some(kept), kept));
+        assert_eq!(
+            layout.points(s.payload()),
+            &pts[..kept],
+            "points of sweep {i}"
+        );
+        let got = layout.times(s.payload()).expect("a raw sweep has times");
+        assert_eq!(bits(got), bits(&times[..kept]), "times of sweep {i}");
+        i += 1;
+    }
+    let report = publisher.join().unwrap();
+    let counts = tracker.join().unwrap();
+    assert_eq!(
+        (report.sent, report.timed, report.poses),
+        (n as u64, n as u64, n as u64)
+    );
+    assert_eq!((counts.poses, counts.timed), (n as u64, n as u64));
+
+    assert_eq!(poses.len(), n);
+    for (i, p) in poses.iter().enumerate() {
+        assert_eq!(p.seq, i as u64);
+        assert_ne!(p.status, STATUS_REJECTED);
+    }
+    // The first sweep has no motion to deskew with; from the third on the constant-velocity
+    // prior has one (the second pass may refine it with the measured motion).
+    assert_eq!(poses[0].deskewed(), Deskewed::No);
+    for p in &poses[2..] {
+        assert!(
+            matches!(p.deskewed(), Deskewed::Prior | Deskewed::Measured),
+            "seq {}: deskew {:?}",
+            p.seq,
+            p.deskewed()
+        );
+    }
+    assert!(
+        poses.iter().any(|p| p.deskewed() == Deskewed::Prior),
+        "{:?}",
+        poses.iter().map(|p| p.deskewed()).collect::<Vec<_>>()
+    );
+}
+
+/// Crafted time blocks: outside the sample, over the points, of the wrong count. Each is
+/// rejected with its reason, the tracker stays up, and a good timed sweep with non-finite
+/// points (and a NaN time) after them is tracked.
+#[test]
+fn bad_time_blocks_are_rejected_with_their_reason() {
+    let pre = prefix("bad_times");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("track");
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            "4",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+
+    let mut cfg = Config::default();
+    cfg.ipc.prefix = pre.clone();
+    let ep = Endpoints::open("houghlo-test-raw-times", &cfg).unwrap();
+    let publisher = ep.sweep_publisher().unwrap();
+    let notifier = ep.sweep_notifier().unwrap();
+    let pose_sub = ep.pose_subscriber().unwrap();
+    let t0 = Instant::now();
+    while ep.sweep_subscribers() == 0 {
+        assert!(t0.elapsed() < TIMEOUT, "tracker never subscribed");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let pts = sweep_points(0);
+    let n = pts.len();
+    // Sends the points with times -0.05..0.05 s at element `at` of a sample of `len`
+    // elements (as much of the block as fits), claiming `count` times.
+    let send = |seq: u64, len: usize, count: u32, at: u32, dirty: bool| {
+        let sample = publisher.loan_slice_uninit(len).unwrap();
+        let mut sample = sample.write_from_fn(|i| {
+            let mut p = pts.get(i).copied().unwrap_or_default();
+            if dirty && i < n && i % 100 == 0 {
+                p[1] = f32::NAN;
+            }
+            p
+        });
+        let payload = sample.payload_mut();
+        let at_ = (at as usize).min(payload.len());
+        let fit = ((payload.len() - at_) * 4).min(n);
+        for (k, t) in times_mut(payload, at_, fit).iter_mut().enumerate() {
+            *t = if dirty && k == 1 {
+                f32::NAN
+            } else {
+                k as f32 / n as f32 * 0.1 - 0.05
+            };
+        }
+        *sample.user_header_mut() = SweepHeader {
+            seq,
+            stamp_ns: seq * 100_000_000,
+            point_count: n as u32,
+            time_count: count,
+            times_at: at,
+            ..SweepHeader::default()
+        };
+        sample.send().unwrap();
+        notifier.notify().unwrap();
+    };
+    let mut received = Vec::new();
+    let await_pose = |received: &mut Vec<PoseMsg>| {
+        let t0 = Instant::now();
+        let want = received.len() + 1;
+        while received.len() < want {
+            if let Some(s) = pose_sub.receive().unwrap() {
+                received.push(*s.payload());
+            }
+            assert!(t0.elapsed() < TIMEOUT, "no pose from the tracker");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    };
+    let full = n + time_block_len(n);
+    // The block would end 10 elements past the sample.
+    send(0, full - 10, n as u32, n as u32, false);
+    await_pose(&mut received);
+    // The block starts on the last point.
+    send(1, full, n as u32, n as u32 - 1, false);
+    await_pose(&mut received);
+    // One time short.
+    send(2, full, n as u32 - 1, n as u32, false);
+    await_pose(&mut received);
+    send(3, full, n as u32, n as u32, true);
+    await_pose(&mut received);
+    track.assert_success();
+
+    let reasons: Vec<&str> = received.iter().map(|p| Reject::name(p.reject)).collect();
+    assert_eq!(
+        reasons,
+        [
+            "times_outside_sample",
+            "times_overlap_points",
+            "time_count_mismatch",
+            "none"
+        ]
+    );
+    assert!(received[..3].iter().all(|p| p.status == STATUS_REJECTED));
+    let dirty = n.div_ceil(100) as u32;
+    assert_ne!(received[3].status, STATUS_REJECTED);
+    assert_eq!(
+        (received[3].cleaned_points, received[3].points),
+        (dirty, n as u32 - dirty)
+    );
+    assert_eq!(received[3].rejected_total, 3);
+    let err = track.stderr();
+    for want in [
+        format!(
+            "rejected sweep seq 0: time block of {n} times at element {n} ends beyond the \
+             sample of {} elements",
+            full - 10
+        ),
+        format!(
+            "rejected sweep seq 1: time block starts at element {}, inside the {n} points",
+            n - 1
+        ),
+        format!(
+            "rejected sweep seq 2: header claims {} per-point times for {n} points",
+            n - 1
+        ),
+    ] {
+        assert!(err.contains(&want), "no `{want}` in:\n{err}");
+    }
+    assert!(!err.contains("panicked"), "{err}");
+    let c = track_counts(&out);
+    assert_eq!(
+        (
+            c["rejected"].as_u64(),
+            c["accepted"].as_u64(),
+            c["timed"].as_u64()
+        ),
+        (Some(3), Some(1), Some(1)),
+        "{c}"
+    );
+}
+
+/// `houghlo demo --ipc --motion-distortion`: raw sweeps with their times from `publish`
+/// (`--motion-distortion`), deskewed by `track` (`--deskew timestamps`); with
+/// `ipc.pose_output = "latest"` the tracker's receive -> push -> publish still allocates
+/// nothing after the warm-up, and the track follows the ground truth.
+#[test]
+fn demo_over_ipc_deskews_raw_sweeps_without_allocating() {
+    let n = 12;
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("latest.toml");
+    std::fs::write(&cfg, "[ipc]\npose_output = \"latest\"\n").unwrap();
+    let out = Command::new(common::houghlo_bin())
+        .args([
+            "demo",
+            "--ipc",
+            "--motion-distortion",
+            "--deskew",
+            "timestamps",
+        ])
+        .args(["--frames", &n.to_string(), "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "demo --ipc --motion-distortion failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let c = track_counts(&dir.path().join("ipc"));
+    assert_eq!(
+        (c["poses"].as_u64(), c["timed"].as_u64()),
+        (Some(n), Some(n)),
+        "{c}"
+    );
+    // All but the first sweep or two (no velocity known yet).
+    assert!(c["deskewed"].as_u64().unwrap() >= n - 2, "{c}");
+    assert_eq!(c["allocs_receive_push"].as_u64(), Some(0), "{c}");
+    assert_eq!(c["allocs_publish"].as_u64(), Some(0), "{c}");
+    assert_eq!(c["sweeps_allocating"].as_u64(), Some(0), "{c}");
+    let est = kitti::read_poses(&dir.path().join("ipc/poses.txt")).unwrap();
+    let gt = kitti::read_poses(&dir.path().join("ipc/demo_gt.txt")).unwrap();
+    assert_eq!(est.len(), n as usize);
+    let m = houghlo::eval::evaluate(&gt, &est).unwrap();
+    assert!(
+        m.ate_rmse_m < 0.05,
+        "ATE {} m over {n} raw sweeps",
+        m.ate_rmse_m
+    );
+}
+
+/// A sweep service of wire version 1 on the prefix (its header type is
+/// `houghlo::SweepHeaderV1`): iceoryx2 refuses to open it, and the error says why and what
+/// to do.
+#[test]
+fn another_wire_version_on_the_prefix_is_named_in_the_error() {
+    use iceoryx2::prelude::{NodeBuilder, ServiceName, ZeroCopySend, ipc};
+
+    /// Version 1's sweep header, as a V1 process declares it.
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
+    #[type_name("houghlo::SweepHeaderV1")]
+    struct SweepHeaderV1 {
+        seq: u64,
+        stamp_ns: u64,
+        sent_ns: u64,
+        point_count: u32,
+        sensor_id: u32,
+        flags: u32,
+        reserved: u32,
+    }
+
+    let pre = prefix("v1");
+    let node = NodeBuilder::new()
+        .config(&iceoryx2::config::Config::default())
+        .create::<ipc::Service>()
+        .unwrap();
+    let name = ServiceName::new(&format!("{pre}/sweeps")).unwrap();
+    let _v1 = node
+        .service_builder(&name)
+        .publish_subscribe::<[RawPoint]>()
+        .user_header::<SweepHeaderV1>()
+        .open_or_create()
+        .unwrap();
+    let mut cfg = Config::default();
+    cfg.ipc.prefix = pre.clone();
+    let err = Endpoints::open("houghlo-test-v2", &cfg)
+        .err()
+        .expect("a V1 service on the prefix")
+        .to_string();
+    assert!(
+        err.contains(&format!("`{pre}/sweeps`"))
+            && err.contains("another houghlo wire version (V1?)")
+            && err.contains("use a different --prefix or upgrade the other process")
+            && err.contains("IncompatibleTypes"),
+        "{err}"
+    );
 }

@@ -130,6 +130,17 @@ fn run_ipc(a: &Args) -> anyhow::Result<()> {
         Some(c) => vec!["--config".into(), c.display().to_string()],
         None => Vec::new(),
     };
+    // Raw sweeps travel with their per-point times; the tracker deskews them (as `demo`
+    // without --ipc does in process).
+    let publish_raw: &[&str] = if distorted {
+        &["--motion-distortion"]
+    } else {
+        &[]
+    };
+    let deskew_args: Vec<&str> = match a.deskew.deskew {
+        Some(m) => vec!["--deskew", m.as_str()],
+        None => Vec::new(),
+    };
     let mut track = Command::new(&exe)
         .args([
             "track",
@@ -141,6 +152,7 @@ fn run_ipc(a: &Args) -> anyhow::Result<()> {
         ])
         .arg(&out)
         .args(&config_args)
+        .args(&deskew_args)
         .spawn()
         .context("starting `houghlo track`")?;
     let publish = Command::new(&exe)
@@ -154,6 +166,7 @@ fn run_ipc(a: &Args) -> anyhow::Result<()> {
             &window.start.to_string(),
         ])
         .args(["--frames", &n.to_string()])
+        .args(publish_raw)
         .args(&config_args)
         .status();
     let publish = match publish {

@@ -26,13 +26,13 @@ pub struct Args {
 }
 
 /// One human-readable line: identity, position (m, segment world frame, velodyne axes),
-/// status and health.
+/// status and health (with how the sweep was deskewed: no, prior, measured).
 pub fn format_line(p: &PoseMsg, now_ns: u64) -> String {
     let m = p.matrix();
     let yaw = m[(1, 0)].atan2(m[(0, 0)]).to_degrees();
     let mut s = format!(
         "seq {} seg {} t {:.3} {} x {:.3} y {:.3} z {:.3} yaw {:.2} points {} votes {} \
-         inliers {} residual {:.3} skipped {} rejected {} odo_ms {:.1} e2e_ms {:.2}",
+         inliers {} residual {:.3} deskew {} skipped {} rejected {} odo_ms {:.1} e2e_ms {:.2}",
         p.seq,
         p.segment,
         p.stamp_ns as f64 * 1e-9,
@@ -45,6 +45,7 @@ pub fn format_line(p: &PoseMsg, now_ns: u64) -> String {
         p.peak_votes,
         p.inliers,
         p.icp_residual,
+        p.deskewed().as_str(),
         p.skipped_total,
         p.rejected_total,
         p.odometry_ms,

@@ -9,13 +9,20 @@ use houghlo::Config;
 use houghlo::ipc::Endpoints;
 use houghlo::ipc::lidar::{self, PublishOptions};
 use houghlo::odometry::record::Percentiles;
-use houghlo::sim::{ScenePreset, SimSpec};
+use houghlo::sim::ScenePreset;
 use houghlo::source::{KittiSource, SimSource, SweepSource};
 
-use super::args::{ConfigArg, WindowArgs};
+use super::args::{ConfigArg, DistortionArg, WindowArgs};
 
 #[derive(clap::Args)]
-#[command(mut_arg("frames", |a| a.help("At most this many frames (per pass with --loop)")))]
+#[command(
+    mut_arg("frames", |a| a.help("At most this many frames (per pass with --loop)")),
+    mut_arg("motion_distortion", |a| a
+        .requires("sim")
+        .conflicts_with("kitti")
+        .help("With --sim: raw sweeps (each column cast from the sensor pose at its firing \
+               time), each sent with its per-point times for the tracker's deskew"))
+)]
 pub struct Args {
     /// KITTI odometry root (holds `sequences/XX/`); each `.bin` is read straight into the
     /// shared-memory sample.
@@ -35,6 +42,8 @@ pub struct Args {
     pub seed: u64,
     #[command(flatten)]
     pub window: WindowArgs,
+    #[command(flatten)]
+    pub distortion: DistortionArg,
     /// Sweeps per second; 0 = as fast as the tracker keeps up (each sweep is sent when the
     /// pose of the previous one arrived; the next is read meanwhile).
     #[arg(long, default_value_t = 10.0)]
@@ -102,11 +111,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let seq = a.seq.as_deref().context("--kitti needs --seq XX")?;
         Box::new(KittiSource::open(root, seq, window)?)
     } else {
-        let mut spec = SimSpec {
-            seed: a.seed,
-            ..SimSpec::preset(a.scene.unwrap_or(ScenePreset::Urban))
-        };
-        window.apply(&mut spec);
+        let scene = a.scene.unwrap_or(ScenePreset::Urban);
+        let raw = a.distortion.motion_distortion;
+        let spec = super::sim_spec(None, None, scene, a.seed, window, raw);
         Box::new(SimSource::from_spec(&spec)?)
     };
     anyhow::ensure!(
@@ -132,7 +139,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     println!(
         "publish: sent {} sweeps in {:.2} s ({:.1} Hz){}; {} poses back, tracker skipped {}; \
          sweep->pose latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms; longest send+notify {:.3} ms; \
-         truncated {}, cleaned {}, pose timeouts {}",
+         truncated {}, cleaned {}, with per-point times {}, pose timeouts {}",
         r.sent,
         secs,
         r.sent as f64 / secs.max(1e-9),
@@ -145,6 +152,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         r.max_send_ms,
         r.truncated,
         r.cleaned,
+        r.timed,
         r.pose_timeouts
     );
     Ok(())

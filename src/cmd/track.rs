@@ -10,12 +10,15 @@ use houghlo::ipc::tracker::{TrackOptions, Tracker};
 use houghlo::kitti;
 use houghlo::pose_writer::{self, PoseRecord, Queue as PoseQueue};
 
+use super::args::DeskewArg;
 use super::publish::{IpcArgs, node_name};
 
 #[derive(clap::Args)]
 pub struct Args {
     #[command(flatten)]
     pub ipc: IpcArgs,
+    #[command(flatten)]
+    pub deskew: DeskewArg,
     /// Write the trajectory here on exit: `poses.txt` (first segment, KITTI cam0 format),
     /// `poses_segN.txt` for later segments, `track.json` (counts).
     #[arg(long)]
@@ -35,7 +38,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = a.ipc.config()?;
+    let cfg = a.deskew.apply(a.ipc.config()?);
     let tr = match &a.calib {
         Some(p) => kitti::read_calib_tr(p)?,
         None => kitti::default_tr(),
@@ -88,7 +91,15 @@ fn print_counts(tracker: &Tracker) {
     let c = &tracker.counts;
     println!(
         "track: {} poses ({} tracked, {} rejected), {} skipped, {} non-finite points cleaned, \
-         {} segment(s), {} publisher(s) lost",
-        c.poses, c.accepted, c.rejected, c.skipped, c.cleaned_points, c.segments, c.publishers_lost
+         {} with per-point times ({} deskewed), {} segment(s), {} publisher(s) lost",
+        c.poses,
+        c.accepted,
+        c.rejected,
+        c.skipped,
+        c.cleaned_points,
+        c.timed,
+        c.deskewed,
+        c.segments,
+        c.publishers_lost
     );
 }

@@ -4,19 +4,26 @@
 //!
 //! Shared-memory sizing: iceoryx2 preallocates, per sweep publisher, about
 //! `max_subscribers * (subscriber_buffer + borrowed) + history + loans` chunks of the
-//! largest sweep. The defaults of iceoryx2 (8 subscribers, buffer 2, borrowed 2, loans 2)
-//! need ~34 chunks (~110 MB for 200k-point chunks), so every knob is set explicitly here:
-//! 2 x (1 + 1) + 0 + 2 = 6 chunks, ~19 MB with the shipped config.
+//! largest sweep sample: `capacity.max_points` points of 16 B and their times, 4 B each
+//! ([`sweep_slice_len`] elements, 4 MB for 200k points). The defaults of iceoryx2 (8
+//! subscribers, buffer 2, borrowed 2, loans 2) need ~34 chunks (~136 MB), so every knob is
+//! set explicitly here: 2 x (1 + 1) + 0 + 2 = 6 chunks, ~24 MB with the shipped config.
+//!
+//! A service that exists on the prefix with other message types (a process of another
+//! houghlo wire version) makes [`Endpoints::open`] fail with an error that says so.
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use super::ipc_err;
-use super::messages::{PoseMsg, SweepHeader};
+use super::messages::{PoseMsg, SweepHeader, sweep_slice_len};
 use crate::{Config, RawPoint, Result};
 
 pub type SweepService = publish_subscribe::PortFactory<ipc::Service, [RawPoint], SweepHeader>;
@@ -97,7 +104,7 @@ impl Endpoints {
             .max_subscribers(q.max_subscribers)
             .max_publishers(q.max_publishers)
             .open_or_create()
-            .map_err(|e| ipc_err(format!("open service `{}`", names.sweeps), e))?;
+            .map_err(|e| open_error(&names.sweeps, e))?;
         let poses = node
             .service_builder(&service_name(&names.poses)?)
             .publish_subscribe::<PoseMsg>()
@@ -108,7 +115,7 @@ impl Endpoints {
             .max_subscribers(q.max_pose_subscribers)
             .max_publishers(q.max_publishers)
             .open_or_create()
-            .map_err(|e| ipc_err(format!("open service `{}`", names.poses), e))?;
+            .map_err(|e| open_error(&names.poses, e))?;
         let sweep_event = open_event(&node, &names.sweep_event)?;
         let pose_event = open_event(&node, &names.pose_event)?;
         Ok(Endpoints {
@@ -123,11 +130,12 @@ impl Endpoints {
         })
     }
 
-    /// Bytes of shared memory one sweep publisher preallocates (estimate, see module docs).
+    /// Bytes of shared memory one sweep publisher preallocates (estimate, see module docs):
+    /// each chunk holds the largest sample, points and times.
     pub fn sweep_publisher_shm_bytes(&self) -> usize {
         let chunks = self.cfg.max_subscribers * (self.cfg.subscriber_buffer + SWEEP_BORROWED)
             + self.cfg.publisher_loans;
-        chunks * (self.max_points * std::mem::size_of::<RawPoint>() + 128)
+        chunks * (sweep_slice_len(self.max_points) * std::mem::size_of::<RawPoint>() + 128)
     }
 
     /// How the tracker publishes poses (`ipc.pose_output`).
@@ -143,7 +151,7 @@ impl Endpoints {
     pub fn sweep_publisher(&self) -> Result<SweepPublisher> {
         self.sweeps
             .publisher_builder()
-            .initial_max_slice_len(self.max_points)
+            .initial_max_slice_len(sweep_slice_len(self.max_points))
             .allocation_strategy(AllocationStrategy::Static)
             .max_loaned_samples(self.cfg.publisher_loans)
             .backpressure_strategy(BackpressureStrategy::DiscardData)
@@ -205,6 +213,26 @@ impl Endpoints {
     /// Reaps nodes of crashed processes (their ports and shared memory); returns how many.
     pub fn reap_dead_nodes(&self) -> u64 {
         self.node.try_cleanup_dead_nodes().cleanups
+    }
+}
+
+/// What a user reads when a publish-subscribe service cannot be opened. iceoryx2 compares
+/// type name, size and alignment of payload and user header only, so incompatible types on
+/// one of our names mean a process of another wire version (the type names carry it).
+const OTHER_VERSION_HINT: &str = "a service of another houghlo wire version (V1?) exists on \
+    this prefix (its message types differ from houghlo::SweepHeaderV2 / houghlo::PoseV2): \
+    use a different --prefix or upgrade the other process";
+
+fn open_error(name: &str, e: PublishSubscribeOpenOrCreateError) -> crate::Error {
+    let incompatible = matches!(
+        e,
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            PublishSubscribeOpenError::IncompatibleTypes
+        )
+    );
+    match incompatible {
+        true => ipc_err(format!("open service `{name}`: {OTHER_VERSION_HINT}"), e),
+        false => ipc_err(format!("open service `{name}`"), e),
     }
 }
 

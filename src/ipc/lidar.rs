@@ -14,7 +14,9 @@
 //! Poses arriving meanwhile give the end-to-end latency (sweep sent -> pose received).
 //!
 //! Sweeps come from any [`SweepSource`] (`crate::source`: a KITTI sequence, the
-//! simulator); each is filled straight into its loaned sample.
+//! simulator); each is filled straight into its loaned sample, and so are its per-point
+//! times when the source has them (raw sweeps: `SweepSource::fill_times`), into the time
+//! block behind the points (layout: [`super::messages`]).
 
 use std::time::{Duration, Instant};
 
@@ -62,6 +64,10 @@ pub struct PublishReport {
     pub truncated: u64,
     /// Sweeps from which non-finite points were dropped.
     pub cleaned: u64,
+    /// Sweeps sent with per-point times.
+    pub timed: u64,
+    /// Sweeps whose source gave times that did not pair with its points (sent without).
+    pub untimed: u64,
     /// Rate 0: sends that went ahead without the previous pose (timeout).
     pub pose_timeouts: u64,
     /// Poses received for this run's sweeps.
@@ -81,10 +87,24 @@ pub struct PublishReport {
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum PublishEvent {
-    WaitingForSubscriber { service: String },
-    Ready { shm_bytes: usize },
-    Truncated { seq: u64, points: usize },
-    PoseTimeout { seq: u64 },
+    WaitingForSubscriber {
+        service: String,
+    },
+    Ready {
+        shm_bytes: usize,
+    },
+    Truncated {
+        seq: u64,
+        points: usize,
+    },
+    PoseTimeout {
+        seq: u64,
+    },
+    TimesDropped {
+        seq: u64,
+        times: usize,
+        points: usize,
+    },
 }
 
 impl std::fmt::Display for PublishEvent {
@@ -111,6 +131,11 @@ impl std::fmt::Display for PublishEvent {
                     "no pose for sweep seq {seq} in time, sending the next anyway"
                 )
             }
+            PublishEvent::TimesDropped { seq, times, points } => write!(
+                f,
+                "sweep seq {seq}: the source gave {times} per-point times for {points} \
+                 points, sent without times"
+            ),
         }
     }
 }
@@ -160,8 +185,10 @@ pub fn publish(
             }
             let n = source.points_in(i)?;
             let take = n.min(ep.max_points);
+            // Room for the points and their times: whether the source has times is known
+            // only after `fill`, and the chunk is preallocated for the largest sample anyway.
             let mut sample = publisher
-                .loan_slice_uninit(take)
+                .loan_slice_uninit(take + time_block_len(take))
                 .map_err(|e| ipc_err("loan sweep sample", e))?;
             // SAFETY: the payload is a chunk of an mmap'ed POSIX shared-memory segment: its
             // bytes are initialised as far as this process is concerned (zero-filled by the
@@ -172,7 +199,22 @@ pub fn publish(
                 let p = sample.payload_mut();
                 std::slice::from_raw_parts_mut(p.as_mut_ptr().cast::<RawPoint>(), p.len())
             };
-            let filled = source.fill(i, buf)?;
+            let filled = source.fill(i, &mut buf[..take])?;
+            let timed = match source.fill_times(i, times_mut(buf, take, take))? {
+                Some(t) if t == filled.kept => true,
+                Some(t) => {
+                    // Times that do not pair with the points would deskew the wrong points.
+                    report.untimed += 1;
+                    events(PublishEvent::TimesDropped {
+                        seq,
+                        times: t,
+                        points: filled.kept,
+                    });
+                    false
+                }
+                None => false,
+            };
+            report.timed += timed as u64;
             let mut flags = 0;
             if n > take {
                 flags |= SWEEP_TRUNCATED;
@@ -193,10 +235,13 @@ pub fn publish(
                 point_count: filled.kept as u32,
                 sensor_id: opts.sensor_id,
                 flags,
+                time_count: if timed { filled.kept as u32 } else { 0 },
+                times_at: if timed { take as u32 } else { 0 },
                 reserved: 0,
             };
-            // SAFETY: all `take` elements are initialised (see above; `fill` wrote the
-            // first `kept` of them, the rest hold earlier bytes of the segment).
+            // SAFETY: all elements are initialised (see above; `fill` wrote the first `kept`
+            // of them, `fill_times` the time block, the rest hold earlier bytes of the
+            // segment).
             let mut sample = unsafe { sample.assume_init() };
 
             // Pacing: wait (on pose events, which also measures latency) until it is time.

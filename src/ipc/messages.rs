@@ -3,11 +3,42 @@
 //! Both types are `#[repr(C)]`, free of pointers and padding-explicit, and carry a versioned
 //! type name: iceoryx2 checks compatibility by type name + size + alignment only, so a
 //! layout change must bump the `V<n>` in the name (and the service prefix `houghlo/v<n>`).
+//!
+//! # Version 2 (`houghlo::SweepHeaderV2`, `houghlo::PoseV2`, prefix `houghlo/v2`)
+//!
+//! A sweep sample may carry per-point times for deskew. The payload stays a slice of
+//! [`RawPoint`] (so the tracker hands the points to the odometry where they lie), of up to
+//! `max_points + max_points.div_ceil(4)` elements ([`sweep_slice_len`]). A sample is laid
+//! out as
+//!
+//! ```text
+//! element 0 .. point_count                   the points (x, y, z, reflectance)
+//! element times_at .. times_at + ceil(n / 4) the times, 4 f32 per element (n = time_count)
+//! ```
+//!
+//! (`houghlo publish` loans room for the source's points and their times and puts the
+//! block right behind the room for the points, so a sweep it cleaned leaves a gap), and
+//! time `k` is `payload[times_at..].as_flattened()[k]` ([`SweepLayout::times`]):
+//! seconds from `stamp_ns`, as [`crate::Sweep::times`]. `time_count` is 0 (no times: a
+//! motion-compensated sweep) or `point_count`; [`validate_sweep`] rejects a time block that
+//! overlaps the points, leaves the sample or has another count. The pose message reports
+//! how the sweep was deskewed (`PoseMsg::deskew`).
+//!
+//! # A V1 process
+//!
+//! - On the default prefixes (`houghlo/v1` there, `houghlo/v2` here) the services are
+//!   different ones: a V2 tracker never sees a V1 publisher's sweeps, and the reverse.
+//! - On a prefix both are given explicitly (`--prefix`), iceoryx2 refuses to open the
+//!   service whose types differ (`PublishSubscribeOpenError::IncompatibleTypes`): the
+//!   process that comes second fails at start with an error saying that a service of
+//!   another houghlo wire version exists on the prefix (see `channel::Endpoints::open`).
+//!   Nothing of one version is ever read as the other.
 
 use iceoryx2::prelude::ZeroCopySend;
 use nalgebra::{Isometry3, Matrix4};
 
 use crate::RawPoint;
+use crate::deskew::Deskewed;
 use crate::odometry::{PoseEstimate, Status};
 
 /// `SweepHeader::flags`: the source had more points than `capacity.max_points`; the first
@@ -19,11 +50,12 @@ pub const SWEEP_CLEANED: u32 = 1 << 1;
 /// restarted or looped): the tracker starts a new segment.
 pub const SWEEP_DISCONTINUITY: u32 = 1 << 2;
 
-/// User header of a sweep sample; the payload is a slice of `[f32; 4]` (x, y, z in metres,
-/// reflectance), of which the first `point_count` are the sweep.
+/// User header of a sweep sample; the payload is a slice of `[f32; 4]`: the first
+/// `point_count` are the sweep's points (x, y, z in metres, reflectance), followed, when
+/// `time_count > 0`, by a block of per-point times at `times_at` (see the module docs).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ZeroCopySend)]
-#[type_name("houghlo::SweepHeaderV1")]
+#[type_name("houghlo::SweepHeaderV2")]
 pub struct SweepHeader {
     /// Publisher's sweep counter: +1 per sweep sent; a restarted publisher starts again.
     pub seq: u64,
@@ -37,7 +69,30 @@ pub struct SweepHeader {
     pub sensor_id: u32,
     /// `SWEEP_*` bits.
     pub flags: u32,
+    /// Per-point times in the sample: 0 (none) or `point_count`.
+    pub time_count: u32,
+    /// Payload element where the time block starts (4 times per element), at or after
+    /// `point_count`; ignored when `time_count` is 0.
+    pub times_at: u32,
     pub reserved: u32,
+}
+
+/// Payload elements (`[f32; 4]`) a block of `times` per-point times takes.
+#[inline]
+pub const fn time_block_len(times: usize) -> usize {
+    times.div_ceil(4)
+}
+
+/// Payload elements of the largest sweep sample: `max_points` points and their times.
+#[inline]
+pub const fn sweep_slice_len(max_points: usize) -> usize {
+    max_points + time_block_len(max_points)
+}
+
+/// The `count` times of a block starting at element `at` of `payload`, for writing (the
+/// publisher). Panics when the block does not fit, as slicing does.
+pub fn times_mut(payload: &mut [RawPoint], at: usize, count: usize) -> &mut [f32] {
+    &mut payload[at..at + time_block_len(count)].as_flattened_mut()[..count]
 }
 
 /// `PoseMsg::status` for a sweep that was rejected (see `PoseMsg::reject`); the transform is
@@ -52,7 +107,7 @@ pub const POSE_NEW_PUBLISHER: u8 = 1 << 1;
 /// One pose per received sweep, in order.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
-#[type_name("houghlo::PoseV1")]
+#[type_name("houghlo::PoseV2")]
 pub struct PoseMsg {
     /// `SweepHeader::seq` of the sweep this pose belongs to.
     pub seq: u64,
@@ -94,7 +149,9 @@ pub struct PoseMsg {
     pub reject: u8,
     /// `POSE_*` bits.
     pub flags: u8,
-    pub reserved: u8,
+    /// How the sweep was deskewed: [`Deskewed::code`] (0 no, 1 with the motion prior, 2
+    /// with the motion measured on the sweep); 0 for a rejected sweep.
+    pub deskew: u8,
 }
 
 impl Default for PoseMsg {
@@ -120,7 +177,7 @@ impl Default for PoseMsg {
             status: 0,
             reject: 0,
             flags: 0,
-            reserved: 0,
+            deskew: 0,
         }
     }
 }
@@ -172,6 +229,12 @@ impl PoseMsg {
         self.inliers = e.health.inliers;
         self.icp_residual = e.health.icp_residual;
         self.dropped_votes = e.health.dropped_votes;
+        self.deskew = e.health.deskew.code();
+    }
+
+    /// `deskew` as the odometry's value (an unknown code reads as not deskewed).
+    pub fn deskewed(&self) -> Deskewed {
+        Deskewed::from_code(self.deskew)
     }
 
     pub fn set_pose(&mut self, pose: &Isometry3<f64>) {
@@ -191,6 +254,12 @@ pub enum Reject {
     CountAboveMax { count: u32, max: usize },
     /// `point_count` exceeds the number of points the sample actually holds.
     CountAboveLen { count: u32, len: usize },
+    /// `time_count` is neither 0 nor `point_count`.
+    TimeCountMismatch { times: u32, points: u32 },
+    /// The time block starts inside the points.
+    TimesOverlapPoints { at: u32, points: u32 },
+    /// The time block ends beyond the sample.
+    TimesOutsideSample { at: u32, times: u32, len: usize },
 }
 
 impl Reject {
@@ -199,6 +268,9 @@ impl Reject {
         match self {
             Reject::CountAboveMax { .. } => 1,
             Reject::CountAboveLen { .. } => 2,
+            Reject::TimeCountMismatch { .. } => 3,
+            Reject::TimesOverlapPoints { .. } => 4,
+            Reject::TimesOutsideSample { .. } => 5,
         }
     }
 
@@ -208,6 +280,9 @@ impl Reject {
             0 => "none",
             1 => "count_above_max",
             2 => "count_above_len",
+            3 => "time_count_mismatch",
+            4 => "times_overlap_points",
+            5 => "times_outside_sample",
             _ => "unknown",
         }
     }
@@ -224,17 +299,53 @@ impl std::fmt::Display for Reject {
                 f,
                 "header claims {count} points but the sample holds only {len}"
             ),
+            Reject::TimeCountMismatch { times, points } => write!(
+                f,
+                "header claims {times} per-point times for {points} points (0 or one per point)"
+            ),
+            Reject::TimesOverlapPoints { at, points } => write!(
+                f,
+                "time block starts at element {at}, inside the {points} points"
+            ),
+            Reject::TimesOutsideSample { at, times, len } => write!(
+                f,
+                "time block of {times} times at element {at} ends beyond the sample of {len} \
+                 elements"
+            ),
         }
     }
 }
 
-/// Checks a sweep header against the sample it came with; returns the number of points to
-/// use. Never trusts `point_count` beyond what the sample holds.
+/// Where a validated sweep lies in its sample ([`validate_sweep`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SweepLayout {
+    /// Points at the front of the payload.
+    pub points: usize,
+    /// First element and length (in times) of the time block, when the sweep has times.
+    pub times: Option<(usize, usize)>,
+}
+
+impl SweepLayout {
+    /// The sweep's points in `payload` (the sample this layout was validated against).
+    pub fn points<'a>(&self, payload: &'a [RawPoint]) -> &'a [RawPoint] {
+        &payload[..self.points]
+    }
+
+    /// The sweep's per-point times in `payload`, when it has them.
+    pub fn times<'a>(&self, payload: &'a [RawPoint]) -> Option<&'a [f32]> {
+        self.times
+            .map(|(at, n)| &payload[at..at + time_block_len(n)].as_flattened()[..n])
+    }
+}
+
+/// Checks a sweep header against the sample it came with; returns where its points and
+/// times lie. Never trusts `point_count`, `time_count` or `times_at` beyond what the sample
+/// holds, so slicing with the layout cannot fail.
 pub fn validate_sweep(
     h: &SweepHeader,
     payload_len: usize,
     max_points: usize,
-) -> Result<usize, Reject> {
+) -> Result<SweepLayout, Reject> {
     let count = h.point_count as usize;
     if count > max_points {
         return Err(Reject::CountAboveMax {
@@ -248,7 +359,37 @@ pub fn validate_sweep(
             len: payload_len,
         });
     }
-    Ok(count)
+    let times = match h.time_count {
+        0 => None,
+        n if n != h.point_count => {
+            return Err(Reject::TimeCountMismatch {
+                times: n,
+                points: h.point_count,
+            });
+        }
+        n => {
+            if h.times_at < h.point_count {
+                return Err(Reject::TimesOverlapPoints {
+                    at: h.times_at,
+                    points: h.point_count,
+                });
+            }
+            // u64: `times_at + ceil(n / 4)` cannot overflow, whatever the header says.
+            let end = h.times_at as u64 + time_block_len(n as usize) as u64;
+            if end > payload_len as u64 {
+                return Err(Reject::TimesOutsideSample {
+                    at: h.times_at,
+                    times: n,
+                    len: payload_len,
+                });
+            }
+            Some((h.times_at as usize, n as usize))
+        }
+    };
+    Ok(SweepLayout {
+        points: count,
+        times,
+    })
 }
 
 /// Whether all coordinates of a point are finite (reflectance is not used for geometry).
@@ -277,10 +418,26 @@ mod tests {
         }
     }
 
+    /// A header of `count` points with `times` times at element `at`.
+    fn timed(count: u32, times: u32, at: u32) -> SweepHeader {
+        SweepHeader {
+            time_count: times,
+            times_at: at,
+            ..header(count)
+        }
+    }
+
+    fn points(n: usize) -> SweepLayout {
+        SweepLayout {
+            points: n,
+            times: None,
+        }
+    }
+
     #[test]
     fn count_within_sample_and_max_is_accepted() {
-        assert_eq!(validate_sweep(&header(10), 10, 100), Ok(10));
-        assert_eq!(validate_sweep(&header(0), 0, 100), Ok(0));
+        assert_eq!(validate_sweep(&header(10), 10, 100), Ok(points(10)));
+        assert_eq!(validate_sweep(&header(0), 0, 100), Ok(points(0)));
     }
 
     #[test]
@@ -304,6 +461,115 @@ mod tests {
     }
 
     #[test]
+    fn time_block_after_the_points_is_accepted_and_read_back() {
+        // 10 points, 10 times in 3 elements at 10..13 (the last element half used).
+        let mut payload = vec![[0.0f32; 4]; 13];
+        let t: Vec<f32> = (0..10).map(|k| k as f32 * 0.01 - 0.05).collect();
+        times_mut(&mut payload, 10, 10).copy_from_slice(&t);
+        let layout = validate_sweep(&timed(10, 10, 10), payload.len(), 100).unwrap();
+        assert_eq!(layout.times, Some((10, 10)));
+        assert_eq!(layout.points(&payload).len(), 10);
+        assert_eq!(layout.times(&payload), Some(&t[..]));
+        // A gap between points and times is fine; so is a NaN time (the deskew clamps it).
+        let layout = validate_sweep(&timed(10, 10, 11), 14, 100).unwrap();
+        assert_eq!(layout.times, Some((11, 10)));
+        payload[10][0] = f32::NAN;
+        let layout = validate_sweep(&timed(10, 10, 10), payload.len(), 100).unwrap();
+        assert!(layout.times(&payload).unwrap()[0].is_nan());
+        // No times: `times_at` means nothing.
+        let layout = validate_sweep(&timed(10, 0, 3), 10, 100).unwrap();
+        assert_eq!(layout, points(10));
+        assert_eq!(layout.times(&payload), None);
+    }
+
+    #[test]
+    fn time_block_overlapping_the_points_is_rejected_with_reason() {
+        let r = validate_sweep(&timed(10, 10, 9), 100, 100).unwrap_err();
+        assert_eq!(r, Reject::TimesOverlapPoints { at: 9, points: 10 });
+        assert_eq!(Reject::name(r.code()), "times_overlap_points");
+        assert!(r.to_string().contains("inside the 10 points"), "{r}");
+        let r = validate_sweep(&timed(10, 10, 0), 100, 100).unwrap_err();
+        assert_eq!(Reject::name(r.code()), "times_overlap_points");
+    }
+
+    #[test]
+    fn time_block_outside_the_sample_is_rejected_with_reason() {
+        // 10 times need 3 elements: 10..13 does not fit in 12.
+        let r = validate_sweep(&timed(10, 10, 10), 12, 100).unwrap_err();
+        assert_eq!(
+            r,
+            Reject::TimesOutsideSample {
+                at: 10,
+                times: 10,
+                len: 12
+            }
+        );
+        assert_eq!(Reject::name(r.code()), "times_outside_sample");
+        assert!(r.to_string().contains("beyond the sample of 12"), "{r}");
+        // No overflow on hostile values.
+        let r = validate_sweep(&timed(10, 10, u32::MAX), u32::MAX as usize + 2, 100).unwrap_err();
+        assert_eq!(Reject::name(r.code()), "times_outside_sample");
+        let r = validate_sweep(&timed(100, 100, u32::MAX), 200, 100).unwrap_err();
+        assert_eq!(Reject::name(r.code()), "times_outside_sample");
+    }
+
+    #[test]
+    fn time_count_other_than_point_count_is_rejected_with_reason() {
+        for n in [1, 9, 11, u32::MAX] {
+            let r = validate_sweep(&timed(10, n, 10), 100, 100).unwrap_err();
+            assert_eq!(
+                r,
+                Reject::TimeCountMismatch {
+                    times: n,
+                    points: 10
+                }
+            );
+            assert_eq!(Reject::name(r.code()), "time_count_mismatch");
+        }
+        let r = validate_sweep(&timed(10, 11, 10), 100, 100).unwrap_err();
+        assert!(
+            r.to_string().contains("11 per-point times for 10 points"),
+            "{r}"
+        );
+    }
+
+    #[test]
+    fn reject_codes_are_distinct_and_named() {
+        let all = [
+            Reject::CountAboveMax { count: 0, max: 0 },
+            Reject::CountAboveLen { count: 0, len: 0 },
+            Reject::TimeCountMismatch {
+                times: 0,
+                points: 0,
+            },
+            Reject::TimesOverlapPoints { at: 0, points: 0 },
+            Reject::TimesOutsideSample {
+                at: 0,
+                times: 0,
+                len: 0,
+            },
+        ];
+        let mut codes: Vec<u8> = all.iter().map(|r| r.code()).collect();
+        assert!(
+            codes
+                .iter()
+                .all(|&c| c != 0 && Reject::name(c) != "unknown")
+        );
+        codes.dedup();
+        assert_eq!(codes.len(), all.len());
+    }
+
+    #[test]
+    fn slice_length_holds_the_points_and_their_times() {
+        assert_eq!(sweep_slice_len(200_000), 250_000);
+        assert_eq!(sweep_slice_len(5), 7);
+        assert_eq!(time_block_len(0), 0);
+        let mut payload = vec![[0.0f32; 4]; sweep_slice_len(5)];
+        times_mut(&mut payload, 5, 5).fill(1.0);
+        assert_eq!(payload[6], [1.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
     fn pose_round_trips_the_transform() {
         let iso = Isometry3::new(
             nalgebra::Vector3::new(1.0, -2.0, 0.5),
@@ -317,7 +583,33 @@ mod tests {
 
     #[test]
     fn layouts_have_no_implicit_padding() {
-        assert_eq!(std::mem::size_of::<SweepHeader>(), 40);
+        // The sum of the fields' sizes, and the last field ends the struct.
+        assert_eq!(std::mem::size_of::<SweepHeader>(), 3 * 8 + 6 * 4);
+        assert_eq!(std::mem::offset_of!(SweepHeader, reserved), 44);
         assert_eq!(std::mem::size_of::<PoseMsg>(), 7 * 8 + 16 * 8 + 9 * 4 + 4);
+        assert_eq!(std::mem::offset_of!(PoseMsg, deskew), 223);
+    }
+
+    #[test]
+    fn pose_carries_the_deskew_of_the_estimate() {
+        let mut m = PoseMsg::default();
+        assert_eq!(m.deskewed(), Deskewed::No);
+        for d in [Deskewed::Prior, Deskewed::Measured, Deskewed::No] {
+            let e = PoseEstimate {
+                seq: 0,
+                stamp_ns: 0,
+                pose: Isometry3::identity(),
+                delta: Isometry3::identity(),
+                status: Status::Ok,
+                health: crate::Health {
+                    deskew: d,
+                    ..Default::default()
+                },
+                latency_ms: 0.0,
+                stages: Default::default(),
+            };
+            m.set_estimate(&e);
+            assert_eq!((m.deskewed(), m.deskew), (d, d as u8));
+        }
     }
 }

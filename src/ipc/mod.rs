@@ -2,11 +2,12 @@
 //! odometry process (`houghlo track`) runs [`crate::odometry::Odometry::push`] on each
 //! sample where it lies and publishes one pose per sweep.
 //!
-//! Services, all under one prefix (`ipc.prefix`, default `houghlo/v1`), so instances with
-//! different prefixes never see each other:
+//! Services, all under one prefix (`ipc.prefix`, default `houghlo/v2`: the wire version,
+//! see [`messages`]), so instances with different prefixes never see each other:
 //! - `<prefix>/sweeps`: publish-subscribe, payload `[[f32; 4]]` (up to
-//!   `capacity.max_points`), user header [`messages::SweepHeader`]; safe overflow (the
-//!   newest sweep wins, the publisher never blocks);
+//!   `capacity.max_points` points and a block of their per-point times, 4 per element),
+//!   user header [`messages::SweepHeader`]; safe overflow (the newest sweep wins, the
+//!   publisher never blocks);
 //! - `<prefix>/sweeps/event`: event, notified after each sweep (the tracker's wake-up);
 //! - `<prefix>/poses`: publish-subscribe of [`messages::PoseMsg`];
 //! - `<prefix>/poses/event`: event, notified after each pose;

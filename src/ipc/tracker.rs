@@ -5,9 +5,13 @@
 //! Per-sweep rules ([`Tracker::handle`], transport-free so it is unit-tested):
 //! - the header is validated against the sample ([`validate_sweep`]); a malformed sweep is
 //!   not given to the odometry but still answered, with `STATUS_REJECTED` and the reason;
+//! - per-point times (`time_count > 0`) go to the odometry with the points (`Sweep::times`,
+//!   read in place from the sample's time block), so a raw sweep is deskewed; the pose
+//!   reports how (`PoseMsg::deskew`);
 //! - non-finite points are the only thing that is copied: a dirty sweep is compacted into
-//!   a buffer preallocated for `capacity.max_points` (counted in `cleaned_points`), a clean
-//!   sweep goes to the odometry untouched;
+//!   a buffer preallocated for `capacity.max_points` (counted in `cleaned_points`), its
+//!   times with it (so they stay paired with their points); a clean sweep goes to the
+//!   odometry untouched;
 //! - a sweep whose `seq` does not increase, or that carries `SWEEP_DISCONTINUITY`, starts a
 //!   new segment (the odometry is reset: new world frame); a gap in `seq` counts skipped
 //!   sweeps (the newest sweep won in the subscriber queue).
@@ -32,6 +36,7 @@ use iceoryx2::prelude::*;
 use super::channel::Endpoints;
 use super::ipc_err;
 use super::messages::*;
+use crate::deskew::Deskewed;
 use crate::odometry::Odometry;
 use crate::pose_writer::PoseRecord;
 use crate::{Config, RawPoint, Result, Sweep};
@@ -135,6 +140,10 @@ pub struct TrackCounts {
     /// Sweeps after warm-up whose receive -> push allocated at all.
     pub sweeps_allocating: u64,
     pub accepted: u64,
+    /// Accepted sweeps that came with per-point times.
+    pub timed: u64,
+    /// Accepted sweeps the odometry deskewed (with the motion prior or the measured one).
+    pub deskewed: u64,
     pub skipped: u64,
     pub rejected: u64,
     pub cleaned_points: u64,
@@ -170,8 +179,10 @@ impl Default for TrackOptions {
 pub struct Tracker {
     odometry: Odometry,
     max_points: usize,
-    /// Compaction buffer for sweeps with non-finite points (capacity `max_points`).
+    /// Compaction buffers for sweeps with non-finite points (capacity `max_points`): the
+    /// finite points and their times.
     clean: Vec<RawPoint>,
+    clean_times: Vec<f32>,
     last_seq: Option<u64>,
     last_pose: nalgebra::Isometry3<f64>,
     segment: u64,
@@ -184,6 +195,7 @@ impl Tracker {
             odometry: Odometry::new(cfg)?,
             max_points: cfg.capacity.max_points,
             clean: Vec::with_capacity(cfg.capacity.max_points),
+            clean_times: Vec::with_capacity(cfg.capacity.max_points),
             last_seq: None,
             last_pose: nalgebra::Isometry3::identity(),
             segment: 0,
@@ -229,7 +241,10 @@ impl Tracker {
                 msg.set_pose(&self.last_pose);
                 events(TrackEvent::Rejected { seq: h.seq, reason });
             }
-            Ok(count) => self.track(h, &payload[..count], &mut msg, events, hold),
+            Ok(layout) => {
+                let (points, times) = (layout.points(payload), layout.times(payload));
+                self.track(h, points, times, &mut msg, events, hold)
+            }
         }
         self.counts.poses += 1;
         msg.skipped_total = self.counts.skipped;
@@ -279,38 +294,57 @@ impl Tracker {
         msg.segment = self.segment;
     }
 
-    /// Runs the odometry on a validated sweep's points. Non-finite points are the only
-    /// thing copied: a dirty sweep is compacted into the preallocated buffer.
+    /// Runs the odometry on a validated sweep's points (and times, one per point). Non-finite
+    /// points are the only thing copied: a dirty sweep is compacted into the preallocated
+    /// buffers, its times with it.
     fn track(
         &mut self,
         h: &SweepHeader,
         points: &[RawPoint],
+        times: Option<&[f32]>,
         msg: &mut PoseMsg,
         events: &mut dyn FnMut(TrackEvent),
         hold: &mut dyn FnMut(),
     ) {
         let dirty = points.iter().filter(|p| !is_finite_point(p)).count();
-        let points: &[RawPoint] = if dirty == 0 {
-            points
+        let (points, times): (&[RawPoint], Option<&[f32]>) = if dirty == 0 {
+            (points, times)
         } else {
-            // count <= max_points = the buffer's capacity: this never reallocates.
+            // count <= max_points = the buffers' capacity: this never reallocates.
             self.clean.clear();
-            self.clean
-                .extend(points.iter().filter(|p| is_finite_point(p)).copied());
+            self.clean_times.clear();
+            match times {
+                Some(t) => {
+                    for (p, &t) in points.iter().zip(t).filter(|(p, _)| is_finite_point(p)) {
+                        self.clean.push(*p);
+                        self.clean_times.push(t);
+                    }
+                }
+                None => self
+                    .clean
+                    .extend(points.iter().filter(|p| is_finite_point(p)).copied()),
+            }
             msg.cleaned_points = dirty as u32;
             self.counts.cleaned_points += dirty as u64;
             events(TrackEvent::Cleaned {
                 seq: h.seq,
                 points: dirty as u32,
             });
-            &self.clean
+            (&self.clean, times.map(|_| &self.clean_times[..]))
         };
-        let est = self.odometry.push(&Sweep::new(h.seq, h.stamp_ns, points));
+        let sweep = Sweep::new(h.seq, h.stamp_ns, points);
+        let sweep = match times {
+            Some(t) => sweep.with_times(t),
+            None => sweep,
+        };
+        let est = self.odometry.push(&sweep);
         hold();
         msg.points = points.len() as u32;
         msg.set_estimate(&est);
         self.last_pose = est.pose;
         self.counts.accepted += 1;
+        self.counts.timed += times.is_some() as u64;
+        self.counts.deskewed += (est.health.deskew != Deskewed::No) as u64;
     }
 
     /// The pose of the last handled sweep as a record for a trajectory file (a rejected
@@ -540,6 +574,83 @@ mod tests {
         let m = t.handle(&hdr(0, 50), &pts, false, &mut |_| {}, &mut || {});
         assert_eq!((m.points, m.cleaned_points), (48, 2));
         assert_eq!(t.counts.cleaned_points, 2);
+    }
+
+    /// A raw simulated sweep whose every 10th point is non-finite: the tracker drops those
+    /// points' times with them, so the odometry gets exactly what a caller who cleaned both
+    /// gives it (a time left behind would shift every later time onto another point).
+    #[cfg(feature = "sim")]
+    #[test]
+    fn times_of_non_finite_points_are_dropped_with_them() {
+        let spec = crate::sim::SimSpec {
+            frames: Some(4),
+            ..crate::sim::SimSpec::default()
+        }
+        .raw(true);
+        let mut sim = crate::sim::Simulator::new(&spec).unwrap();
+        let cfg = Config::default();
+        let mut t = Tracker::new(&cfg).unwrap();
+        let mut reference = Odometry::new(&cfg).unwrap();
+        let mut pts = Vec::new();
+        for i in 0..sim.len() {
+            sim.sweep_into(i, &mut pts);
+            let times = sim.times().to_vec();
+            let n = pts.len();
+            assert_eq!(times.len(), n);
+            for p in pts.iter_mut().step_by(10) {
+                p[2] = f32::NAN;
+            }
+            let mut payload = pts.clone();
+            payload.resize(n + time_block_len(n), [0.0; 4]);
+            times_mut(&mut payload, n, n).copy_from_slice(&times);
+            let h = SweepHeader {
+                time_count: n as u32,
+                times_at: n as u32,
+                stamp_ns: sim.stamp_ns(i),
+                ..hdr(i as u64, n as u32)
+            };
+            let m = t.handle(&h, &payload, false, &mut |_| {}, &mut || {});
+
+            let (kept, kept_times): (Vec<RawPoint>, Vec<f32>) = pts
+                .iter()
+                .zip(&times)
+                .filter(|(p, _)| is_finite_point(p))
+                .map(|(p, t)| (*p, *t))
+                .unzip();
+            let e = reference.push(&Sweep::new(h.seq, h.stamp_ns, &kept).with_times(&kept_times));
+            assert_eq!(
+                (m.points, m.cleaned_points),
+                (kept.len() as u32, n.div_ceil(10) as u32)
+            );
+            assert_eq!(m.matrix(), e.pose.to_homogeneous(), "sweep {i}");
+            assert_eq!(m.deskewed(), e.health.deskew, "sweep {i}");
+            if i >= 2 {
+                assert_ne!(m.deskewed(), Deskewed::No, "sweep {i}: a velocity is known");
+            }
+        }
+        assert_eq!(t.counts.timed, 4);
+        assert!(t.counts.deskewed >= 2, "{:?}", t.counts);
+    }
+
+    #[test]
+    fn bad_time_block_is_rejected_and_the_segment_goes_on() {
+        let mut t = tracker();
+        let mut pts = cloud(12);
+        pts.resize(12 + time_block_len(12), [0.0; 4]);
+        let timed = |seq, at| SweepHeader {
+            time_count: 12,
+            times_at: at,
+            ..hdr(seq, 12)
+        };
+        let m = t.handle(&timed(0, 11), &pts, false, &mut |_| {}, &mut || {});
+        assert_eq!(Reject::name(m.reject), "times_overlap_points");
+        let m = t.handle(&timed(1, 13), &pts, false, &mut |_| {}, &mut || {});
+        assert_eq!(Reject::name(m.reject), "times_outside_sample");
+        assert_eq!((m.status, m.deskew), (STATUS_REJECTED, 0));
+        let m = t.handle(&timed(2, 12), &pts, false, &mut |_| {}, &mut || {});
+        assert_ne!(m.status, STATUS_REJECTED);
+        assert_eq!((m.segment, m.rejected_total, m.points), (0, 2, 12));
+        assert_eq!((t.counts.timed, t.counts.accepted), (1, 1));
     }
 
     #[test]
