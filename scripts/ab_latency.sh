@@ -5,11 +5,16 @@
 # the p50 of each stage (ms).
 #
 # Usage: scripts/ab_latency.sh A_BIN B_BIN [N=200] [R=4]
+# Env: A_ARGS, B_ARGS: extra `bench` arguments of each side (e.g. B_ARGS="--deskew off"
+# with A_BIN = B_BIN compares two settings of one binary).
 set -euo pipefail
 A=$1 B=$2 N=${3:-200} R=${4:-4}
+read -r -a A_EXTRA <<< "${A_ARGS:-}"
+read -r -a B_EXTRA <<< "${B_ARGS:-}"
 for r in $(seq 1 "$R"); do
   for x in A B; do
-    "${!x}" bench --sim --frames "$N" --threads 2 --json > "/tmp/ab_${x}_$r.json"
+    extra="${x}_EXTRA[@]"
+    "${!x}" bench --sim --frames "$N" --threads 2 --json "${!extra}" > "/tmp/ab_${x}_$r.json"
     python3 - "$x" "$r" "/tmp/ab_${x}_$r.json" <<'PY'
 import json, sys
 x, r, path = sys.argv[1:]

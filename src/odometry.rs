@@ -10,6 +10,8 @@
 //!    prior, then ICP against the map; the better of the two is kept), and the *pairwise
 //!    rescue* (when the map does not cover the sweep: the usable vote polished by ICP
 //!    against the previous sweep);
+//!    then, for a raw sweep, **deskew again** with the motion just measured and polish by
+//!    ICP ([`Odometry`]'s second pass, `deskew.refine_above`);
 //! 4. **update the motion model** with the measured motion (or coast on the prediction);
 //! 5. **update the map** (bounded voxel map) and keep the sweep as the next vote target.
 //!
@@ -309,7 +311,7 @@ impl Odometry {
         pool.install(|| self.push_on_pool(sweep))
     }
 
-    /// The five steps of the module documentation, one a line.
+    /// The steps of the module documentation, one a line.
     fn push_on_pool(&mut self, sweep: &Sweep) -> PoseEstimate {
         let t0 = Instant::now();
         let mut stages = StageTimes::default();
@@ -413,22 +415,30 @@ impl Odometry {
         tracing::debug!(
             ?status,
             residual = r.residual,
-            inliers = r.inliers,
-            used = r.used,
-            old = c.health.icp_residual,
+            iterations = r.iterations,
             "redeskew"
         );
         if status == Status::Fallback {
-            return c;
+            // The points (and so the map) are deskewed better either way; the pose of the
+            // first ICP stands.
+            return Candidate {
+                health: Health {
+                    deskew: Deskewed::Measured,
+                    ..c.health
+                },
+                ..c
+            };
         }
         health.deskew = Deskewed::Measured;
+        // A recovered sweep stays recovered: the polish does not change how it was found.
+        let status = if c.status == Status::Recovered {
+            c.status
+        } else {
+            status
+        };
         Candidate {
             pose,
-            status: if c.status == Status::Recovered {
-                c.status
-            } else {
-                status
-            },
+            status,
             health,
         }
     }
