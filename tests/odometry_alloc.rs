@@ -14,22 +14,40 @@ static GLOBAL: houghlo::alloc::CountingAlloc = houghlo::alloc::CountingAlloc;
 
 #[test]
 fn steady_state_push_allocates_nothing() {
-    let mut spec = SimSpec::preset(ScenePreset::Urban);
-    spec.frames = Some(40);
+    // Compensated sweeps, and raw ones with per-point times (both deskew passes run).
+    for raw in [false, true] {
+        let n = steady_state_allocations(raw);
+        assert_eq!(n, 0, "{n} allocations in steady state (raw sweeps: {raw})");
+    }
+}
+
+fn steady_state_allocations(raw: bool) -> u64 {
+    let spec = SimSpec {
+        frames: Some(40),
+        ..SimSpec::preset(ScenePreset::Urban)
+    }
+    .raw(raw);
     let mut sim = Simulator::new(&spec).unwrap();
-    let sweeps: Vec<Vec<[f32; 4]>> = (0..sim.len())
+    let (sweeps, times): (Vec<Vec<[f32; 4]>>, Vec<Vec<f32>>) = (0..sim.len())
         .map(|i| {
             let mut b = Vec::with_capacity(sim.max_points());
             sim.sweep_into(i, &mut b);
-            b
+            (b, sim.times().to_vec())
         })
-        .collect();
+        .unzip();
     let stamps: Vec<u64> = (0..sim.len()).map(|i| sim.stamp_ns(i)).collect();
     let mut odo = Odometry::new(&Config::default()).unwrap();
     // The rayon pool starts its threads (and allocates) on first use: warm it up too.
     let warm = 6;
-    let push =
-        |i: usize, odo: &mut Odometry| odo.push(&Sweep::new(i as u64, stamps[i], &sweeps[i]));
+    let push = |i: usize, odo: &mut Odometry| {
+        let s = Sweep::new(i as u64, stamps[i], &sweeps[i]);
+        if raw {
+            assert_eq!(times[i].len(), sweeps[i].len());
+            odo.push(&s.with_times(&times[i]))
+        } else {
+            odo.push(&s)
+        }
+    };
     // 34 measured sweeps: more than the 63 / 3 cross-thread jobs after which rayon's
     // injector queue would allocate if a stage handed work across threads.
     let pool = odo.pool();
@@ -42,7 +60,8 @@ fn steady_state_push_allocates_nothing() {
         let empty: [[f32; 4]; 0] = [];
         let before = houghlo::alloc::snapshot();
         for i in warm..sweeps.len() {
-            push(i, odo);
+            let e = push(i, odo);
+            assert!(!raw || e.health.deskew != houghlo::deskew::Deskewed::No);
         }
         odo.push(&Sweep::new(
             99,
@@ -51,11 +70,5 @@ fn steady_state_push_allocates_nothing() {
         ));
         houghlo::alloc::snapshot().since(&before)
     });
-    let n = counted.allocs;
-    assert_eq!(
-        n,
-        0,
-        "{n} allocations in {} steady-state sweeps",
-        sweeps.len() - warm + 1
-    );
+    counted.allocs
 }
