@@ -503,37 +503,69 @@ fn slow_odometry_skips_sweeps_and_never_blocks_the_publisher() {
     assert!(track.stderr().contains("odometry slower than the sensor"));
 }
 
+/// A `houghlo track` process and, in this process, a raw sweep publisher on its prefix
+/// that sends crafted samples (malformed headers, bad time blocks) and reads the poses.
+struct CraftedRig {
+    track: Proc,
+    out: PathBuf,
+    _tmp: tempfile::TempDir,
+    // Declared after the ports: dropped last.
+    publisher: houghlo::ipc::channel::SweepPublisher,
+    notifier: iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>,
+    pose_sub: houghlo::ipc::channel::PoseSubscriber,
+    _ep: Endpoints,
+}
+
+impl CraftedRig {
+    /// `track` on a fresh prefix for `test`, exiting after `count` poses; returns once it
+    /// subscribed to the sweeps.
+    fn start(test: &str, count: u32) -> CraftedRig {
+        let pre = prefix(test);
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("track");
+        let count = count.to_string();
+        let args = ["track", "--prefix", &pre, "--count", &count, "--out"];
+        let mut args: Vec<&str> = args.to_vec();
+        args.push(out.to_str().unwrap());
+        let mut track = Proc::spawn("track", &args);
+        track.wait_ready();
+        let mut cfg = Config::default();
+        cfg.ipc.prefix = pre;
+        let ep = Endpoints::open(&format!("houghlo-test-{test}"), &cfg).unwrap();
+        let t0 = Instant::now();
+        while ep.sweep_subscribers() == 0 {
+            assert!(t0.elapsed() < TIMEOUT, "tracker never subscribed");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        CraftedRig {
+            track,
+            out,
+            _tmp: tmp,
+            publisher: ep.sweep_publisher().unwrap(),
+            notifier: ep.sweep_notifier().unwrap(),
+            pose_sub: ep.pose_subscriber().unwrap(),
+            _ep: ep,
+        }
+    }
+
+    /// Waits for the next pose and appends it to `received`.
+    fn await_pose(&self, received: &mut Vec<PoseMsg>) {
+        let t0 = Instant::now();
+        let want = received.len() + 1;
+        while received.len() < want {
+            if let Some(s) = self.pose_sub.receive().unwrap() {
+                received.push(*s.payload());
+            }
+            assert!(t0.elapsed() < TIMEOUT, "no pose from the tracker");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
 #[test]
 fn sample_claiming_more_points_than_it_holds_is_rejected_with_reason() {
-    let pre = prefix("malformed");
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("track");
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--count",
-            "3",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    track.wait_ready();
-
-    // A raw publisher in this process, sending crafted headers.
-    let mut cfg = Config::default();
-    cfg.ipc.prefix = pre.clone();
-    let ep = Endpoints::open("houghlo-test-raw", &cfg).unwrap();
-    let publisher = ep.sweep_publisher().unwrap();
-    let notifier = ep.sweep_notifier().unwrap();
-    let pose_sub = ep.pose_subscriber().unwrap();
-    let t0 = Instant::now();
-    while ep.sweep_subscribers() == 0 {
-        assert!(t0.elapsed() < TIMEOUT, "tracker never subscribed");
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let mut rig = CraftedRig::start("malformed", 3);
+    let (publisher, notifier) = (&rig.publisher, &rig.notifier);
     let pts = sweep_points(0);
     let send = |seq: u64, claimed: u32, dirty: bool| {
         let sample = publisher.loan_slice_uninit(pts.len()).unwrap();
@@ -554,24 +586,14 @@ fn sample_claiming_more_points_than_it_holds_is_rejected_with_reason() {
         notifier.notify().unwrap();
     };
     let mut received = Vec::new();
-    let await_pose = |received: &mut Vec<_>| {
-        let t0 = Instant::now();
-        let want = received.len() + 1;
-        while received.len() < want {
-            if let Some(s) = pose_sub.receive().unwrap() {
-                received.push(*s.payload());
-            }
-            assert!(t0.elapsed() < TIMEOUT, "no pose from the tracker");
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    };
+    let await_pose = |received: &mut Vec<PoseMsg>| rig.await_pose(received);
     send(0, pts.len() as u32 + 1000, false);
     await_pose(&mut received);
     send(1, pts.len() as u32, true);
     await_pose(&mut received);
     send(2, pts.len() as u32, false);
     await_pose(&mut received);
-    track.assert_success();
+    rig.track.assert_success();
 
     assert_eq!(received[0].status, STATUS_REJECTED);
     assert_eq!(
@@ -585,7 +607,7 @@ fn sample_claiming_more_points_than_it_holds_is_rejected_with_reason() {
     );
     assert_ne!(received[2].status, STATUS_REJECTED);
     assert_eq!(received[2].rejected_total, 1);
-    let err = track.stderr();
+    let err = rig.track.stderr();
     let want = format!(
         "rejected sweep seq 0: header claims {} points but the sample holds only {}",
         pts.len() + 1000,
@@ -596,7 +618,7 @@ fn sample_claiming_more_points_than_it_holds_is_rejected_with_reason() {
         err.contains(&format!("dropped {dirty} non-finite")),
         "{err}"
     );
-    let c = track_counts(&out);
+    let c = track_counts(&rig.out);
     assert_eq!(
         (c["rejected"].as_u64(), c["accepted"].as_u64()),
         (Some(1), Some(2)),
@@ -794,34 +816,8 @@ fn published_times_round_trip_exactly_and_poses_report_the_deskew() {
 /// points (and a NaN time) after them is tracked.
 #[test]
 fn bad_time_blocks_are_rejected_with_their_reason() {
-    let pre = prefix("bad_times");
-    let tmp = tempfile::tempdir().unwrap();
-    let out = tmp.path().join("track");
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--count",
-            "4",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    track.wait_ready();
-
-    let mut cfg = Config::default();
-    cfg.ipc.prefix = pre.clone();
-    let ep = Endpoints::open("houghlo-test-raw-times", &cfg).unwrap();
-    let publisher = ep.sweep_publisher().unwrap();
-    let notifier = ep.sweep_notifier().unwrap();
-    let pose_sub = ep.pose_subscriber().unwrap();
-    let t0 = Instant::now();
-    while ep.sweep_subscribers() == 0 {
-        assert!(t0.elapsed() < TIMEOUT, "tracker never subscribed");
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let mut rig = CraftedRig::start("bad_times", 4);
+    let (publisher, notifier) = (&rig.publisher, &rig.notifier);
     let pts = sweep_points(0);
     let n = pts.len();
     // Sends the points with times -0.05..0.05 s at element `at` of a sample of `len`
@@ -857,17 +853,7 @@ fn bad_time_blocks_are_rejected_with_their_reason() {
         notifier.notify().unwrap();
     };
     let mut received = Vec::new();
-    let await_pose = |received: &mut Vec<PoseMsg>| {
-        let t0 = Instant::now();
-        let want = received.len() + 1;
-        while received.len() < want {
-            if let Some(s) = pose_sub.receive().unwrap() {
-                received.push(*s.payload());
-            }
-            assert!(t0.elapsed() < TIMEOUT, "no pose from the tracker");
-            std::thread::sleep(Duration::from_millis(5));
-        }
-    };
+    let await_pose = |received: &mut Vec<PoseMsg>| rig.await_pose(received);
     let full = n + time_block_len(n);
     // The block would end 10 elements past the sample.
     send(0, full - 10, n as u32, n as u32, false);
@@ -880,7 +866,7 @@ fn bad_time_blocks_are_rejected_with_their_reason() {
     await_pose(&mut received);
     send(3, full, n as u32, n as u32, true);
     await_pose(&mut received);
-    track.assert_success();
+    rig.track.assert_success();
 
     let reasons: Vec<&str> = received.iter().map(|p| Reject::name(p.reject)).collect();
     assert_eq!(
@@ -900,7 +886,7 @@ fn bad_time_blocks_are_rejected_with_their_reason() {
         (dirty, n as u32 - dirty)
     );
     assert_eq!(received[3].rejected_total, 3);
-    let err = track.stderr();
+    let err = rig.track.stderr();
     for want in [
         format!(
             "rejected sweep seq 0: time block of {n} times at element {n} ends beyond the \
@@ -919,7 +905,7 @@ fn bad_time_blocks_are_rejected_with_their_reason() {
         assert!(err.contains(&want), "no `{want}` in:\n{err}");
     }
     assert!(!err.contains("panicked"), "{err}");
-    let c = track_counts(&out);
+    let c = track_counts(&rig.out);
     assert_eq!(
         (
             c["rejected"].as_u64(),
