@@ -211,3 +211,43 @@ fn azimuth_deskew_of_real_kitti_raw_sweeps() {
     );
     assert!(worst < 0.01 * length, "{worst} m over {length} m");
 }
+
+/// Raw sweeps stored as KITTI `.bin` (no per-point time; `simulate --motion-distortion`
+/// writes them): `--deskew azimuth` recovers the accuracy that `auto` (= off for untimed
+/// sweeps) loses.
+#[test]
+fn raw_bin_sweeps_replay_with_azimuth_deskew() {
+    let poses = drive(15.0, 10.0, 0, 30);
+    let spec = SimSpec {
+        trajectory: TrajectorySource::Cam0 {
+            poses,
+            tr: kitti::default_tr(),
+        },
+        frames: Some(30),
+        ..SimSpec::default()
+    }
+    .raw(true);
+    let dir = tempfile::tempdir().unwrap();
+    let mut sim = Simulator::new(&spec).unwrap();
+    houghlo::sim::write_sequence(&mut sim, dir.path(), "00", |_, _| {}).unwrap();
+    let replay = |mode| {
+        let mut cfg = Config::default();
+        cfg.deskew.mode = mode;
+        let mut odo = Odometry::new(&cfg).unwrap();
+        let mut src = KittiSource::open(dir.path(), "00", Window::default()).unwrap();
+        let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
+        let run = pipeline::run(&mut odo, &mut src, &mut buf, &mut |_, _| {}).unwrap();
+        let gt: Vec<Isometry3<f64>> = (0..sim.len()).map(|i| sim.pose_velo(i)).collect();
+        (motion_error(&run.estimates, &gt), run.estimates)
+    };
+    let (auto, e_auto) = replay(DeskewMode::Auto);
+    let (azimuth, e_az) = replay(DeskewMode::Azimuth);
+    eprintln!(
+        "raw .bin at 15 m/s: motion error auto {:.2} mm, azimuth {:.2} mm",
+        auto * 1e3,
+        azimuth * 1e3
+    );
+    assert!(e_auto.iter().all(|e| e.health.deskew == Deskewed::No));
+    assert!(e_az[1..].iter().all(|e| e.health.deskew != Deskewed::No));
+    assert!(azimuth * 1.5 <= auto, "azimuth {azimuth} vs auto {auto}");
+}
