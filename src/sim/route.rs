@@ -55,7 +55,8 @@ impl Route {
     /// A raw sweep is cast with this constant velocity rather than by piecewise
     /// interpolation between the 10 Hz poses: that would put a velocity kink at every stamp,
     /// which no vehicle has and KITTI's ground truth is full of (its pose jitter changes the
-    /// yaw rate by ~2 deg/s from one frame to the next along seq 00, BENCHMARKS.md).
+    /// rotation rate by 0.4-0.8 deg/s about each axis from one frame to the next along seq
+    /// 00, BENCHMARKS.md).
     pub fn velocity(&self, i: usize) -> Twist {
         se3_log(&(self.before[i].inverse() * self.after[i])).scaled(0.5 / SOURCE_DT)
     }
