@@ -204,7 +204,18 @@ pub fn read_calib_tr(path: &Path) -> Result<Matrix4<f64>> {
     for (lineno, line) in open_lines(path)? {
         let line = line?;
         if let Some(rest) = line.strip_prefix("Tr:") {
-            return Ok(mat34(&parse_floats(path, lineno, rest, 12)?));
+            let tr = mat34(&parse_floats(path, lineno, rest, 12)?);
+            // Every pose conversion inverts Tr; a singular or scaled one would fail or
+            // silently distort the trajectory.
+            if crate::geometry::pose_from_matrix(&tr).is_none() {
+                return Err(Error::format(
+                    path,
+                    Some(lineno),
+                    "`Tr:` is not a rigid transform (its rotation block must be orthonormal \
+                     within 1e-3 with determinant +1)",
+                ));
+            }
+            return Ok(tr);
         }
     }
     Err(Error::format(
@@ -264,12 +275,14 @@ pub fn default_tr() -> Matrix4<f64> {
     ])
 }
 
-/// Camera-frame pose -> velodyne-frame pose: `T_velo = Tr^-1 * P * Tr`.
+/// Camera-frame pose -> velodyne-frame pose: `T_velo = Tr^-1 * P * Tr`. `Tr` must be rigid
+/// (as [`read_calib_tr`] checks).
 pub fn cam_to_velo(p: &Matrix4<f64>, tr: &Matrix4<f64>) -> Matrix4<f64> {
     tr.try_inverse().expect("Tr is invertible") * p * tr
 }
 
-/// Velodyne-frame pose -> camera-frame pose: `P = Tr * T_velo * Tr^-1`.
+/// Velodyne-frame pose -> camera-frame pose: `P = Tr * T_velo * Tr^-1`. `Tr` must be rigid
+/// (as [`read_calib_tr`] checks).
 pub fn velo_to_cam(t: &Matrix4<f64>, tr: &Matrix4<f64>) -> Matrix4<f64> {
     tr * t * tr.try_inverse().expect("Tr is invertible")
 }

@@ -349,3 +349,27 @@ fn cam_velo_conversions() {
     let rhs = p * (tr * x_velo);
     assert!((lhs - rhs).norm() < 1e-12);
 }
+
+/// A `Tr` that is not rigid (singular, or scaled) is refused when `calib.txt` is read, with
+/// the file and line, before any sweep is processed: every pose conversion inverts it.
+#[test]
+fn non_rigid_calib_tr_is_an_error_naming_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut scaled = kitti::default_tr();
+    for r in 0..3 {
+        for c in 0..3 {
+            scaled[(r, c)] *= 2.0;
+        }
+    }
+    for (name, tr) in [("singular", Matrix4::zeros()), ("scaled", scaled)] {
+        let path = dir.path().join(format!("{name}.txt"));
+        kitti::write_calib(&path, &tr).unwrap();
+        let (p, line, msg) = format_err(kitti::read_calib_tr(&path));
+        assert!(p.ends_with(&format!("{name}.txt")), "{p}");
+        assert_eq!(line, Some(2), "{name}");
+        assert!(msg.contains("not a rigid transform"), "{msg}");
+    }
+    let ok = dir.path().join("ok.txt");
+    kitti::write_calib(&ok, &kitti::default_tr()).unwrap();
+    assert_eq!(kitti::read_calib_tr(&ok).unwrap(), kitti::default_tr());
+}
