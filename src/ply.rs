@@ -153,7 +153,12 @@ pub fn read_ply(path: &Path) -> Result<Vec<RawPoint>> {
         }
     }
     let ir = find("intensity").or_else(|| find("reflectance"));
-    let mut out = Vec::with_capacity(n);
+    // The header's count is not trusted for the allocation: at most as many vertices as
+    // the body can hold (binary: `stride` bytes each; ASCII: a digit and a separator per
+    // value), so a corrupt count is a truncation error, not a terabyte allocation.
+    let stride: usize = props.iter().map(|(_, k)| k.size()).sum();
+    let per_vertex = if binary { stride } else { 2 * props.len() };
+    let mut out = Vec::with_capacity(n.min((bytes.len() - pos) / per_vertex.max(1)));
     let mut vals = vec![0.0f64; props.len()];
     let mut push = |vals: &[f64]| {
         let p = [
@@ -168,13 +173,13 @@ pub fn read_ply(path: &Path) -> Result<Vec<RawPoint>> {
         }
     };
     if binary {
-        let stride: usize = props.iter().map(|(_, k)| k.size()).sum();
-        if bytes.len() - pos < n * stride {
+        let need = n.checked_mul(stride);
+        if need.is_none_or(|need| bytes.len() - pos < need) {
             return Err(bad(
                 None,
                 format!(
                     "truncated: {n} vertices of {stride} bytes need {} bytes after the header, found {}",
-                    n * stride,
+                    need.map_or_else(|| "more than 2^64".to_string(), |b| b.to_string()),
                     bytes.len() - pos
                 ),
             ));
@@ -257,5 +262,32 @@ mod tests {
         );
         std::fs::write(&p, "hello\n").unwrap();
         assert!(read_ply(&p).unwrap_err().to_string().contains("end_header"));
+    }
+
+    #[test]
+    fn a_huge_vertex_count_is_a_truncation_error_not_an_allocation() {
+        let dir = tempfile::tempdir().unwrap();
+        for (count, format) in [
+            ("1000000000000", "binary_little_endian"),
+            ("18446744073709551615", "binary_little_endian"),
+            ("1000000000000", "ascii"),
+        ] {
+            let path = dir.path().join("huge.ply");
+            let mut bytes = format!(
+                "ply\nformat {format} 1.0\nelement vertex {count}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+            )
+            .into_bytes();
+            bytes.extend_from_slice(if format == "ascii" {
+                b"1 2 3\n"
+            } else {
+                &[0u8; 12]
+            });
+            std::fs::write(&path, bytes).unwrap();
+            let err = read_ply(&path).unwrap_err().to_string();
+            assert!(
+                err.contains("truncated") && err.contains("huge.ply"),
+                "{err}"
+            );
+        }
     }
 }
