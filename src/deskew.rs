@@ -91,8 +91,9 @@ impl Spin {
     }
 }
 
-/// `atan2(y, x)` within 5e-6 rad (a 0.1 us time error at 10 Hz), branch-free so the
-/// per-point loop vectorises: `f32::atan2` costs ~5x more and dominated the azimuth deskew.
+/// `atan2(y, x)`, accurate far below the time resolution a deskew needs, and branch-free so
+/// the per-point loop vectorises: `f32::atan2` dominated the azimuth deskew (error bound in
+/// the test, cost in BENCHMARKS.md).
 /// The polynomial is the minimax fit of `atan` on [0, 1] of Nvidia's Cg reference; (0, 0)
 /// gives 0.
 #[inline]
@@ -111,6 +112,13 @@ pub fn atan2(y: f32, x: f32) -> f32 {
     let r = if ay > ax { FRAC_PI_2 - r } else { r };
     let r = if x < 0.0 { PI - r } else { r };
     if y < 0.0 { -r } else { r }
+}
+
+/// Each point's time from its azimuth, in a loop of its own: it vectorises.
+fn azimuth_times(spin: Spin, period: f32, points: &[RawPoint], out: &mut [f32]) {
+    for (o, p) in out.iter_mut().zip(points) {
+        *o = spin.time_of(p[0], p[1], period);
+    }
 }
 
 /// Which motion a sweep was deskewed with (the pose message and the stats CSV report it).
@@ -200,8 +208,8 @@ impl<'a> PointTimes<'a> {
     }
 }
 
-/// Poses sampled along a sweep: at most half a step (0.05 ms for a 0.1 s sweep) from any
-/// point's time, 1.5 mm at 30 m/s.
+/// Poses sampled along a sweep; a point takes the nearest, so its time is off by at most
+/// half a step (what that means at speed: BENCHMARKS.md).
 pub const STEPS: usize = 1024;
 
 /// Motion over a sweep (m) below which the deskew leaves the points as they are.
@@ -278,10 +286,7 @@ impl Deskewer {
             let t = match times {
                 PointTimes::Given(t) => t,
                 PointTimes::Azimuth { spin, period } => {
-                    let pts = &sweep.points[..n];
-                    for (o, p) in self.times.iter_mut().zip(pts) {
-                        *o = spin.time_of(p[0], p[1], period);
-                    }
+                    azimuth_times(spin, period, &sweep.points[..n], &mut self.times[..n]);
                     &self.times[..n]
                 }
             };
@@ -409,10 +414,7 @@ impl Deskewer {
                     }
                 }
                 PointTimes::Azimuth { spin, period } => {
-                    // Times first, in a loop of their own: it vectorises.
-                    for (to, p) in to.iter_mut().zip(r) {
-                        *to = spin.time_of(p[0], p[1], period);
-                    }
+                    azimuth_times(spin, period, r, to);
                     for ((o, &t), p) in o.iter_mut().zip(to.iter()).zip(r) {
                         *o = this.moved(p, t);
                     }

@@ -329,15 +329,6 @@ pub fn se3_log(p: &Pose) -> Twist {
     Twist { omega, v: v_t }
 }
 
-/// The pose a fraction `s` of the way from `a` to `b` along the screw joining them
-/// (`a exp(s log(a^-1 b))`): SE(3) interpolation.
-pub fn interpolate(a: &Pose, b: &Pose, s: f64) -> Pose {
-    let d = se3_log(&(a.inverse() * b));
-    let mut p = a * se3_exp(&d.scaled(s));
-    p.rotation.renormalize();
-    p
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -455,7 +446,7 @@ mod tests {
         let back = se3_exp(&se3_log(&p));
         assert!(rte(&p, &back) < 1e-12 && rre_deg(&p, &back) < 1e-9);
         // Two half steps along the screw compose to the whole step.
-        let half = interpolate(&Pose::identity(), &p, 0.5);
+        let half = se3_exp(&se3_log(&p).scaled(0.5));
         let whole = half * half;
         assert!(rte(&p, &whole) < 1e-12 && rre_deg(&p, &whole) < 1e-9);
         // Tiny motions go through the series.

@@ -5,9 +5,9 @@
 //! Shared-memory sizing: iceoryx2 preallocates, per sweep publisher, about
 //! `max_subscribers * (subscriber_buffer + borrowed) + history + loans` chunks of the
 //! largest sweep sample: `capacity.max_points` points of 16 B and their times, 4 B each
-//! ([`sweep_slice_len`] elements, 4 MB for 200k points). The defaults of iceoryx2 (8
-//! subscribers, buffer 2, borrowed 2, loans 2) need ~34 chunks (~136 MB), so every knob is
-//! set explicitly here: 2 x (1 + 1) + 0 + 2 = 6 chunks, ~24 MB with the shipped config.
+//! ([`sweep_slice_len`] elements). iceoryx2's own defaults (8 subscribers, buffer 2,
+//! borrowed 2, loans 2) would preallocate several times what the tracker needs, so every
+//! knob is set explicitly here from `[ipc]` (the sizes: BENCHMARKS.md, memory section).
 //!
 //! A service that exists on the prefix with other message types (a process of another
 //! houghlo wire version) makes [`Endpoints::open`] fail with an error that says so.

@@ -153,7 +153,7 @@ pub struct SimSpec {
     /// Raw sweeps: each column cast from the sensor pose at its firing time, its points in
     /// the sensor frame of that time, with per-point times ([`Simulator::times`]). During a
     /// sweep the sensor moves with the constant SE(3) velocity of the trajectory's central
-    /// difference around the stamp ([`route::Route::velocity`]). Off: every ray from the pose at the stamp,
+    /// difference around the stamp (`route::Route::velocity`). Off: every ray from the pose at the stamp,
     /// as KITTI's motion-compensated odometry sweeps.
     pub motion_distortion: bool,
     /// Drive the trajectory with the jitter of its per-frame motion removed
@@ -346,7 +346,7 @@ impl Simulator {
         let t = self.stamp_ns(i) as f64 * 1e-9;
         let mid = self.route.poses[i];
         if self.motion_distortion {
-            let velocity = self.route.velocity(i);
+            let velocity = self.route.velocity[i];
             let times = &self.column_times;
             let at = |c: usize| {
                 let mut p = mid * geometry::se3_exp(&velocity.scaled(times[c]));

@@ -42,24 +42,16 @@ pub struct Route {
     /// Sensor positions (world), about 1 m apart, covering the emitted frames with
     /// `margin` metres of road before and after: the scene is generated along it.
     pub path: Vec<[f64; 3]>,
-    /// The source trajectory's poses just before and after each emitted frame (0.1 s away;
-    /// at the ends of the trajectory, extrapolated with the motion on the other side).
-    pub before: Vec<Isometry3<f64>>,
-    pub after: Vec<Isometry3<f64>>,
-}
-
-impl Route {
-    /// The sensor's velocity (twist per second, sensor frame) around frame `i`: the SE(3)
-    /// central difference of its neighbours, `log(P_{i-1}^-1 P_{i+1}) / 0.2 s`.
+    /// The sensor's velocity (twist per second, sensor frame) at each emitted frame: the
+    /// SE(3) central difference of the source poses around it,
+    /// `log(P_{i-1}^-1 P_{i+1}) / 0.2 s` (at the ends of the trajectory the missing pose
+    /// mirrors the motion on the other side).
     ///
     /// A raw sweep is cast with this constant velocity rather than by piecewise
     /// interpolation between the 10 Hz poses: that would put a velocity kink at every stamp,
-    /// which no vehicle has and KITTI's ground truth is full of (its pose jitter changes the
-    /// rotation rate by 0.4-0.8 deg/s about each axis from one frame to the next along seq
-    /// 00, BENCHMARKS.md).
-    pub fn velocity(&self, i: usize) -> Twist {
-        se3_log(&(self.before[i].inverse() * self.after[i])).scaled(0.5 / SOURCE_DT)
-    }
+    /// which no vehicle has and KITTI's ground truth is full of (its pose jitter, measured
+    /// in BENCHMARKS.md).
+    pub velocity: Vec<Twist>,
 }
 
 /// Seconds between two poses of a source trajectory (KITTI's 10 Hz).
@@ -68,10 +60,10 @@ pub const SOURCE_DT: f64 = 0.1;
 /// The trajectory with the jitter of its per-frame motions removed: each motion
 /// `P_k^-1 P_{k+1}`, as a twist, replaced by the binomial average [1 4 6 4 1] / 16 of it and
 /// its neighbours, and the poses re-chained from the first. Ground-truth trajectories carry
-/// the noise of their own measurement (KITTI's: the rotation rate changes by 0.4-0.8 deg/s
-/// about each axis from one frame to the next, roll changes uncorrelated, BENCHMARKS.md);
-/// a raw sweep cast along them would move the sensor with that noise, which no vehicle
-/// does. Sub-second motion (turns, braking) passes: the filter's cut-off is ~2 Hz.
+/// the noise of their own measurement (KITTI's roll changes from frame to frame are
+/// uncorrelated: BENCHMARKS.md); a raw sweep cast along them would move the sensor with
+/// that noise, which no vehicle does. Turns and braking pass: the filter keeps motion that
+/// lasts longer than a few frames.
 pub fn smoothed(all: &[Isometry3<f64>]) -> Vec<Isometry3<f64>> {
     if all.len() < 3 {
         return all.to_vec();
@@ -100,18 +92,19 @@ pub fn smoothed(all: &[Isometry3<f64>]) -> Vec<Isometry3<f64>> {
     out
 }
 
-/// The poses before and after `all[i]`; a missing one mirrors the motion on the other
-/// side (constant velocity), a lone pose stands still.
-fn neighbours(all: &[Isometry3<f64>], i: usize) -> (Isometry3<f64>, Isometry3<f64>) {
+/// The central-difference velocity at `all[i]` (see [`Route::velocity`]); a missing
+/// neighbour mirrors the motion on the other side, a lone pose stands still.
+fn central_velocity(all: &[Isometry3<f64>], i: usize) -> Twist {
     let p = all[i];
     let prev = i.checked_sub(1).map(|k| all[k]);
     let next = all.get(i + 1).copied();
-    match (prev, next) {
+    let (a, b) = match (prev, next) {
         (Some(a), Some(b)) => (a, b),
         (Some(a), None) => (a, p * (a.inverse() * p)),
         (None, Some(b)) => (p * (p.inverse() * b).inverse(), b),
         (None, None) => (p, p),
-    }
+    };
+    se3_log(&(a.inverse() * b)).scaled(0.5 / SOURCE_DT)
 }
 
 /// A KITTI 3x4 pose as a rigid transform (rotation re-orthonormalised).
@@ -170,14 +163,16 @@ impl Route {
         let first = source_index[0];
         let last = *source_index.last().unwrap();
         let path = scene_path(&all, first, last, margin);
-        let (before, after) = source_index.iter().map(|&i| neighbours(&all, i)).unzip();
+        let velocity = source_index
+            .iter()
+            .map(|&i| central_velocity(&all, i))
+            .collect();
         Ok(Route {
             poses,
             source_index,
             tr,
             path,
-            before,
-            after,
+            velocity,
         })
     }
 }
