@@ -373,9 +373,15 @@ section! {
         /// this (m) while no global vote confirms it is not trusted.
         max_prior_deviation: f64 = 2.0 => range(1e-3, 1e3),
         /// Sweeps whose ICP information has a smallest eigenvalue below this fraction of
-        /// the largest are geometrically degenerate (e.g. a tunnel): the motion prior is
-        /// kept along the degenerate direction and the sweep is flagged.
+        /// the largest are geometrically degenerate (an open road, a tunnel): along the
+        /// weak direction the estimate comes from the Hough vote's features when the vote
+        /// agrees with the motion prior (fused by their variances), else from the prior;
+        /// the sweep is flagged.
         degeneracy_ratio: f64 = 0.1 => range(0, 1),
+        /// Standard deviation (m) of the constant-velocity prediction of one sweep's
+        /// motion along a weak direction (what acceleration changes in a sweep interval):
+        /// the weight of the prior against the vote there.
+        prior_sigma: f64 = 0.05 => range(1e-4, 100),
         map: LocalMap = LocalMap::default() => section,
     }
 }
@@ -426,10 +432,10 @@ section! {
     /// use the same values).
     pub struct Ipc {
         /// Service name prefix: `<prefix>/sweeps`, `<prefix>/poses` (+ `/event`). Different
-        /// prefixes are fully isolated; the default names the wire version (`v2`: sweeps
-        /// with per-point times), so processes of another version do not meet by default.
+        /// prefixes are fully isolated; the default names the wire version (`v3`: sweeps
+        /// with per-point times, poses with the weak direction), so processes of another version do not meet by default.
         /// 1-200 characters, not ending in `/`.
-        prefix: String = "houghlo/v2".to_string(),
+        prefix: String = "houghlo/v3".to_string(),
         /// Sweeps queued for the tracker. When it is full the oldest queued sweep is
         /// replaced (safe overflow: the newest wins, the LiDAR process never blocks);
         /// 1 = lowest latency.

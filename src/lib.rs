@@ -83,7 +83,7 @@ pub mod table;
 
 pub use config::Config;
 pub use error::{Error, Result};
-pub use odometry::{Health, Odometry, PoseEstimate, Status};
+pub use odometry::{Health, Odometry, PoseEstimate, Status, WeakSource};
 pub use pool::Pool;
 pub use registration::{Failure, Registered, Registration, RegistrationReport};
 pub use source::{KittiSource, SweepSource, Window};

@@ -34,7 +34,7 @@ pub mod record;
 
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Matrix3};
+use nalgebra::{Isometry3, Matrix3, Vector3};
 
 use crate::deskew::{Deskewed, Deskewer};
 use crate::geometry::{Pose, Twist, se3_log};
@@ -96,6 +96,49 @@ pub struct Health {
     pub global_vote: bool,
     /// Whether the sweep was deskewed, and with which motion.
     pub deskew: Deskewed,
+    /// A degenerate sweep's weakest translation direction (unit, sensor frame, sign such
+    /// that its largest component is positive; zero when no direction was weak): an open
+    /// road's is its axis, about `[1, 0, 0]`.
+    pub weak_axis: [f32; 3],
+    /// Where the motion along the weak directions came from.
+    pub weak_source: WeakSource,
+}
+
+/// Where a degenerate sweep's motion along its weak directions came from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WeakSource {
+    /// No direction was weak (or the sweep was not registered).
+    #[default]
+    None,
+    /// The Hough vote's features (fused with the prior by their variances): measured.
+    Vote,
+    /// The constant-velocity prior: not measured.
+    Prior,
+}
+
+impl WeakSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            WeakSource::None => "none",
+            WeakSource::Vote => "vote",
+            WeakSource::Prior => "prior",
+        }
+    }
+
+    /// Wire code (0 none, 1 vote, 2 prior).
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    /// The source of a wire code (an unknown code reads as the prior: not measured).
+    pub fn from_code(c: u8) -> WeakSource {
+        match c {
+            0 => WeakSource::None,
+            1 => WeakSource::Vote,
+            _ => WeakSource::Prior,
+        }
+    }
 }
 
 /// Time per stage of one `push` (ms).
@@ -174,6 +217,10 @@ struct Prediction {
     /// The sweep's predicted world pose. On the first sweep the pose is only carried
     /// forward: the first sweep defines the world frame.
     guess: Isometry3<f64>,
+    /// Standard deviation (m) of the prediction along a direction the geometry does not
+    /// constrain: `odometry.prior_sigma` at a 0.1 s gap, growing with the gap's square
+    /// (an acceleration's effect); infinite while the prior is not trusted.
+    sigma: f64,
     first: bool,
 }
 
@@ -183,6 +230,8 @@ struct Vote {
     /// Source -> target, when the peak has the evidence (`odometry.min_peak_votes`) and,
     /// for a prior vote, agrees with the prediction (`odometry.max_prior_deviation`).
     usable: Option<Pose>,
+    /// Covariance of `usable`'s translation (target frame, m^2).
+    cov: Matrix3<f64>,
     /// No prior: the global vote.
     global: bool,
 }
@@ -209,12 +258,29 @@ impl Health {
 }
 
 /// Whether candidate `b` (from the global vote) beats `a` (from the prior vote): a healthy
-/// ICP beats a failed one, else the larger inlier fraction.
+/// ICP beats a failed one, a measured motion one that kept the prior along a weak
+/// direction, else the larger inlier fraction wins.
 fn better(a: &Candidate, b: &Candidate) -> bool {
-    match (a.status, b.status) {
-        (_, Status::Fallback) => false,
-        (Status::Fallback, _) => true,
-        _ => b.health.icp_inlier_ratio > a.health.icp_inlier_ratio,
+    let rank = |c: &Candidate| match c.status {
+        Status::Fallback => 0,
+        _ if !c.measured() => 1,
+        _ => 2,
+    };
+    match rank(b).cmp(&rank(a)) {
+        std::cmp::Ordering::Equal => b.health.icp_inlier_ratio > a.health.icp_inlier_ratio,
+        o => o.is_gt(),
+    }
+}
+
+impl Candidate {
+    /// The motion was measured (by ICP, and along weak directions by the vote): it may
+    /// update the motion model.
+    fn measured(&self) -> bool {
+        match self.status {
+            Status::Ok | Status::Recovered => true,
+            Status::Degenerate => self.health.weak_source == WeakSource::Vote,
+            Status::Fallback => false,
+        }
     }
 }
 
@@ -344,9 +410,16 @@ impl Odometry {
         } else {
             motion::chain(&self.pose, &delta)
         };
+        let gap = self.prior.gap_s(stamp_ns).unwrap_or(0.1).max(0.1);
+        let sigma = if self.prior_trusted {
+            self.cfg.prior_sigma * (gap / 0.1).powi(2)
+        } else {
+            f64::INFINITY
+        };
         Prediction {
             delta,
             guess,
+            sigma,
             first,
         }
     }
@@ -392,7 +465,7 @@ impl Odometry {
         let (Some(prior), Some(dt)) = (self.deskewed_with, self.prior.gap_s(stamp_ns)) else {
             return c;
         };
-        if !matches!(c.status, Status::Ok | Status::Recovered) || p.first {
+        if !c.measured() || p.first {
             return c;
         }
         let measured = self.velocity_at_stamp(&(self.pose.inverse() * c.pose), dt);
@@ -411,7 +484,11 @@ impl Odometry {
             icp::align(&self.map, src, &c.pose, &self.icp)
         });
         let mut health = c.health;
-        let (pose, status) = self.judge_icp(&r, &c.pose, &mut health);
+        // Along a weak direction the first estimate (its vote, or the prior) stands.
+        let (pose, status) = self.judge_icp(&r, &c.pose, f64::INFINITY, None, &mut health);
+        if status == Status::Degenerate {
+            health.weak_source = c.health.weak_source;
+        }
         tracing::debug!(
             ?status,
             residual = r.residual,
@@ -509,7 +586,7 @@ impl Odometry {
     fn update_motion(&mut self, p: &Prediction, c: &Candidate, stamp_ns: u64) -> Pose {
         let delta = motion::chain(&self.pose.inverse(), &c.pose);
         match c.status {
-            Status::Ok | Status::Recovered if !p.first => {
+            _ if c.measured() && !p.first => {
                 self.prior.update(&delta, stamp_ns);
                 self.prior_trusted = true;
             }
@@ -556,13 +633,12 @@ impl Odometry {
         // sweeps back when sweeps in between were unusable).
         let rel_prior = target.inverse() * p.guess;
         let prior = self.vote(Some(&rel_prior), st);
-        let a = self.scan_to_map(target, &prior, &p.guess, health, st);
+        let a = self.scan_to_map(target, &prior, p, health, st);
         if prior.usable.is_some() && self.fits(&a) {
             return a;
         }
         let global = self.vote(None, st);
-        let b = (global.usable.is_some())
-            .then(|| self.scan_to_map(target, &global, &p.guess, health, st));
+        let b = (global.usable.is_some()).then(|| self.scan_to_map(target, &global, p, health, st));
         let best = self.choose(a, b);
         if best.status != Status::Fallback {
             return best;
@@ -584,11 +660,12 @@ impl Odometry {
         let cfg = &self.cfg;
         let agrees =
             |t: &Pose| prior.is_none_or(|p| motion::difference(p, t).0 <= cfg.max_prior_deviation);
-        let usable = report
+        let registered = report
             .registered()
             .filter(|_| report.vote.peak_triplets >= cfg.min_peak_votes)
-            .map(|r| r.transform)
-            .filter(agrees);
+            .filter(|r| agrees(&r.transform));
+        let usable = registered.map(|r| r.transform);
+        let cov = registered.map_or(Matrix3::zeros(), |r| r.translation_cov);
         tracing::debug!(
             global = prior.is_none(),
             usable = usable.is_some(),
@@ -600,6 +677,7 @@ impl Odometry {
         Vote {
             report,
             usable,
+            cov,
             global: prior.is_none(),
         }
     }
@@ -633,17 +711,22 @@ impl Odometry {
         &self,
         target: &Isometry3<f64>,
         vote: &Vote,
-        guess: &Isometry3<f64>,
+        p: &Prediction,
         health: Health,
         st: &mut StageTimes,
     ) -> Candidate {
-        let init = vote.usable.map_or(*guess, |t| motion::chain(target, &t));
+        let init = vote.usable.map_or(p.guess, |t| motion::chain(target, &t));
         let src = &self.slots[self.cur].cloud.points;
         let r = timed(&mut st.icp_ms, || {
             icp::align(&self.map, src, &init, &self.icp)
         });
         let mut health = health.with_vote(vote);
-        let (pose, status) = self.judge_icp(&r, guess, &mut health);
+        // The vote's estimate in the world frame, with its covariance there.
+        let rot = target.rotation.to_rotation_matrix();
+        let anchor = vote
+            .usable
+            .map(|_| (init, rot.matrix() * vote.cov * rot.matrix().transpose()));
+        let (pose, status) = self.judge_icp(&r, &p.guess, p.sigma, anchor.as_ref(), &mut health);
         Candidate {
             pose,
             status,
@@ -704,12 +787,17 @@ impl Odometry {
     }
 
     /// Health of a scan-to-map ICP result: the pose to use and its status. A failed ICP
-    /// keeps the guess (`fallback`); a degenerate one keeps the guess along the directions
-    /// the geometry does not constrain (`degenerate`).
+    /// keeps the guess (`fallback`). Along the directions the geometry does not constrain
+    /// (`degenerate`: an open road's axis, a tunnel's) the estimate is the vote's, fused
+    /// with the guess by their variances (`prior_sigma` for the guess; infinite when the
+    /// prior is not trusted), when the two agree within three standard deviations; else,
+    /// or without a vote, the guess's.
     fn judge_icp(
         &self,
         r: &IcpResult,
         guess: &Isometry3<f64>,
+        prior_sigma: f64,
+        vote: Option<&(Pose, Matrix3<f64>)>,
         health: &mut Health,
     ) -> (Isometry3<f64>, Status) {
         let (ratio, good) = self.icp_health(r);
@@ -723,30 +811,122 @@ impl Odometry {
             return (*guess, Status::Fallback);
         }
         // Translation block of the information: its eigenvectors with (relatively) tiny
-        // eigenvalues are directions the sweep does not observe (a tunnel's axis).
+        // eigenvalues are directions the sweep does not observe.
         let h: Matrix3<f64> = r.information.fixed_view::<3, 3>(3, 3).into_owned();
         let eig = h.symmetric_eigen();
         let max = eig.eigenvalues.max();
         // No information at all (or NaN): nothing observed, keep the prediction.
         if max.is_nan() || max <= 0.0 {
+            health.weak_source = WeakSource::Prior;
             return (*guess, Status::Degenerate);
         }
-        let mut pose = r.pose;
-        let mut degenerate = false;
         health.degeneracy = (eig.eigenvalues.min() / max).max(0.0) as f32;
-        let dt = guess.translation.vector - pose.translation.vector;
+        let mut pose = r.pose;
+        let mut weakest = (f64::INFINITY, None);
+        let mut source = WeakSource::None;
         for k in 0..3 {
-            if eig.eigenvalues[k] < self.cfg.degeneracy_ratio * max {
-                let v = eig.eigenvectors.column(k);
-                pose.translation.vector += v * v.dot(&dt);
-                degenerate = true;
+            let lambda = eig.eigenvalues[k];
+            if lambda >= self.cfg.degeneracy_ratio * max {
+                continue;
+            }
+            let u: Vector3<f64> = eig.eigenvectors.column(k).into_owned();
+            let t = pose.translation.vector;
+            let (along, from) = weak_estimate(
+                u.dot(&(guess.translation.vector - t)),
+                prior_sigma,
+                vote.map(|(v, cov)| (u.dot(&(v.translation.vector - t)), u.dot(&(cov * u)))),
+            );
+            pose.translation.vector += u * along;
+            // Any direction left to the prior leaves the sweep unmeasured.
+            if source != WeakSource::Prior {
+                source = from;
+            }
+            if lambda < weakest.0 {
+                weakest = (lambda, Some(u));
             }
         }
-        let status = if degenerate {
-            Status::Degenerate
-        } else {
-            Status::Ok
+        let Some(u) = weakest.1 else {
+            return (pose, Status::Ok);
         };
-        (pose, status)
+        let axis = (pose.rotation.inverse() * u).cast::<f32>();
+        let sign = if axis[axis.iamax()] < 0.0 { -1.0 } else { 1.0 };
+        health.weak_axis = (axis * sign).into();
+        health.weak_source = source;
+        (pose, Status::Degenerate)
+    }
+}
+
+/// Smallest standard deviation (m) a vote's translation is given along a weak direction:
+/// the keypoints' positions are voxel centroids, and a covariance from a few hundred
+/// correspondences would otherwise claim sub-millimetre precision.
+const VOTE_SIGMA_FLOOR: f64 = 0.005;
+
+/// The correction along one weak direction (from the ICP pose) and where it came from:
+/// `prior` (the guess's offset, standard deviation `prior_sigma`, infinite when untrusted)
+/// and the vote's offset and variance, when there is a vote. The vote is used when it agrees
+/// with the prior within three combined standard deviations, weighted against it by
+/// inverse variance.
+fn weak_estimate(prior: f64, prior_sigma: f64, vote: Option<(f64, f64)>) -> (f64, WeakSource) {
+    let Some((meas, var_v)) = vote.filter(|(m, v)| m.is_finite() && v.is_finite()) else {
+        return (prior, WeakSource::Prior);
+    };
+    let var_v = var_v.max(VOTE_SIGMA_FLOOR * VOTE_SIGMA_FLOOR);
+    let var_p = prior_sigma * prior_sigma;
+    if !var_p.is_finite() {
+        return (meas, WeakSource::Vote);
+    }
+    let d = meas - prior;
+    if d * d > 9.0 * (var_v + var_p) {
+        return (prior, WeakSource::Prior);
+    }
+    (prior + d * var_p / (var_p + var_v), WeakSource::Vote)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weak_direction_without_a_vote_keeps_the_prior() {
+        assert_eq!(weak_estimate(0.4, 0.05, None), (0.4, WeakSource::Prior));
+        let unknown = Some((1.0, f64::INFINITY));
+        assert_eq!(weak_estimate(0.4, 0.05, unknown), (0.4, WeakSource::Prior));
+    }
+
+    #[test]
+    fn an_untrusted_prior_takes_the_vote_whatever_it_says() {
+        // Start at speed: the prior says standing still, the vote 2.5 m.
+        let (along, from) = weak_estimate(0.0, f64::INFINITY, Some((2.5, 0.01)));
+        assert_eq!((along, from), (2.5, WeakSource::Vote));
+    }
+
+    #[test]
+    fn vote_and_prior_are_fused_by_inverse_variance() {
+        // Equal variances: the mean; a vote four times as precise gets 4/5 of the weight.
+        let (a, _) = weak_estimate(0.0, 0.05, Some((0.02, 0.05 * 0.05)));
+        assert!((a - 0.01).abs() < 1e-12, "{a}");
+        let (a, from) = weak_estimate(0.0, 0.05, Some((0.05, 0.025 * 0.025)));
+        assert!((a - 0.04).abs() < 1e-12, "{a}");
+        assert_eq!(from, WeakSource::Vote);
+    }
+
+    #[test]
+    fn a_vote_that_disagrees_with_a_trusted_prior_is_not_used() {
+        // 3 combined sigmas of (0.05, 0.03) = 0.175 m.
+        assert_eq!(
+            weak_estimate(0.0, 0.05, Some((0.17, 0.03 * 0.03))).1,
+            WeakSource::Vote
+        );
+        assert_eq!(
+            weak_estimate(0.0, 0.05, Some((0.18, 0.03 * 0.03))),
+            (0.0, WeakSource::Prior)
+        );
+    }
+
+    #[test]
+    fn a_vote_is_never_trusted_below_the_floor() {
+        // A zero covariance is floored: the prior keeps a weight.
+        let (a, _) = weak_estimate(0.0, VOTE_SIGMA_FLOOR, Some((0.01, 0.0)));
+        assert!((a - 0.005).abs() < 1e-12, "{a}");
     }
 }

@@ -24,6 +24,7 @@
 
 use std::time::Instant;
 
+use nalgebra::Matrix3;
 use serde::Serialize;
 
 use crate::cloud::{Cloud, PreprocessStats, Preprocessor};
@@ -130,6 +131,10 @@ pub struct Registered {
     pub refit: Pose,
     /// Correspondences within `refine.refit_threshold x v` of the re-fitted transform.
     pub inliers: usize,
+    /// Covariance (m^2, target frame) of the re-fit's translation: the scatter of the
+    /// inliers' residuals over their count. Along a direction `u`, `u^T C u` is how well
+    /// the features alone fix the motion there (an open road's along-road translation).
+    pub translation_cov: Matrix3<f64>,
     /// `None` when `refine.icp` is off.
     pub polish: Option<PolishStats>,
 }
@@ -413,13 +418,15 @@ impl Workspace {
             self.match_features(src, tgt, prior, vote)
         });
         let centre = timed(&mut t.voting, || self.vote(src, tgt, prior, vote))?;
-        let (refit, inliers) = timed(&mut t.refit, || self.refit(src, tgt, &centre));
+        let (refit, inliers, translation_cov) =
+            timed(&mut t.refit, || self.refit(src, tgt, &centre));
         let (transform, polish) = timed(&mut t.icp, || self.polish_if_on(src, tgt, &refit));
         Ok(Registered {
             transform,
             bin_centre: centre,
             refit,
             inliers,
+            translation_cov,
             polish,
         })
     }
@@ -471,7 +478,12 @@ impl Workspace {
 
     /// Weighted Procrustes on the correspondences of the peak's triplets, then consensus
     /// rounds; returns the estimate and its inlier count.
-    fn refit(&mut self, src: &Prepared, tgt: &Prepared, centre: &Pose) -> (Pose, usize) {
+    fn refit(
+        &mut self,
+        src: &Prepared,
+        tgt: &Prepared,
+        centre: &Pose,
+    ) -> (Pose, usize, Matrix3<f64>) {
         let pairs = &self.corr.pairs;
         let thr2 = ((self.refine.refit_threshold * self.voxel) as f32).powi(2);
         let (sp, tp) = (&src.cloud.points, &tgt.cloud.points);
@@ -505,13 +517,19 @@ impl Workspace {
             }
         }
         let e32 = est.cast::<f32>();
-        (
-            est,
-            pairs
-                .iter()
-                .filter(|&&(a, b)| is_inlier(&e32, a, b))
-                .count(),
-        )
+        let (mut n, mut scatter) = (0usize, Matrix3::<f64>::zeros());
+        for &(a, b) in pairs.iter().filter(|&&(a, b)| is_inlier(&e32, a, b)) {
+            let e = (e32 * sp[a as usize] - tp[b as usize]).cast::<f64>();
+            scatter += e * e.transpose();
+            n += 1;
+        }
+        // Mean of n residuals: covariance scatter / (n - 1) / n; unknown below 2 inliers.
+        let cov = if n >= 2 {
+            scatter / ((n - 1) * n) as f64
+        } else {
+            Matrix3::from_diagonal_element(f64::INFINITY)
+        };
+        (est, n, cov)
     }
 
     /// The ICP polish when `refine.icp` is on; a polish that matched too little or left

@@ -1009,7 +1009,7 @@ fn another_wire_version_on_the_prefix_is_named_in_the_error() {
         .to_string();
     assert!(
         err.contains(&format!("`{pre}/sweeps`"))
-            && err.contains("another houghlo wire version (V1?)")
+            && err.contains("another houghlo wire version (older?)")
             && err.contains("use a different --prefix or upgrade the other process")
             && err.contains("IncompatibleTypes"),
         "{err}"

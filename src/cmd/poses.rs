@@ -26,7 +26,8 @@ pub struct Args {
 }
 
 /// One human-readable line: identity, position (m, segment world frame, velodyne axes),
-/// status and health (with how the sweep was deskewed: no, prior, measured).
+/// status and health (with how the sweep was deskewed: no, prior, measured; for a
+/// degenerate sweep its weak direction and where the motion along it came from).
 pub fn format_line(p: &PoseMsg, now_ns: u64) -> String {
     let m = p.matrix();
     let yaw = m[(1, 0)].atan2(m[(0, 0)]).to_degrees();
@@ -51,6 +52,13 @@ pub fn format_line(p: &PoseMsg, now_ns: u64) -> String {
         p.odometry_ms,
         now_ns.saturating_sub(p.sweep_sent_ns) as f64 * 1e-6,
     );
+    if p.weak_source != 0 {
+        let [x, y, z] = p.weak_axis;
+        let from = p.weak().as_str();
+        s.push_str(&format!(
+            " weak_axis {x:.3},{y:.3},{z:.3} weak_source {from}"
+        ));
+    }
     if p.reject != 0 {
         s.push_str(&format!(" reason {}", Reject::name(p.reject)));
     }

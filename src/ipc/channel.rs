@@ -219,8 +219,8 @@ impl Endpoints {
 /// What a user reads when a publish-subscribe service cannot be opened. iceoryx2 compares
 /// type name, size and alignment of payload and user header only, so incompatible types on
 /// one of our names mean a process of another wire version (the type names carry it).
-const OTHER_VERSION_HINT: &str = "a service of another houghlo wire version (V1?) exists on \
-    this prefix (its message types differ from houghlo::SweepHeaderV2 / houghlo::PoseV2): \
+const OTHER_VERSION_HINT: &str = "a service of another houghlo wire version (older?) exists on \
+    this prefix (its message types differ from houghlo::SweepHeaderV2 / houghlo::PoseV3): \
     use a different --prefix or upgrade the other process";
 
 fn open_error(name: &str, e: PublishSubscribeOpenOrCreateError) -> crate::Error {

@@ -4,7 +4,11 @@
 //! type name: iceoryx2 checks compatibility by type name + size + alignment only, so a
 //! layout change must bump the `V<n>` in the name (and the service prefix `houghlo/v<n>`).
 //!
-//! # Version 2 (`houghlo::SweepHeaderV2`, `houghlo::PoseV2`, prefix `houghlo/v2`)
+//! # Version 3 (`houghlo::SweepHeaderV2`, `houghlo::PoseV3`, prefix `houghlo/v3`)
+//!
+//! The pose says which translation direction a degenerate sweep could not observe and
+//! where its motion along it came from (`PoseMsg::weak_axis`, `PoseMsg::weak_source`);
+//! the sweep layout is version 2's:
 //!
 //! A sweep sample may carry per-point times for deskew. The payload stays a slice of
 //! [`RawPoint`] (so the tracker hands the points to the odometry where they lie), of up to
@@ -24,10 +28,11 @@
 //! overlaps the points, leaves the sample or has another count. The pose message reports
 //! how the sweep was deskewed (`PoseMsg::deskew`).
 //!
-//! # A V1 process
+//! # A process of an older version
 //!
-//! - On the default prefixes (`houghlo/v1` there, `houghlo/v2` here) the services are
-//!   different ones: a V2 tracker never sees a V1 publisher's sweeps, and the reverse.
+//! - On the default prefixes (`houghlo/v1`, `houghlo/v2` there, `houghlo/v3` here) the
+//!   services are different ones: a V3 tracker never sees a V2 publisher's sweeps, and the
+//!   reverse.
 //! - On a prefix both are given explicitly (`--prefix`), iceoryx2 refuses to open the
 //!   service whose types differ (`PublishSubscribeOpenError::IncompatibleTypes`): the
 //!   process that comes second fails at start with an error saying that a service of
@@ -39,7 +44,7 @@ use nalgebra::{Isometry3, Matrix4};
 
 use crate::RawPoint;
 use crate::deskew::Deskewed;
-use crate::odometry::{PoseEstimate, Status};
+use crate::odometry::{PoseEstimate, Status, WeakSource};
 
 /// `SweepHeader::flags`: the source had more points than `capacity.max_points`; the first
 /// `max_points` (sensor order) were sent.
@@ -107,7 +112,7 @@ pub const POSE_NEW_PUBLISHER: u8 = 1 << 1;
 /// One pose per received sweep, in order.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, ZeroCopySend)]
-#[type_name("houghlo::PoseV2")]
+#[type_name("houghlo::PoseV3")]
 pub struct PoseMsg {
     /// `SweepHeader::seq` of the sweep this pose belongs to.
     pub seq: u64,
@@ -152,6 +157,14 @@ pub struct PoseMsg {
     /// How the sweep was deskewed: [`Deskewed::code`] (0 no, 1 with the motion prior, 2
     /// with the motion measured on the sweep); 0 for a rejected sweep.
     pub deskew: u8,
+    /// A degenerate sweep's weakest translation direction, unit, in its sensor frame
+    /// (`Health::weak_axis`); zero when no direction was weak.
+    pub weak_axis: [f32; 3],
+    /// Where the motion along the weak direction came from: [`WeakSource::code`] (0 none,
+    /// 1 the Hough vote: measured, 2 the motion prior: not measured).
+    pub weak_source: u8,
+    /// Zero; keeps the size a multiple of the alignment with no implicit padding.
+    pub reserved: [u8; 3],
 }
 
 impl Default for PoseMsg {
@@ -178,6 +191,9 @@ impl Default for PoseMsg {
             reject: 0,
             flags: 0,
             deskew: 0,
+            weak_axis: [0.0; 3],
+            weak_source: 0,
+            reserved: [0; 3],
         }
     }
 }
@@ -230,6 +246,13 @@ impl PoseMsg {
         self.icp_residual = e.health.icp_residual;
         self.dropped_votes = e.health.dropped_votes;
         self.deskew = e.health.deskew.code();
+        self.weak_axis = e.health.weak_axis;
+        self.weak_source = e.health.weak_source.code();
+    }
+
+    /// `weak_source` as the odometry's value.
+    pub fn weak(&self) -> WeakSource {
+        WeakSource::from_code(self.weak_source)
     }
 
     /// `deskew` as the odometry's value (an unknown code reads as not deskewed).
@@ -586,8 +609,13 @@ mod tests {
         // The sum of the fields' sizes, and the last field ends the struct.
         assert_eq!(std::mem::size_of::<SweepHeader>(), 3 * 8 + 6 * 4);
         assert_eq!(std::mem::offset_of!(SweepHeader, reserved), 44);
-        assert_eq!(std::mem::size_of::<PoseMsg>(), 7 * 8 + 16 * 8 + 9 * 4 + 4);
+        assert_eq!(
+            std::mem::size_of::<PoseMsg>(),
+            7 * 8 + 16 * 8 + 9 * 4 + 4 + 3 * 4 + 4
+        );
         assert_eq!(std::mem::offset_of!(PoseMsg, deskew), 223);
+        assert_eq!(std::mem::offset_of!(PoseMsg, weak_axis), 224);
+        assert_eq!(std::mem::offset_of!(PoseMsg, reserved), 237);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! odometry process (`houghlo track`) runs [`crate::odometry::Odometry::push`] on each
 //! sample where it lies and publishes one pose per sweep.
 //!
-//! Services, all under one prefix (`ipc.prefix`, default `houghlo/v2`: the wire version,
+//! Services, all under one prefix (`ipc.prefix`, default `houghlo/v3`: the wire version,
 //! see [`messages`]), so instances with different prefixes never see each other:
 //! - `<prefix>/sweeps`: publish-subscribe, payload `[[f32; 4]]` (up to
 //!   `capacity.max_points` points and a block of their per-point times, 4 per element),

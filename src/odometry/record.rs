@@ -70,7 +70,7 @@ pub fn latency(estimates: &[PoseEstimate]) -> Percentiles {
 /// Header of the stats CSV; one row per sweep follows (see [`write_stats_csv`]).
 pub const CSV_HEADER: &str = "frame,seq,stamp_ns,status,total_ms,prepare_ms,vote_ms,\
 icp_ms,map_ms,points,peak_votes,peak_ratio,inliers,icp_inlier_ratio,icp_residual,\
-degeneracy,dropped_votes,global_vote,dx,dy,dz,droll,dpitch,dyaw,deskew,deskew_ms";
+degeneracy,dropped_votes,global_vote,dx,dy,dz,droll,dpitch,dyaw,deskew,deskew_ms,weak_x,weak_y,weak_z,weak_source";
 
 /// Writes one CSV row per sweep. `frames[i]` is the dataset frame index of `estimates[i]`.
 pub fn write_stats_csv(path: &Path, frames: &[usize], estimates: &[PoseEstimate]) -> Result<()> {
@@ -85,7 +85,7 @@ pub fn write_stats_csv(path: &Path, frames: &[usize], estimates: &[PoseEstimate]
         let (r, p, y) = e.delta.rotation.euler_angles();
         writeln!(
             w,
-            "{frame},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{:.3},{},{:.3},{:.4},{:.5},{},{},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{},{:.3}",
+            "{frame},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{:.3},{},{:.3},{:.4},{:.5},{},{},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{},{:.3},{:.3},{:.3},{:.3},{}",
             e.seq,
             e.stamp_ns,
             e.status.as_str(),
@@ -111,6 +111,10 @@ pub fn write_stats_csv(path: &Path, frames: &[usize], estimates: &[PoseEstimate]
             y.to_degrees(),
             h.deskew.as_str(),
             s.deskew_ms,
+            h.weak_axis[0],
+            h.weak_axis[1],
+            h.weak_axis[2],
+            h.weak_source.as_str(),
         )
         .map_err(io)?;
     }
