@@ -194,6 +194,10 @@ pub struct Odometry {
     /// The prediction rests on a measured (or seeded) motion and the last sweep did not
     /// fall back: the prior-centred vote can be trusted to look in the right place.
     prior_trusted: bool,
+    /// Variance (m^2) the prediction has gathered along weak directions over the sweeps
+    /// since the last measured one: coasting through an acceleration drifts, and a wider
+    /// gate lets the vote catch up again.
+    coast_var: f64,
     sweeps: u64,
 }
 
@@ -217,9 +221,12 @@ struct Prediction {
     /// The sweep's predicted world pose. On the first sweep the pose is only carried
     /// forward: the first sweep defines the world frame.
     guess: Isometry3<f64>,
-    /// Standard deviation (m) of the prediction along a direction the geometry does not
-    /// constrain: `odometry.prior_sigma` at a 0.1 s gap, growing with the gap's square
-    /// (an acceleration's effect); infinite while the prior is not trusted.
+    /// Variance (m^2) one interval adds to the prediction along a direction the geometry
+    /// does not constrain: `odometry.prior_sigma` at a 0.1 s gap, growing with the gap's
+    /// square (an acceleration's effect).
+    step_var: f64,
+    /// Standard deviation (m) of the prediction there: the step's and what coasting
+    /// gathered since the last measured sweep; infinite while the prior is not trusted.
     sigma: f64,
     first: bool,
 }
@@ -309,6 +316,7 @@ impl Odometry {
             pose: Isometry3::identity(),
             prior: ConstantVelocity::default(),
             prior_trusted: false,
+            coast_var: 0.0,
             sweeps: 0,
         })
     }
@@ -321,6 +329,7 @@ impl Odometry {
         self.map.clear();
         self.target_pose = None;
         self.prior_trusted = false;
+        self.coast_var = 0.0;
         self.sweeps = 0;
     }
 
@@ -411,14 +420,16 @@ impl Odometry {
             motion::chain(&self.pose, &delta)
         };
         let gap = self.prior.gap_s(stamp_ns).unwrap_or(0.1).max(0.1);
+        let step_var = (self.cfg.prior_sigma * (gap / 0.1).powi(2)).powi(2);
         let sigma = if self.prior_trusted {
-            self.cfg.prior_sigma * (gap / 0.1).powi(2)
+            (step_var + self.coast_var).sqrt()
         } else {
             f64::INFINITY
         };
         Prediction {
             delta,
             guess,
+            step_var,
             sigma,
             first,
         }
@@ -585,6 +596,11 @@ impl Odometry {
     /// on the prediction and distrusts it; anything else coasts.
     fn update_motion(&mut self, p: &Prediction, c: &Candidate, stamp_ns: u64) -> Pose {
         let delta = motion::chain(&self.pose.inverse(), &c.pose);
+        self.coast_var = if c.measured() {
+            0.0
+        } else {
+            self.coast_var + p.step_var
+        };
         match c.status {
             _ if c.measured() && !p.first => {
                 self.prior.update(&delta, stamp_ns);
@@ -837,6 +853,15 @@ impl Odometry {
                 vote.map(|(v, cov)| (u.dot(&(v.translation.vector - t)), u.dot(&(cov * u)))),
             );
             pose.translation.vector += u * along;
+            tracing::debug!(
+                prior = u.dot(&(guess.translation.vector - t)),
+                vote = ?vote.map(|(v, cov)| (u.dot(&(v.translation.vector - t)), u.dot(&(cov * u)).sqrt())),
+                prior_sigma,
+                along,
+                ?from,
+                ?u,
+                "weak direction"
+            );
             // Any direction left to the prior leaves the sweep unmeasured.
             if source != WeakSource::Prior {
                 source = from;
@@ -859,7 +884,7 @@ impl Odometry {
 /// Smallest standard deviation (m) a vote's translation is given along a weak direction:
 /// the keypoints' positions are voxel centroids, and a covariance from a few hundred
 /// correspondences would otherwise claim sub-millimetre precision.
-const VOTE_SIGMA_FLOOR: f64 = 0.005;
+const VOTE_SIGMA_FLOOR: f64 = 0.02;
 
 /// The correction along one weak direction (from the ICP pose) and where it came from:
 /// `prior` (the guess's offset, standard deviation `prior_sigma`, infinite when untrusted)
@@ -902,11 +927,11 @@ mod tests {
 
     #[test]
     fn vote_and_prior_are_fused_by_inverse_variance() {
-        // Equal variances: the mean; a vote four times as precise gets 4/5 of the weight.
+        // Equal variances: the mean; a vote half the sigma gets 4/5 of the weight.
         let (a, _) = weak_estimate(0.0, 0.05, Some((0.02, 0.05 * 0.05)));
         assert!((a - 0.01).abs() < 1e-12, "{a}");
-        let (a, from) = weak_estimate(0.0, 0.05, Some((0.05, 0.025 * 0.025)));
-        assert!((a - 0.04).abs() < 1e-12, "{a}");
+        let (a, from) = weak_estimate(0.0, 0.1, Some((0.1, 0.05 * 0.05)));
+        assert!((a - 0.08).abs() < 1e-12, "{a}");
         assert_eq!(from, WeakSource::Vote);
     }
 
