@@ -528,3 +528,107 @@ fn sweep_into_allocates_nothing_after_warm_up() {
         "allocations while rendering sweeps"
     );
 }
+
+/// FNV-1a over every field of every primitive, bit for bit.
+fn prims_hash(prims: &[houghlo::sim::Prim]) -> u64 {
+    use houghlo::sim::shapes::Shape;
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |v: u64| {
+        for b in v.to_le_bytes() {
+            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for p in prims {
+        match p.shape {
+            Shape::Cuboid => eat(0),
+            Shape::Facade(w) => {
+                eat(1);
+                for f in [w.u0, w.pu, w.wu, w.v0, w.pv, w.hv, w.depth] {
+                    eat(f.to_bits() as u64);
+                }
+                eat(w.cols as u64);
+                eat(w.rows as u64);
+                eat(w.salt as u64);
+            }
+            Shape::Cylinder => eat(2),
+            Shape::Ellipsoid => eat(3),
+        }
+        for c in p.center {
+            eat(c.to_bits());
+        }
+        eat(p.yaw.to_bits());
+        for f in p.half {
+            eat(f.to_bits() as u64);
+        }
+        eat(p.material as u8 as u64);
+    }
+    h
+}
+
+/// FNV-1a over the moving cars' parameters, bit for bit.
+fn cars_hash(cars: &[houghlo::sim::scene::MovingCar]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for c in cars {
+        for v in [c.s0, c.speed, c.length, c.width, c.height] {
+            for b in v.to_bits().to_le_bytes() {
+                h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+            }
+        }
+    }
+    h
+}
+
+/// The street presets' scenes are bit-identical to those before the highway families
+/// existed (the values were computed on that code): the new families draw from their own
+/// RNG streams and add nothing when disabled.
+#[test]
+fn street_scenes_are_unchanged_by_the_highway_families() {
+    let builtin = [
+        (ScenePreset::Urban, (1517, 0x1cc5_ea89_213c_922e)),
+        (ScenePreset::Suburban, (1321, 0x50cd_1da2_c9d6_33cf)),
+        (ScenePreset::Tunnel, (782, 0xcbf1_2f15_971e_f666)),
+    ];
+    for (preset, want) in builtin {
+        let sim = Simulator::new(&SimSpec {
+            dynamic: 4,
+            ..SimSpec::preset(preset)
+        })
+        .unwrap();
+        let prims = &sim.scene().prims;
+        assert_eq!((prims.len(), prims_hash(prims)), want, "{preset:?}");
+        assert_eq!(
+            cars_hash(&sim.scene().cars),
+            0xc375_e14d_4714_e334,
+            "{preset:?}"
+        );
+    }
+    if let Some(data) = common::shared_data() {
+        let kitti = [
+            (ScenePreset::Urban, (1220, 0x54c8_53ff_ec10_47e5)),
+            (ScenePreset::Suburban, (1026, 0xe7b2_b246_bfa7_f3d6)),
+        ];
+        for (preset, want) in kitti {
+            let sim = Simulator::new(&SimSpec {
+                frames: Some(600),
+                dynamic: 4,
+                config: SimConfig::preset(preset),
+                ..SimSpec::kitti(
+                    data.join("kitti-trajectories/poses/00.txt"),
+                    Some(data.join("kitti-trajectories/calib_00-02.txt")),
+                )
+            })
+            .unwrap();
+            let prims = &sim.scene().prims;
+            assert_eq!(
+                (prims.len(), prims_hash(prims)),
+                want,
+                "{preset:?} along 00"
+            );
+            assert_eq!(
+                cars_hash(&sim.scene().cars),
+                0x46db_42e5_0775_dc62,
+                "{preset:?} along 00"
+            );
+        }
+    }
+}
