@@ -11,7 +11,7 @@ use std::num::NonZero;
 use std::path::Path;
 
 use houghlo::kitti;
-use houghlo::sim::{ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource};
+use houghlo::sim::{Material, ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 
@@ -341,6 +341,7 @@ fn scene_objects_keep_clear_of_the_driven_corridor() {
         ScenePreset::Suburban,
         ScenePreset::Highway,
         ScenePreset::Tunnel,
+        ScenePreset::Sparse,
     ] {
         let sim = Simulator::new(&SimSpec::preset(preset)).unwrap();
         let params = &sim.config().scene;
@@ -361,24 +362,26 @@ fn scene_objects_keep_clear_of_the_driven_corridor() {
         let prims = &sim.scene().prims;
         assert!(prims.len() > 100, "{preset:?}: {} primitives", prims.len());
         let mut checked = 0;
-        for p in prims {
+        // Lane markings lie on the road by design.
+        for p in prims.iter().filter(|p| p.material != Material::Paint) {
             let (z0, _) = p.z_range();
-            // Check everything up to 5 m beyond the corridor (so the check has work).
-            let reach = p.footprint_radius() + params.corridor_half_width + 5.0;
+            // Check everything up to 6 m beyond the corridor (so the check has work, the
+            // motorway's rails included).
+            let reach = p.footprint_radius() + params.corridor_half_width + 6.0;
             for q in &path {
                 if (q.x - p.center[0]).hypot(q.y - p.center[1]) > reach {
                     continue;
                 }
                 let road = q.z - mount;
                 let d = footprint_distance(p, [q.x, q.y]);
-                if d < params.corridor_half_width + 5.0 {
+                if d < params.corridor_half_width + 6.0 {
                     checked += 1;
                 }
                 assert!(
                     d >= params.corridor_half_width || z0 >= road + params.corridor_height,
                     "{preset:?}: {p:?} is {d:.2} m from the path at {q:?}"
                 );
-                if p.material == houghlo::sim::Material::Facade {
+                if p.material == Material::Facade {
                     assert!(
                         d >= params.buildings.setback[0] - 0.55,
                         "{preset:?}: facade {p:?} is {d:.2} m from the path at {q:?}"
@@ -397,6 +400,7 @@ fn every_preset_produces_sweeps() {
         ScenePreset::Suburban,
         ScenePreset::Highway,
         ScenePreset::Tunnel,
+        ScenePreset::Sparse,
     ] {
         let mut sim = Simulator::new(&SimSpec {
             dynamic: 3,
@@ -630,5 +634,171 @@ fn street_scenes_are_unchanged_by_the_highway_families() {
                 "{preset:?} along 00"
             );
         }
+    }
+}
+
+/// Sweep points in the world frame with their height above the ground and reflectance.
+fn world_points(sim: &mut Simulator, i: usize) -> Vec<(f64, f32)> {
+    let pose = sim.pose_world(i);
+    let s = sim.sweep(i);
+    s.points
+        .iter()
+        .map(|p| {
+            let w = pose * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            (w.z - sim.scene().ground.height(w.x, w.y), p[3])
+        })
+        .collect()
+}
+
+#[test]
+fn highway_paint_is_bright_on_the_ground_and_vertical_features_are_dense() {
+    let mut sim = Simulator::new(&SimSpec {
+        dynamic: 12,
+        ..short(ScenePreset::Highway, 3)
+    })
+    .unwrap();
+    let paint = sim
+        .scene()
+        .prims
+        .iter()
+        .filter(|p| p.material == Material::Paint)
+        .count();
+    assert!(paint > 100, "{paint} paint pieces");
+    for i in 0..sim.len() {
+        let pts = world_points(&mut sim, i);
+        let bright = pts
+            .iter()
+            .filter(|(dz, r)| *r > 0.6 && dz.abs() < 0.05)
+            .count();
+        // Asphalt stays far below the paint's reflectance.
+        let dull = pts.iter().filter(|(dz, _)| dz.abs() < 0.05).count();
+        assert!(
+            bright > 500,
+            "sweep {i}: {bright} bright ground points of {dull}"
+        );
+        assert!(bright * 5 < dull, "sweep {i}: {bright} of {dull}");
+    }
+    let d = sim.scene().density();
+    assert!(d.vertical_per_100m >= 25.0, "{d:?}");
+    assert!(
+        d.delineators_per_100m > 0.0 && d.bushes_per_100m > 0.0,
+        "{d:?}"
+    );
+    // Moving cars use several lanes, oncoming ones drive the other way.
+    let params = &sim.config().scene;
+    let cars = &sim.scene().cars;
+    let mut lanes: Vec<f64> = cars.iter().map(|c| c.lane).collect();
+    lanes.sort_by(f64::total_cmp);
+    lanes.dedup();
+    assert!(lanes.len() >= 3, "{lanes:?}");
+    for c in cars {
+        let lane = params
+            .traffic_lanes
+            .iter()
+            .find(|l| l.offset == c.lane)
+            .unwrap();
+        assert_eq!(lane.oncoming, c.speed < 0.0, "{c:?}");
+    }
+}
+
+/// Arc lengths (x on a straight road along +x) of the structures whose supports are
+/// cylinders of `radius` and `material`, one per structure (supports within 20 m along
+/// the road are one structure).
+fn structure_positions(prims: &[houghlo::sim::Prim], radius: f32, material: Material) -> Vec<f64> {
+    use houghlo::sim::shapes::Shape;
+    let mut x: Vec<f64> = prims
+        .iter()
+        .filter(|p| p.shape == Shape::Cylinder && p.half[0] == radius && p.material == material)
+        .map(|p| p.center[0])
+        .collect();
+    x.sort_by(f64::total_cmp);
+    let mut out: Vec<f64> = Vec::new();
+    for v in x {
+        if out.last().is_none_or(|l| v - l > 20.0) {
+            out.push(v);
+        }
+    }
+    out
+}
+
+#[test]
+fn highway_gantries_and_overpasses_keep_their_spacing_over_a_long_road() {
+    use houghlo::sim::scene::Scene;
+    let params = ScenePreset::Highway.params();
+    let len = 20_000.0;
+    let path: Vec<[f64; 3]> = (0..=len as usize).map(|i| [i as f64, 0.0, 1.73]).collect();
+    let scene = Scene::generate(&params, &path, 1.73, 7, 0);
+    let d = scene.density();
+    let check = |what: &str, at: &[f64], spacing: [f64; 2], count: usize, slack: f64| {
+        assert_eq!(at.len(), count, "{what}: {at:?}");
+        let n = at.len() as f64;
+        assert!(
+            n >= (len / spacing[1]).floor() - 1.0 && n <= len / spacing[0] + 1.0,
+            "{what}: {n} over {len} m"
+        );
+        for w in at.windows(2) {
+            let gap = w[1] - w[0];
+            assert!(
+                gap >= spacing[0] - slack && gap <= spacing[1] + slack,
+                "{what}: gap {gap:.1} m in {at:?}"
+            );
+        }
+    };
+    let gantries = structure_positions(&scene.prims, 0.3, Material::Metal);
+    check(
+        "gantries",
+        &gantries,
+        params.gantries.spacing,
+        scene.counts.gantries,
+        1.0,
+    );
+    // Piers stand along the deck's width, the first of them half a pier gap in.
+    let overpasses = structure_positions(&scene.prims, 0.45, Material::Concrete);
+    check(
+        "overpasses",
+        &overpasses,
+        params.overpasses.spacing,
+        scene.counts.overpasses,
+        params.overpasses.width[1],
+    );
+    assert!(d.vertical_per_100m >= 25.0, "{d:?}");
+    assert!(
+        d.signs_per_100m > 100.0 / params.signs.spacing[1] * 0.8,
+        "{d:?}"
+    );
+}
+
+#[test]
+fn sparse_scene_is_guard_rails_and_ground_only() {
+    use houghlo::sim::shapes::Shape;
+    let sim = Simulator::new(&SimSpec::preset(ScenePreset::Sparse)).unwrap();
+    let prims = &sim.scene().prims;
+    let (mut beams, mut posts) = (0, 0);
+    for p in prims {
+        assert_eq!(
+            (p.shape, p.material),
+            (Shape::Cuboid, Material::Metal),
+            "{p:?}"
+        );
+        match p.half {
+            [_, 0.05, 0.16] => beams += 1,
+            [0.06, 0.08, 0.5] => posts += 1,
+            h => panic!("neither rail nor post: {h:?} {p:?}"),
+        }
+    }
+    assert!(beams > 50 && posts > 50, "{beams} beams, {posts} posts");
+    let c = sim.scene().counts;
+    assert_eq!(c.rail_posts, posts);
+    let d = sim.scene().density();
+    assert_eq!(d.vertical_per_100m, d.rail_posts_per_100m, "{d:?}");
+    for v in [
+        d.signs_per_100m,
+        d.gantries_per_100m,
+        d.overpasses_per_100m,
+        d.vegetation_per_100m,
+        d.poles_per_100m,
+        d.paint_m_per_100m,
+    ] {
+        assert_eq!(v, 0.0, "{d:?}");
     }
 }

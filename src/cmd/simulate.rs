@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use houghlo::sim::{ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource};
 
-use super::args::{DistortionArg, WindowArgs};
+use super::args::{DistortionArg, JsonArg, WindowArgs};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -42,6 +42,48 @@ pub struct Args {
     /// Measure sweeps per second on one thread instead of writing (no files).
     #[arg(long)]
     bench: bool,
+    #[command(flatten)]
+    json: JsonArg,
+}
+
+/// Height above the ground (m) from which a point counts as a feature off the ground.
+const ABOVE_GROUND: f64 = 0.3;
+
+/// The `--json` object: the run's figures, the scene's feature density and the mean
+/// number of points above the ground per sweep.
+fn report(
+    sim: &Simulator,
+    frames: usize,
+    points: usize,
+    above: usize,
+    seconds: f64,
+    extra: serde_json::Map<String, serde_json::Value>,
+) -> anyhow::Result<String> {
+    let n = frames.max(1) as f64;
+    let mut o = serde_json::Map::new();
+    o.insert(
+        "scene".into(),
+        serde_json::to_value(sim.config().scene.preset)?,
+    );
+    o.insert("frames".into(), frames.into());
+    o.insert("points_per_sweep".into(), (points as f64 / n).into());
+    o.insert("seconds".into(), seconds.into());
+    o.insert(
+        "sweeps_per_s".into(),
+        (frames as f64 / seconds.max(1e-9)).into(),
+    );
+    o.insert("primitives".into(), sim.scene().prims.len().into());
+    o.extend(extra);
+    o.insert(
+        "scene_density".into(),
+        serde_json::to_value(sim.scene().density())?,
+    );
+    o.insert(
+        "points_above_ground_per_sweep".into(),
+        (above as f64 / n).into(),
+    );
+    o.insert("above_ground_m".into(), ABOVE_GROUND.into());
+    Ok(serde_json::to_string(&serde_json::Value::Object(o))?)
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -71,15 +113,25 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let bar = super::offline::progress(sim.len());
     if a.bench {
         let mut buf = Vec::with_capacity(sim.max_points());
-        let t0 = std::time::Instant::now();
-        let mut points = 0usize;
+        let mut s = 0.0;
+        let (mut points, mut above) = (0usize, 0usize);
         for i in 0..sim.len() {
+            let t0 = std::time::Instant::now();
             sim.sweep_into(i, &mut buf);
+            s += t0.elapsed().as_secs_f64();
             points += buf.len();
+            if a.json.json {
+                above += sim.points_above_ground(i, &buf, ABOVE_GROUND);
+            }
             bar.inc(1);
         }
         bar.finish_and_clear();
-        let s = t0.elapsed().as_secs_f64();
+        if a.json.json {
+            let mut extra = serde_json::Map::new();
+            extra.insert("setup_s".into(), setup_s.into());
+            println!("{}", report(&sim, sim.len(), points, above, s, extra)?);
+            return Ok(());
+        }
         println!(
             "scene {:?}: {} sweeps in {:.2} s = {:.1} sweeps/s (1 thread), {:.0} points/sweep, setup {:.2} s, {} primitives",
             spec.config.scene.preset,
@@ -93,8 +145,35 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let out = a.out.as_ref().context("--out is required")?;
-    let stats = houghlo::sim::write_sequence(&mut sim, out, &a.seq, |_, _| bar.inc(1))?;
+    let mut above = 0usize;
+    let stats = houghlo::sim::write_sequence_inspect(&mut sim, out, &a.seq, |i, sim, pts| {
+        if a.json.json {
+            above += sim.points_above_ground(i, pts, ABOVE_GROUND);
+        }
+        bar.inc(1);
+    })?;
     bar.finish_and_clear();
+    if a.json.json {
+        let mut extra = serde_json::Map::new();
+        extra.insert(
+            "out".into(),
+            out.join("sequences")
+                .join(&a.seq)
+                .display()
+                .to_string()
+                .into(),
+        );
+        let r = report(
+            &sim,
+            stats.frames,
+            stats.points,
+            above,
+            stats.seconds,
+            extra,
+        )?;
+        println!("{r}");
+        return Ok(());
+    }
     println!(
         "wrote {} sweeps ({:.0} points/sweep) to {} in {:.1} s ({:.1} sweeps/s)",
         stats.frames,

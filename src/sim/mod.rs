@@ -38,10 +38,11 @@ use crate::error::{Error, Result};
 use crate::{geometry, kitti};
 
 pub use route::TrajectorySource;
+pub use scene::{FamilyCounts, SceneDensity};
 pub use scene::{SceneParams, ScenePreset};
 pub use sensor::SensorConfig;
 pub use shapes::{Material, Prim};
-pub use write::{WriteStats, write_sequence};
+pub use write::{WriteStats, write_sequence, write_sequence_inspect};
 
 /// Metres of road generated before the first and after the last frame.
 const SCENE_MARGIN: f64 = 150.0;
@@ -380,14 +381,31 @@ impl Simulator {
             let sigma = s.range_noise as f32 + m.extra_noise();
             let tn = t + sigma * gauss.next(&mut rng);
             let d = r.img.dirs[p];
-            // Lambertian falloff with incidence, a little range falloff, some noise.
-            let refl = m.albedo() * (0.25 + 0.75 * r.cos[p]) * (1.0 - 0.2 * t / max_r)
+            // Lambertian falloff with incidence (weak on retroreflective paint), a little
+            // range falloff, some noise.
+            let k = m.incidence_weight();
+            let refl = m.albedo() * ((1.0 - k) + k * r.cos[p]) * (1.0 - 0.2 * t / max_r)
                 + s.reflectance_noise as f32 * gauss.next(&mut rng);
             out.push([d[0] * tn, d[1] * tn, d[2] * tn, refl.clamp(0.0, 1.0)]);
             if self.motion_distortion {
                 self.times.push(self.column_times[p % cols] as f32);
             }
         }
+    }
+
+    /// How many of sweep `i`'s points (sensor frame) lie more than `above` metres above
+    /// the ground under them: what the scene offers the odometry beyond the ground plane.
+    /// Raw sweeps are placed with the mid-sweep pose, which moves a point by at most the
+    /// distance driven in half a sweep.
+    pub fn points_above_ground(&self, i: usize, points: &[RawPoint], above: f64) -> usize {
+        let pose = self.pose_world(i);
+        points
+            .iter()
+            .filter(|p| {
+                let w = pose * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                w.z > self.scene.ground.height(w.x, w.y) + above
+            })
+            .count()
     }
 
     /// Per-point times (s from the stamp) of the last sweep rendered by

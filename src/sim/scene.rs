@@ -26,10 +26,15 @@ pub enum ScenePreset {
     Urban,
     /// Detached houses set back behind hedges, many trees, fewer cars.
     Suburban,
-    /// Open road: guard rails, sparse poles and signs, far vegetation (hard, like KITTI 01).
+    /// Motorway: two carriageways of three lanes with lane markings, guard rails on dense
+    /// posts, delineators, roadside signs, gantries, overpasses, verge bushes and tree
+    /// lines (an open road, weakly constrained along it, like KITTI 01).
     Highway,
     /// Long smooth walls and a ceiling, almost no features (degenerate).
     Tunnel,
+    /// Open road with guard rails and ground only: along-road translation unobservable
+    /// (honest `degenerate`).
+    Sparse,
 }
 
 /// A range `[min, max]` to draw from uniformly.
@@ -105,8 +110,182 @@ pub struct Rails {
     pub enabled: bool,
     /// Distance from the path (m), each side.
     pub offset: f64,
-    /// Mean post spacing (m), jittered +-15 %.
+    /// Mean post spacing (m).
     pub post_spacing: f64,
+    /// Relative jitter of each post gap: drawn from `post_spacing * [1 - j, 1 + j]`.
+    #[serde(default = "default_post_jitter")]
+    pub post_jitter: f64,
+}
+
+fn default_post_jitter() -> f64 {
+    0.15
+}
+
+/// Road markings: thin paint strips lying on the ground, following the path. They are
+/// laid on the road itself, so they bypass the corridor check.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Markings {
+    /// Lateral offsets (m, positive = left) of solid lines (carriageway edges).
+    pub solid: Vec<f64>,
+    /// Lateral offsets (m) of dashed lines (between lanes).
+    pub dashed: Vec<f64>,
+    /// Line width (m), drawn once per line.
+    pub width: Span,
+    /// Length of a dash and of the gap after it (m).
+    pub dash: f64,
+    pub gap: f64,
+}
+
+impl Default for Markings {
+    fn default() -> Markings {
+        Markings {
+            solid: Vec::new(),
+            dashed: Vec::new(),
+            width: [0.15, 0.3],
+            dash: 6.0,
+            gap: 12.0,
+        }
+    }
+}
+
+/// Delineator posts: short posts with a reflector on top, at the verge.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Delineators {
+    /// Distance between posts along the road (m); `[0, 0]` disables them.
+    pub spacing: Span,
+    /// Distance beyond the kerb (m).
+    pub offset: Span,
+    pub height: Span,
+}
+
+impl Default for Delineators {
+    fn default() -> Delineators {
+        Delineators {
+            spacing: [0.0, 0.0],
+            offset: [0.3, 0.8],
+            height: [0.9, 1.1],
+        }
+    }
+}
+
+/// Roadside signs: a board on two legs, facing the traffic.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Signs {
+    /// Distance between signs along the road (m); `[0, 0]` disables them.
+    pub spacing: Span,
+    /// Distance from the kerb to the board's near edge (m).
+    pub offset: Span,
+    /// Board width (across the road) and height (m).
+    pub width: Span,
+    pub height: Span,
+    /// Height of the board's bottom edge above the ground (m).
+    pub clearance: Span,
+}
+
+impl Default for Signs {
+    fn default() -> Signs {
+        Signs {
+            spacing: [0.0, 0.0],
+            offset: [1.0, 4.0],
+            width: [2.0, 4.0],
+            height: [1.5, 3.0],
+            clearance: [1.8, 2.4],
+        }
+    }
+}
+
+/// Sign gantries: a beam across the carriageway on two pillars, carrying sign panels.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Gantries {
+    /// Distance between gantries along the road (m); `[0, 0]` disables them.
+    pub spacing: Span,
+    /// Distance from the path to the pillars, left and right (m).
+    pub pillars: [f64; 2],
+    /// Height of the beam's underside above the road (m).
+    pub height: Span,
+    /// Most sign panels on one gantry (at least one).
+    pub max_panels: u32,
+}
+
+impl Default for Gantries {
+    fn default() -> Gantries {
+        Gantries {
+            spacing: [0.0, 0.0],
+            pillars: [9.0, 10.0],
+            height: [6.0, 7.0],
+            max_panels: 3,
+        }
+    }
+}
+
+/// Overpasses: a bridge deck across the road on rows of piers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Overpasses {
+    /// Distance between overpasses along the road (m); `[0, 0]` disables them.
+    pub spacing: Span,
+    /// Deck width along the road (m).
+    pub width: Span,
+    /// Deck length across the road (m), centred between the outer piers.
+    pub span: Span,
+    /// Height of the deck's underside above the road (m).
+    pub clearance: Span,
+    /// Distance from the path to the outer pier rows, left and right (m).
+    pub piers: [f64; 2],
+    /// Lateral offsets of further pier rows (a median), m (positive = left).
+    pub inner_piers: Vec<f64>,
+}
+
+impl Default for Overpasses {
+    fn default() -> Overpasses {
+        Overpasses {
+            spacing: [0.0, 0.0],
+            width: [10.0, 15.0],
+            span: [50.0, 70.0],
+            clearance: [5.5, 7.0],
+            piers: [26.0, 11.0],
+            inner_piers: Vec::new(),
+        }
+    }
+}
+
+/// Bushes: clusters of low foliage at the verge.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Bushes {
+    /// Distance between bush slots (m); `[0, 0]` disables them.
+    pub spacing: Span,
+    /// Probability that a slot holds a bush.
+    pub density: f64,
+    /// Distance beyond the kerb (m).
+    pub offset: Span,
+    /// Bush radius (m).
+    pub size: Span,
+}
+
+impl Default for Bushes {
+    fn default() -> Bushes {
+        Bushes {
+            spacing: [0.0, 0.0],
+            density: 0.0,
+            offset: [0.5, 6.0],
+            size: [0.6, 1.8],
+        }
+    }
+}
+
+/// A lane of moving traffic (`--dynamic`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Lane {
+    /// Lateral offset from the path (m, positive = left).
+    pub offset: f64,
+    /// Whether its traffic drives against the sensor's direction.
+    pub oncoming: bool,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -135,6 +314,10 @@ pub struct SceneParams {
     pub kerb: [f64; 2],
     /// Lateral offset of the moving-traffic lane (`--dynamic`), m (positive = left).
     pub traffic_lane: f64,
+    /// Lanes of moving traffic; when given, each moving car drives in one of them (and
+    /// `traffic_lane` is unused).
+    #[serde(default)]
+    pub traffic_lanes: Vec<Lane>,
     pub buildings: Buildings,
     pub cars: Cars,
     pub poles: Poles,
@@ -142,6 +325,18 @@ pub struct SceneParams {
     pub hedges: Hedges,
     pub rails: Rails,
     pub tunnel: Tunnel,
+    #[serde(default)]
+    pub markings: Markings,
+    #[serde(default)]
+    pub delineators: Delineators,
+    #[serde(default)]
+    pub signs: Signs,
+    #[serde(default)]
+    pub gantries: Gantries,
+    #[serde(default)]
+    pub overpasses: Overpasses,
+    #[serde(default)]
+    pub bushes: Bushes,
 }
 
 impl ScenePreset {
@@ -152,6 +347,7 @@ impl ScenePreset {
             corridor_height: 4.0,
             kerb: [8.0, 5.2],
             traffic_lane: 3.5,
+            traffic_lanes: Vec::new(),
             buildings: Buildings {
                 density: 0.9,
                 setback: [6.0, 20.0],
@@ -189,12 +385,117 @@ impl ScenePreset {
                 enabled: false,
                 offset: 4.5,
                 post_spacing: 2.0,
+                post_jitter: default_post_jitter(),
             },
             tunnel: Tunnel {
                 enabled: false,
                 half_width: 5.5,
                 height: 5.2,
             },
+            markings: Markings::default(),
+            delineators: Delineators::default(),
+            signs: Signs::default(),
+            gantries: Gantries::default(),
+            overpasses: Overpasses::default(),
+            bushes: Bushes::default(),
+        };
+        // The motorway's cross-section (lateral offsets, positive = left): the sensor
+        // drives in the middle of three lanes; a median rail separates the oncoming
+        // carriageway, whose outer verge is the left kerb.
+        const LANE: f64 = 3.75;
+        let oncoming_edge = 10.0;
+        let highway = SceneParams {
+            kerb: [24.0, 9.0],
+            traffic_lane: LANE,
+            traffic_lanes: [-LANE, LANE]
+                .into_iter()
+                .map(|offset| Lane {
+                    offset,
+                    oncoming: false,
+                })
+                .chain((0..3).map(|i| Lane {
+                    offset: oncoming_edge + (i as f64 + 0.5) * LANE,
+                    oncoming: true,
+                }))
+                .collect(),
+            buildings: Buildings {
+                density: 0.08,
+                setback: [35.0, 70.0],
+                length: [15.0, 50.0],
+                depth: [10.0, 30.0],
+                height: [5.0, 15.0],
+                gap: [30.0, 150.0],
+                recess_prob: 0.2,
+                recess_depth: [1.0, 5.0],
+                window_prob: 0.3,
+            },
+            cars: Cars {
+                density: 0.0,
+                gap: [10.0, 50.0],
+                van_prob: 0.3,
+            },
+            poles: Poles {
+                spacing: [50.0, 140.0],
+                height: [6.0, 10.0],
+                sign_prob: 0.4,
+                lamp_prob: 0.3,
+            },
+            trees: Trees {
+                spacing: [4.0, 14.0],
+                density: 0.6,
+                offset: [8.0, 25.0],
+                crown: [2.0, 4.5],
+            },
+            hedges: Hedges {
+                density: 0.0,
+                offset: [12.0, 20.0],
+                height: [1.0, 2.0],
+            },
+            rails: Rails {
+                enabled: true,
+                offset: 8.0,
+                post_spacing: 3.0,
+                post_jitter: 0.33,
+            },
+            markings: Markings {
+                solid: vec![
+                    -1.5 * LANE - 0.025,
+                    1.5 * LANE + 0.025,
+                    oncoming_edge,
+                    oncoming_edge + 3.0 * LANE + 0.05,
+                ],
+                dashed: vec![
+                    -0.5 * LANE,
+                    0.5 * LANE,
+                    oncoming_edge + LANE,
+                    oncoming_edge + 2.0 * LANE,
+                ],
+                ..Markings::default()
+            },
+            delineators: Delineators {
+                spacing: [45.0, 55.0],
+                ..Delineators::default()
+            },
+            signs: Signs {
+                spacing: [200.0, 600.0],
+                ..Signs::default()
+            },
+            gantries: Gantries {
+                spacing: [500.0, 1500.0],
+                pillars: [9.0, 10.0],
+                ..Gantries::default()
+            },
+            overpasses: Overpasses {
+                spacing: [1000.0, 3000.0],
+                inner_piers: vec![9.0],
+                ..Overpasses::default()
+            },
+            bushes: Bushes {
+                spacing: [3.0, 12.0],
+                density: 0.6,
+                ..Bushes::default()
+            },
+            ..urban.clone()
         };
         match self {
             ScenePreset::Urban => urban,
@@ -234,48 +535,27 @@ impl ScenePreset {
                 },
                 ..urban
             },
-            ScenePreset::Highway => SceneParams {
-                kerb: [6.0, 6.0],
-                traffic_lane: 3.7,
+            ScenePreset::Highway => highway,
+            ScenePreset::Sparse => SceneParams {
                 buildings: Buildings {
-                    density: 0.08,
-                    setback: [35.0, 70.0],
-                    length: [15.0, 50.0],
-                    depth: [10.0, 30.0],
-                    height: [5.0, 15.0],
-                    gap: [30.0, 150.0],
-                    recess_prob: 0.2,
-                    recess_depth: [1.0, 5.0],
-                    window_prob: 0.3,
-                },
-                cars: Cars {
                     density: 0.0,
-                    gap: [10.0, 50.0],
-                    van_prob: 0.3,
+                    ..highway.buildings.clone()
                 },
                 poles: Poles {
-                    spacing: [50.0, 140.0],
-                    height: [6.0, 10.0],
-                    sign_prob: 0.4,
-                    lamp_prob: 0.3,
+                    spacing: [0.0, 0.0],
+                    ..highway.poles.clone()
                 },
                 trees: Trees {
-                    spacing: [15.0, 45.0],
-                    density: 0.35,
-                    offset: [8.0, 30.0],
-                    crown: [2.0, 4.5],
+                    spacing: [0.0, 0.0],
+                    ..highway.trees.clone()
                 },
-                hedges: Hedges {
-                    density: 0.0,
-                    offset: [12.0, 20.0],
-                    height: [1.0, 2.0],
-                },
-                rails: Rails {
-                    enabled: true,
-                    offset: 4.5,
-                    post_spacing: 2.0,
-                },
-                ..urban
+                markings: Markings::default(),
+                delineators: Delineators::default(),
+                signs: Signs::default(),
+                gantries: Gantries::default(),
+                overpasses: Overpasses::default(),
+                bushes: Bushes::default(),
+                ..highway
             },
             ScenePreset::Tunnel => SceneParams {
                 kerb: [5.0, 5.0],
@@ -392,6 +672,117 @@ impl SceneParams {
             self.corridor_height,
             50.0,
         )?;
+        v.range("scene.rails.post_jitter", self.rails.post_jitter, 0.0, 0.9)?;
+        self.validate_highway(v)
+    }
+
+    /// The ranges of the motorway families.
+    fn validate_highway(&self, v: &mut Validator) -> Result<()> {
+        let spans: [(&str, Span, f64, f64); 19] = [
+            ("scene.markings.width", self.markings.width, 0.05, 1.0),
+            (
+                "scene.delineators.spacing",
+                self.delineators.spacing,
+                0.0,
+                1000.0,
+            ),
+            (
+                "scene.delineators.offset",
+                self.delineators.offset,
+                0.0,
+                50.0,
+            ),
+            (
+                "scene.delineators.height",
+                self.delineators.height,
+                0.3,
+                3.0,
+            ),
+            ("scene.signs.spacing", self.signs.spacing, 0.0, 10_000.0),
+            ("scene.signs.offset", self.signs.offset, 0.0, 100.0),
+            ("scene.signs.width", self.signs.width, 0.3, 20.0),
+            ("scene.signs.height", self.signs.height, 0.3, 10.0),
+            ("scene.signs.clearance", self.signs.clearance, 0.0, 10.0),
+            (
+                "scene.gantries.spacing",
+                self.gantries.spacing,
+                0.0,
+                10_000.0,
+            ),
+            (
+                "scene.gantries.height",
+                self.gantries.height,
+                self.corridor_height + 1.0,
+                30.0,
+            ),
+            (
+                "scene.overpasses.spacing",
+                self.overpasses.spacing,
+                0.0,
+                20_000.0,
+            ),
+            ("scene.overpasses.width", self.overpasses.width, 2.0, 100.0),
+            ("scene.overpasses.span", self.overpasses.span, 5.0, 300.0),
+            (
+                "scene.overpasses.clearance",
+                self.overpasses.clearance,
+                self.corridor_height,
+                30.0,
+            ),
+            ("scene.bushes.spacing", self.bushes.spacing, 0.0, 1000.0),
+            ("scene.bushes.offset", self.bushes.offset, 0.0, 200.0),
+            ("scene.bushes.size", self.bushes.size, 0.2, 5.0),
+            (
+                "scene.gantries.pillars",
+                self.gantries.pillars,
+                self.corridor_half_width + 0.5,
+                100.0,
+            ),
+        ];
+        for (key, s, lo, hi) in spans {
+            v.range(&format!("{key}[0]"), s[0], lo, hi)?;
+            v.range(&format!("{key}[1]"), s[1], lo, hi)?;
+        }
+        // Pillars and piers are pairs (left, right), not spans: no ordering.
+        for (key, s, _, _) in &spans[..18] {
+            v.check(key, s[0] <= s[1], "min must not exceed max")?;
+        }
+        for (i, p) in self.overpasses.piers.iter().enumerate() {
+            v.range(
+                &format!("scene.overpasses.piers[{i}]"),
+                *p,
+                self.corridor_half_width + 1.0,
+                150.0,
+            )?;
+        }
+        for (i, p) in self.overpasses.inner_piers.iter().enumerate() {
+            v.check(
+                &format!("scene.overpasses.inner_piers[{i}]"),
+                p.abs() >= self.corridor_half_width + 1.0 && p.abs() <= 150.0,
+                "must lie clear of the corridor and within 150 m",
+            )?;
+        }
+        let lines = self.markings.solid.iter().chain(&self.markings.dashed);
+        for (i, o) in lines.enumerate() {
+            v.range(&format!("scene.markings offset #{i}"), *o, -100.0, 100.0)?;
+        }
+        v.range("scene.markings.dash", self.markings.dash, 0.5, 100.0)?;
+        v.range("scene.markings.gap", self.markings.gap, 0.0, 200.0)?;
+        v.range("scene.bushes.density", self.bushes.density, 0.0, 1.0)?;
+        v.range(
+            "scene.gantries.max_panels",
+            self.gantries.max_panels as f64,
+            1.0,
+            8.0,
+        )?;
+        for (i, l) in self.traffic_lanes.iter().enumerate() {
+            v.range(
+                &format!("scene.traffic_lanes[{i}].offset"),
+                l.offset,
+                -100.0,
+                100.0,
+            )?;
+        }
         Ok(())
     }
 }
@@ -592,16 +983,57 @@ impl Grid {
     }
 }
 
-/// A car driving along the traffic lane (an outlier for the odometry).
+/// A car driving along a traffic lane (an outlier for the odometry).
 #[derive(Clone, Copy, Debug)]
 pub struct MovingCar {
     /// Arc length at t = 0 (m).
     pub s0: f64,
+    /// Lateral offset of its lane (m, positive = left).
+    pub lane: f64,
     /// Signed speed along the path (m/s).
     pub speed: f64,
     pub length: f64,
     pub width: f64,
     pub height: f64,
+}
+
+/// How many objects of each family a scene holds (objects, not primitives).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct FamilyCounts {
+    pub poles: usize,
+    pub rail_posts: usize,
+    pub delineators: usize,
+    /// Roadside boards, signs on poles and gantry panels.
+    pub signs: usize,
+    pub gantries: usize,
+    pub overpasses: usize,
+    pub trees: usize,
+    pub bushes: usize,
+    /// Length of paint laid (m, summed over the lines).
+    pub paint_m: usize,
+}
+
+/// Features per 100 m of road, for comparing scenes with the roads they stand for.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct SceneDensity {
+    /// Length of road the scene covers (m).
+    pub road_m: f64,
+    /// Poles, guard-rail posts and delineators (vertical line features).
+    pub vertical_per_100m: f64,
+    pub poles_per_100m: f64,
+    pub rail_posts_per_100m: f64,
+    pub delineators_per_100m: f64,
+    pub signs_per_100m: f64,
+    pub gantries_per_100m: f64,
+    pub overpasses_per_100m: f64,
+    /// Trees and bushes.
+    pub vegetation_per_100m: f64,
+    pub trees_per_100m: f64,
+    pub bushes_per_100m: f64,
+    /// Metres of lane marking per 100 m of road.
+    pub paint_m_per_100m: f64,
+    /// All static primitives per 100 m.
+    pub primitives_per_100m: f64,
 }
 
 /// The static scene, its index, the ground and the moving cars.
@@ -611,6 +1043,8 @@ pub struct Scene {
     pub ground: Ground,
     pub path: PathFrame,
     pub cars: Vec<MovingCar>,
+    /// Objects per family.
+    pub counts: FamilyCounts,
     index: Grid,
     max_radius: f64,
 }
@@ -633,6 +1067,7 @@ impl Scene {
             ground: &ground,
             corridor: &corridor,
             prims: Vec::new(),
+            counts: FamilyCounts::default(),
         };
         // One RNG stream per object family and side, so that changing the density of
         // one family does not reshuffle all the others.
@@ -646,16 +1081,34 @@ impl Scene {
             g.hedges(&mut rng(k + 5), side);
             g.rails(&mut rng(k + 6), side);
             g.tunnel(&mut rng(k + 7), side);
+            g.delineators(&mut rng(k + 8), side);
+            g.signs(&mut rng(k + 9), side);
+            g.bushes(&mut rng(k + 10), side);
         }
-        let prims = g.prims;
+        // Families spanning the whole road come after both sides.
+        g.markings(&mut rng(40));
+        g.gantries(&mut rng(41));
+        g.overpasses(&mut rng(42));
+        let (prims, counts) = (g.prims, g.counts);
         let mut r = rng(99);
+        let mut lanes = rng(100);
         let cars = (0..dynamic)
-            .map(|_| MovingCar {
-                s0: r.random_range(0.0..frame.len().max(1.0)),
-                speed: r.random_range(6.0..14.0) * if r.random_bool(0.5) { 1.0 } else { -1.0 },
-                length: r.random_range(3.9..4.9),
-                width: r.random_range(1.7..1.9),
-                height: r.random_range(1.4..1.6),
+            .map(|_| {
+                let mut c = MovingCar {
+                    s0: r.random_range(0.0..frame.len().max(1.0)),
+                    lane: params.traffic_lane,
+                    speed: r.random_range(6.0..14.0) * if r.random_bool(0.5) { 1.0 } else { -1.0 },
+                    length: r.random_range(3.9..4.9),
+                    width: r.random_range(1.7..1.9),
+                    height: r.random_range(1.4..1.6),
+                };
+                if !params.traffic_lanes.is_empty() {
+                    let l =
+                        &params.traffic_lanes[lanes.random_range(0..params.traffic_lanes.len())];
+                    c.lane = l.offset;
+                    c.speed = c.speed.abs() * if l.oncoming { -1.0 } else { 1.0 };
+                }
+                c
             })
             .collect();
         let centers: Vec<[f64; 2]> = prims.iter().map(|p| [p.center[0], p.center[1]]).collect();
@@ -670,7 +1123,30 @@ impl Scene {
             ground,
             path: frame,
             cars,
+            counts,
             max_radius,
+        }
+    }
+
+    /// Features per 100 m of road.
+    pub fn density(&self) -> SceneDensity {
+        let c = &self.counts;
+        let road_m = self.path.len();
+        let per = |n: usize| n as f64 * 100.0 / road_m.max(1.0);
+        SceneDensity {
+            road_m,
+            vertical_per_100m: per(c.poles + c.rail_posts + c.delineators),
+            poles_per_100m: per(c.poles),
+            rail_posts_per_100m: per(c.rail_posts),
+            delineators_per_100m: per(c.delineators),
+            signs_per_100m: per(c.signs),
+            gantries_per_100m: per(c.gantries),
+            overpasses_per_100m: per(c.overpasses),
+            vegetation_per_100m: per(c.trees + c.bushes),
+            trees_per_100m: per(c.trees),
+            bushes_per_100m: per(c.bushes),
+            paint_m_per_100m: per(c.paint_m),
+            primitives_per_100m: per(self.prims.len()),
         }
     }
 
@@ -685,7 +1161,7 @@ impl Scene {
         let len = self.path.len();
         for c in &self.cars {
             let s = (c.s0 + c.speed * t).rem_euclid(len.max(1.0));
-            let ([x, y], yaw) = self.path.at(s, self.params.traffic_lane);
+            let ([x, y], yaw) = self.path.at(s, c.lane);
             let z = self.ground.height(x, y);
             let yaw = if c.speed < 0.0 {
                 yaw + std::f64::consts::PI
@@ -732,6 +1208,7 @@ struct Gen<'a> {
     ground: &'a Ground,
     corridor: &'a Corridor,
     prims: Vec<Prim>,
+    counts: FamilyCounts,
 }
 
 fn span(r: &mut Pcg64Mcg, s: Span) -> f64 {
@@ -984,7 +1461,10 @@ impl Gen<'_> {
                 ));
             }
             let ps = std::mem::take(&mut parts);
-            self.place(&ps);
+            if self.place(&ps) {
+                self.counts.poles += 1;
+                self.counts.signs += ps.iter().filter(|q| q.material == Material::Sign).count();
+            }
             parts = ps;
             s += span(r, p.spacing);
         }
@@ -1014,6 +1494,7 @@ impl Gen<'_> {
                     material: Material::Bark,
                 };
                 if self.place(&[trunk]) {
+                    self.counts.trees += 1;
                     let crown = span(r, t.crown);
                     for _ in 0..r.random_range(3..7) {
                         let rx = crown * r.random_range(0.45..0.85);
@@ -1090,15 +1571,18 @@ impl Gen<'_> {
             s += seg;
         }
         let mut s = r.random_range(0.0..g.post_spacing);
+        let jitter = [1.0 - g.post_jitter, 1.0 + g.post_jitter];
         while s < self.path.len() {
             let (xy, yaw, z) = self.frame(s, side, g.offset + 0.2);
-            self.place(&[Prim::cuboid(
+            if self.place(&[Prim::cuboid(
                 [xy[0], xy[1], z + 0.3],
                 yaw,
                 [0.06, 0.08, 0.5],
                 Material::Metal,
-            )]);
-            s += g.post_spacing * r.random_range(0.85..1.15);
+            )]) {
+                self.counts.rail_posts += 1;
+            }
+            s += g.post_spacing * span(r, jitter);
         }
     }
 
@@ -1160,6 +1644,332 @@ impl Gen<'_> {
                 next_light += r.random_range(20.0..30.0);
             }
             s += seg;
+        }
+    }
+
+    /// World position `lateral` metres left of the path at arc length `s`, the heading
+    /// there and the ground height.
+    fn across(&self, s: f64, lateral: f64) -> ([f64; 2], f64, f64) {
+        let (xy, heading) = self.path.at(s, lateral);
+        (xy, heading, self.ground.height(xy[0], xy[1]))
+    }
+
+    /// Lays a paint strip `width` wide from arc length `s0` to `s1` at `lateral`, in
+    /// pieces short enough that a flat piece stays within a few millimetres of the
+    /// sloped and curved ground (its top is always above it, so rays see the paint).
+    fn paint(&mut self, s0: f64, s1: f64, lateral: f64, width: f64) {
+        let s1 = s1.min(self.path.len());
+        let mut a = s0.max(0.0);
+        while a < s1 - 0.05 {
+            let (p, _, za) = self.across(a, lateral);
+            let (q, _, zb) = self.across((a + 1.0).min(self.path.len()), lateral);
+            let d = (q[0] - p[0]).hypot(q[1] - p[1]).max(0.5);
+            let slope = ((zb - za) / d).abs();
+            let piece = (0.01 / slope.max(1e-6)).clamp(0.5, 3.0).min(s1 - a);
+            let (xy, yaw, z) = self.across(a + piece / 2.0, lateral);
+            // A few millimetres thick, its top just above the ground.
+            self.prims.push(Prim::cuboid(
+                [xy[0], xy[1], z + 0.0025],
+                yaw,
+                [piece / 2.0 + 0.01, width / 2.0, 0.0025],
+                Material::Paint,
+            ));
+            a += piece;
+        }
+        self.counts.paint_m += (s1 - s0.max(0.0)).max(0.0).round() as usize;
+    }
+
+    fn markings(&mut self, r: &mut Pcg64Mcg) {
+        let m = self.p.markings.clone();
+        let len = self.path.len();
+        for &off in &m.solid {
+            let w = span(r, m.width);
+            self.paint(0.0, len, off, w);
+        }
+        for &off in &m.dashed {
+            let w = span(r, m.width);
+            let mut s = -r.random_range(0.0..m.dash + m.gap);
+            while s < len {
+                self.paint(s, s + m.dash, off, w);
+                s += m.dash + m.gap;
+            }
+        }
+    }
+
+    fn delineators(&mut self, r: &mut Pcg64Mcg, side: f64) {
+        let d = self.p.delineators.clone();
+        if d.spacing[1] <= 0.0 {
+            return;
+        }
+        let mut s = r.random_range(0.0..d.spacing[1]);
+        while s < self.path.len() {
+            let off = self.kerb(side) + span(r, d.offset);
+            let (xy, yaw, z) = self.frame(s, side, off);
+            let h = span(r, d.height);
+            // The post is buried a little; the reflector faces the traffic.
+            let post = Prim::cuboid(
+                [xy[0], xy[1], z + (h - 0.2) / 2.0],
+                yaw,
+                [0.05, 0.06, (h + 0.2) / 2.0],
+                Material::Concrete,
+            );
+            let (sy, cy) = yaw.sin_cos();
+            let toward = [xy[0] + sy * 0.065, xy[1] - cy * 0.065];
+            let reflector = Prim::cuboid(
+                [toward[0], toward[1], z + h - 0.12],
+                yaw,
+                [0.04, 0.005, 0.06],
+                Material::Sign,
+            );
+            if self.place(&[post, reflector]) {
+                self.counts.delineators += 1;
+            }
+            s += span(r, d.spacing);
+        }
+    }
+
+    fn signs(&mut self, r: &mut Pcg64Mcg, side: f64) {
+        let g = self.p.signs.clone();
+        if g.spacing[1] <= 0.0 {
+            return;
+        }
+        let mut s = r.random_range(0.0..g.spacing[1]);
+        while s < self.path.len() {
+            let w = span(r, g.width);
+            let h = span(r, g.height);
+            let bottom = span(r, g.clearance);
+            let near = self.kerb(side) + span(r, g.offset);
+            let (xy, heading, z) = self.across(s, side * (near + w / 2.0));
+            // The board stands across the road, facing the traffic of its side.
+            let yaw = heading + std::f64::consts::FRAC_PI_2;
+            let (sy, cy) = yaw.sin_cos();
+            let mut parts = vec![Prim::cuboid(
+                [xy[0], xy[1], z + bottom + h / 2.0],
+                yaw,
+                [w / 2.0, 0.04, h / 2.0],
+                Material::Sign,
+            )];
+            let leg_r = r.random_range(0.05..0.1);
+            for a in [-1.0, 1.0] {
+                let u = a * (w / 2.0 - 0.3).max(0.0);
+                let leg_h = bottom + h * 0.8 + 0.5;
+                parts.push(Prim {
+                    shape: Shape::Cylinder,
+                    center: [
+                        xy[0] + cy * u + sy * 0.1,
+                        xy[1] + sy * u - cy * 0.1,
+                        z - 0.5 + leg_h / 2.0,
+                    ],
+                    yaw: 0.0,
+                    half: [leg_r as f32, leg_r as f32, (leg_h / 2.0) as f32],
+                    material: Material::Metal,
+                });
+            }
+            if self.place(&parts) {
+                self.counts.signs += 1;
+            }
+            s += span(r, g.spacing);
+        }
+    }
+
+    fn bushes(&mut self, r: &mut Pcg64Mcg, side: f64) {
+        let b = self.p.bushes.clone();
+        if b.spacing[1] <= 0.0 || b.density <= 0.0 {
+            return;
+        }
+        let mut s = r.random_range(0.0..b.spacing[1]);
+        while s < self.path.len() {
+            if r.random_bool(b.density) {
+                let off = self.kerb(side) + span(r, b.offset);
+                let (xy, _, z) = self.frame(s, side, off);
+                let size = span(r, b.size);
+                let parts: Vec<Prim> = (0..r.random_range(1..4))
+                    .map(|_| {
+                        let rx = size * r.random_range(0.6..1.0);
+                        let ry = size * r.random_range(0.6..1.0);
+                        let rz = size * r.random_range(0.4..0.7);
+                        Prim {
+                            shape: Shape::Ellipsoid,
+                            center: [
+                                xy[0] + size * r.random_range(-0.6..0.6),
+                                xy[1] + size * r.random_range(-0.6..0.6),
+                                z + rz * 0.7,
+                            ],
+                            yaw: r.random_range(0.0..std::f64::consts::TAU),
+                            half: [rx as f32, ry as f32, rz as f32],
+                            material: Material::Foliage,
+                        }
+                    })
+                    .collect();
+                if self.place(&parts) {
+                    self.counts.bushes += 1;
+                }
+            }
+            s += span(r, b.spacing);
+        }
+    }
+
+    /// Pieces of a box lying across the road at arc length `s`, from lateral `a` to `b`,
+    /// `along` deep and `height` tall with its underside `z0` above the road. Long boxes
+    /// are cut so that no primitive's footprint is large (the render lookup grows with
+    /// the largest one).
+    #[allow(clippy::too_many_arguments)]
+    fn span_across(
+        &self,
+        s: f64,
+        a: f64,
+        b: f64,
+        along: f64,
+        z0: f64,
+        height: f64,
+        material: Material,
+        out: &mut Vec<Prim>,
+    ) {
+        let n = ((b - a).abs() / 12.0).ceil().max(1.0);
+        let seg = (b - a) / n;
+        let (_, _, road) = self.across(s, 0.0);
+        for k in 0..n as usize {
+            let (xy, heading, _) = self.across(s, a + (k as f64 + 0.5) * seg);
+            out.push(Prim::cuboid(
+                [xy[0], xy[1], road + z0 + height / 2.0],
+                heading + std::f64::consts::FRAC_PI_2,
+                [seg.abs() / 2.0 + 0.01, along / 2.0, height / 2.0],
+                material,
+            ));
+        }
+    }
+
+    fn gantries(&mut self, r: &mut Pcg64Mcg) {
+        let g = self.p.gantries.clone();
+        if g.spacing[1] <= 0.0 {
+            return;
+        }
+        let mut s = r.random_range(0.0..g.spacing[1]);
+        while s < self.path.len() {
+            let under = span(r, g.height);
+            let (left, right) = (g.pillars[0], -g.pillars[1]);
+            let mut parts = Vec::new();
+            let beam_h = r.random_range(0.6..1.2);
+            self.span_across(
+                s,
+                right - 0.5,
+                left + 0.5,
+                r.random_range(0.6..1.2),
+                under,
+                beam_h,
+                Material::Metal,
+                &mut parts,
+            );
+            for lateral in [left, right] {
+                let (xy, _, z) = self.across(s, lateral);
+                let top = self.across(s, 0.0).2 + under + beam_h;
+                parts.push(Prim {
+                    shape: Shape::Cylinder,
+                    center: [xy[0], xy[1], (z - 0.5 + top) / 2.0],
+                    yaw: 0.0,
+                    half: [0.3, 0.3, ((top - z + 0.5) / 2.0) as f32],
+                    material: Material::Metal,
+                });
+            }
+            // Panels side by side over the lanes, in front of the beam (towards the
+            // oncoming sensor), never below the clearance height.
+            let n = r.random_range(1..=g.max_panels.max(1));
+            let room = (left - right - 1.0) / n as f64;
+            for k in 0..n {
+                let w = (room - 0.4).min(r.random_range(3.0..5.0)).max(0.5);
+                let centre = right + 0.5 + (k as f64 + 0.5) * room;
+                let h = r.random_range(1.5..2.8);
+                let top = under + beam_h + 0.3;
+                let z0 = (top - h).max(self.p.corridor_height + 0.3);
+                let (_, heading, _) = self.across(s, centre);
+                let (sh, ch) = heading.sin_cos();
+                let mut panel = Vec::new();
+                self.span_across(
+                    s,
+                    centre - w / 2.0,
+                    centre + w / 2.0,
+                    0.08,
+                    z0,
+                    top - z0,
+                    Material::Sign,
+                    &mut panel,
+                );
+                for q in &mut panel {
+                    q.center[0] -= ch * 0.7;
+                    q.center[1] -= sh * 0.7;
+                }
+                parts.extend(panel);
+            }
+            if self.place(&parts) {
+                self.counts.gantries += 1;
+                self.counts.signs += n as usize;
+            }
+            s += span(r, g.spacing);
+        }
+    }
+
+    fn overpasses(&mut self, r: &mut Pcg64Mcg) {
+        let o = self.p.overpasses.clone();
+        if o.spacing[1] <= 0.0 {
+            return;
+        }
+        let mut s = r.random_range(0.0..o.spacing[1]);
+        while s < self.path.len() {
+            let width = span(r, o.width);
+            let length = span(r, o.span);
+            let under = span(r, o.clearance);
+            let (left, right) = (o.piers[0], -o.piers[1]);
+            let mid = (left + right) / 2.0;
+            let thick = r.random_range(0.9..1.6);
+            let mut parts = Vec::new();
+            self.span_across(
+                s,
+                mid - length / 2.0,
+                mid + length / 2.0,
+                width,
+                under,
+                thick,
+                Material::Concrete,
+                &mut parts,
+            );
+            // Parapets along both deck edges.
+            for e in [-1.0, 1.0] {
+                let mut parapet = Vec::new();
+                self.span_across(
+                    s + e * (width / 2.0 - 0.15),
+                    mid - length / 2.0,
+                    mid + length / 2.0,
+                    0.3,
+                    under + thick,
+                    1.0,
+                    Material::Concrete,
+                    &mut parapet,
+                );
+                parts.extend(parapet);
+            }
+            let road = self.across(s, 0.0).2;
+            let rows = [left, right]
+                .into_iter()
+                .chain(o.inner_piers.iter().copied());
+            for lateral in rows {
+                let n_piers = (width / 5.0).ceil().max(1.0) as usize;
+                for k in 0..n_piers {
+                    let a = s - width / 2.0 + (k as f64 + 0.5) * width / n_piers as f64;
+                    let (xy, _, z) = self.across(a, lateral);
+                    let top = road + under;
+                    parts.push(Prim {
+                        shape: Shape::Cylinder,
+                        center: [xy[0], xy[1], (z - 0.5 + top) / 2.0],
+                        yaw: 0.0,
+                        half: [0.45, 0.45, ((top - z + 0.5) / 2.0) as f32],
+                        material: Material::Concrete,
+                    });
+                }
+            }
+            if self.place(&parts) {
+                self.counts.overpasses += 1;
+            }
+            s += span(r, o.spacing);
         }
     }
 }

@@ -22,6 +22,8 @@ pub enum Material {
     Sign = 7,
     Concrete = 8,
     Tyre = 9,
+    /// Road marking paint.
+    Paint = 10,
 }
 
 impl Material {
@@ -38,6 +40,16 @@ impl Material {
             Material::Sign => 0.95,
             Material::Concrete => 0.3,
             Material::Tyre => 0.05,
+            Material::Paint => 0.8,
+        }
+    }
+    /// Weight of the incidence cosine in the returned intensity (the rest is independent
+    /// of incidence): road paint carries glass beads that retroreflect, so lane markings
+    /// stay bright at the grazing angles the ground is seen at.
+    pub fn incidence_weight(self) -> f32 {
+        match self {
+            Material::Paint => 0.1,
+            _ => 0.75,
         }
     }
     /// Extra dropout probability of a return on this material (glass lets the beam
@@ -68,6 +80,7 @@ impl Material {
             6 => Material::Bark,
             7 => Material::Sign,
             8 => Material::Concrete,
+            10 => Material::Paint,
             _ => Material::Tyre,
         }
     }

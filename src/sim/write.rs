@@ -3,6 +3,7 @@
 use std::path::Path;
 
 use super::Simulator;
+use crate::RawPoint;
 use crate::error::{Error, Result};
 use crate::kitti;
 
@@ -24,6 +25,17 @@ pub fn write_sequence(
     seq: &str,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<WriteStats> {
+    write_sequence_inspect(sim, root, seq, |i, sim, _| progress(i + 1, sim.len()))
+}
+
+/// [`write_sequence`], calling `inspect` with each frame's index, the simulator and the
+/// sweep's points after the frame is written.
+pub fn write_sequence_inspect(
+    sim: &mut Simulator,
+    root: &Path,
+    seq: &str,
+    mut inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
+) -> Result<WriteStats> {
     let seq_dir = root.join("sequences").join(seq);
     let velo = seq_dir.join("velodyne");
     std::fs::create_dir_all(&velo).map_err(|e| Error::io(&velo, e))?;
@@ -44,7 +56,7 @@ pub fn write_sequence(
         times.push(sim.stamp_ns(i) as f64 * 1e-9);
         stats.frames += 1;
         stats.points += buf.len();
-        progress(i + 1, n);
+        inspect(i, sim, &buf);
     }
     kitti::write_times(&seq_dir.join("times.txt"), &times)?;
     kitti::write_poses(&poses_dir.join(format!("{seq}.txt")), &poses)?;
