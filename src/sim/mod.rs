@@ -2,9 +2,9 @@
 //!
 //! A [`Simulator`] drives a sensor ([`sensor`], HDL-64E by default) along a trajectory
 //! ([`route`]: a KITTI ground-truth file or the built-in route) through a street scene
-//! generated along that path ([`scene`]: urban, suburban, highway, tunnel, sparse), and ray-casts
-//! each sweep ([`render`]) with range noise, dropout and reflectance. Everything is seeded:
-//! the same [`SimSpec`] gives bit-identical sweeps.
+//! generated along that path ([`scene`]: urban, suburban, highway, tunnel, sparse), and
+//! ray-casts each sweep ([`render`]) with range noise, dropout and reflectance. Everything is
+//! seeded: the same [`SimSpec`] gives bit-identical sweeps.
 //!
 //! ```no_run
 //! use houghlo::sim::{SimSpec, Simulator};
