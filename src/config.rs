@@ -382,6 +382,16 @@ section! {
         /// motion along a weak direction (what acceleration changes in a sweep interval):
         /// the weight of the prior against the vote there.
         prior_sigma: f64 = 0.05 => range(1e-4, 100),
+        /// A vote gives the motion along a weak direction only when its peak is this many
+        /// times the second (`peak_ratio`): on a road that looks the same for metres (rails
+        /// and ground only), the sensor's own sampling pattern votes for standing still,
+        /// and such votes are ambiguous.
+        weak_min_peak_ratio: f64 = 3.0 => range(1, 1e6),
+        /// Below this fraction of the largest eigenvalue a direction is unobservable, not
+        /// just weak: nothing in the scene varies along it (rails and ground only), so a
+        /// vote's estimate there comes from the sensor's sampling pattern, and the prior
+        /// is kept (once it is trusted; before, the vote still gives the first motion).
+        unobservable_ratio: f64 = 0.05 => range(0, 1),
         map: LocalMap = LocalMap::default() => section,
     }
 }

@@ -739,8 +739,10 @@ impl Odometry {
         let mut health = health.with_vote(vote);
         // The vote's estimate in the world frame, with its covariance there.
         let rot = target.rotation.to_rotation_matrix();
+        let unambiguous = vote.report.vote.peak_ratio >= self.cfg.weak_min_peak_ratio;
         let anchor = vote
             .usable
+            .filter(|_| unambiguous)
             .map(|_| (init, rot.matrix() * vote.cov * rot.matrix().transpose()));
         let (pose, status) = self.judge_icp(&r, &p.guess, p.sigma, anchor.as_ref(), &mut health);
         Candidate {
@@ -803,11 +805,12 @@ impl Odometry {
     }
 
     /// Health of a scan-to-map ICP result: the pose to use and its status. A failed ICP
-    /// keeps the guess (`fallback`). Along the directions the geometry does not constrain
-    /// (`degenerate`: an open road's axis, a tunnel's) the estimate is the vote's, fused
-    /// with the guess by their variances (`prior_sigma` for the guess; infinite when the
-    /// prior is not trusted), when the two agree within three standard deviations; else,
-    /// or without a vote, the guess's.
+    /// keeps the guess (`fallback`). Along the directions the geometry constrains weakly
+    /// (`degenerate`: an open road's axis) the estimate is the vote's, fused with the
+    /// guess by their variances (`prior_sigma` for the guess; infinite when the prior is
+    /// not trusted), when the two agree within three standard deviations; else, without a
+    /// vote, or along a direction nothing constrains (`unobservable_ratio`: a featureless
+    /// road, a tunnel's axis) once the prior is trusted, the guess's.
     fn judge_icp(
         &self,
         r: &IcpResult,
@@ -847,6 +850,8 @@ impl Odometry {
             }
             let u: Vector3<f64> = eig.eigenvectors.column(k).into_owned();
             let t = pose.translation.vector;
+            let observable = lambda >= self.cfg.unobservable_ratio * max;
+            let vote = vote.filter(|_| observable || prior_sigma.is_infinite());
             let (along, from) = weak_estimate(
                 u.dot(&(guess.translation.vector - t)),
                 prior_sigma,

@@ -49,6 +49,16 @@ impl WindowArgs {
     }
 }
 
+/// `--seed-motion`: the motion prior starts from the ground truth's first motion.
+#[derive(clap::Args)]
+pub struct SeedArg {
+    /// Seed the motion prior with the ground truth's first motion, as wheel odometry would
+    /// at start-up (otherwise the first motion is measured, or assumed standing still where
+    /// the scene cannot measure it: a tunnel, a road with rails and ground only).
+    #[arg(long)]
+    pub seed_motion: bool,
+}
+
 /// `--json`: one machine-readable object on stdout (logs go to stderr).
 #[derive(clap::Args)]
 pub struct JsonArg {

@@ -8,7 +8,7 @@ use houghlo::kitti;
 use houghlo::sim::{ScenePreset, Simulator};
 use houghlo::source::SimSource;
 
-use super::args::{ConfigArg, DeskewArg, DistortionArg, JsonArg, WindowArgs};
+use super::args::{ConfigArg, DeskewArg, DistortionArg, JsonArg, SeedArg, WindowArgs};
 use super::offline::{self, Files};
 
 // `--frames` has a default here (the shared group's is "all"): a demo needs no options.
@@ -41,6 +41,8 @@ pub struct Args {
     #[command(flatten)]
     pub distortion: DistortionArg,
     #[command(flatten)]
+    pub seed_motion: SeedArg,
+    #[command(flatten)]
     pub json: JsonArg,
     /// Run the simulator and the odometry as two processes over iceoryx2 shared memory
     /// (`houghlo publish --sim` and `houghlo track`), built-in route only.
@@ -63,7 +65,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.distortion.motion_distortion,
     );
     let mut src = SimSource::from_spec(&spec)?;
-    let run = offline::run(&cfg, &mut src)?;
+    let run = offline::run(&cfg, &mut src, a.seed_motion.seed_motion)?;
     let files = Files::new(&a.out, "demo", true);
     let written = offline::write(&run, &files)?;
     let png_path = a.out.join("demo.png");

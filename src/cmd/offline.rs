@@ -14,9 +14,25 @@ use houghlo::{Config, kitti};
 use nalgebra::Matrix4;
 
 /// Runs the odometry of `cfg` over every frame of `src` with a progress bar (sweeps/s on
-/// stderr), reading into one buffer of `capacity.max_points`.
-pub fn run(cfg: &Config, src: &mut dyn SweepSource) -> anyhow::Result<Run> {
+/// stderr), reading into one buffer of `capacity.max_points`; with `seed`, the motion prior
+/// starts from the ground truth's first motion (an error when there is none).
+pub fn run(cfg: &Config, src: &mut dyn SweepSource, seed: bool) -> anyhow::Result<Run> {
     let mut odo = Odometry::new(cfg)?;
+    if seed && !src.is_empty() {
+        let (Some(g0), Some(g1)) = (src.gt_cam(0), src.gt_cam(1.min(src.len() - 1))) else {
+            anyhow::bail!("--seed-motion: {} has no ground truth", src.describe());
+        };
+        let tr = src.tr();
+        let tr_inv = tr.try_inverse().context("Tr is not invertible")?;
+        let d = tr_inv * g0.try_inverse().context("first pose is singular")? * g1 * tr;
+        let rot = nalgebra::Rotation3::from_matrix(&d.fixed_view::<3, 3>(0, 0).into_owned());
+        let delta = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(d[(0, 3)], d[(1, 3)], d[(2, 3)]),
+            nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+        );
+        let (s0, s1) = (src.stamp_ns(0), src.stamp_ns(1.min(src.len() - 1)));
+        odo.seed_motion(&delta, s0.wrapping_sub(s1.saturating_sub(s0)));
+    }
     let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
     let bar = progress(src.len());
     let run = pipeline::run(&mut odo, src, &mut buf, &mut |_, _| bar.inc(1))?;

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use houghlo::source::KittiSource;
 
-use super::args::{ConfigArg, DeskewArg, JsonArg, WindowArgs};
+use super::args::{ConfigArg, DeskewArg, JsonArg, SeedArg, WindowArgs};
 use super::offline::{self, Files};
 
 #[derive(clap::Args)]
@@ -26,6 +26,8 @@ pub struct Args {
     #[command(flatten)]
     pub deskew: DeskewArg,
     #[command(flatten)]
+    pub seed_motion: SeedArg,
+    #[command(flatten)]
     pub json: JsonArg,
     /// Write a trajectory plot (PNG) here.
     #[arg(long)]
@@ -35,7 +37,7 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = a.deskew.apply(a.config.load()?);
     let mut src = KittiSource::open(&a.kitti, &a.seq, a.window.window(None))?;
-    let run = offline::run(&cfg, &mut src)?;
+    let run = offline::run(&cfg, &mut src, a.seed_motion.seed_motion)?;
     let files = Files::new(&a.out, &a.seq, false);
     let written = offline::write(&run, &files)?;
     if let Some(p) = &a.plot {

@@ -640,4 +640,34 @@ mod tests {
             assert_eq!((m.deskewed(), m.deskew), (d, d as u8));
         }
     }
+
+    #[test]
+    fn pose_carries_the_weak_direction_and_its_source() {
+        let mut m = PoseMsg::default();
+        assert_eq!((m.weak(), m.weak_axis), (WeakSource::None, [0.0; 3]));
+        for (w, code) in [
+            (WeakSource::Vote, 1),
+            (WeakSource::Prior, 2),
+            (WeakSource::None, 0),
+        ] {
+            let e = PoseEstimate {
+                seq: 0,
+                stamp_ns: 0,
+                pose: Isometry3::identity(),
+                delta: Isometry3::identity(),
+                status: Status::Degenerate,
+                health: crate::Health {
+                    weak_axis: [0.99, -0.1, 0.05],
+                    weak_source: w,
+                    ..Default::default()
+                },
+                latency_ms: 0.0,
+                stages: Default::default(),
+            };
+            m.set_estimate(&e);
+            assert_eq!((m.weak(), m.weak_source), (w, code));
+            assert_eq!(m.weak_axis, [0.99, -0.1, 0.05]);
+            assert_eq!(m.reserved, [0; 3]);
+        }
+    }
 }

@@ -9,6 +9,7 @@ mod bench;
 mod deskew;
 mod eval;
 mod frontend;
+mod highway;
 mod kitti_io;
 mod odometry;
 mod registration;

@@ -306,6 +306,15 @@ fn replay_writes_poses_stats_and_json() {
     let csv = std::fs::read_to_string(out.path().join("00_stats.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4);
     assert!(csv.starts_with("frame,seq,stamp_ns,status"));
+    // Every row has the header's columns; the weak direction's are the last four.
+    let cols = csv.lines().next().unwrap().split(',').count();
+    assert!(csv.lines().all(|l| l.split(',').count() == cols));
+    assert!(
+        csv.lines()
+            .next()
+            .unwrap()
+            .ends_with(",weak_x,weak_y,weak_z,weak_source")
+    );
     // A missing sequence is a clear error naming the path.
     let bad = std::process::Command::new(common::houghlo_bin())
         .args(["replay", "--kitti"])
