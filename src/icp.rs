@@ -32,6 +32,11 @@ pub struct IcpParams {
     pub max_points: usize,
     /// Parts the source is split into for the parallel accumulation (1 = serial).
     pub threads: usize,
+    /// Translation directions whose information is below this fraction of the largest are
+    /// left out of the convergence test (0 = none): Gauss-Newton creeps along a direction
+    /// the geometry hardly constrains (an open road's axis) for many iterations, and the
+    /// odometry takes the motion along it from elsewhere (`odometry.degeneracy_ratio`).
+    pub weak_ratio: f64,
 }
 
 /// Outcome of an alignment.
@@ -64,6 +69,7 @@ impl IcpParams {
             min_trans_step: i.min_trans_step,
             max_points: p.max_points,
             threads: cfg.threads,
+            weak_ratio: 0.0,
         }
     }
 
@@ -78,6 +84,7 @@ impl IcpParams {
             min_trans_step: i.min_trans_step,
             max_points: m.max_points,
             threads: cfg.threads,
+            weak_ratio: cfg.odometry.degeneracy_ratio,
         }
     }
 }
@@ -194,7 +201,7 @@ pub fn align(map: &VoxelMap, src: &[Point], init: &Pose, p: &IcpParams) -> IcpRe
             break;
         };
         pose = apply_step(&pose, &w, &v);
-        if w.norm() < p.min_rot_step && v.norm() < p.min_trans_step {
+        if w.norm() < p.min_rot_step && strong_part(&acc.h, &v, p.weak_ratio) < p.min_trans_step {
             res.converged = true;
             break;
         }
@@ -255,6 +262,24 @@ fn solve_step(acc: &Acc) -> Option<(Vector3<f64>, Vector3<f64>)> {
     let w = Vector3::new(delta[0], delta[1], delta[2]);
     let v = Vector3::new(delta[3], delta[4], delta[5]);
     Some((w, v))
+}
+
+/// Length of the translation step `v` outside the weak directions of the information `h`
+/// (those below `weak_ratio` of its largest translation eigenvalue).
+fn strong_part(h: &Matrix6<f64>, v: &Vector3<f64>, weak_ratio: f64) -> f64 {
+    if weak_ratio <= 0.0 {
+        return v.norm();
+    }
+    let eig = h.fixed_view::<3, 3>(3, 3).into_owned().symmetric_eigen();
+    let max = eig.eigenvalues.max();
+    let mut s = *v;
+    for k in 0..3 {
+        if eig.eigenvalues[k] < weak_ratio * max {
+            let u = eig.eigenvectors.column(k);
+            s -= u * u.dot(v);
+        }
+    }
+    s.norm()
 }
 
 /// `exp(w, v) * pose` (left perturbation, the one the Jacobians are taken for).

@@ -736,6 +736,12 @@ impl Odometry {
         let r = timed(&mut st.icp_ms, || {
             icp::align(&self.map, src, &init, &self.icp)
         });
+        tracing::debug!(
+            iterations = r.iterations,
+            converged = r.converged,
+            residual = r.residual,
+            "scan-to-map ICP"
+        );
         let mut health = health.with_vote(vote);
         // The vote's estimate in the world frame, with its covariance there.
         let rot = target.rotation.to_rotation_matrix();
