@@ -169,6 +169,18 @@ section! {
     }
 }
 
+/// The residual of scan-to-map ICP (`icp.map.cost`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IcpCost {
+    /// `n . (p' - q)` with the map point's normal.
+    PointToPlane,
+    /// Plane-to-plane (GICP with planar covariances from both normals, `I - (1 - e) n n^T`,
+    /// e = 1e-3): a point-to-plane term plus a small point-to-point one, stronger where
+    /// the two normals disagree (posts, edges).
+    PlaneToPlane,
+}
+
 /// Which voxelised points get an FPFH descriptor (`features.keypoints`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -352,6 +364,9 @@ section! {
         kernel: f64 = 0.2 => range(1e-4, 100),
         /// Source points used per iteration (an even stride over the voxelised sweep).
         max_points: usize = 8_000 => range(6, 16e6),
+        /// The residual: `point_to_plane` or `plane_to_plane` (measured on the highway,
+        /// BENCHMARKS.md).
+        cost: IcpCost = IcpCost::PointToPlane,
     }
 }
 

@@ -11,7 +11,8 @@
 
 use nalgebra::{Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 
-use crate::cloud::Point;
+use crate::cloud::{Normal, Point};
+use crate::config::IcpCost;
 use crate::geometry::Pose;
 use crate::map::VoxelMap;
 
@@ -37,6 +38,8 @@ pub struct IcpParams {
     /// the geometry hardly constrains (an open road's axis) for many iterations, and the
     /// odometry takes the motion along it from elsewhere (`odometry.degeneracy_ratio`).
     pub weak_ratio: f64,
+    /// The residual (`icp.map.cost`; a pair is always point-to-plane).
+    pub cost: IcpCost,
 }
 
 /// Outcome of an alignment.
@@ -70,6 +73,7 @@ impl IcpParams {
             max_points: p.max_points,
             threads: cfg.threads,
             weak_ratio: 0.0,
+            cost: IcpCost::PointToPlane,
         }
     }
 
@@ -85,6 +89,7 @@ impl IcpParams {
             max_points: m.max_points,
             threads: cfg.threads,
             weak_ratio: cfg.odometry.degeneracy_ratio,
+            cost: m.cost,
         }
     }
 }
@@ -118,6 +123,8 @@ impl Acc {
 struct Ctx<'a> {
     map: &'a VoxelMap,
     src: &'a [Point],
+    /// The source points' normals for plane-to-plane (empty: point-to-plane).
+    normals: &'a [Normal],
     stride: usize,
     rot: Matrix3<f32>,
     tr: Vector3<f32>,
@@ -136,7 +143,10 @@ fn accumulate(ctx: &Ctx, range: std::ops::Range<usize>) -> Acc {
         let d = (pp - nb.point).cast::<f64>();
         let x = pp.coords.cast::<f64>();
         let n = nb.normal.cast::<f64>();
-        if n.norm_squared() > 0.25 {
+        if !ctx.normals.is_empty() && n.norm_squared() > 0.25 {
+            let ns = (ctx.rot * ctx.normals[i * ctx.stride]).cast::<f64>();
+            plane_to_plane(&mut acc, &x, &d, &n, &ns, ctx.k2);
+        } else if n.norm_squared() > 0.25 {
             let r = n.dot(&d);
             let w = ctx.k2 * ctx.k2 / ((ctx.k2 + r * r) * (ctx.k2 + r * r));
             let jw = x.cross(&n);
@@ -162,6 +172,40 @@ fn accumulate(ctx: &Ctx, range: std::ops::Range<usize>) -> Acc {
     acc
 }
 
+/// Planar covariance `I - (1 - e) n n^T` of a surface point with unit normal `n`.
+const PLANE_EPS: f64 = 1e-3;
+
+/// Adds one plane-to-plane (GICP) term: residual `d = p' - q`, information
+/// `M = 2e (C_q + C_p')^-1` of the two planar covariances (scaled by 2e so that two
+/// coplanar points give `n n^T` plus `e` point-to-point: point-to-plane units, the same
+/// kernel), Jacobian `[-[x]_x, I]`.
+#[inline]
+fn plane_to_plane(
+    acc: &mut Acc,
+    x: &Vector3<f64>,
+    d: &Vector3<f64>,
+    n: &Vector3<f64>,
+    ns: &Vector3<f64>,
+    k2: f64,
+) {
+    let c =
+        Matrix3::identity() * 2.0 - (n * n.transpose() + ns * ns.transpose()) * (1.0 - PLANE_EPS);
+    let Some(m) = c.try_inverse().map(|m| m * (2.0 * PLANE_EPS)) else {
+        return;
+    };
+    let md = m * d;
+    let r2 = d.dot(&md);
+    let w = k2 * k2 / ((k2 + r2) * (k2 + r2));
+    let mut j = nalgebra::Matrix3x6::zeros();
+    j.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&(-x.cross_matrix()));
+    j.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&Matrix3::identity());
+    acc.h += j.transpose() * (m * j) * w;
+    acc.b += j.transpose() * md * w;
+    acc.sq += r2;
+}
+
 fn accumulate_par(ctx: &Ctx, range: std::ops::Range<usize>, parts: usize) -> Acc {
     if parts <= 1 || range.len() < 512 {
         return accumulate(ctx, range);
@@ -174,9 +218,15 @@ fn accumulate_par(ctx: &Ctx, range: std::ops::Range<usize>, parts: usize) -> Acc
     a.add(b)
 }
 
-/// Aligns `src` (source frame) to `map` starting from `init` (source -> map). Allocates
-/// nothing.
-pub fn align(map: &VoxelMap, src: &[Point], init: &Pose, p: &IcpParams) -> IcpResult {
+/// Aligns `src` (source frame) to `map` starting from `init` (source -> map); `normals`
+/// are the source's, used by the plane-to-plane cost (`p.cost`). Allocates nothing.
+pub fn align(
+    map: &VoxelMap,
+    src: &[Point],
+    normals: &[Normal],
+    init: &Pose,
+    p: &IcpParams,
+) -> IcpResult {
     let stride = src.len().div_ceil(p.max_points.max(1)).max(1);
     let used = src.len() / stride;
     let mut res = IcpResult::unsolved(init, used);
@@ -186,6 +236,10 @@ pub fn align(map: &VoxelMap, src: &[Point], init: &Pose, p: &IcpParams) -> IcpRe
     let base = Ctx {
         map,
         src,
+        normals: match p.cost {
+            IcpCost::PlaneToPlane if normals.len() == src.len() => normals,
+            _ => &[],
+        },
         stride,
         rot: Matrix3::identity(),
         tr: Vector3::zeros(),

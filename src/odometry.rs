@@ -490,9 +490,9 @@ impl Odometry {
         let slot = &mut self.slots[self.cur];
         self.deskewer.correct(&prior, &measured, &mut slot.cloud);
         st.deskew_ms += ms(t);
-        let src = &slot.cloud.points;
+        let (src, normals) = (&slot.cloud.points, &slot.cloud.normals);
         let r = timed(&mut st.icp_ms, || {
-            icp::align(&self.map, src, &c.pose, &self.icp)
+            icp::align(&self.map, src, normals, &c.pose, &self.icp)
         });
         let mut health = c.health;
         // Along a weak direction the first estimate (its vote, or the prior) stands.
@@ -732,9 +732,9 @@ impl Odometry {
         st: &mut StageTimes,
     ) -> Candidate {
         let init = vote.usable.map_or(p.guess, |t| motion::chain(target, &t));
-        let src = &self.slots[self.cur].cloud.points;
+        let cloud = &self.slots[self.cur].cloud;
         let r = timed(&mut st.icp_ms, || {
-            icp::align(&self.map, src, &init, &self.icp)
+            icp::align(&self.map, &cloud.points, &cloud.normals, &init, &self.icp)
         });
         tracing::debug!(
             iterations = r.iterations,

@@ -559,7 +559,7 @@ impl Workspace {
         self.map.clear();
         self.map
             .insert(&tgt.cloud.points, &tgt.cloud.normals, &Pose::identity());
-        align(&self.map, &src.cloud.points, init, &self.ip)
+        align(&self.map, &src.cloud.points, &[], init, &self.ip)
     }
 }
 
