@@ -422,7 +422,7 @@ impl Odometry {
         let gap = self.prior.gap_s(stamp_ns).unwrap_or(0.1).max(0.1);
         let step_var = (self.cfg.prior_sigma * (gap / 0.1).powi(2)).powi(2);
         let sigma = if self.prior_trusted {
-            (step_var + self.coast_var).sqrt()
+            (step_var + self.coast_var.min(COAST_VAR_STEPS * step_var)).sqrt()
         } else {
             f64::INFINITY
         };
@@ -862,6 +862,7 @@ impl Odometry {
                 u.dot(&(guess.translation.vector - t)),
                 prior_sigma,
                 vote.map(|(v, cov)| (u.dot(&(v.translation.vector - t)), u.dot(&(cov * u)))),
+                u.dot(&(self.pose.translation.vector - t)),
             );
             pose.translation.vector += u * along;
             tracing::debug!(
@@ -892,6 +893,12 @@ impl Odometry {
     }
 }
 
+/// Coasting widens the prediction's variance along weak directions by at most this many
+/// steps' worth: enough for the vote to catch up with an acceleration the prior missed, not
+/// so much that after seconds in a tunnel any vote (its sampling pattern's among them)
+/// passes the gate.
+const COAST_VAR_STEPS: f64 = 8.0;
+
 /// Smallest standard deviation (m) a vote's translation is given along a weak direction:
 /// the keypoints' positions are voxel centroids, and a covariance from a few hundred
 /// correspondences would otherwise claim sub-millimetre precision.
@@ -901,8 +908,16 @@ const VOTE_SIGMA_FLOOR: f64 = 0.02;
 /// `prior` (the guess's offset, standard deviation `prior_sigma`, infinite when untrusted)
 /// and the vote's offset and variance, when there is a vote. The vote is used when it agrees
 /// with the prior within three combined standard deviations, weighted against it by
-/// inverse variance.
-fn weak_estimate(prior: f64, prior_sigma: f64, vote: Option<(f64, f64)>) -> (f64, WeakSource) {
+/// inverse variance; except when it says the sensor stood still along the direction
+/// (`still`: the previous pose's offset) while a trusted prior says it moved: along a
+/// direction the scene hardly varies, the sensor's own sampling pattern (rings on a wall,
+/// grid keypoints on a rail) matches itself and votes for standing still.
+fn weak_estimate(
+    prior: f64,
+    prior_sigma: f64,
+    vote: Option<(f64, f64)>,
+    still: f64,
+) -> (f64, WeakSource) {
     let Some((meas, var_v)) = vote.filter(|(m, v)| m.is_finite() && v.is_finite()) else {
         return (prior, WeakSource::Prior);
     };
@@ -910,6 +925,10 @@ fn weak_estimate(prior: f64, prior_sigma: f64, vote: Option<(f64, f64)>) -> (f64
     let var_p = prior_sigma * prior_sigma;
     if !var_p.is_finite() {
         return (meas, WeakSource::Vote);
+    }
+    let sigma_v = var_v.sqrt();
+    if (meas - still).abs() < 3.0 * sigma_v && (prior - still).abs() > 6.0 * sigma_v {
+        return (prior, WeakSource::Prior);
     }
     let d = meas - prior;
     if d * d > 9.0 * (var_v + var_p) {
@@ -924,24 +943,30 @@ mod tests {
 
     #[test]
     fn weak_direction_without_a_vote_keeps_the_prior() {
-        assert_eq!(weak_estimate(0.4, 0.05, None), (0.4, WeakSource::Prior));
+        assert_eq!(
+            weak_estimate(0.4, 0.05, None, -9.0),
+            (0.4, WeakSource::Prior)
+        );
         let unknown = Some((1.0, f64::INFINITY));
-        assert_eq!(weak_estimate(0.4, 0.05, unknown), (0.4, WeakSource::Prior));
+        assert_eq!(
+            weak_estimate(0.4, 0.05, unknown, -9.0),
+            (0.4, WeakSource::Prior)
+        );
     }
 
     #[test]
     fn an_untrusted_prior_takes_the_vote_whatever_it_says() {
         // Start at speed: the prior says standing still, the vote 2.5 m.
-        let (along, from) = weak_estimate(0.0, f64::INFINITY, Some((2.5, 0.01)));
+        let (along, from) = weak_estimate(0.0, f64::INFINITY, Some((2.5, 0.01)), 0.0);
         assert_eq!((along, from), (2.5, WeakSource::Vote));
     }
 
     #[test]
     fn vote_and_prior_are_fused_by_inverse_variance() {
         // Equal variances: the mean; a vote half the sigma gets 4/5 of the weight.
-        let (a, _) = weak_estimate(0.0, 0.05, Some((0.02, 0.05 * 0.05)));
+        let (a, _) = weak_estimate(0.0, 0.05, Some((0.02, 0.05 * 0.05)), -9.0);
         assert!((a - 0.01).abs() < 1e-12, "{a}");
-        let (a, from) = weak_estimate(0.0, 0.1, Some((0.1, 0.05 * 0.05)));
+        let (a, from) = weak_estimate(0.0, 0.1, Some((0.1, 0.05 * 0.05)), -9.0);
         assert!((a - 0.08).abs() < 1e-12, "{a}");
         assert_eq!(from, WeakSource::Vote);
     }
@@ -950,19 +975,40 @@ mod tests {
     fn a_vote_that_disagrees_with_a_trusted_prior_is_not_used() {
         // 3 combined sigmas of (0.05, 0.03) = 0.175 m.
         assert_eq!(
-            weak_estimate(0.0, 0.05, Some((0.17, 0.03 * 0.03))).1,
+            weak_estimate(0.0, 0.05, Some((0.17, 0.03 * 0.03)), -9.0).1,
             WeakSource::Vote
         );
         assert_eq!(
-            weak_estimate(0.0, 0.05, Some((0.18, 0.03 * 0.03))),
+            weak_estimate(0.0, 0.05, Some((0.18, 0.03 * 0.03)), -9.0),
             (0.0, WeakSource::Prior)
+        );
+    }
+
+    #[test]
+    fn a_vote_for_standing_still_against_a_moving_prior_is_the_sampling_pattern() {
+        // Previous pose 1 m back along the road, the prior says 1 m on, the vote 0.99 m
+        // back (standing still): not used, however wide the prior.
+        let still = -1.0;
+        assert_eq!(
+            weak_estimate(0.0, 1.0, Some((-0.99, 0.02 * 0.02)), still),
+            (0.0, WeakSource::Prior)
+        );
+        // Standing still, and the prior agrees: the vote is a measurement.
+        assert_eq!(
+            weak_estimate(-0.98, 0.05, Some((-0.99, 0.02 * 0.02)), still).1,
+            WeakSource::Vote
+        );
+        // Untrusted prior: the vote stands (the first motion may be zero).
+        assert_eq!(
+            weak_estimate(0.0, f64::INFINITY, Some((-0.99, 0.02 * 0.02)), still).1,
+            WeakSource::Vote
         );
     }
 
     #[test]
     fn a_vote_is_never_trusted_below_the_floor() {
         // A zero covariance is floored: the prior keeps a weight.
-        let (a, _) = weak_estimate(0.0, VOTE_SIGMA_FLOOR, Some((0.01, 0.0)));
+        let (a, _) = weak_estimate(0.0, VOTE_SIGMA_FLOOR, Some((0.01, 0.0)), -9.0);
         assert!((a - 0.005).abs() < 1e-12, "{a}");
     }
 }

@@ -27,6 +27,10 @@ pub struct Run {
     pub truncated: usize,
     /// Sweeps from which non-finite points were dropped.
     pub cleaned: usize,
+    /// Per sweep: it could not be read (a truncated or unreadable file, the reason logged):
+    /// the odometry got an empty sweep, so its estimate is the prediction, and the run went
+    /// on.
+    pub rejected: Vec<bool>,
 }
 
 impl Run {
@@ -47,12 +51,15 @@ impl Run {
 
 /// Pushes every frame of `src` through `odo`, each read into `buf` (its length is the
 /// largest sweep used; `capacity.max_points` is the natural size). `on_sweep` sees each
-/// estimate as it comes (a progress bar, a log line).
+/// estimate as it comes, with whether its sweep was rejected (to write it out, a progress
+/// bar); its error ends the run. A sweep that cannot be read is logged, pushed empty (the
+/// prediction is its pose) and flagged `rejected`: one bad file does not lose the rest;
+/// a source none of whose sweeps can be read is an error.
 pub fn run(
     odo: &mut Odometry,
     src: &mut dyn SweepSource,
     buf: &mut [RawPoint],
-    on_sweep: &mut dyn FnMut(usize, &PoseEstimate),
+    on_sweep: &mut dyn FnMut(usize, &PoseEstimate, bool) -> Result<()>,
 ) -> Result<Run> {
     if src.is_empty() {
         return Err(Error::Input(format!("{}: no frames", src.describe())));
@@ -61,21 +68,38 @@ pub fn run(
     let mut estimates = Vec::with_capacity(n);
     let mut frames = Vec::with_capacity(n);
     let (mut truncated, mut cleaned) = (0, 0);
+    let mut rejected = Vec::with_capacity(n);
     let mut times = vec![0.0f32; buf.len()];
     for i in 0..n {
-        let filled = src.fill(i, buf)?;
-        truncated += usize::from(filled.truncated > 0);
-        cleaned += usize::from(filled.cleaned);
-        let timed = src.fill_times(i, &mut times)?;
-        let points = &buf[..filled.kept];
-        let sweep = Sweep::new(i as u64, src.stamp_ns(i), points);
+        let read = src
+            .fill(i, buf)
+            .and_then(|f| Ok((f, src.fill_times(i, &mut times)?)));
+        let (kept, timed, bad) = match read {
+            Ok((filled, timed)) => {
+                truncated += usize::from(filled.truncated > 0);
+                cleaned += usize::from(filled.cleaned);
+                (filled.kept, timed, false)
+            }
+            Err(e) => {
+                tracing::warn!("sweep {i} rejected, the run goes on: {e}");
+                (0, None, true)
+            }
+        };
+        let sweep = Sweep::new(i as u64, src.stamp_ns(i), &buf[..kept]);
         let est = match timed {
             Some(k) => odo.push(&sweep.with_times(&times[..k])),
             None => odo.push(&sweep),
         };
-        on_sweep(i, &est);
+        rejected.push(bad);
+        on_sweep(i, &est, bad)?;
         estimates.push(est);
         frames.push(src.frame_index(i));
+    }
+    if rejected.iter().all(|&r| r) {
+        return Err(Error::Input(format!(
+            "{}: no sweep could be read (the first error is logged above)",
+            src.describe()
+        )));
     }
     Ok(Run {
         estimates,
@@ -84,5 +108,6 @@ pub fn run(
         tr: src.tr(),
         truncated,
         cleaned,
+        rejected,
     })
 }

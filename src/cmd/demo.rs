@@ -65,8 +65,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.distortion.motion_distortion,
     );
     let mut src = SimSource::from_spec(&spec)?;
-    let run = offline::run(&cfg, &mut src, a.seed_motion.seed_motion)?;
     let files = Files::new(&a.out, "demo", true);
+    let run = offline::run(&cfg, &mut src, a.seed_motion.seed_motion, &files)?;
     let written = offline::write(&run, &files)?;
     let png_path = a.out.join("demo.png");
     let plotted = offline::plot(&png_path, &run, &written, "houghlo demo");

@@ -3,6 +3,7 @@
 //! per-sweep stats CSV, the report and the trajectory plot. The file names are contracts:
 //! `<stem>.txt`, `<stem>_gt.txt`, `<stem>_stats.csv`.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
@@ -15,8 +16,17 @@ use nalgebra::Matrix4;
 
 /// Runs the odometry of `cfg` over every frame of `src` with a progress bar (sweeps/s on
 /// stderr), reading into one buffer of `capacity.max_points`; with `seed`, the motion prior
-/// starts from the ground truth's first motion (an error when there is none).
-pub fn run(cfg: &Config, src: &mut dyn SweepSource, seed: bool) -> anyhow::Result<Run> {
+/// starts from the ground truth's first motion (an error when there is none). The outputs
+/// of `files` are created before the first sweep and get each pose and stats row as it is
+/// computed (flushed), so a later error or a kill leaves every computed pose on disk.
+pub fn run(
+    cfg: &Config,
+    src: &mut dyn SweepSource,
+    seed: bool,
+    files: &Files,
+) -> anyhow::Result<Run> {
+    let mut out = Outputs::create(files)?;
+    let tr = src.tr();
     let mut odo = Odometry::new(cfg)?;
     if seed && !src.is_empty() {
         let (Some(g0), Some(g1)) = (src.gt_cam(0), src.gt_cam(1.min(src.len() - 1))) else {
@@ -35,8 +45,20 @@ pub fn run(cfg: &Config, src: &mut dyn SweepSource, seed: bool) -> anyhow::Resul
     }
     let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
     let bar = progress(src.len());
-    let run = pipeline::run(&mut odo, src, &mut buf, &mut |_, _| bar.inc(1))?;
+    let mut frame = |i| src.frame_index(i);
+    let frames: Vec<usize> = (0..src.len()).map(&mut frame).collect();
+    let run = pipeline::run(&mut odo, src, &mut buf, &mut |i, e, rejected| {
+        bar.inc(1);
+        out.push(frames[i], e, rejected, &tr)
+    })?;
     bar.finish_and_clear();
+    let rejected = run.rejected.iter().filter(|&&r| r).count();
+    if rejected > 0 {
+        tracing::warn!(
+            "{rejected} sweeps could not be read (logged above): their poses are predictions,              `rejected` in {}",
+            files.stats.display()
+        );
+    }
     if run.truncated > 0 {
         tracing::warn!(
             "{} sweeps had more than capacity.max_points = {} points; the rest was ignored",
@@ -67,23 +89,71 @@ impl Files {
     }
 }
 
+/// The estimate and stats files of a run, open from its start.
+struct Outputs {
+    poses: (std::io::BufWriter<std::fs::File>, PathBuf),
+    stats: (std::io::BufWriter<std::fs::File>, PathBuf),
+}
+
+impl Outputs {
+    /// Creates the directory and both files (the stats with its header): a path that cannot
+    /// be written fails here, before any work.
+    fn create(files: &Files) -> anyhow::Result<Outputs> {
+        anyhow::ensure!(
+            !files.dir.exists() || files.dir.is_dir(),
+            "output directory {} is a file",
+            files.dir.display()
+        );
+        std::fs::create_dir_all(&files.dir)
+            .with_context(|| format!("creating {}", files.dir.display()))?;
+        let open = |p: &Path| -> anyhow::Result<_> {
+            let f =
+                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            Ok((std::io::BufWriter::new(f), p.to_path_buf()))
+        };
+        let mut out = Outputs {
+            poses: open(&files.poses)?,
+            stats: open(&files.stats)?,
+        };
+        let (w, p) = &mut out.stats;
+        writeln!(w, "{}", record::CSV_HEADER)
+            .with_context(|| format!("writing {}", p.display()))?;
+        Ok(out)
+    }
+
+    /// Appends one sweep's pose (cam0) and stats row, and flushes both.
+    fn push(
+        &mut self,
+        frame: usize,
+        e: &houghlo::PoseEstimate,
+        rejected: bool,
+        tr: &Matrix4<f64>,
+    ) -> houghlo::Result<()> {
+        let cam = kitti::velo_to_cam(&e.pose.to_homogeneous(), tr);
+        let (w, p) = &mut self.poses;
+        writeln!(w, "{}", kitti::format_pose(&cam))
+            .and_then(|_| w.flush())
+            .map_err(|err| houghlo::Error::io(p.as_path(), err))?;
+        let (w, p) = &mut self.stats;
+        record::write_stats_row(w, frame, e, rejected.then_some("rejected"))
+            .and_then(|_| w.flush())
+            .map_err(|err| houghlo::Error::io(p.as_path(), err))
+    }
+}
+
 /// A written run: the estimate in cam0 and its report.
 pub struct Written {
     pub est_cam: Vec<Matrix4<f64>>,
     pub report: Report,
 }
 
-/// Writes the estimate, the ground truth (when `files.gt` is set and the run has it) and
-/// the stats CSV, and scores the estimate.
+/// Writes the ground truth (when `files.gt` is set and the run has it; the estimate and
+/// the stats were written by [`run`] as they came) and scores the estimate.
 pub fn write(run: &Run, files: &Files) -> anyhow::Result<Written> {
-    std::fs::create_dir_all(&files.dir)
-        .with_context(|| format!("creating {}", files.dir.display()))?;
     let est_cam = run.est_cam();
-    kitti::write_poses(&files.poses, &est_cam)?;
     if let (Some(path), Some(gt)) = (&files.gt, &run.gt_cam) {
         kitti::write_poses(path, gt)?;
     }
-    record::write_stats_csv(&files.stats, &run.frames, &run.estimates)?;
     let report = run.report(&est_cam)?;
     Ok(Written { est_cam, report })
 }

@@ -37,8 +37,8 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = a.deskew.apply(a.config.load()?);
     let mut src = KittiSource::open(&a.kitti, &a.seq, a.window.window(None))?;
-    let run = offline::run(&cfg, &mut src, a.seed_motion.seed_motion)?;
     let files = Files::new(&a.out, &a.seq, false);
+    let run = offline::run(&cfg, &mut src, a.seed_motion.seed_motion, &files)?;
     let written = offline::write(&run, &files)?;
     if let Some(p) = &a.plot {
         offline::plot(p, &run, &written, &format!("houghlo replay {}", a.seq))?;

@@ -79,6 +79,20 @@ pub fn write_stats_csv(path: &Path, frames: &[usize], estimates: &[PoseEstimate]
     let io = |e| Error::io(path, e);
     writeln!(w, "{CSV_HEADER}").map_err(io)?;
     for (frame, e) in frames.iter().zip(estimates) {
+        write_stats_row(&mut w, *frame, e, None).map_err(io)?;
+    }
+    w.flush().map_err(io)
+}
+
+/// One row of the stats CSV; `status` overrides the estimate's (`"rejected"`: the sweep
+/// could not be read and the estimate is the prediction).
+pub fn write_stats_row(
+    w: &mut impl Write,
+    frame: usize,
+    e: &PoseEstimate,
+    status: Option<&str>,
+) -> std::io::Result<()> {
+    {
         let h = &e.health;
         let s = &e.stages;
         let t = e.delta.translation.vector;
@@ -88,7 +102,7 @@ pub fn write_stats_csv(path: &Path, frames: &[usize], estimates: &[PoseEstimate]
             "{frame},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{:.3},{},{:.3},{:.4},{:.5},{},{},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{},{:.3},{:.3},{:.3},{:.3},{}",
             e.seq,
             e.stamp_ns,
-            e.status.as_str(),
+            status.unwrap_or(e.status.as_str()),
             e.latency_ms,
             s.prepare_ms,
             s.vote_ms,
@@ -116,9 +130,7 @@ pub fn write_stats_csv(path: &Path, frames: &[usize], estimates: &[PoseEstimate]
             h.weak_axis[2],
             h.weak_source.as_str(),
         )
-        .map_err(io)?;
     }
-    w.flush().map_err(io)
 }
 
 /// Summary of a run: the `eval` metrics (when ground truth exists), latency percentiles

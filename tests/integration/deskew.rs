@@ -180,7 +180,7 @@ fn azimuth_deskew_of_real_kitti_raw_sweeps() {
         let mut odo = Odometry::new(&cfg).unwrap();
         let mut src = KittiSource::open(&root, "00", Window::default()).unwrap();
         let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
-        pipeline::run(&mut odo, &mut src, &mut buf, &mut |_, _| {}).unwrap()
+        pipeline::run(&mut odo, &mut src, &mut buf, &mut |_, _, _| Ok(())).unwrap()
     };
     let residual = |r: &pipeline::Run| {
         let e = &r.estimates[1..];
@@ -236,7 +236,7 @@ fn raw_bin_sweeps_replay_with_azimuth_deskew() {
         let mut odo = Odometry::new(&cfg).unwrap();
         let mut src = KittiSource::open(dir.path(), "00", Window::default()).unwrap();
         let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
-        let run = pipeline::run(&mut odo, &mut src, &mut buf, &mut |_, _| {}).unwrap();
+        let run = pipeline::run(&mut odo, &mut src, &mut buf, &mut |_, _, _| Ok(())).unwrap();
         let gt: Vec<Isometry3<f64>> = (0..sim.len()).map(|i| sim.pose_velo(i)).collect();
         (motion_error(&run.estimates, &gt), run.estimates)
     };

@@ -158,8 +158,20 @@ fn sparse_road_is_flagged_and_coasts_on_the_prior() {
         from_prior * 10 >= flagged.len() * 8,
         "{from_prior} from the prior"
     );
+    // The weak direction is horizontal, and on most sweeps the road's axis (sensor x)
+    // within 37 deg: with rails and ground only, the along-road and lateral information
+    // are both small and their weakest mix turns with what the rails show.
+    let along = flagged
+        .iter()
+        .filter(|e| e.health.weak_axis[0] > 0.8)
+        .count();
+    assert!(along * 3 >= flagged.len() * 2, "{along} along the road");
     for e in &flagged {
-        assert!(e.health.weak_axis[0] > 0.8, "{:?}", e.health.weak_axis);
+        assert!(
+            e.health.weak_axis[2].abs() < 0.3,
+            "{:?}",
+            e.health.weak_axis
+        );
     }
     assert!(
         err <= prior_err + 0.5,

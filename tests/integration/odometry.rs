@@ -244,7 +244,7 @@ fn kitti_mini_matches_icp_references() {
     let cfg = Config::default();
     let mut odo = Odometry::new(&cfg).unwrap();
     let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
-    let run = pipeline::run(&mut odo, &mut src, &mut buf, &mut |_, _| {}).unwrap();
+    let run = pipeline::run(&mut odo, &mut src, &mut buf, &mut |_, _, _| Ok(())).unwrap();
     let deltas: Vec<_> = run.estimates.iter().map(|e| e.delta).collect();
     let refs = [
         ([0.684, 0.002, 0.008], [0.156, -0.073, 0.179]),
@@ -325,6 +325,67 @@ fn replay_writes_poses_stats_and_json() {
         .unwrap();
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("sequences/42"));
+}
+
+/// One unreadable sweep (a 3-byte `.bin`) in the middle of a sequence: `replay` logs it,
+/// flags its row `rejected`, and writes every pose; an output directory that is a file is
+/// refused before any sweep is read. Needs ../shared (skips without it).
+#[test]
+fn replay_goes_on_past_a_corrupt_sweep_and_checks_its_outputs_first() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let root = tempfile::tempdir().unwrap();
+    let seq = root.path().join("sequences/00");
+    std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+    let mini = data.join("kitti-mini/sequences/00");
+    for f in ["calib.txt", "times.txt"] {
+        std::fs::copy(mini.join(f), seq.join(f)).unwrap();
+    }
+    for k in 0..3 {
+        let name = format!("velodyne/{k:06}.bin");
+        std::fs::copy(mini.join(&name), seq.join(&name)).unwrap();
+    }
+    std::fs::write(seq.join("velodyne/000001.bin"), [1u8, 2, 3]).unwrap();
+    let out = root.path().join("out");
+    let run = |out: &std::path::Path| {
+        std::process::Command::new(common::houghlo_bin())
+            .arg("replay")
+            .arg("--kitti")
+            .arg(root.path())
+            .args(["--seq", "00", "--out"])
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let o = run(&out);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("000001.bin") && stderr.contains("rejected"),
+        "{stderr}"
+    );
+    assert_eq!(kitti::read_poses(&out.join("00.txt")).unwrap().len(), 3);
+    let csv = std::fs::read_to_string(out.join("00_stats.csv")).unwrap();
+    let status: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(3).unwrap())
+        .collect();
+    assert_eq!(status[1], "rejected", "{csv}");
+    assert_ne!(status[0], "rejected");
+    assert_ne!(status[2], "rejected");
+    // --out naming a file: refused at the start, naming it.
+    let file = root.path().join("a-file");
+    std::fs::write(&file, b"keep me").unwrap();
+    let o = run(&file);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        stderr.contains("a-file") && stderr.contains("is a file"),
+        "{stderr}"
+    );
+    assert_eq!(std::fs::read(&file).unwrap(), b"keep me");
 }
 
 /// Every 10th sweep (~9 m apart on the built-in route): the constant-velocity guess is
