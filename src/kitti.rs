@@ -7,7 +7,7 @@
 use std::io::{BufRead, BufReader, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
-use nalgebra::Matrix4;
+use nalgebra::{Matrix3, Matrix4};
 
 use crate::RawPoint;
 use crate::error::{Error, Result};
@@ -146,8 +146,48 @@ fn open_lines(path: &Path) -> Result<impl Iterator<Item = (usize, Result<String>
         .map(move |(i, l)| (i + 1, l.map_err(|e| Error::io(path, e)))))
 }
 
+/// How far a pose's rotation block may be from orthonormal (`|R^T R - I|` entrywise and
+/// `|det R - 1|`): KITTI's ground truth is orthonormal only to rounding of its printed
+/// digits, while a scaled, singular or mirrored block is far outside it.
+pub const ROTATION_TOLERANCE: f64 = 1e-3;
+
+/// Largest translation (m) a pose may have. Far beyond the extent of any driven sequence,
+/// and small enough that the sums and products of positions in evaluation, alignment and
+/// scene generation stay finite and resolve centimetres.
+pub const MAX_TRANSLATION_M: f64 = 1e7;
+
+/// Why `m` is not a pose every consumer can invert and chain, or `None` when it is one: a
+/// non-finite value, a rotation block that is not orthonormal within
+/// [`ROTATION_TOLERANCE`], or a translation beyond [`MAX_TRANSLATION_M`].
+pub fn pose_problem(m: &Matrix4<f64>) -> Option<String> {
+    if let Some(v) = m.iter().find(|v| !v.is_finite()) {
+        return Some(format!("non-finite value {v}"));
+    }
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let ortho = (r.transpose() * r - Matrix3::identity()).abs().max();
+    let det = r.determinant();
+    if ortho > ROTATION_TOLERANCE || (det - 1.0).abs() > ROTATION_TOLERANCE {
+        return Some(format!(
+            "rotation is not orthonormal (R^T R must be I and det R must be 1 within \
+             {ROTATION_TOLERANCE:e}; |R^T R - I| = {ortho:.3e}, det R = {det:.6})"
+        ));
+    }
+    let (x, y, z) = (m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+    // The components bound the norm first: its squares overflow for the largest values.
+    let far = [x, y, z].iter().any(|v| v.abs() > MAX_TRANSLATION_M)
+        || nalgebra::Vector3::new(x, y, z).norm() > MAX_TRANSLATION_M;
+    if far {
+        return Some(format!(
+            "translation ({x:e}, {y:e}, {z:e}) is more than {MAX_TRANSLATION_M:e} m from the \
+             origin"
+        ));
+    }
+    None
+}
+
 /// Reads a KITTI poses file: one pose per line, 12 floats (3x4 row-major). Blank lines at
-/// the end are allowed; any other bad line is an error with file and line number.
+/// the end are allowed; any other bad line, and any pose [`pose_problem`] refuses, is an
+/// error with file and line number.
 pub fn read_poses(path: &Path) -> Result<Vec<Matrix4<f64>>> {
     let mut poses = Vec::new();
     let mut blank_at = None;
@@ -164,7 +204,14 @@ pub fn read_poses(path: &Path) -> Result<Vec<Matrix4<f64>>> {
                 "empty line inside the pose list",
             ));
         }
-        poses.push(mat34(&parse_floats(path, lineno, &line, 12)?));
+        let m = mat34(&parse_floats(path, lineno, &line, 12)?);
+        // Ground truth is inverted to re-base a window and estimates are chained and
+        // inverted by the metrics: a pose that is not rigid would fail there far from its
+        // line, or silently distort the result.
+        if let Some(why) = pose_problem(&m) {
+            return Err(Error::format(path, Some(lineno), why));
+        }
+        poses.push(m);
     }
     Ok(poses)
 }
@@ -236,15 +283,45 @@ pub fn write_calib(path: &Path, tr: &Matrix4<f64>) -> Result<()> {
     std::fs::write(path, s).map_err(|e| Error::io(path, e))
 }
 
-/// Reads `times.txt` (one timestamp in seconds per line).
+/// Seconds to the nanoseconds of a sweep stamp, `None` when negative or beyond `u64`
+/// (where `as u64` would saturate and stamps would collide).
+fn seconds_to_ns(t: f64) -> Option<u64> {
+    let ns = (t * 1e9).round();
+    // `u64::MAX as f64` rounds up to 2^64, which itself does not fit.
+    (ns >= 0.0 && ns < u64::MAX as f64).then_some(ns as u64)
+}
+
+/// Reads `times.txt` (one timestamp in seconds per line). Every stamp must be finite, not
+/// negative, fit a `u64` of nanoseconds and be later than the previous one once converted
+/// to nanoseconds: the motion prior divides by the gaps between them.
 pub fn read_times(path: &Path) -> Result<Vec<f64>> {
-    let mut t = Vec::new();
+    let mut t: Vec<f64> = Vec::new();
+    let mut last_ns = None;
     for (lineno, line) in open_lines(path)? {
         let line = line?;
         if line.trim().is_empty() {
             continue;
         }
-        t.push(parse_floats(path, lineno, &line, 1)?[0]);
+        let v = parse_floats(path, lineno, &line, 1)?[0];
+        let bad = |msg: String| Err(Error::format(path, Some(lineno), msg));
+        if v < 0.0 {
+            return bad(format!("negative timestamp {v} s"));
+        }
+        let Some(ns) = seconds_to_ns(v) else {
+            return bad(format!(
+                "timestamp {v} s is too large (its nanoseconds do not fit a u64)"
+            ));
+        };
+        if let (Some(prev), Some(&prev_s)) = (last_ns, t.last())
+            && ns <= prev
+        {
+            return bad(format!(
+                "timestamp {v} s is not after the previous one ({prev_s} s) at nanosecond \
+                 resolution"
+            ));
+        }
+        last_ns = Some(ns);
+        t.push(v);
     }
     Ok(t)
 }
@@ -327,7 +404,18 @@ impl Dataset {
         let tr = read_calib_tr(&seq_dir.join("calib.txt"))?;
         let times_path = seq_dir.join("times.txt");
         let times = if times_path.exists() {
-            Some(read_times(&times_path)?)
+            let t = read_times(&times_path)?;
+            // Sweeps past the last stamp would fall back to a made-up clock.
+            if t.len() < scans.len() {
+                return Err(Error::Mismatch(format!(
+                    "{}: {} timestamps for {} sweeps in {}",
+                    times_path.display(),
+                    t.len(),
+                    scans.len(),
+                    velo.display()
+                )));
+            }
+            Some(t)
         } else {
             None
         };

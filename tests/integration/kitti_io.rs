@@ -157,9 +157,9 @@ fn poses_round_trip_exactly() {
             )
         })
         .collect();
-    poses[3][(0, 1)] = -0.0;
+    poses[0][(0, 3)] = -0.0;
     poses[4][(2, 3)] = f64::MIN_POSITIVE;
-    poses[5][(1, 3)] = 1.0e308;
+    poses[5][(1, 3)] = 9.876_543_210_123_457e6;
     kitti::write_poses(&p, &poses).unwrap();
     let back = kitti::read_poses(&p).unwrap();
     assert_eq!(back.len(), poses.len());
@@ -372,4 +372,117 @@ fn non_rigid_calib_tr_is_an_error_naming_file_and_line() {
     let ok = dir.path().join("ok.txt");
     kitti::write_calib(&ok, &kitti::default_tr()).unwrap();
     assert_eq!(kitti::read_calib_tr(&ok).unwrap(), kitti::default_tr());
+}
+
+/// A pose whose rotation is not orthonormal (scaled, zero, singular, a reflection), or
+/// whose translation is beyond any real trajectory, is refused when the poses file is
+/// read, with the file and line: every consumer inverts or chains these poses.
+#[test]
+fn non_rigid_or_far_poses_name_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases = [
+        ("2 0 0 0 0 2 0 0 0 0 2 0", "not orthonormal"),
+        ("0 0 0 0 0 0 0 0 0 0 0 0", "not orthonormal"),
+        ("1 0 0 0 0 1 0 0 0 0 0 0", "not orthonormal"),
+        ("1 0 0 0 0 1 0 0 0 0 -1 0", "not orthonormal"),
+        ("1 0 0 1e300 0 1 0 0 0 0 1 0", "translation"),
+        ("1 0 0 0 0 1 0 -2e7 0 0 1 0", "translation"),
+    ];
+    for (bad, want) in cases {
+        let p = poses_file(dir.path(), &format!("{GOOD}\n{GOOD}\n{bad}\n{GOOD}\n"));
+        let (path, line, msg) = format_err(kitti::read_poses(&p));
+        assert_eq!(path, p.display().to_string());
+        assert_eq!(line, Some(3), "{bad}: {msg}");
+        assert!(msg.contains("poses.txt:3"), "{msg}");
+        assert!(msg.contains(want), "`{msg}` should say `{want}`");
+    }
+    // KITTI's own rotations are orthonormal only to about 1e-7: still accepted.
+    let p = poses_file(dir.path(), "1.0000001 0 0 5e6 0 0.9999999 0 0 0 0 1 -3\n");
+    assert_eq!(kitti::read_poses(&p).unwrap().len(), 1);
+}
+
+/// A singular first ground-truth pose used to make `replay` report "no ground truth" (its
+/// inverse re-bases the window): it is an error naming the poses file when the dataset is
+/// opened.
+#[test]
+fn singular_first_ground_truth_pose_is_an_error_when_the_dataset_opens() {
+    let dir = tempfile::tempdir().unwrap();
+    make_dataset(dir.path(), 4, true);
+    let pose_path = dir.path().join("poses/07.txt");
+    let text = std::fs::read_to_string(&pose_path).unwrap();
+    let rest: Vec<&str> = text.lines().skip(1).collect();
+    std::fs::write(
+        &pose_path,
+        format!("0 0 0 0 0 0 0 0 0 0 0 0\n{}\n", rest.join("\n")),
+    )
+    .unwrap();
+    let (path, line, msg) = format_err(Dataset::open(dir.path(), "07"));
+    assert!(path.ends_with("07.txt"), "{path}");
+    assert_eq!(line, Some(1), "{msg}");
+}
+
+/// `times.txt`: negative, non-finite, not strictly increasing (after conversion to ns) or
+/// beyond what a u64 of nanoseconds holds are errors naming the file and line.
+#[test]
+fn bad_times_name_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("times.txt");
+    let cases = [
+        ("0.0\n0.1\n-0.2\n", 3, "negative"),
+        ("-1.0\n0.1\n", 1, "negative"),
+        ("0.0\n0.1\ninf\n", 3, "non-finite"),
+        ("0.0\nNaN\n", 2, "non-finite"),
+        ("0.0\n0.2\n0.1\n", 3, "not after"),
+        ("0.0\n0.1\n0.1\n", 3, "not after"),
+        ("0.0\n0.1\n0.1000000000001\n", 3, "not after"),
+        ("0.0\n1e11\n", 2, "too large"),
+        ("0.0\n1.8446744073709552e10\n", 2, "too large"),
+    ];
+    for (text, want_line, want) in cases {
+        std::fs::write(&p, text).unwrap();
+        let (path, line, msg) = format_err(kitti::read_times(&p));
+        assert_eq!(path, p.display().to_string());
+        assert_eq!(line, Some(want_line), "{text:?}: {msg}");
+        assert!(msg.contains(&format!("times.txt:{want_line}")), "{msg}");
+        assert!(msg.contains(want), "`{msg}` should say `{want}`");
+    }
+    // Centuries of nanoseconds still fit.
+    std::fs::write(&p, "0\n1e10\n").unwrap();
+    assert_eq!(kitti::read_times(&p).unwrap(), vec![0.0, 1e10]);
+}
+
+/// A `times.txt` with fewer stamps than sweeps would leave the last sweeps on a made-up
+/// 10 Hz clock: an error naming the file and both counts.
+#[test]
+fn times_shorter_than_the_sweeps_is_an_error_naming_both_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    make_dataset(dir.path(), 5, false);
+    let times = dir.path().join("sequences/07/times.txt");
+    kitti::write_times(&times, &[0.0, 0.1, 0.2]).unwrap();
+    let e = Dataset::open(dir.path(), "07").unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("times.txt") && msg.contains('3') && msg.contains('5'),
+        "{msg}"
+    );
+    // More stamps than sweeps is fine (a sequence cut short).
+    kitti::write_times(&times, &[0.0, 0.1, 0.2, 0.3, 0.4, 0.5]).unwrap();
+    let ds = Dataset::open(dir.path(), "07").unwrap();
+    assert_eq!(ds.stamp_ns(4), 400_000_000);
+}
+
+/// An io error states its reason once (it used to be repeated by the error chain).
+#[test]
+fn io_error_reason_is_not_repeated() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = kitti::read_poses(dir.path()).unwrap_err();
+    // As anyhow's `{:#}` prints it: the message, then each source.
+    let mut chain = e.to_string();
+    let mut source = std::error::Error::source(&e);
+    while let Some(s) = source {
+        chain.push_str(&format!(": {s}"));
+        source = s.source();
+    }
+    assert!(chain.contains(&dir.path().display().to_string()), "{chain}");
+    assert_eq!(chain.matches("os error").count(), 1, "{chain}");
 }
