@@ -802,3 +802,63 @@ fn sparse_scene_is_guard_rails_and_ground_only() {
         assert_eq!(v, 0.0, "{d:?}");
     }
 }
+
+/// The scene is generated along the trajectory, so a trajectory with a jump between
+/// consecutive poses or an endless path is refused before anything is generated, naming
+/// the file and the line of the pose where it happens.
+#[test]
+fn unbounded_trajectories_are_refused_naming_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let along = |z: &[f64]| -> Vec<nalgebra::Matrix4<f64>> {
+        z.iter()
+            .map(|&z| Isometry3::translation(0.0, 0.0, z).to_homogeneous())
+            .collect()
+    };
+    let jump = along(&[0.0, 1.0, 2.0, 1e9, 1e9 + 1.0]);
+    let long: Vec<f64> = (0..1100).map(|i| i as f64 * 99.0).collect();
+    for (name, poses, want_line, want) in [
+        ("jump", jump, 4, "jump"),
+        ("long", along(&long), 1012, "path exceeds"),
+    ] {
+        let path = dir.path().join(format!("{name}.txt"));
+        kitti::write_poses(&path, &poses).unwrap();
+        match Simulator::new(&SimSpec::kitti(&path, None)) {
+            Err(e @ houghlo::Error::Format { .. }) => {
+                let msg = e.to_string();
+                assert!(
+                    msg.contains(&format!("{name}.txt:{want_line}")),
+                    "{msg} should name line {want_line}"
+                );
+                assert!(msg.contains(want), "{msg}");
+            }
+            Err(e) => panic!("expected a format error, got {e}"),
+            Ok(_) => panic!("{name}: accepted"),
+        }
+    }
+}
+
+/// In-memory poses do not pass through `kitti::read_poses`: a degenerate rotation among
+/// them is still refused rather than replaced by an arbitrary one.
+#[test]
+fn degenerate_in_memory_poses_are_refused() {
+    let mut poses = vec![nalgebra::Matrix4::<f64>::identity(); 3];
+    poses[1].fixed_view_mut::<3, 3>(0, 0).fill(0.0);
+    let spec = SimSpec {
+        trajectory: TrajectorySource::Cam0 {
+            poses,
+            tr: kitti::default_tr(),
+        },
+        ..SimSpec::default()
+    };
+    match Simulator::new(&spec) {
+        Err(e @ houghlo::Error::Input(_)) => {
+            let msg = e.to_string();
+            assert!(
+                msg.contains("pose 1") && msg.contains("orthonormal"),
+                "{msg}"
+            );
+        }
+        Err(e) => panic!("expected an input error, got {e}"),
+        Ok(_) => panic!("accepted"),
+    }
+}

@@ -177,19 +177,85 @@ impl Route {
     }
 }
 
+/// Longest step (m) between consecutive poses of a trajectory: a car at highway speed
+/// sampled at the slowest rate a LiDAR spins covers less. The scene is generated along
+/// the path, about one position per metre, so a longer step is a broken file, not a drive.
+pub const MAX_STEP_M: f64 = 100.0;
+
+/// Longest path (m) a trajectory may cover: far beyond any recorded sequence, and the
+/// bound on the memory of the scene generated along it.
+pub const MAX_PATH_M: f64 = 100_000.0;
+
+/// An error at pose `i` (0-based) of the trajectory: its file and line when it comes from a
+/// file (the poses file has one pose a line), else its index.
+fn pose_error(path: Option<&Path>, i: usize, msg: String) -> Error {
+    match path {
+        Some(p) => Error::format(p, Some(i + 1), msg),
+        None => Error::Input(format!("trajectory pose {i}: {msg}")),
+    }
+}
+
 fn cam_to_world(
     cam: &[Matrix4<f64>],
     tr: &Matrix4<f64>,
     path: Option<&Path>,
 ) -> Result<Vec<Isometry3<f64>>> {
+    let where_ = || {
+        path.map(|p| format!("{}: ", p.display()))
+            .unwrap_or_default()
+    };
+    if let Some(why) = kitti::pose_problem(tr) {
+        return Err(Error::Input(format!(
+            "{}Tr (velodyne -> cam0) is not a rigid transform: {why}",
+            where_()
+        )));
+    }
     let tr_inv = tr.try_inverse().ok_or_else(|| {
         Error::Input(format!(
             "{}Tr (velodyne -> cam0) is not invertible",
-            path.map(|p| format!("{}: ", p.display()))
-                .unwrap_or_default()
+            where_()
         ))
     })?;
-    Ok(cam.iter().map(|p| rigid(&(tr_inv * p * tr))).collect())
+    // In-memory poses have not been through `kitti::read_poses`: `rigid` would turn a
+    // degenerate rotation into an arbitrary one, written back as ground truth.
+    if let Some((i, why)) = cam
+        .iter()
+        .enumerate()
+        .find_map(|(i, p)| kitti::pose_problem(p).map(|w| (i, w)))
+    {
+        return Err(pose_error(path, i, why));
+    }
+    let world: Vec<Isometry3<f64>> = cam.iter().map(|p| rigid(&(tr_inv * p * tr))).collect();
+    check_path_length(&world, path)?;
+    Ok(world)
+}
+
+/// Refuses a trajectory with a step longer than [`MAX_STEP_M`] or a path longer than
+/// [`MAX_PATH_M`], naming the pose where it happens.
+fn check_path_length(all: &[Isometry3<f64>], path: Option<&Path>) -> Result<()> {
+    let mut total = 0.0;
+    for (i, w) in all.windows(2).enumerate() {
+        let step = (w[1].translation.vector - w[0].translation.vector).norm();
+        if step > MAX_STEP_M {
+            return Err(pose_error(
+                path,
+                i + 1,
+                format!(
+                    "jump of {step:.3e} m from the previous pose (at most {MAX_STEP_M} m \
+                     between consecutive poses)"
+                ),
+            ));
+        }
+        total += step;
+        if total > MAX_PATH_M {
+            return Err(pose_error(
+                path,
+                i + 1,
+                format!("the trajectory's path exceeds {MAX_PATH_M} m here"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Positions about 1 m apart from `margin` metres of arc before frame `first` to `margin`
