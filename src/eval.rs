@@ -146,18 +146,39 @@ impl Accumulator {
         let gt_inv = inverses(gt, "ground-truth")?;
         let est_inv = inverses(est, "estimated")?;
         let dist = trajectory_distances(gt);
-        self.kitti += segments_with(gt, est, &gt_inv, &est_inv, &dist, &KITTI_LENGTHS);
-        self.short += segments_with(gt, est, &gt_inv, &est_inv, &dist, &SHORT_LENGTHS);
-        self.frames += gt.len();
-        self.ate_sq_sum += ate_sq_sum(gt, est);
+        let mut next = *self;
+        next.kitti += segments_with(gt, est, &gt_inv, &est_inv, &dist, &KITTI_LENGTHS);
+        next.short += segments_with(gt, est, &gt_inv, &est_inv, &dist, &SHORT_LENGTHS);
+        next.frames += gt.len();
+        next.ate_sq_sum += ate_sq_sum(gt, est);
         for i in 1..gt.len() {
             // Same error as a one-frame segment: inv(inv(EST_i-1) EST_i) * inv(GT_i-1) GT_i.
             let e = (est_inv[i] * est[i - 1]) * (gt_inv[i - 1] * gt[i]);
-            self.rpe_t_sum += translation_norm(&e);
-            self.rpe_r_sum += rotation_angle(&e);
-            self.rpe_pairs += 1;
+            next.rpe_t_sum += translation_norm(&e);
+            next.rpe_r_sum += rotation_angle(&e);
+            next.rpe_pairs += 1;
         }
+        next.check_finite()?;
+        *self = next;
         Ok(())
+    }
+
+    /// Every sum behind a reported metric is finite: poses far enough out (or with entries
+    /// large enough) overflow them, and a metric of `inf` or `NaN` would pass for a result.
+    fn check_finite(&self) -> Result<()> {
+        let sums = [
+            ("KITTI segment errors", self.kitti.t_sum + self.kitti.r_sum),
+            ("short-segment errors", self.short.t_sum + self.short.r_sum),
+            ("ATE (squared position residuals)", self.ate_sq_sum),
+            ("RPE translation errors", self.rpe_t_sum),
+            ("RPE rotation errors", self.rpe_r_sum),
+        ];
+        match sums.iter().find(|(_, v)| !v.is_finite()) {
+            Some((what, _)) => Err(Error::Input(format!(
+                "the {what} overflowed (not finite): the poses are too far out or not rigid"
+            ))),
+            None => Ok(()),
+        }
     }
 
     pub fn metrics(&self) -> Metrics {

@@ -450,3 +450,41 @@ fn assert_json_close(a: &serde_json::Value, b: &serde_json::Value) {
         _ => assert_eq!(a, b),
     }
 }
+
+/// Poses far enough out overflow the metrics: a file holding them is refused at its line,
+/// and in-memory poses give an error naming what overflowed, never an `inf` or `NaN`.
+#[test]
+fn huge_translations_never_give_non_finite_metrics() {
+    let gt = line(30, 1.0);
+    let mut far = gt.clone();
+    for (i, p) in far.iter_mut().enumerate() {
+        p[(0, 3)] = 1e300 * (i as f64 + 1.0);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (g, e) = (dir.path().join("gt.txt"), dir.path().join("est.txt"));
+    houghlo::kitti::write_poses(&g, &gt).unwrap();
+    houghlo::kitti::write_poses(&e, &far).unwrap();
+    match eval::evaluate_files(&g, &e) {
+        Err(err @ Error::Format { .. }) => {
+            let msg = err.to_string();
+            assert!(
+                msg.contains("est.txt:1") && msg.contains("translation"),
+                "{msg}"
+            );
+        }
+        other => panic!("expected a format error, got {other:?}"),
+    }
+    match eval::evaluate(&gt, &far) {
+        Err(err @ Error::Input(_)) => {
+            let msg = err.to_string();
+            assert!(msg.contains("overflowed"), "{msg}");
+        }
+        other => panic!("expected an input error, got {other:?}"),
+    }
+    // Nothing was added to an accumulator that refused a sequence.
+    let mut acc = Accumulator::new();
+    acc.add(&gt, &gt).unwrap();
+    assert!(acc.add(&gt, &far).is_err());
+    assert_eq!(acc.frames, gt.len());
+    assert_eq!(acc.metrics(), eval::evaluate(&gt, &gt).unwrap());
+}
