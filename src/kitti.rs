@@ -287,7 +287,7 @@ pub fn write_calib(path: &Path, tr: &Matrix4<f64>) -> Result<()> {
 /// (where `as u64` would saturate and stamps would collide).
 fn seconds_to_ns(t: f64) -> Option<u64> {
     let ns = (t * 1e9).round();
-    // `u64::MAX as f64` rounds up to 2^64, which itself does not fit.
+    // `u64::MAX as f64` rounds up to one past `u64::MAX`, which itself does not fit.
     (ns >= 0.0 && ns < u64::MAX as f64).then_some(ns as u64)
 }
 

@@ -396,7 +396,7 @@ fn non_rigid_or_far_poses_name_file_and_line() {
         assert!(msg.contains("poses.txt:3"), "{msg}");
         assert!(msg.contains(want), "`{msg}` should say `{want}`");
     }
-    // KITTI's own rotations are orthonormal only to about 1e-7: still accepted.
+    // KITTI's own rotations are orthonormal only to the rounding of their digits: accepted.
     let p = poses_file(dir.path(), "1.0000001 0 0 5e6 0 0.9999999 0 0 0 0 1 -3\n");
     assert_eq!(kitti::read_poses(&p).unwrap().len(), 1);
 }
@@ -452,7 +452,7 @@ fn bad_times_name_file_and_line() {
 }
 
 /// A `times.txt` with fewer stamps than sweeps would leave the last sweeps on a made-up
-/// 10 Hz clock: an error naming the file and both counts.
+/// fallback clock: an error naming the file and both counts.
 #[test]
 fn times_shorter_than_the_sweeps_is_an_error_naming_both_counts() {
     let dir = tempfile::tempdir().unwrap();
