@@ -12,11 +12,15 @@
 //!    against the previous sweep);
 //!    then, for a raw sweep, **deskew again** with the motion just measured and polish by
 //!    ICP ([`Odometry`]'s second pass, `deskew.refine_above`);
+//!    where ICP is weak along a direction (an open road), the motion along it comes from
+//!    the vote when the vote is unambiguous and agrees with the prediction, else from the
+//!    prediction ([`Odometry`]'s `judge_icp`, [`WeakSource`]);
 //! 4. **update the motion model** with the measured motion (or coast on the prediction);
 //! 5. **update the map** (bounded voxel map) and keep the sweep as the next vote target.
 //!
 //! Every sweep gets an estimate with a [`Status`] and its evidence ([`Health`]): degenerate
-//! input keeps the motion prior and is flagged, never dropped, never NaN. All buffers are
+//! input is flagged (with the weak direction and where its motion came from), never
+//! dropped, never NaN. All buffers are
 //! sized from the config in [`Odometry::new`]; `push` allocates nothing in steady state.
 //!
 //! ```no_run
