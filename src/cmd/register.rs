@@ -116,13 +116,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .expect("register_raw fills the internal slots");
     // A failed pair reports the prior (or the identity) as its transform.
     let fallback = prior.unwrap_or_else(Pose::identity);
-    let transform = r.transform_or(&fallback);
-    let reg_ok = r.registered();
-    let polish = reg_ok.and_then(|g| g.polish);
+    let polish = r.registered().and_then(|g| g.polish);
+    let evidence = Evidence::of(&cfg, r, polish.as_ref(), ps.stats.voxels);
+    // A peak alone is not a registration: the odometry's thresholds decide.
+    let reg_ok = r.registered().filter(|_| evidence.enough());
+    let transform = reg_ok.map_or(fallback, |g| g.transform);
     if args.json.json {
         let mut v = serde_json::to_value(r.vote)?;
         let o = v.as_object_mut().expect("a struct serialises to an object");
         o.insert("success".into(), reg_ok.is_some().into());
+        o.insert("evidence".into(), serde_json::to_value(&evidence)?);
         o.insert("failure".into(), serde_json::to_value(r.outcome.err())?);
         o.insert("inliers".into(), reg_ok.map_or(0, |g| g.inliers).into());
         o.insert(
@@ -161,6 +164,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let rv = rotvec(&transform.rotation).map(f64::to_degrees);
         if let Err(why) = r.outcome {
             println!("FAILED: {why}");
+        } else if !evidence.enough() {
+            println!("FAILED: {}", evidence.why());
         } else {
             println!(
                 "registered {} -> {}",
@@ -200,6 +205,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             r.vote.dropped_votes,
             reg_ok.map_or(0, |g| g.inliers)
         );
+        for (name, st) in [("source", &ps.stats), ("target", &pt.stats)] {
+            if st.truncated > 0 {
+                println!(
+                    "{name}: only the first {} of {} points were used (capacity.max_points)",
+                    st.input - st.truncated,
+                    st.input
+                );
+            }
+        }
         if deskew.motion != "none" {
             println!(
                 "deskewed by azimuth with the {} motion (source one turn after target)",
@@ -227,7 +241,67 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Err(why) = r.outcome {
         anyhow::bail!("registration failed: {why}");
     }
+    anyhow::ensure!(evidence.enough(), "registration failed: {}", evidence.why());
     Ok(())
+}
+
+/// What backs a registered pair, against the odometry's thresholds
+/// (`odometry.min_peak_votes`, `max_icp_residual`, `min_icp_inlier_ratio`).
+#[derive(serde::Serialize)]
+struct Evidence {
+    peak_triplets: u32,
+    min_peak_votes: u32,
+    /// RMS residual and matched fraction of the ICP polish (`None`: no polish).
+    icp_residual: Option<f64>,
+    max_icp_residual: f64,
+    icp_inlier_ratio: Option<f64>,
+    min_icp_inlier_ratio: f64,
+}
+
+impl Evidence {
+    fn of(
+        cfg: &Config,
+        r: &RegistrationReport,
+        polish: Option<&houghlo::registration::PolishStats>,
+        source_voxels: usize,
+    ) -> Evidence {
+        let o = &cfg.odometry;
+        // The polish uses an even stride of at most `icp.pair.max_points` source points.
+        let max = cfg.icp.pair.max_points.max(1);
+        let used = source_voxels / source_voxels.div_ceil(max).max(1);
+        Evidence {
+            peak_triplets: r.vote.peak_triplets,
+            min_peak_votes: o.min_peak_votes,
+            icp_residual: polish.map(|p| p.residual),
+            max_icp_residual: o.max_icp_residual,
+            icp_inlier_ratio: polish.map(|p| p.inliers as f64 / used.max(1) as f64),
+            min_icp_inlier_ratio: o.min_icp_inlier_ratio,
+        }
+    }
+
+    fn enough(&self) -> bool {
+        self.peak_triplets >= self.min_peak_votes
+            && self
+                .icp_residual
+                .is_none_or(|x| x.is_finite() && x <= self.max_icp_residual)
+            && self
+                .icp_inlier_ratio
+                .is_none_or(|x| x >= self.min_icp_inlier_ratio)
+    }
+
+    fn why(&self) -> String {
+        format!(
+            "too little evidence: {} triplets at the peak (at least {}), ICP residual {} m (at \
+             most {}), ICP inlier ratio {} (at least {})",
+            self.peak_triplets,
+            self.min_peak_votes,
+            self.icp_residual.map_or("-".into(), |x| format!("{x:.3}")),
+            self.max_icp_residual,
+            self.icp_inlier_ratio
+                .map_or("-".into(), |x| format!("{x:.2}")),
+            self.min_icp_inlier_ratio
+        )
+    }
 }
 
 /// Registers the pair, deskewed first when `deskew.mode` is `azimuth`: with `motion`, or

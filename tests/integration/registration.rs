@@ -453,3 +453,58 @@ fn global_vote_registers_sweeps_metres_apart() {
         assert!(v.votes >= 2 && v.peak_ratio >= 5.0, "weak peak: {r:?}");
     }
 }
+
+/// `houghlo register` reports success only with the odometry's evidence (peak triplets,
+/// ICP residual and inlier ratio, in `--json` as `evidence`), says in its text when a sweep
+/// was cut to `capacity.max_points`, and exits non-zero without a registration. Needs
+/// ../shared (skips without it).
+#[test]
+fn register_success_needs_evidence_and_truncation_is_reported() {
+    let Some(data) = crate::common::shared_data() else {
+        return;
+    };
+    let vel = data.join("kitti-mini/sequences/00/velodyne");
+    let run = |args: &[&std::ffi::OsStr]| {
+        std::process::Command::new(crate::common::houghlo_bin())
+            .arg("register")
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let (a, b) = (vel.join("000001.bin"), vel.join("000000.bin"));
+    let o = run(&[a.as_os_str(), b.as_os_str(), "--json".as_ref()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["success"], true);
+    let e = &j["evidence"];
+    assert!(e["peak_triplets"].as_u64().unwrap() >= e["min_peak_votes"].as_u64().unwrap());
+    assert!(e["icp_inlier_ratio"].as_f64().unwrap() >= 0.5, "{e}");
+    // Random bytes: no registration, a non-zero exit naming why.
+    let dir = tempfile::tempdir().unwrap();
+    let junk = dir.path().join("junk.bin");
+    let mut x: u32 = 12345;
+    let bytes: Vec<u8> = (0..16_000)
+        .map(|_| {
+            x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (x >> 24) as u8
+        })
+        .collect();
+    std::fs::write(&junk, bytes).unwrap();
+    let o = run(&[junk.as_os_str(), b.as_os_str()]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("registration failed"));
+    // A capacity below the sweep's size: the text says how much was used.
+    let cfg = dir.path().join("small.toml");
+    std::fs::write(&cfg, "[capacity]\nmax_points = 60000\n").unwrap();
+    let o = run(&[
+        a.as_os_str(),
+        b.as_os_str(),
+        "--config".as_ref(),
+        cfg.as_os_str(),
+    ]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("source: only the first 60000 of") && out.contains("capacity.max_points"),
+        "{out}"
+    );
+}
