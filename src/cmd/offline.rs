@@ -32,21 +32,16 @@ pub fn run(
         let (Some(g0), Some(g1)) = (src.gt_cam(0), src.gt_cam(1.min(src.len() - 1))) else {
             anyhow::bail!("--seed-motion: {} has no ground truth", src.describe());
         };
-        let tr = src.tr();
         let tr_inv = tr.try_inverse().context("Tr is not invertible")?;
         let d = tr_inv * g0.try_inverse().context("first pose is singular")? * g1 * tr;
-        let rot = nalgebra::Rotation3::from_matrix(&d.fixed_view::<3, 3>(0, 0).into_owned());
-        let delta = nalgebra::Isometry3::from_parts(
-            nalgebra::Translation3::new(d[(0, 3)], d[(1, 3)], d[(2, 3)]),
-            nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
-        );
+        let delta = houghlo::geometry::pose_from_matrix(&d)
+            .context("--seed-motion: the first motion is not rigid")?;
         let (s0, s1) = (src.stamp_ns(0), src.stamp_ns(1.min(src.len() - 1)));
         odo.seed_motion(&delta, s0.wrapping_sub(s1.saturating_sub(s0)));
     }
     let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
     let bar = progress(src.len());
-    let mut frame = |i| src.frame_index(i);
-    let frames: Vec<usize> = (0..src.len()).map(&mut frame).collect();
+    let frames: Vec<usize> = (0..src.len()).map(|i| src.frame_index(i)).collect();
     let run = pipeline::run(&mut odo, src, &mut buf, &mut |i, e, rejected| {
         bar.inc(1);
         out.push(frames[i], e, rejected, &tr)
