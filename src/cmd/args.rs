@@ -29,13 +29,31 @@ pub struct WindowArgs {
     /// First frame of the sequence (or pose of the trajectory).
     #[arg(long, default_value_t = 0)]
     pub start: usize,
-    /// At most this many sweeps (after --step).
-    #[arg(long)]
+    /// At most this many sweeps (after --step), at least 1.
+    #[arg(long, value_parser = positive_usize)]
     pub frames: Option<usize>,
     /// Use every K-th frame / pose (dropped frames); the ground truth is subsampled the
     /// same way.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub step: u64,
+}
+
+/// A count of at least 1 (`--frames 0` would select nothing).
+fn positive_usize(v: &str) -> Result<usize, String> {
+    match v.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// A finite number (NaN and infinity make every comparison with it false).
+pub fn finite_f64(v: &str) -> Result<f64, String> {
+    match v.parse::<f64>() {
+        Ok(x) if x.is_finite() => Ok(x),
+        Ok(_) => Err("must be a finite number".into()),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 impl WindowArgs {

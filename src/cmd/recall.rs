@@ -21,7 +21,7 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', default_value = "00,01,02,03,04,05,06,07")]
     pub seqs: Vec<String>,
     /// Least distance between the two sweeps of a pair (m).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = super::args::finite_f64)]
     pub min_dist: f64,
     /// At most this many pairs per sequence, evenly spread (all protocol pairs when omitted).
     #[arg(long)]

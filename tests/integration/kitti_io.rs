@@ -486,3 +486,41 @@ fn io_error_reason_is_not_repeated() {
     assert!(chain.contains(&dir.path().display().to_string()), "{chain}");
     assert_eq!(chain.matches("os error").count(), 1, "{chain}");
 }
+
+/// Window and threshold flags that would select nothing or compare false with everything
+/// are refused by the parser, naming the flag and the reason.
+#[test]
+fn zero_frames_and_non_finite_distances_are_refused_by_name() {
+    for (args, flag, why) in [
+        (
+            &["demo", "--frames", "0"][..],
+            "--frames",
+            "must be at least 1",
+        ),
+        (
+            &[
+                "replay", "--kitti", "k", "--seq", "00", "--out", "o", "--frames", "0",
+            ][..],
+            "--frames",
+            "must be at least 1",
+        ),
+        (
+            &["recall", "--trajectories", "t", "--min-dist", "nan"][..],
+            "--min-dist",
+            "must be a finite number",
+        ),
+        (
+            &["recall", "--trajectories", "t", "--min-dist", "inf"][..],
+            "--min-dist",
+            "must be a finite number",
+        ),
+    ] {
+        let o = std::process::Command::new(crate::common::houghlo_bin())
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(err.contains(flag) && err.contains(why), "{args:?}: {err}");
+    }
+}
