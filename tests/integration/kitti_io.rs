@@ -489,6 +489,7 @@ fn io_error_reason_is_not_repeated() {
 
 /// Window and threshold flags that would select nothing or compare false with everything
 /// are refused by the parser, naming the flag and the reason.
+#[cfg(feature = "cli")]
 #[test]
 fn zero_frames_and_non_finite_distances_are_refused_by_name() {
     for (args, flag, why) in [

@@ -330,6 +330,7 @@ fn replay_writes_poses_stats_and_json() {
 /// One unreadable sweep (a 3-byte `.bin`) in the middle of a sequence: `replay` logs it,
 /// flags its row `rejected`, and writes every pose; an output directory that is a file is
 /// refused before any sweep is read. Needs ../shared (skips without it).
+#[cfg(feature = "cli")]
 #[test]
 fn replay_goes_on_past_a_corrupt_sweep_and_checks_its_outputs_first() {
     let Some(data) = common::shared_data() else {

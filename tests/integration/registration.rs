@@ -458,6 +458,7 @@ fn global_vote_registers_sweeps_metres_apart() {
 /// ICP residual and inlier ratio, in `--json` as `evidence`), says in its text when a sweep
 /// was cut to `capacity.max_points`, and exits non-zero without a registration. Needs
 /// ../shared (skips without it).
+#[cfg(feature = "cli")]
 #[test]
 fn register_success_needs_evidence_and_truncation_is_reported() {
     let Some(data) = crate::common::shared_data() else {
