@@ -172,7 +172,8 @@ fn accumulate(ctx: &Ctx, range: std::ops::Range<usize>) -> Acc {
     acc
 }
 
-/// Planar covariance `I - (1 - e) n n^T` of a surface point with unit normal `n`.
+/// `e` of the planar covariance `I - (1 - e) n n^T` of a surface point with unit normal
+/// `n` (small_gicp's value).
 const PLANE_EPS: f64 = 1e-3;
 
 /// Adds one plane-to-plane (GICP) term: residual `d = p' - q`, information
@@ -347,4 +348,41 @@ fn apply_step(pose: &Pose, w: &Vector3<f64>, v: &Vector3<f64>) -> Pose {
 /// The translation of `pose` applied to the origin, as a point (helper for map centring).
 pub fn position(pose: &Pose) -> Point3<f64> {
     Point3::from(pose.translation.vector)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn convergence_ignores_only_the_weak_directions() {
+        // Information strong along y and z, weak along x (a road's axis).
+        let mut h = Matrix6::zeros();
+        h[(3, 3)] = 0.01;
+        h[(4, 4)] = 1.0;
+        h[(5, 5)] = 1.0;
+        let v = Vector3::new(0.3, 0.0, 4e-5);
+        assert!((strong_part(&h, &v, 0.1) - 4e-5).abs() < 1e-12);
+        assert!((strong_part(&h, &v, 0.0) - v.norm()).abs() < 1e-12);
+        // Nothing weak: the whole step counts.
+        assert!((strong_part(&h, &v, 0.001) - v.norm()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn coplanar_plane_to_plane_is_point_to_plane_plus_a_little_point_to_point() {
+        let n = Vector3::z();
+        let (x, d) = (Vector3::new(1.0, 2.0, 0.0), Vector3::new(0.3, 0.0, 0.05));
+        let mut acc = Acc::zero();
+        plane_to_plane(&mut acc, &x, &d, &n, &n, 1e6);
+        // Residual: the normal part in full, the in-plane part weighted by e.
+        assert!(
+            (acc.sq - (0.05f64.powi(2) + PLANE_EPS * 0.09)).abs() < 1e-9,
+            "{}",
+            acc.sq
+        );
+        // Translation information: n n^T + e (I - n n^T).
+        let t = acc.h.fixed_view::<3, 3>(3, 3).into_owned();
+        let want = n * n.transpose() + (Matrix3::identity() - n * n.transpose()) * PLANE_EPS;
+        assert!((t - want).abs().max() < 1e-7, "{t}");
+    }
 }
