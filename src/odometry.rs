@@ -862,16 +862,14 @@ impl Odometry {
             let t = pose.translation.vector;
             let observable = lambda >= self.cfg.unobservable_ratio * max;
             let vote = vote.filter(|_| observable || prior_sigma.is_infinite());
-            let (along, from) = weak_estimate(
-                u.dot(&(guess.translation.vector - t)),
-                prior_sigma,
-                vote.map(|(v, cov)| (u.dot(&(v.translation.vector - t)), u.dot(&(cov * u)))),
-                u.dot(&(self.pose.translation.vector - t)),
-            );
+            let prior = u.dot(&(guess.translation.vector - t));
+            let vote = vote.map(|(v, cov)| (u.dot(&(v.translation.vector - t)), u.dot(&(cov * u))));
+            let still = u.dot(&(self.pose.translation.vector - t));
+            let (along, from) = weak_estimate(prior, prior_sigma, vote, still);
             pose.translation.vector += u * along;
             tracing::debug!(
-                prior = u.dot(&(guess.translation.vector - t)),
-                vote = ?vote.map(|(v, cov)| (u.dot(&(v.translation.vector - t)), u.dot(&(cov * u)).sqrt())),
+                prior,
+                ?vote,
                 prior_sigma,
                 along,
                 ?from,

@@ -92,45 +92,43 @@ pub fn write_stats_row(
     e: &PoseEstimate,
     status: Option<&str>,
 ) -> std::io::Result<()> {
-    {
-        let h = &e.health;
-        let s = &e.stages;
-        let t = e.delta.translation.vector;
-        let (r, p, y) = e.delta.rotation.euler_angles();
-        writeln!(
-            w,
-            "{frame},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{:.3},{},{:.3},{:.4},{:.5},{},{},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{},{:.3},{:.3},{:.3},{:.3},{}",
-            e.seq,
-            e.stamp_ns,
-            status.unwrap_or(e.status.as_str()),
-            e.latency_ms,
-            s.prepare_ms,
-            s.vote_ms,
-            s.icp_ms,
-            s.map_ms,
-            h.points,
-            h.peak_votes,
-            h.peak_ratio,
-            h.inliers,
-            h.icp_inlier_ratio,
-            h.icp_residual,
-            h.degeneracy,
-            h.dropped_votes,
-            u8::from(h.global_vote),
-            t.x,
-            t.y,
-            t.z,
-            r.to_degrees(),
-            p.to_degrees(),
-            y.to_degrees(),
-            h.deskew.as_str(),
-            s.deskew_ms,
-            h.weak_axis[0],
-            h.weak_axis[1],
-            h.weak_axis[2],
-            h.weak_source.as_str(),
-        )
-    }
+    let h = &e.health;
+    let s = &e.stages;
+    let t = e.delta.translation.vector;
+    let (r, p, y) = e.delta.rotation.euler_angles();
+    writeln!(
+        w,
+        "{frame},{},{},{},{:.3},{:.3},{:.3},{:.3},{:.3},{},{},{:.3},{},{:.3},{:.4},{:.5},{},{},{:.5},{:.5},{:.5},{:.6},{:.6},{:.6},{},{:.3},{:.3},{:.3},{:.3},{}",
+        e.seq,
+        e.stamp_ns,
+        status.unwrap_or(e.status.as_str()),
+        e.latency_ms,
+        s.prepare_ms,
+        s.vote_ms,
+        s.icp_ms,
+        s.map_ms,
+        h.points,
+        h.peak_votes,
+        h.peak_ratio,
+        h.inliers,
+        h.icp_inlier_ratio,
+        h.icp_residual,
+        h.degeneracy,
+        h.dropped_votes,
+        u8::from(h.global_vote),
+        t.x,
+        t.y,
+        t.z,
+        r.to_degrees(),
+        p.to_degrees(),
+        y.to_degrees(),
+        h.deskew.as_str(),
+        s.deskew_ms,
+        h.weak_axis[0],
+        h.weak_axis[1],
+        h.weak_axis[2],
+        h.weak_source.as_str(),
+    )
 }
 
 /// Summary of a run: the `eval` metrics (when ground truth exists), latency percentiles

@@ -4,6 +4,7 @@
 #![cfg(feature = "sim")]
 
 use crate::common;
+use crate::odometry::{max_position_error, path_length};
 
 use houghlo::odometry::{Odometry, PoseEstimate, Status, WeakSource, motion};
 use houghlo::sim::{ScenePreset, SimConfig, SimSpec, Simulator};
@@ -56,19 +57,6 @@ fn track(d: &Drive, cfg: &Config, seed: bool) -> Vec<PoseEstimate> {
         assert!(motion::is_finite(&e.pose), "NaN pose at sweep {}", e.seq);
     }
     est
-}
-
-fn max_position_error(est: &[PoseEstimate], gt: &[Isometry3<f64>]) -> f64 {
-    est.iter()
-        .zip(gt)
-        .map(|(e, g)| (e.pose.translation.vector - g.translation.vector).norm())
-        .fold(0.0, f64::max)
-}
-
-fn path_length(gt: &[Isometry3<f64>]) -> f64 {
-    gt.windows(2)
-        .map(|w| (w[1].translation.vector - w[0].translation.vector).norm())
-        .sum()
 }
 
 #[test]

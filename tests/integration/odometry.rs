@@ -56,7 +56,7 @@ fn run(cfg: &Config, seq: &Seq, replace: impl Fn(usize) -> bool) -> Vec<PoseEsti
 }
 
 /// Path length of the ground truth (m).
-fn path_length(gt: &[Isometry3<f64>]) -> f64 {
+pub(crate) fn path_length(gt: &[Isometry3<f64>]) -> f64 {
     gt.windows(2)
         .map(|w| (w[1].translation.vector - w[0].translation.vector).norm())
         .sum()
@@ -90,7 +90,7 @@ fn kitti_track_drift(
 }
 
 /// Largest position error over the sequence (m); poses share the origin (T_0 = I).
-fn max_position_error(est: &[PoseEstimate], gt: &[Isometry3<f64>]) -> f64 {
+pub(crate) fn max_position_error(est: &[PoseEstimate], gt: &[Isometry3<f64>]) -> f64 {
     est.iter()
         .zip(gt)
         .map(|(e, g)| (e.pose.translation.vector - g.translation.vector).norm())
