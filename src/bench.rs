@@ -173,6 +173,25 @@ pub struct StagePercentiles {
     pub vote: Percentiles,
     pub icp: Percentiles,
     pub map: Percentiles,
+    /// The stages' steps (see [`houghlo::StageTimes`](crate::StageTimes)).
+    pub sub: SubPercentiles,
+}
+
+/// Percentiles of the stages' steps: prepare's (ms), the votes' (ms) and ICP's counts.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct SubPercentiles {
+    pub voxel: Percentiles,
+    pub normals: Percentiles,
+    pub keypoints: Percentiles,
+    pub spfh: Percentiles,
+    pub fpfh: Percentiles,
+    pub matching: Percentiles,
+    pub voting: Percentiles,
+    pub refit: Percentiles,
+    /// ICP runs, Gauss-Newton iterations and map correspondence searches per sweep.
+    pub icp_runs: Percentiles,
+    pub icp_iterations: Percentiles,
+    pub icp_searches: Percentiles,
 }
 
 /// Everything one benchmark run measured. Its JSON form is the contract of
@@ -313,6 +332,19 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
             vote: stage(|e| e.stages.vote_ms),
             icp: stage(|e| e.stages.icp_ms),
             map: stage(|e| e.stages.map_ms),
+            sub: SubPercentiles {
+                voxel: stage(|e| e.stages.voxel_ms),
+                normals: stage(|e| e.stages.normals_ms),
+                keypoints: stage(|e| e.stages.keypoints_ms),
+                spfh: stage(|e| e.stages.spfh_ms),
+                fpfh: stage(|e| e.stages.fpfh_ms),
+                matching: stage(|e| e.stages.matching_ms),
+                voting: stage(|e| e.stages.voting_ms),
+                refit: stage(|e| e.stages.refit_ms),
+                icp_runs: stage(|e| e.stages.icp_runs as f64),
+                icp_iterations: stage(|e| e.stages.icp_iterations as f64),
+                icp_searches: stage(|e| e.stages.icp_searches as f64),
+            },
         },
         sweeps_per_s: measured as f64 / (total_ms / 1e3),
         budget_ms: BUDGET_MS,
@@ -381,11 +413,23 @@ impl Report {
                 p.p50, p.p95, p.p99, p.max
             );
         };
-        row("deskew", &self.stages_ms.deskew);
-        row("prepare", &self.stages_ms.prepare);
-        row("vote", &self.stages_ms.vote);
-        row("icp", &self.stages_ms.icp);
-        row("map", &self.stages_ms.map);
+        let (st, sub) = (&self.stages_ms, &self.stages_ms.sub);
+        row("deskew", &st.deskew);
+        row("prepare", &st.prepare);
+        row("  voxel", &sub.voxel);
+        row("  normals", &sub.normals);
+        row("  keypoints", &sub.keypoints);
+        row("  spfh", &sub.spfh);
+        row("  fpfh", &sub.fpfh);
+        row("vote", &st.vote);
+        row("  matching", &sub.matching);
+        row("  voting", &sub.voting);
+        row("  refit", &sub.refit);
+        row("icp", &st.icp);
+        row("  runs #", &sub.icp_runs);
+        row("  iters #", &sub.icp_iterations);
+        row("  searches #", &sub.icp_searches);
+        row("map", &st.map);
         row("push total", &self.latency_ms);
         let _ = writeln!(
             s,

@@ -15,6 +15,8 @@
 //! SPFH on nearly every point; the grid with a large radius gives the accuracy of 5000
 //! random keypoints for a fraction of the time (figures in BENCHMARKS.md).
 
+use std::time::Instant;
+
 use rayon::prelude::*;
 
 use crate::Config;
@@ -25,6 +27,21 @@ use crate::config::KeypointMode;
 pub const FPFH_BINS: usize = 33;
 /// One FPFH descriptor.
 pub type Descriptor = [f32; FPFH_BINS];
+
+/// Wall time of [`FpfhExtractor::compute`]'s steps (ms).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct FeatureTimes {
+    /// Keypoint selection, the support cloud and its neighbour grid.
+    pub keypoints_ms: f64,
+    /// The SPFH of every support point a descriptor needs.
+    pub spfh_ms: f64,
+    /// The FPFH of every keypoint from its neighbours' SPFH.
+    pub fpfh_ms: f64,
+}
+
+fn ms_between(a: Instant, b: Instant) -> f64 {
+    (b - a).as_secs_f64() * 1e3
+}
 
 /// Keypoints of one cloud with their descriptors. Capacity fixed at construction
 /// ([`FpfhExtractor::new_features`]).
@@ -111,7 +128,8 @@ impl FpfhExtractor {
     /// [`crate::cloud::Preprocessor::estimate_normals`]) and computes their FPFH into `out`
     /// (cleared first). Uses the current rayon pool. Allocates nothing. A cloud larger than
     /// `capacity.max_voxels` is cut to its first `max_voxels` points.
-    pub fn compute(&mut self, cloud: &Cloud, out: &mut FeatureSet) {
+    pub fn compute(&mut self, cloud: &Cloud, out: &mut FeatureSet) -> FeatureTimes {
+        let t0 = Instant::now();
         out.clear();
         let n = cloud.len().min(cloud.normals.len()).min(self.capacity);
         let (pts, nrm) = (&cloud.points[..n], &cloud.normals[..n]);
@@ -138,10 +156,17 @@ impl FpfhExtractor {
         if self.max_normal_z < 1.0 {
             drop_horizontal(out, &mut self.kp_sup, sn, self.max_normal_z);
         }
+        let t1 = Instant::now();
         let random = self.mode == KeypointMode::Random;
         mark_needed(&mut self.needed, &sup, &self.kp_sup, random);
         compute_spfh(&mut self.spfh, &self.needed, &sup);
+        let t2 = Instant::now();
         compute_fpfh(out, &self.spfh, &self.kp_sup, &sup);
+        FeatureTimes {
+            keypoints_ms: ms_between(t0, t1),
+            spfh_ms: ms_between(t1, t2),
+            fpfh_ms: ms_between(t2, Instant::now()),
+        }
     }
 
     /// Fills `out.index` and `out.points` (and the support cloud in grid mode).

@@ -54,6 +54,9 @@ pub struct IcpResult {
     /// Source points used (after the stride).
     pub used: usize,
     pub iterations: usize,
+    /// Correspondence searches over the map (an iteration after a small step reuses the
+    /// previous ones; the final statistics count as one).
+    pub searches: usize,
     pub converged: bool,
     /// Weighted Gauss-Newton information (J^T W J) of the last iteration: its eigenvalues
     /// show geometric degeneracy (rotation first, then translation).
@@ -251,6 +254,7 @@ pub fn align(
     for it in 0..p.max_iterations {
         let acc = accumulate_par(&base.at(&pose), 0..used, p.threads);
         res.iterations = it + 1;
+        res.searches += 1;
         res.information = acc.h;
         let Some((w, v)) = solve_step(&acc) else {
             break;
@@ -264,6 +268,7 @@ pub fn align(
     res.pose = pose;
     // The statistics describe the returned pose, not the last linearisation point.
     let acc = accumulate_par(&base.at(&pose), 0..used, p.threads);
+    res.searches += 1;
     res.inliers = acc.n;
     res.residual = if acc.n > 0 {
         (acc.sq / acc.n as f64).sqrt()
@@ -282,6 +287,7 @@ impl IcpResult {
             inliers: 0,
             used,
             iterations: 0,
+            searches: 0,
             converged: false,
             information: Matrix6::zeros(),
         }

@@ -158,6 +158,36 @@ pub struct StageTimes {
     pub icp_ms: f64,
     /// Local map update.
     pub map_ms: f64,
+    /// Prepare's steps: crop and voxel grid, normals, keypoints, SPFH, FPFH.
+    pub voxel_ms: f64,
+    pub normals_ms: f64,
+    pub keypoints_ms: f64,
+    pub spfh_ms: f64,
+    pub fpfh_ms: f64,
+    /// The votes' steps: feature matching, triplet voting with the peak, re-fit.
+    pub matching_ms: f64,
+    pub voting_ms: f64,
+    pub refit_ms: f64,
+    /// Scan-to-map and pairwise ICP runs, their Gauss-Newton iterations and their
+    /// correspondence searches over the map (an iteration near convergence reuses the
+    /// previous correspondences).
+    pub icp_runs: u32,
+    pub icp_iterations: u32,
+    pub icp_searches: u32,
+}
+
+impl StageTimes {
+    fn add_vote(&mut self, t: &crate::registration::StageTimes) {
+        self.matching_ms += t.matching;
+        self.voting_ms += t.voting;
+        self.refit_ms += t.refit;
+    }
+
+    fn add_icp(&mut self, r: &IcpResult) {
+        self.icp_runs += 1;
+        self.icp_iterations += r.iterations as u32;
+        self.icp_searches += r.searches as u32;
+    }
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -458,6 +488,12 @@ impl Odometry {
         slot.stats.truncated += sweep.points.len() - d.points.len();
         slot.stats.input = sweep.points.len();
         stages.prepare_ms = slot.prepare_ms;
+        let pt = &slot.times;
+        stages.voxel_ms = pt.voxel_ms;
+        stages.normals_ms = pt.normals_ms;
+        stages.keypoints_ms = pt.keypoints_ms;
+        stages.spfh_ms = pt.spfh_ms;
+        stages.fpfh_ms = pt.fpfh_ms;
         // Timed points: deskewed with the velocity, or (none yet, or negligible) not moved.
         let applied = velocity.filter(|_| d.deskewed == Deskewed::Prior);
         self.deskewed_with = d.times.map(|_| applied.unwrap_or_default());
@@ -498,6 +534,7 @@ impl Odometry {
         let r = timed(&mut st.icp_ms, || {
             icp::align(&self.map, src, normals, &c.pose, &self.icp)
         });
+        st.add_icp(&r);
         let mut health = c.health;
         // Along a weak direction the first estimate (its vote, or the prior) stands.
         let (pose, status) = self.judge_icp(&r, &c.pose, f64::INFINITY, None, &mut health);
@@ -677,6 +714,7 @@ impl Odometry {
     fn vote(&mut self, prior: Option<&Pose>, st: &mut StageTimes) -> Vote {
         let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
         let report = timed(&mut st.vote_ms, || self.reg.register(src, tgt, prior));
+        st.add_vote(&report.time_ms);
         let cfg = &self.cfg;
         let agrees =
             |t: &Pose| prior.is_none_or(|p| motion::difference(p, t).0 <= cfg.max_prior_deviation);
@@ -740,6 +778,7 @@ impl Odometry {
         let r = timed(&mut st.icp_ms, || {
             icp::align(&self.map, &cloud.points, &cloud.normals, &init, &self.icp)
         });
+        st.add_icp(&r);
         tracing::debug!(
             iterations = r.iterations,
             converged = r.converged,
@@ -778,6 +817,7 @@ impl Odometry {
         let t = vote.usable?;
         let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
         let ir = timed(&mut st.icp_ms, || self.reg.polish(src, tgt, &t));
+        st.add_icp(&ir);
         let (ratio, healthy) = self.icp_health(&ir);
         tracing::debug!(
             global = vote.global,

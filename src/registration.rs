@@ -29,7 +29,7 @@ use serde::Serialize;
 
 use crate::cloud::{Cloud, PreprocessStats, Preprocessor};
 use crate::config::Config;
-use crate::features::{FeatureSet, FpfhExtractor};
+use crate::features::{FeatureSet, FeatureTimes, FpfhExtractor};
 use crate::geometry::{Pose, weighted_procrustes};
 use crate::hough::{Hough, HoughParams, HoughSummary};
 use crate::icp::{IcpParams, IcpResult, align};
@@ -48,6 +48,23 @@ pub struct Prepared {
     pub stats: PreprocessStats,
     /// Time spent preparing (ms).
     pub prepare_ms: f64,
+    /// The same time by step.
+    pub times: PrepareTimes,
+}
+
+/// Wall time of the steps of preparing a sweep (ms).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PrepareTimes {
+    /// Crop and voxel grid.
+    pub voxel_ms: f64,
+    /// PCA normals.
+    pub normals_ms: f64,
+    /// Keypoint selection (and the descriptors' support cloud and grid).
+    pub keypoints_ms: f64,
+    /// SPFH of the support points.
+    pub spfh_ms: f64,
+    /// FPFH of the keypoints.
+    pub fpfh_ms: f64,
 }
 
 /// Wall time per stage (ms).
@@ -266,6 +283,7 @@ impl Registration {
             features: self.ws.fpfh.new_features(),
             stats: PreprocessStats::default(),
             prepare_ms: 0.0,
+            times: PrepareTimes::default(),
         }
     }
 
@@ -375,13 +393,24 @@ impl Workspace {
 
     fn prepare(&mut self, raw: &[RawPoint], times: Option<&[f32]>, out: &mut Prepared) {
         let t0 = Instant::now();
-        out.stats = self.pre.run_timed(raw, times, &mut out.cloud);
-        if out.cloud.len() >= MIN_POINTS {
-            self.fpfh.compute(&out.cloud, &mut out.features);
+        out.stats = self.pre.voxelize_timed(raw, times, &mut out.cloud);
+        let t1 = Instant::now();
+        out.stats.normal_fallbacks = self.pre.estimate_normals(&mut out.cloud);
+        let t2 = Instant::now();
+        let f = if out.cloud.len() >= MIN_POINTS {
+            self.fpfh.compute(&out.cloud, &mut out.features)
         } else {
             out.features.clear();
-        }
+            FeatureTimes::default()
+        };
         out.prepare_ms = ms(t0);
+        out.times = PrepareTimes {
+            voxel_ms: (t1 - t0).as_secs_f64() * 1e3,
+            normals_ms: (t2 - t1).as_secs_f64() * 1e3,
+            keypoints_ms: f.keypoints_ms,
+            spfh_ms: f.spfh_ms,
+            fpfh_ms: f.fpfh_ms,
+        };
     }
 
     /// Runs [`parts`](Self::parts) and reports it with its statistics and total time.

@@ -672,7 +672,9 @@ fn kitti_front_end_report() {
             let t_normals = median_ms(reps, || {
                 pre.estimate_normals(&mut cs);
             });
-            let t_fpfh = median_ms(reps, || fx.compute(&cs, &mut fs));
+            let t_fpfh = median_ms(reps, || {
+                fx.compute(&cs, &mut fs);
+            });
             let t_global = median_ms(reps.min(3), || m.global(&fs, &ft, &mut out));
             let global = inlier_ratio(&out.pairs, &cs, &ct, &t, 2.0 * v);
             let mutual = inlier_ratio(&out.pairs[..out.mutual], &cs, &ct, &t, 2.0 * v);
