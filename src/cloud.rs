@@ -14,7 +14,6 @@
 //! counting sort; with one point per voxel and radii of a few voxels it visits few points.
 
 use nalgebra::{Matrix3, Point3, Vector3};
-use rayon::prelude::*;
 
 use crate::table::{FixedTable, VoxelKey};
 use crate::{Config, RawPoint};
@@ -104,6 +103,10 @@ pub struct Preprocessor {
     /// Sum of the per-point times per voxel (when given).
     tsums: Vec<f64>,
     grid: NeighbourGrid,
+    /// Normals in the grid's order, before they go back to the cloud's.
+    sorted_normals: Vec<Normal>,
+    /// The last voxel looked up (key, index); `NO_KEY` after a reset.
+    last: (u64, usize),
 }
 
 impl Preprocessor {
@@ -121,6 +124,8 @@ impl Preprocessor {
             counts: Vec::with_capacity(max_voxels),
             tsums: Vec::with_capacity(max_voxels),
             grid: NeighbourGrid::new(max_voxels),
+            sorted_normals: Vec::with_capacity(max_voxels),
+            last: (NO_KEY, 0),
         }
     }
 
@@ -166,6 +171,7 @@ impl Preprocessor {
         self.voxels.clear();
         self.sums.clear();
         self.counts.clear();
+        self.last = (NO_KEY, 0);
         let take = raw.len().min(self.max_points);
         let mut stats = PreprocessStats {
             input: raw.len(),
@@ -236,7 +242,12 @@ impl Preprocessor {
     /// `limit` voxels exist; `None` when it is new and the cloud is full.
     #[inline]
     fn voxel_id(&mut self, key: u64, limit: usize) -> Option<usize> {
+        // Consecutive points of a scan line often share a voxel: no table probe then.
+        if key == self.last.0 {
+            return Some(self.last.1);
+        }
         if let Some(id) = self.voxels.get(key) {
+            self.last = (key, id as usize);
             return Some(id as usize);
         }
         let next = self.sums.len();
@@ -245,6 +256,7 @@ impl Preprocessor {
         }
         let inserted = self.voxels.insert(key, next as u32);
         debug_assert!(inserted.is_ok(), "limit <= capacity");
+        self.last = (key, next);
         self.sums.push([0.0; 3]);
         self.counts.push(0);
         Some(next)
@@ -270,17 +282,27 @@ impl Preprocessor {
         let n = cloud.points.len();
         let r = self.normal_radius;
         self.grid.build(&cloud.points, r);
-        cloud.normals.clear();
-        cloud.normals.resize(n, Normal::zeros());
         let grid = &self.grid;
         let points = &cloud.points;
-        cloud
-            .normals
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(256)
-            .map(|(i, out)| point_normal(grid, points, points[i], r, out))
-            .sum()
+        // In the grid's order (cell by cell: one neighbourhood lookup per cell), then back
+        // to the cloud's.
+        self.sorted_normals.clear();
+        self.sorted_normals.resize(grid.len(), Normal::zeros());
+        let mut fallbacks = grid.par_each_point(&mut self.sorted_normals, &|around, k, out| {
+            point_normal(Some(around), points, grid.sorted_point(k).0, r, out)
+        });
+        cloud.normals.clear();
+        cloud.normals.resize(n, Normal::zeros());
+        for (k, nrm) in self.sorted_normals.iter().enumerate() {
+            cloud.normals[grid.sorted_point(k).1 as usize] = *nrm;
+        }
+        for (i, out) in cloud.normals.iter_mut().enumerate() {
+            if !grid.is_indexed(i) {
+                let p = points[i];
+                fallbacks += point_normal(grid.around_point(&p).as_ref(), points, p, r, out);
+            }
+        }
+        fallbacks
     }
 }
 
@@ -289,7 +311,7 @@ impl Preprocessor {
 /// is no cancellation at 100 m.
 #[inline]
 fn moments(
-    grid: &NeighbourGrid,
+    around: Option<&Around>,
     points: &[Point],
     p: Point,
     r: f32,
@@ -297,7 +319,10 @@ fn moments(
     let mut cnt = 0u32;
     let mut s = Vector3::<f64>::zeros();
     let mut ss = [0.0f64; 6];
-    grid.for_each_within(&p, r, |j, _| {
+    let Some(around) = around else {
+        return (cnt, s, ss);
+    };
+    around.for_each_within(&p, r, |j, _| {
         let d = (points[j as usize] - p).cast::<f64>();
         cnt += 1;
         s += d;
@@ -333,13 +358,13 @@ fn covariance(cnt: u32, s: &Vector3<f64>, ss: &[f64; 6]) -> Matrix3<f64> {
 /// back to the direction of the sensor (too few neighbours or a degenerate spread).
 #[inline]
 fn point_normal(
-    grid: &NeighbourGrid,
+    around: Option<&Around>,
     points: &[Point],
     p: Point,
     r: f32,
     out: &mut Normal,
 ) -> usize {
-    let (cnt, s, ss) = moments(grid, points, p, r);
+    let (cnt, s, ss) = moments(around, points, p, r);
     let normal = if cnt >= 3 {
         smallest_eigenvector(&covariance(cnt, &s, &ss))
     } else {
@@ -427,11 +452,42 @@ pub struct NeighbourGrid {
     fill: Vec<u32>,
     sorted: Vec<Point>,
     sorted_idx: Vec<u32>,
+    /// Key of each cell.
+    cell_key: Vec<VoxelKey>,
     inv_cell: f32,
     max_points: usize,
 }
 
+/// The indexed points of the (up to) 27 cells around one cell: what a radius query from
+/// anywhere in that cell visits, looked up once for all the cell's points.
+pub struct Around<'a> {
+    grid: &'a NeighbourGrid,
+    /// Ranges of the grid's sorted order, in the order a query visits the cells.
+    ranges: heapless::Vec<(u32, u32), 27>,
+}
+
+impl Around<'_> {
+    /// Calls `f(index, squared_distance)` for every point of these cells within `radius`
+    /// of `q` (`q` in the centre cell, `radius <= cell`), in the order of
+    /// [`NeighbourGrid::for_each_within`].
+    #[inline]
+    pub fn for_each_within(&self, q: &Point, radius: f32, mut f: impl FnMut(u32, f32)) {
+        let g = self.grid;
+        let r2 = radius * radius;
+        for &(a, b) in &self.ranges {
+            for k in a as usize..b as usize {
+                let d2 = (g.sorted[k] - q).norm_squared();
+                if d2 <= r2 {
+                    f(g.sorted_idx[k], d2);
+                }
+            }
+        }
+    }
+}
+
 const NO_CELL: u32 = u32::MAX;
+/// No voxel key has bit 63 set (see [`VoxelKey`]).
+const NO_KEY: u64 = u64::MAX;
 
 impl NeighbourGrid {
     /// Storage for up to `max_points` points.
@@ -443,6 +499,7 @@ impl NeighbourGrid {
             fill: Vec::with_capacity(max_points + 1),
             sorted: Vec::with_capacity(max_points),
             sorted_idx: Vec::with_capacity(max_points),
+            cell_key: Vec::with_capacity(max_points),
             inv_cell: 1.0,
             max_points,
         }
@@ -465,21 +522,31 @@ impl NeighbourGrid {
         self.cells.clear();
         self.cell_of.clear();
         self.start.clear();
+        self.cell_key.clear();
+        let mut last = (NO_KEY, NO_CELL);
         for p in &points[..n] {
             let Some(key) = VoxelKey::of(p, self.inv_cell) else {
                 self.cell_of.push(NO_CELL);
                 continue;
             };
-            let c = match self.cells.get(key.key()) {
+            // Neighbouring points of the input often share a cell: no table probe then.
+            let found = if key.key() == last.0 {
+                Some(last.1)
+            } else {
+                self.cells.get(key.key())
+            };
+            let c = match found {
                 Some(c) => c,
                 None => {
                     let c = self.start.len() as u32;
                     let inserted = self.cells.insert(key.key(), c);
                     debug_assert!(inserted.is_ok(), "at most max_points cells");
                     self.start.push(0);
+                    self.cell_key.push(key);
                     c
                 }
             };
+            last = (key.key(), c);
             self.cell_of.push(c);
             self.start[c as usize] += 1;
         }
@@ -513,32 +580,91 @@ impl NeighbourGrid {
     /// Calls `f(index, squared_distance)` for every indexed point within `radius` of `q`
     /// (`radius <= cell`), in no particular order.
     #[inline]
-    pub fn for_each_within(&self, q: &Point, radius: f32, mut f: impl FnMut(u32, f32)) {
-        if self.sorted.is_empty() {
-            return;
+    pub fn for_each_within(&self, q: &Point, radius: f32, f: impl FnMut(u32, f32)) {
+        if let Some(around) = self.around_point(q) {
+            around.for_each_within(q, radius, f);
         }
-        let Some(centre) = VoxelKey::of(q, self.inv_cell) else {
-            return;
-        };
-        let r2 = radius * radius;
+    }
+
+    /// The cells around the cell of `q` (`None` when `q` has no cell or nothing is
+    /// indexed).
+    #[inline]
+    pub fn around_point(&self, q: &Point) -> Option<Around<'_>> {
+        if self.sorted.is_empty() {
+            return None;
+        }
+        VoxelKey::of(q, self.inv_cell).map(|centre| self.around(&centre))
+    }
+
+    #[inline]
+    fn around(&self, centre: &VoxelKey) -> Around<'_> {
+        let mut ranges = heapless::Vec::new();
         for dx in -1..=1 {
             for dy in -1..=1 {
                 for dz in -1..=1 {
                     if let Some(c) = self.cells.get(centre.neighbour([dx, dy, dz])) {
-                        let (a, b) = (
-                            self.start[c as usize] as usize,
-                            self.start[c as usize + 1] as usize,
-                        );
-                        for k in a..b {
-                            let d2 = (self.sorted[k] - q).norm_squared();
-                            if d2 <= r2 {
-                                f(self.sorted_idx[k], d2);
-                            }
-                        }
+                        let c = c as usize;
+                        // At most 27 pushes into room for 27.
+                        let _ = ranges.push((self.start[c], self.start[c + 1]));
                     }
                 }
             }
         }
+        Around { grid: self, ranges }
+    }
+
+    /// Whether input point `i` of the last build is indexed.
+    pub fn is_indexed(&self, i: usize) -> bool {
+        self.cell_of.get(i).is_some_and(|&c| c != NO_CELL)
+    }
+
+    /// Indexed point `k` in the grid's sorted order (cell by cell): position and input
+    /// index.
+    #[inline]
+    pub fn sorted_point(&self, k: usize) -> (Point, u32) {
+        (self.sorted[k], self.sorted_idx[k])
+    }
+
+    /// Calls `f(around, k, &mut out[k])` for every indexed point `k` in sorted order
+    /// (`out.len() == self.len()`), with the cells around `k`'s cell looked up once per
+    /// cell, in parallel over the cells on the current rayon pool; returns the sum of what
+    /// `f` returns. Allocates nothing.
+    pub fn par_each_point<T: Send>(
+        &self,
+        out: &mut [T],
+        f: &(impl Fn(&Around, usize, &mut T) -> usize + Sync),
+    ) -> usize {
+        assert_eq!(out.len(), self.len(), "one output per indexed point");
+        self.par_cells(0..self.cell_count(), out, f)
+    }
+
+    fn par_cells<T: Send>(
+        &self,
+        cells: std::ops::Range<usize>,
+        out: &mut [T],
+        f: &(impl Fn(&Around, usize, &mut T) -> usize + Sync),
+    ) -> usize {
+        let (a, b) = (self.start[cells.start], self.start[cells.end]);
+        if cells.len() <= 1 || b - a <= 256 {
+            let mut sum = 0;
+            for c in cells {
+                let around = self.around(&self.cell_key[c]);
+                for k in self.start[c] as usize..self.start[c + 1] as usize {
+                    sum += f(&around, k, &mut out[k - a as usize]);
+                }
+            }
+            return sum;
+        }
+        // Split at the cell boundary nearest half of the points.
+        let half = a + (b - a) / 2;
+        let mid = (cells.start + self.start[cells.clone()].partition_point(|&s| s < half))
+            .clamp(cells.start + 1, cells.end - 1);
+        let (lo, hi) = out.split_at_mut((self.start[mid] - a) as usize);
+        let (x, y) = rayon::join(
+            || self.par_cells(cells.start..mid, lo, f),
+            || self.par_cells(mid..cells.end, hi, f),
+        );
+        x + y
     }
 
     /// Number of non-empty cells of the last build.

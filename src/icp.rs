@@ -40,6 +40,9 @@ pub struct IcpParams {
     pub weak_ratio: f64,
     /// The residual (`icp.map.cost`; a pair is always point-to-plane).
     pub cost: IcpCost,
+    /// After a step that moved every source point less than this (m), the next
+    /// accumulation keeps the correspondences (`icp.reuse_within`; 0 = always search).
+    pub reuse_within: f64,
 }
 
 /// Outcome of an alignment.
@@ -77,6 +80,7 @@ impl IcpParams {
             threads: cfg.threads,
             weak_ratio: 0.0,
             cost: IcpCost::PointToPlane,
+            reuse_within: i.reuse_within,
         }
     }
 
@@ -93,6 +97,7 @@ impl IcpParams {
             threads: cfg.threads,
             weak_ratio: cfg.odometry.degeneracy_ratio,
             cost: m.cost,
+            reuse_within: i.reuse_within,
         }
     }
 }
@@ -135,17 +140,53 @@ struct Ctx<'a> {
     k2: f64,
 }
 
-fn accumulate(ctx: &Ctx, range: std::ops::Range<usize>) -> Acc {
+/// A source point's map correspondence: the nearest map point and its normal.
+#[derive(Clone, Copy, Debug)]
+struct Match {
+    q: Point,
+    n: Normal,
+    found: bool,
+}
+
+impl Match {
+    const NONE: Match = Match {
+        q: Point::new(0.0, 0.0, 0.0),
+        n: Normal::new(0.0, 0.0, 0.0),
+        found: false,
+    };
+}
+
+/// Accumulates the normal equations of the used source points `range`, whose
+/// correspondences `matches` (one per point of the range) are searched anew in the map
+/// when `search`, else reused.
+fn accumulate(
+    ctx: &Ctx,
+    range: std::ops::Range<usize>,
+    matches: &mut [Match],
+    search: bool,
+) -> Acc {
     let mut acc = Acc::zero();
-    for i in range {
+    let max_d2 = ctx.max_d * ctx.max_d;
+    for (i, m) in range.zip(matches.iter_mut()) {
         let p = &ctx.src[i * ctx.stride];
         let pp = Point::from(ctx.rot * p.coords + ctx.tr);
-        let Some(nb) = ctx.map.nearest(&pp, ctx.max_d) else {
+        if search {
+            *m = ctx
+                .map
+                .nearest(&pp, ctx.max_d)
+                .map_or(Match::NONE, |nb| Match {
+                    q: nb.point,
+                    n: nb.normal,
+                    found: true,
+                });
+        }
+        // A reused correspondence is held to the same radius as a searched one.
+        if !m.found || (!search && (pp - m.q).norm_squared() > max_d2) {
             continue;
-        };
-        let d = (pp - nb.point).cast::<f64>();
+        }
+        let d = (pp - m.q).cast::<f64>();
         let x = pp.coords.cast::<f64>();
-        let n = nb.normal.cast::<f64>();
+        let n = m.n.cast::<f64>();
         if !ctx.normals.is_empty() && n.norm_squared() > 0.25 {
             let ns = (ctx.rot * ctx.normals[i * ctx.stride]).cast::<f64>();
             plane_to_plane(&mut acc, &x, &d, &n, &ns, ctx.k2);
@@ -210,33 +251,75 @@ fn plane_to_plane(
     acc.sq += r2;
 }
 
-fn accumulate_par(ctx: &Ctx, range: std::ops::Range<usize>, parts: usize) -> Acc {
+fn accumulate_par(
+    ctx: &Ctx,
+    range: std::ops::Range<usize>,
+    matches: &mut [Match],
+    search: bool,
+    parts: usize,
+) -> Acc {
     if parts <= 1 || range.len() < 512 {
-        return accumulate(ctx, range);
+        return accumulate(ctx, range, matches, search);
     }
     let mid = range.start + range.len() * (parts / 2) / parts;
+    let (lo, hi) = matches.split_at_mut(mid - range.start);
     let (a, b) = rayon::join(
-        || accumulate_par(ctx, range.start..mid, parts / 2),
-        || accumulate_par(ctx, mid..range.end, parts - parts / 2),
+        || accumulate_par(ctx, range.start..mid, lo, search, parts / 2),
+        || accumulate_par(ctx, mid..range.end, hi, search, parts - parts / 2),
     );
     a.add(b)
 }
 
-/// Aligns `src` (source frame) to `map` starting from `init` (source -> map); `normals`
-/// are the source's, used by the plane-to-plane cost (`p.cost`). Allocates nothing.
-pub fn align(
+/// The ICP solver with its correspondence buffer, sized once from `params.max_points`.
+pub struct Icp {
+    pub params: IcpParams,
+    matches: Vec<Match>,
+}
+
+impl Icp {
+    pub fn new(params: IcpParams) -> Icp {
+        let matches = vec![Match::NONE; params.max_points.max(1)];
+        Icp { params, matches }
+    }
+
+    /// Aligns `src` (source frame) to `map` starting from `init` (source -> map);
+    /// `normals` are the source's, used by the plane-to-plane cost (`params.cost`).
+    /// Allocates nothing.
+    pub fn align(
+        &mut self,
+        map: &VoxelMap,
+        src: &[Point],
+        normals: &[Normal],
+        init: &Pose,
+    ) -> IcpResult {
+        align(map, src, normals, init, &self.params, &mut self.matches)
+    }
+}
+
+/// How far (m) the step `(w, v)` applied at `pose` moves a source point at most, for source
+/// points within `reach` m of the source origin: `w x p' + v` with `p' = R p + t`.
+fn step_reach(pose: &Pose, w: &Vector3<f64>, v: &Vector3<f64>, reach: f64) -> f64 {
+    w.norm() * reach + (w.cross(&pose.translation.vector) + v).norm()
+}
+
+fn align(
     map: &VoxelMap,
     src: &[Point],
     normals: &[Normal],
     init: &Pose,
     p: &IcpParams,
+    matches: &mut [Match],
 ) -> IcpResult {
     let stride = src.len().div_ceil(p.max_points.max(1)).max(1);
-    let used = src.len() / stride;
+    let used = (src.len() / stride).min(matches.len());
     let mut res = IcpResult::unsolved(init, used);
     if used < 6 || map.is_empty() {
         return res;
     }
+    let matches = &mut matches[..used];
+    let reach = (0..used)
+        .map(|i| src[i * stride].coords.norm())
+        .fold(0.0f32, f32::max) as f64;
     let base = Ctx {
         map,
         src,
@@ -251,14 +334,18 @@ pub fn align(
         k2: p.kernel * p.kernel,
     };
     let mut pose = *init;
+    let mut search = true;
     for it in 0..p.max_iterations {
-        let acc = accumulate_par(&base.at(&pose), 0..used, p.threads);
+        let acc = accumulate_par(&base.at(&pose), 0..used, matches, search, p.threads);
         res.iterations = it + 1;
-        res.searches += 1;
+        res.searches += search as usize;
         res.information = acc.h;
         let Some((w, v)) = solve_step(&acc) else {
+            search = true;
             break;
         };
+        // Near convergence the nearest map points stay the same: no new search.
+        search = step_reach(&pose, &w, &v, reach) >= p.reuse_within;
         pose = apply_step(&pose, &w, &v);
         if w.norm() < p.min_rot_step && strong_part(&acc.h, &v, p.weak_ratio) < p.min_trans_step {
             res.converged = true;
@@ -267,8 +354,8 @@ pub fn align(
     }
     res.pose = pose;
     // The statistics describe the returned pose, not the last linearisation point.
-    let acc = accumulate_par(&base.at(&pose), 0..used, p.threads);
-    res.searches += 1;
+    let acc = accumulate_par(&base.at(&pose), 0..used, matches, search, p.threads);
+    res.searches += search as usize;
     res.inliers = acc.n;
     res.residual = if acc.n > 0 {
         (acc.sq / acc.n as f64).sqrt()
@@ -359,6 +446,73 @@ pub fn position(pose: &Pose) -> Point3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Three walls and a floor around the origin, points 0.2 m apart, with their normals.
+    fn room() -> (Vec<Point>, Vec<Normal>) {
+        let (mut pts, mut nrm) = (Vec::new(), Vec::new());
+        for i in 0..100 {
+            for j in 0..40 {
+                let (a, b) = (i as f32 * 0.2 - 10.0, j as f32 * 0.2);
+                let walls = [
+                    (Point::new(a, 8.0, b - 1.5), Normal::new(0.0, -1.0, 0.0)),
+                    (Point::new(12.0, a, b - 1.5), Normal::new(-1.0, 0.0, 0.0)),
+                    (
+                        Point::new(a, -6.0 + 0.1 * b, b - 1.5),
+                        Normal::new(0.0, 1.0, -0.1),
+                    ),
+                    (
+                        Point::new(a, a * 0.3 + b - 4.0, -1.7),
+                        Normal::new(0.0, 0.0, 1.0),
+                    ),
+                ];
+                for (p, n) in walls {
+                    pts.push(p);
+                    nrm.push(n.normalize());
+                }
+            }
+        }
+        (pts, nrm)
+    }
+
+    #[test]
+    fn reused_correspondences_reach_the_same_pose_with_fewer_searches() {
+        let (pts, nrm) = room();
+        let mut map = VoxelMap::new(100_000, 1.0, 20);
+        map.insert(&pts, &nrm, &Pose::identity());
+        let truth = Pose::identity();
+        let init = Pose::new(Vector3::new(0.15, -0.1, 0.05), Vector3::new(0.0, 0.0, 0.01));
+        let params = |reuse_within| IcpParams {
+            max_iterations: 30,
+            max_distance: 1.0,
+            kernel: 0.2,
+            min_rot_step: 1e-6,
+            min_trans_step: 1e-5,
+            max_points: 20_000,
+            threads: 2,
+            weak_ratio: 0.0,
+            cost: IcpCost::PointToPlane,
+            reuse_within,
+        };
+        let mut always = Icp::new(params(0.0));
+        let mut reuse = Icp::new(params(0.02));
+        let a = always.align(&map, &pts, &nrm, &init);
+        let b = reuse.align(&map, &pts, &nrm, &init);
+        assert!(a.converged && b.converged, "{a:?} {b:?}");
+        assert_eq!(
+            a.searches,
+            a.iterations + 1,
+            "no reuse without reuse_within"
+        );
+        assert!(b.searches < a.searches, "{} vs {}", b.searches, a.searches);
+        for r in [&a, &b] {
+            let err = (r.pose.translation.vector - truth.translation.vector).norm();
+            assert!(err < 1e-3, "{err}");
+            assert!(r.pose.rotation.angle_to(&truth.rotation) < 1e-4);
+        }
+        let gap = (a.pose.translation.vector - b.pose.translation.vector).norm();
+        assert!(gap < 1e-4, "{gap}");
+        assert_eq!(a.inliers, b.inliers);
+    }
 
     #[test]
     fn convergence_ignores_only_the_weak_directions() {

@@ -42,7 +42,7 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 
 use crate::deskew::{Deskewed, Deskewer};
 use crate::geometry::{Pose, Twist, se3_log};
-use crate::icp::{self, IcpParams, IcpResult};
+use crate::icp::{self, Icp, IcpParams, IcpResult};
 use crate::map::VoxelMap;
 use crate::pool::Pool;
 use crate::registration::{Prepared, Registration, RegistrationReport};
@@ -222,7 +222,7 @@ pub struct Odometry {
     target_pose: Option<Isometry3<f64>>,
     /// Recent sweeps in the world frame: the ICP target.
     map: VoxelMap,
-    icp: IcpParams,
+    icp: Icp,
     pose: Isometry3<f64>,
     prior: ConstantVelocity,
     /// The prediction rests on a measured (or seeded) motion and the last sweep did not
@@ -346,7 +346,7 @@ impl Odometry {
                 o.map.voxel_size,
                 o.map.points_per_voxel,
             ),
-            icp: IcpParams::map(cfg),
+            icp: Icp::new(IcpParams::map(cfg)),
             pose: Isometry3::identity(),
             prior: ConstantVelocity::default(),
             prior_trusted: false,
@@ -532,7 +532,7 @@ impl Odometry {
         st.deskew_ms += ms(t);
         let (src, normals) = (&slot.cloud.points, &slot.cloud.normals);
         let r = timed(&mut st.icp_ms, || {
-            icp::align(&self.map, src, normals, &c.pose, &self.icp)
+            self.icp.align(&self.map, src, normals, &c.pose)
         });
         st.add_icp(&r);
         let mut health = c.health;
@@ -766,7 +766,7 @@ impl Odometry {
     /// Scan-to-map ICP of the current sweep from the vote's peak (from the prediction
     /// when the vote is not usable), judged.
     fn scan_to_map(
-        &self,
+        &mut self,
         target: &Isometry3<f64>,
         vote: &Vote,
         p: &Prediction,
@@ -776,7 +776,8 @@ impl Odometry {
         let init = vote.usable.map_or(p.guess, |t| motion::chain(target, &t));
         let cloud = &self.slots[self.cur].cloud;
         let r = timed(&mut st.icp_ms, || {
-            icp::align(&self.map, &cloud.points, &cloud.normals, &init, &self.icp)
+            self.icp
+                .align(&self.map, &cloud.points, &cloud.normals, &init)
         });
         st.add_icp(&r);
         tracing::debug!(

@@ -32,7 +32,7 @@ use crate::config::Config;
 use crate::features::{FeatureSet, FeatureTimes, FpfhExtractor};
 use crate::geometry::{Pose, weighted_procrustes};
 use crate::hough::{Hough, HoughParams, HoughSummary};
-use crate::icp::{IcpParams, IcpResult, align};
+use crate::icp::{Icp, IcpParams, IcpResult};
 use crate::map::VoxelMap;
 use crate::matching::{Correspondences, Matcher};
 use crate::pool::Pool;
@@ -230,7 +230,7 @@ struct Workspace {
     /// Triplets voting within this many bins of the peak feed the re-fit.
     inlier_radius: i32,
     modes: VoteModes,
-    ip: IcpParams,
+    icp: Icp,
     pre: Preprocessor,
     fpfh: FpfhExtractor,
     matcher: Matcher,
@@ -383,7 +383,7 @@ impl Workspace {
                 2.0 * ip.max_distance,
                 cfg.icp.pair.points_per_voxel,
             ),
-            ip,
+            icp: Icp::new(ip),
             pre: Preprocessor::new(cfg),
             fpfh: FpfhExtractor::new(cfg),
             corr: matcher.new_correspondences(),
@@ -588,7 +588,7 @@ impl Workspace {
         self.map.clear();
         self.map
             .insert(&tgt.cloud.points, &tgt.cloud.normals, &Pose::identity());
-        align(&self.map, &src.cloud.points, &[], init, &self.ip)
+        self.icp.align(&self.map, &src.cloud.points, &[], init)
     }
 }
 

@@ -262,9 +262,15 @@ impl VoxelKey {
     pub fn of(p: &Point3<f32>, inv_edge: f32) -> Option<VoxelKey> {
         const L: f32 = VoxelKey::LIMIT as f32; // exact: below 2^24
         let axis = |v: f32| {
-            let c = (v * inv_edge).floor();
-            // NaN is not contained.
-            (-L..=L).contains(&c).then_some(c as i32)
+            let x = v * inv_edge;
+            // floor(x) in [-L, L] exactly when x is in [-L, L + 1); NaN is not. Inside,
+            // floor by truncation and a correction below zero: `f32::floor` is a libm call
+            // on x86-64 without SSE4.1, in the innermost loop of every grid.
+            if !(-L..L + 1.0).contains(&x) {
+                return None;
+            }
+            let t = x as i32;
+            Some(t - (x < t as f32) as i32)
         };
         let cell = [axis(p.x)?, axis(p.y)?, axis(p.z)?];
         Some(VoxelKey {
@@ -482,6 +488,40 @@ mod tests {
         assert_eq!((t.keys.as_ptr(), t.used.as_ptr()), (ps, pu));
         // Load <= 1/2.
         assert_eq!(t.keys.len(), 2048);
+    }
+
+    #[test]
+    fn voxel_key_floors_as_f32_floor() {
+        let l = VoxelKey::LIMIT as f32;
+        let mut vals = vec![
+            0.0f32,
+            -0.0,
+            1.0,
+            -1.0,
+            0.5,
+            -0.5,
+            l,
+            -l,
+            l + 0.999,
+            -l + 0.001,
+        ];
+        for i in -3000..3000 {
+            let x = i as f32 * 0.0137;
+            vals.extend([
+                x,
+                x.next_up(),
+                x.next_down(),
+                i as f32,
+                (i as f32).next_down(),
+            ]);
+        }
+        for v in vals {
+            let p = Point3::new(v, 0.0, 0.0);
+            let want = v.floor();
+            let got = VoxelKey::of(&p, 1.0).map(|k| k.cell()[0]);
+            let ok = (-l..=l).contains(&want);
+            assert_eq!(got, ok.then_some(want as i32), "{v}");
+        }
     }
 
     #[test]

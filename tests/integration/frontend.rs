@@ -316,6 +316,43 @@ fn neighbour_grid_matches_brute_force() {
 }
 
 #[test]
+fn per_cell_neighbourhoods_visit_what_point_queries_visit_in_the_same_order() {
+    let mut rng = Rng(5);
+    let pts: Vec<Point> = (0..5000)
+        .map(|_| {
+            Point::new(
+                rng.range(-8.0, 8.0),
+                rng.range(-8.0, 8.0),
+                rng.range(-2.0, 2.0),
+            )
+        })
+        .collect();
+    let mut grid = NeighbourGrid::new(pts.len());
+    grid.build(&pts, 0.9);
+    // Per point: the neighbours visited, in order, with their squared distances.
+    let mut got = vec![Vec::new(); grid.len()];
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        grid.par_each_point(&mut got, &|around, k, out: &mut Vec<(u32, f32)>| {
+            let q = grid.sorted_point(k).0;
+            around.for_each_within(&q, 0.9, |i, d2| out.push((i, d2)));
+            1
+        })
+    });
+    for (k, visited) in got.iter().enumerate() {
+        let (q, i) = grid.sorted_point(k);
+        assert_eq!(q, pts[i as usize]);
+        let mut want = Vec::new();
+        grid.for_each_within(&q, 0.9, |j, d2| want.push((j, d2)));
+        assert!(!want.is_empty());
+        assert_eq!(visited, &want, "point {i}");
+    }
+}
+
+#[test]
 fn horizontal_keypoints_get_no_descriptor_and_the_rest_are_unchanged() {
     let raw = scene(5, 20.0, 0.25);
     let mut all_cfg = Config::default();
