@@ -14,6 +14,7 @@
 //! counting sort; with one point per voxel and radii of a few voxels it visits few points.
 
 use nalgebra::{Matrix3, Point3, Vector3};
+use rayon::prelude::*;
 
 use crate::table::{FixedTable, VoxelKey};
 use crate::{Config, RawPoint};
@@ -78,7 +79,8 @@ pub struct PreprocessStats {
     /// Voxelised points produced.
     pub voxels: usize,
     /// Points whose neighbourhood was too small or degenerate for a PCA normal; they get
-    /// the unit vector towards the sensor instead.
+    /// the unit vector towards the sensor instead. Of the normals computed when preparing:
+    /// all of them, or for a lazy slot (the odometry's) the keypoints'.
     pub normal_fallbacks: usize,
 }
 
@@ -94,7 +96,6 @@ pub struct Preprocessor {
     max_r2: f32,
     inv_voxel: f32,
     max_points: usize,
-    normal_radius: f32,
     /// Voxel key -> index into `sums` / `counts`. Full: a new voxel is refused and its
     /// points counted in `voxel_overflow_points` (the cloud has no room for it anyway).
     voxels: FixedTable,
@@ -102,15 +103,20 @@ pub struct Preprocessor {
     counts: Vec<u32>,
     /// Sum of the per-point times per voxel (when given).
     tsums: Vec<f64>,
-    grid: NeighbourGrid,
-    /// Normals in the grid's order, before they go back to the cloud's.
-    sorted_normals: Vec<Normal>,
+    normals: Normals,
     /// The last voxel looked up (key, index); `NO_KEY` after a reset.
     last: (u64, usize),
 }
 
 impl Preprocessor {
     pub fn new(cfg: &Config) -> Preprocessor {
+        Preprocessor::with_normals(cfg, cfg.capacity.max_voxels)
+    }
+
+    /// A preprocessor whose own normals ([`run`](Self::run),
+    /// [`estimate_normals`](Self::estimate_normals)) have room for `normal_points` points:
+    /// a caller that keeps each cloud's normals with the cloud ([`Normals`]) needs none.
+    pub(crate) fn with_normals(cfg: &Config, normal_points: usize) -> Preprocessor {
         let p = &cfg.preprocess;
         let max_voxels = cfg.capacity.max_voxels;
         Preprocessor {
@@ -118,13 +124,11 @@ impl Preprocessor {
             max_r2: (p.max_range * p.max_range) as f32,
             inv_voxel: (1.0 / p.voxel_size) as f32,
             max_points: cfg.capacity.max_points,
-            normal_radius: (cfg.features.normal_radius * p.voxel_size) as f32,
             voxels: FixedTable::new(max_voxels),
             sums: Vec::with_capacity(max_voxels),
             counts: Vec::with_capacity(max_voxels),
             tsums: Vec::with_capacity(max_voxels),
-            grid: NeighbourGrid::new(max_voxels),
-            sorted_normals: Vec::with_capacity(max_voxels),
+            normals: Normals::new(normal_points, normal_radius(cfg)),
             last: (NO_KEY, 0),
         }
     }
@@ -279,30 +283,156 @@ impl Preprocessor {
     /// the sensor at the origin. Returns the number of fallback normals. Uses the current
     /// rayon pool; allocates nothing.
     pub fn estimate_normals(&mut self, cloud: &mut Cloud) -> usize {
+        self.normals.index(cloud);
+        self.normals.all(cloud)
+    }
+}
+
+/// The PCA normal radius of `cfg` (m).
+pub fn normal_radius(cfg: &Config) -> f32 {
+    (cfg.features.normal_radius * cfg.preprocess.voxel_size) as f32
+}
+
+/// The normals of one cloud, computed on demand from the cloud as it was indexed: its
+/// neighbour grid (which copies the points, so a later correction of the cloud's points, a
+/// second deskew, does not change them) and which normals exist. The odometry computes
+/// only the normals something reads: the keypoints' and those of the points the map
+/// stores, a fraction of the sweep once the map around the path is full.
+pub struct Normals {
+    grid: NeighbourGrid,
+    radius: f32,
+    done: Vec<bool>,
+    /// Points whose normal is computed next, and their normals.
+    todo: Vec<u32>,
+    scratch: Vec<Normal>,
+}
+
+impl Normals {
+    /// Room for clouds of up to `max_points` points; PCA radius `radius` (m).
+    pub fn new(max_points: usize, radius: f32) -> Normals {
+        Normals {
+            grid: NeighbourGrid::new(max_points),
+            radius,
+            done: Vec::with_capacity(max_points),
+            todo: Vec::with_capacity(max_points),
+            scratch: Vec::with_capacity(max_points),
+        }
+    }
+
+    /// Indexes `cloud.points`; afterwards `cloud.normals` has one zero (missing) normal per
+    /// point. Allocates nothing.
+    pub fn index(&mut self, cloud: &mut Cloud) {
         let n = cloud.points.len();
-        let r = self.normal_radius;
-        self.grid.build(&cloud.points, r);
-        let grid = &self.grid;
-        let points = &cloud.points;
-        // In the grid's order (cell by cell: one neighbourhood lookup per cell), then back
-        // to the cloud's.
-        self.sorted_normals.clear();
-        self.sorted_normals.resize(grid.len(), Normal::zeros());
-        let mut fallbacks = grid.par_each_point(&mut self.sorted_normals, &|around, k, out| {
-            point_normal(Some(around), points, grid.sorted_point(k).0, r, out)
-        });
+        self.grid.build(&cloud.points, self.radius);
         cloud.normals.clear();
         cloud.normals.resize(n, Normal::zeros());
-        for (k, nrm) in self.sorted_normals.iter().enumerate() {
+        self.done.clear();
+        self.done.resize(n, false);
+    }
+
+    /// Whether the normal of point `i` was computed since the last [`index`](Self::index).
+    pub fn has(&self, i: usize) -> bool {
+        self.done.get(i).copied().unwrap_or(false)
+    }
+
+    /// Computes every missing normal of the indexed cloud (`cloud` as given to
+    /// [`index`](Self::index), its points possibly corrected since); returns how many of
+    /// the normals computed fell back to the direction of the sensor. Uses the current
+    /// rayon pool.
+    pub fn all(&mut self, cloud: &mut Cloud) -> usize {
+        let n = self.done.len().min(cloud.normals.len());
+        if self.done[..n].iter().all(|&d| d) {
+            self.todo.clear();
+            return 0;
+        }
+        self.every_normal(cloud)
+    }
+
+    /// Computes the missing normals of the points `which` (indices into the cloud);
+    /// returns how many of the normals computed fell back to the direction of the sensor.
+    /// Uses the current rayon pool; allocates nothing.
+    pub fn at(&mut self, cloud: &mut Cloud, which: impl Iterator<Item = usize>) -> usize {
+        let n = self.done.len().min(cloud.normals.len());
+        self.todo.clear();
+        for i in which {
+            if i < n && !self.done[i] {
+                self.done[i] = true;
+                self.todo.push(i as u32);
+            }
+        }
+        // A point alone costs its own 27 cell lookups; the whole cloud, cell by cell, one
+        // lookup set per cell: beyond a third of the cloud, all of it is cheaper.
+        if 3 * self.todo.len() > n {
+            return self.every_normal(cloud);
+        }
+        self.compute_todo(cloud)
+    }
+
+    /// Every normal of the indexed cloud, cell by cell (one neighbourhood lookup per cell)
+    /// in the grid's order, then back to the cloud's order.
+    fn every_normal(&mut self, cloud: &mut Cloud) -> usize {
+        let n = self.done.len().min(cloud.normals.len());
+        let (grid, r) = (&self.grid, self.radius);
+        self.scratch.clear();
+        self.scratch.resize(grid.len(), Normal::zeros());
+        let mut fallbacks = grid.par_each_point(&mut self.scratch, &|around, k, out| {
+            point_normal(Some(around), grid.sorted_point(k).0, r, out)
+        });
+        for (k, nrm) in self.scratch.iter().enumerate() {
             cloud.normals[grid.sorted_point(k).1 as usize] = *nrm;
         }
-        for (i, out) in cloud.normals.iter_mut().enumerate() {
+        for i in 0..n {
             if !grid.is_indexed(i) {
-                let p = points[i];
-                fallbacks += point_normal(grid.around_point(&p).as_ref(), points, p, r, out);
+                fallbacks += self.unindexed_normal(cloud, i);
+            }
+        }
+        self.done[..n].fill(true);
+        self.todo.clear();
+        self.todo.extend(0..n as u32);
+        fallbacks
+    }
+
+    /// The points whose normals the last [`at`](Self::at) (or a partial
+    /// [`all`](Self::all)) computed.
+    pub fn last_computed(&self) -> &[u32] {
+        &self.todo
+    }
+
+    /// The normals of `todo`, in parallel, then into the cloud.
+    fn compute_todo(&mut self, cloud: &mut Cloud) -> usize {
+        let (grid, r) = (&self.grid, self.radius);
+        self.scratch.clear();
+        self.scratch.resize(self.todo.len(), Normal::zeros());
+        let mut fallbacks = self
+            .scratch
+            .par_iter_mut()
+            .zip(self.todo.par_iter())
+            .with_min_len(64)
+            .map(|(out, &i)| match grid.around_of(i as usize) {
+                Some((p, around)) => point_normal(Some(&around), p, r, out),
+                None => 0,
+            })
+            .sum();
+        for (&i, nrm) in self.todo.iter().zip(&self.scratch) {
+            if grid.is_indexed(i as usize) {
+                cloud.normals[i as usize] = *nrm;
+            }
+        }
+        for k in 0..self.todo.len() {
+            let i = self.todo[k] as usize;
+            if !grid.is_indexed(i) {
+                fallbacks += self.unindexed_normal(cloud, i);
             }
         }
         fallbacks
+    }
+
+    /// The normal of a point the grid did not index (beyond its capacity, or without a
+    /// cell): from the indexed points around it, if any.
+    fn unindexed_normal(&self, cloud: &mut Cloud, i: usize) -> usize {
+        let p = cloud.points[i];
+        let around = self.grid.around_point(&p);
+        point_normal(around.as_ref(), p, self.radius, &mut cloud.normals[i])
     }
 }
 
@@ -310,20 +440,15 @@ impl Preprocessor {
 /// moments (xx, xy, xz, yy, yz, zz). Offsets from `p`, not absolute coordinates, so there
 /// is no cancellation at 100 m.
 #[inline]
-fn moments(
-    around: Option<&Around>,
-    points: &[Point],
-    p: Point,
-    r: f32,
-) -> (u32, Vector3<f64>, [f64; 6]) {
+fn moments(around: Option<&Around>, p: Point, r: f32) -> (u32, Vector3<f64>, [f64; 6]) {
     let mut cnt = 0u32;
     let mut s = Vector3::<f64>::zeros();
     let mut ss = [0.0f64; 6];
     let Some(around) = around else {
         return (cnt, s, ss);
     };
-    around.for_each_within(&p, r, |j, _| {
-        let d = (points[j as usize] - p).cast::<f64>();
+    around.for_each_point_within(&p, r, |q| {
+        let d = (q - p).cast::<f64>();
         cnt += 1;
         s += d;
         ss[0] += d.x * d.x;
@@ -357,14 +482,8 @@ fn covariance(cnt: u32, s: &Vector3<f64>, ss: &[f64; 6]) -> Matrix3<f64> {
 /// The PCA normal of `p` into `out`, oriented towards the sensor; returns 1 when it falls
 /// back to the direction of the sensor (too few neighbours or a degenerate spread).
 #[inline]
-fn point_normal(
-    around: Option<&Around>,
-    points: &[Point],
-    p: Point,
-    r: f32,
-    out: &mut Normal,
-) -> usize {
-    let (cnt, s, ss) = moments(around, points, p, r);
+fn point_normal(around: Option<&Around>, p: Point, r: f32, out: &mut Normal) -> usize {
+    let (cnt, s, ss) = moments(around, p, r);
     let normal = if cnt >= 3 {
         smallest_eigenvector(&covariance(cnt, &s, &ss))
     } else {
@@ -452,8 +571,8 @@ pub struct NeighbourGrid {
     fill: Vec<u32>,
     sorted: Vec<Point>,
     sorted_idx: Vec<u32>,
-    /// Key of each cell.
-    cell_key: Vec<VoxelKey>,
+    /// Position of each input point in the sorted order (`NO_CELL`: not indexed).
+    slot_of: Vec<u32>,
     inv_cell: f32,
     max_points: usize,
 }
@@ -467,6 +586,21 @@ pub struct Around<'a> {
 }
 
 impl Around<'_> {
+    /// Calls `f(point)` for every point of these cells within `radius` of `q`, in the order
+    /// of [`for_each_within`](Self::for_each_within); the points as indexed.
+    #[inline]
+    pub fn for_each_point_within(&self, q: &Point, radius: f32, mut f: impl FnMut(&Point)) {
+        let g = self.grid;
+        let r2 = radius * radius;
+        for &(a, b) in &self.ranges {
+            for p in &g.sorted[a as usize..b as usize] {
+                if (p - q).norm_squared() <= r2 {
+                    f(p);
+                }
+            }
+        }
+    }
+
     /// Calls `f(index, squared_distance)` for every point of these cells within `radius`
     /// of `q` (`q` in the centre cell, `radius <= cell`), in the order of
     /// [`NeighbourGrid::for_each_within`].
@@ -499,7 +633,7 @@ impl NeighbourGrid {
             fill: Vec::with_capacity(max_points + 1),
             sorted: Vec::with_capacity(max_points),
             sorted_idx: Vec::with_capacity(max_points),
-            cell_key: Vec::with_capacity(max_points),
+            slot_of: Vec::with_capacity(max_points),
             inv_cell: 1.0,
             max_points,
         }
@@ -522,7 +656,6 @@ impl NeighbourGrid {
         self.cells.clear();
         self.cell_of.clear();
         self.start.clear();
-        self.cell_key.clear();
         let mut last = (NO_KEY, NO_CELL);
         for p in &points[..n] {
             let Some(key) = VoxelKey::of(p, self.inv_cell) else {
@@ -542,7 +675,6 @@ impl NeighbourGrid {
                     let inserted = self.cells.insert(key.key(), c);
                     debug_assert!(inserted.is_ok(), "at most max_points cells");
                     self.start.push(0);
-                    self.cell_key.push(key);
                     c
                 }
             };
@@ -565,12 +697,15 @@ impl NeighbourGrid {
         self.sorted.resize(acc as usize, Point::origin());
         self.sorted_idx.clear();
         self.sorted_idx.resize(acc as usize, 0);
+        self.slot_of.clear();
+        self.slot_of.resize(n, NO_CELL);
         for (i, p) in points[..n].iter().enumerate() {
             let c = self.cell_of[i];
             if c == NO_CELL {
                 continue;
             }
             let slot = self.fill[c as usize] as usize;
+            self.slot_of[i] = slot as u32;
             self.fill[c as usize] += 1;
             self.sorted[slot] = *p;
             self.sorted_idx[slot] = i as u32;
@@ -596,6 +731,19 @@ impl NeighbourGrid {
         VoxelKey::of(q, self.inv_cell).map(|centre| self.around(&centre))
     }
 
+    /// The cells around the cell of sorted point `k`.
+    #[inline]
+    fn around_sorted(&self, k: usize) -> Around<'_> {
+        match VoxelKey::of(&self.sorted[k], self.inv_cell) {
+            Some(centre) => self.around(&centre),
+            // Not reached: an indexed point has a cell.
+            None => Around {
+                grid: self,
+                ranges: heapless::Vec::new(),
+            },
+        }
+    }
+
     #[inline]
     fn around(&self, centre: &VoxelKey) -> Around<'_> {
         let mut ranges = heapless::Vec::new();
@@ -611,6 +759,17 @@ impl NeighbourGrid {
             }
         }
         Around { grid: self, ranges }
+    }
+
+    /// Input point `i` as indexed and the cells around it (`None`: not indexed).
+    #[inline]
+    pub fn around_of(&self, i: usize) -> Option<(Point, Around<'_>)> {
+        let c = *self.cell_of.get(i)?;
+        if c == NO_CELL {
+            return None;
+        }
+        let k = self.slot_of[i] as usize;
+        Some((self.sorted[k], self.around_sorted(k)))
     }
 
     /// Whether input point `i` of the last build is indexed.
@@ -648,7 +807,7 @@ impl NeighbourGrid {
         if cells.len() <= 1 || b - a <= 256 {
             let mut sum = 0;
             for c in cells {
-                let around = self.around(&self.cell_key[c]);
+                let around = self.around_sorted(self.start[c] as usize);
                 for k in self.start[c] as usize..self.start[c + 1] as usize {
                     sum += f(&around, k, &mut out[k - a as usize]);
                 }

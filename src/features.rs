@@ -130,10 +130,38 @@ impl FpfhExtractor {
     /// `capacity.max_voxels` is cut to its first `max_voxels` points.
     pub fn compute(&mut self, cloud: &Cloud, out: &mut FeatureSet) -> FeatureTimes {
         let t0 = Instant::now();
+        let n = cloud.len().min(cloud.normals.len());
+        self.select(&cloud.points[..n], out);
+        self.describe(cloud, out, t0)
+    }
+
+    /// The first step of [`compute`](Self::compute): the keypoints of `points` by position
+    /// alone into `out` (cleared first), so that only the normals
+    /// [`describe`](Self::describe) reads need computing: the keypoints' in `grid` mode,
+    /// every point's otherwise ([`needs_all_normals`](Self::needs_all_normals)).
+    pub fn select(&mut self, points: &[Point], out: &mut FeatureSet) {
         out.clear();
+        let n = points.len().min(self.capacity);
+        self.select_keypoints(&points[..n], out);
+    }
+
+    /// Whether [`describe`](Self::describe) reads the normal of every point (`all` and
+    /// `random` keypoints: the SPFH support is the whole cloud), not only the keypoints'.
+    pub fn needs_all_normals(&self) -> bool {
+        self.mode != KeypointMode::Grid
+    }
+
+    /// The second step of [`compute`](Self::compute): the FPFH of the keypoints
+    /// [`select`](Self::select) put into `out`, from `cloud`'s normals; the times count
+    /// from `t0`, the start of the selection.
+    pub fn describe(&mut self, cloud: &Cloud, out: &mut FeatureSet, t0: Instant) -> FeatureTimes {
         let n = cloud.len().min(cloud.normals.len()).min(self.capacity);
         let (pts, nrm) = (&cloud.points[..n], &cloud.normals[..n]);
-        self.select_keypoints(pts, nrm, out);
+        self.sup_nrm.clear();
+        if self.mode == KeypointMode::Grid {
+            self.sup_nrm
+                .extend(out.index.iter().map(|&i| nrm[i as usize]));
+        }
         let grid_mode = self.mode == KeypointMode::Grid;
         let (sp, sn): (&[Point], &[Normal]) = if grid_mode {
             (&self.sup_pts, &self.sup_nrm)
@@ -169,10 +197,9 @@ impl FpfhExtractor {
         }
     }
 
-    /// Fills `out.index` and `out.points` (and the support cloud in grid mode).
-    fn select_keypoints(&mut self, pts: &[Point], nrm: &[Normal], out: &mut FeatureSet) {
+    /// Fills `out.index` and `out.points` (and the support cloud's points in grid mode).
+    fn select_keypoints(&mut self, pts: &[Point], out: &mut FeatureSet) {
         self.sup_pts.clear();
-        self.sup_nrm.clear();
         match self.mode {
             KeypointMode::All => out.index.extend(0..pts.len() as u32),
             KeypointMode::Random => {
@@ -210,7 +237,6 @@ impl FpfhExtractor {
                 out.index.sort_unstable();
                 for &i in &out.index {
                     self.sup_pts.push(pts[i as usize]);
-                    self.sup_nrm.push(nrm[i as usize]);
                 }
             }
         }

@@ -198,6 +198,19 @@ impl VoxelMap {
     /// Inserts `points` (with `normals`, same length, or empty for unknown) transformed by
     /// `pose` into the map frame. Allocates nothing.
     pub fn insert(&mut self, points: &[Point], normals: &[Normal], pose: &Pose) -> InsertStats {
+        self.insert_recorded(points, normals, pose, |_, _| ())
+    }
+
+    /// [`insert`](Self::insert), calling `stored(slot, i)` for every point `points[i]` the
+    /// map stores, in map slot `slot` (for [`set_normal`](Self::set_normal): a caller
+    /// computes the normals of the stored points only).
+    pub fn insert_recorded(
+        &mut self,
+        points: &[Point],
+        normals: &[Normal],
+        pose: &Pose,
+        mut stored: impl FnMut(usize, usize),
+    ) -> InsertStats {
         self.stamp = self.stamp.wrapping_add(1);
         let mut st = InsertStats {
             evicted: self.make_room(points.len().min(self.capacity)),
@@ -217,26 +230,34 @@ impl VoxelMap {
             } else {
                 Normal::zeros()
             };
-            self.insert_point(q, n, &mut st);
+            if let Some(slot) = self.insert_point(q, n, &mut st) {
+                stored(slot, i);
+            }
         }
         st
     }
 
+    /// Sets the normal (map frame) of the point in `slot`, a slot the last insert reported.
+    pub fn set_normal(&mut self, slot: usize, normal: Normal) {
+        self.normals[slot] = normal;
+    }
+
     /// Stores one map-frame point in its voxel, unless the voxel cannot be created
     /// (`dropped`) or is full or already has a point within `min_spacing` (`skipped`).
+    /// Returns the slot it went to.
     #[inline]
-    fn insert_point(&mut self, q: Point, n: Normal, st: &mut InsertStats) {
+    fn insert_point(&mut self, q: Point, n: Normal, st: &mut InsertStats) -> Option<usize> {
         let Some(key) = VoxelKey::of(&q, self.inv) else {
             st.dropped += 1;
-            return;
+            return None;
         };
         let Some(v) = self.find_or_create(key.key()) else {
             st.dropped += 1;
-            return;
+            return None;
         };
         if !self.accepts(v, &q) {
             st.skipped += 1;
-            return;
+            return None;
         }
         let slot = v * self.per_voxel + self.vox_count[v] as usize;
         self.points[slot] = q;
@@ -245,6 +266,7 @@ impl VoxelMap {
         self.vox_stamp[v] = self.stamp;
         self.n_points += 1;
         st.added += 1;
+        Some(slot)
     }
 
     /// The voxel of `key`, created (stamped now, empty) when new; `None` when the map is

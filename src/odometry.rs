@@ -217,6 +217,8 @@ pub struct Odometry {
     /// Prepared sweeps: `slots[cur]` receives the new sweep, the other holds the last
     /// usable sweep (the vote target). Swapped, never reallocated.
     slots: [Prepared; 2],
+    /// Map slot and sweep index of each point the last map insert stored.
+    stored: Vec<(u32, u32)>,
     cur: usize,
     /// World pose of the sweep in the target slot (`None` before the first usable sweep).
     target_pose: Option<Isometry3<f64>>,
@@ -236,6 +238,29 @@ pub struct Odometry {
 }
 
 /// Milliseconds since `t`.
+/// Inserts `slot`'s cloud at `pose` into `map` and computes the normals of the points the
+/// map stored (the others are never read); `stored` is scratch for their slots.
+fn insert_into_map(
+    map: &mut VoxelMap,
+    slot: &mut Prepared,
+    pose: &Pose,
+    stored: &mut Vec<(u32, u32)>,
+) {
+    stored.clear();
+    map.insert_recorded(&slot.cloud.points, &[], pose, |m, i| {
+        stored.push((m as u32, i as u32))
+    });
+    slot.ensure_normals(stored.iter().map(|&(_, i)| i as usize));
+    let rot = pose
+        .rotation
+        .to_rotation_matrix()
+        .into_inner()
+        .cast::<f32>();
+    for &(m, i) in stored.iter() {
+        map.set_normal(m as usize, rot * slot.cloud.normals[i as usize]);
+    }
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -332,13 +357,20 @@ impl Odometry {
         let mut reg_cfg = cfg.clone();
         reg_cfg.refine.icp = false;
         let reg = Registration::new(&reg_cfg)?;
-        let slots = [reg.new_prepared(), reg.new_prepared()];
+        let mut slots = [reg.new_prepared(), reg.new_prepared()];
+        // Point-to-plane reads the map's normals only: a sweep needs the normals of its
+        // keypoints and of the points the map stores. Plane-to-plane reads every source
+        // point's.
+        for s in &mut slots {
+            s.set_lazy_normals(cfg.icp.map.cost == crate::config::IcpCost::PointToPlane);
+        }
         Ok(Odometry {
             cfg: o.clone(),
             deskewer: Deskewer::new(&cfg.deskew, cfg.capacity.max_points),
             deskewed_with: None,
             reg,
             slots,
+            stored: Vec::with_capacity(cfg.capacity.max_voxels),
             cur: 0,
             target_pose: None,
             map: VoxelMap::new(
@@ -529,6 +561,7 @@ impl Odometry {
         }
         let slot = &mut self.slots[self.cur];
         self.deskewer.correct(&prior, &measured, &mut slot.cloud);
+        slot.corrected(&prior, &measured);
         st.deskew_ms += ms(t);
         let (src, normals) = (&slot.cloud.points, &slot.cloud.normals);
         let r = timed(&mut st.icp_ms, || {
@@ -627,9 +660,9 @@ impl Odometry {
         }
         self.deskewer
             .correct(&Twist::default(), measured, &mut first.cloud);
+        first.corrected(&Twist::default(), measured);
         self.map.clear();
-        self.map
-            .insert(&first.cloud.points, &first.cloud.normals, &target);
+        insert_into_map(&mut self.map, first, &target, &mut self.stored);
     }
 
     /// Step 4: chains the estimate and feeds the motion model. A measured motion updates
@@ -667,9 +700,8 @@ impl Odometry {
         // A fallback pose is only a prediction: it must not corrupt the map (unless there
         // is no map to corrupt yet).
         if status != Status::Fallback || self.map.is_empty() {
-            let s = &self.slots[self.cur];
-            self.map
-                .insert(&s.cloud.points, &s.cloud.normals, &self.pose);
+            let s = &mut self.slots[self.cur];
+            insert_into_map(&mut self.map, s, &self.pose, &mut self.stored);
         }
         self.target_pose = Some(self.pose);
         self.cur = 1 - self.cur;
@@ -816,6 +848,8 @@ impl Odometry {
         st: &mut StageTimes,
     ) -> Option<Candidate> {
         let t = vote.usable?;
+        // The pair's ICP reads every target normal.
+        self.slots[1 - self.cur].ensure_all_normals();
         let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
         let ir = timed(&mut st.icp_ms, || self.reg.polish(src, tgt, &t));
         st.add_icp(&ir);

@@ -27,10 +27,10 @@ use std::time::Instant;
 use nalgebra::Matrix3;
 use serde::Serialize;
 
-use crate::cloud::{Cloud, PreprocessStats, Preprocessor};
+use crate::cloud::{Cloud, Normals, PreprocessStats, Preprocessor, normal_radius};
 use crate::config::Config;
 use crate::features::{FeatureSet, FeatureTimes, FpfhExtractor};
-use crate::geometry::{Pose, weighted_procrustes};
+use crate::geometry::{Pose, Twist, se3_exp, weighted_procrustes};
 use crate::hough::{Hough, HoughParams, HoughSummary};
 use crate::icp::{Icp, IcpParams, IcpResult};
 use crate::map::VoxelMap;
@@ -50,6 +50,63 @@ pub struct Prepared {
     pub prepare_ms: f64,
     /// The same time by step.
     pub times: PrepareTimes,
+    /// The cloud's normals, computed when prepared or, for a [lazy](Self::set_lazy_normals)
+    /// slot, on demand.
+    normals: Normals,
+    lazy: bool,
+    /// A correction applied to the cloud's points since it was prepared, as (before,
+    /// after) velocities: a normal computed later from the points as prepared turns with
+    /// it, as the ones computed before did.
+    turn: Option<(Twist, Twist)>,
+}
+
+impl Prepared {
+    /// Lazy: preparing computes only the normals the descriptors read (the keypoints' in
+    /// `grid` mode); the others stay zero until [`ensure_normals`](Self::ensure_normals)
+    /// or [`ensure_all_normals`](Self::ensure_all_normals) computes them, from the cloud as
+    /// it was prepared. The odometry's slots are lazy: its map stores a fraction of each
+    /// sweep, and only those points need a normal.
+    pub fn set_lazy_normals(&mut self, lazy: bool) {
+        self.lazy = lazy;
+    }
+
+    /// Computes the missing normals of the points `which`; returns the fallbacks among
+    /// them. Uses the current rayon pool; allocates nothing.
+    pub fn ensure_normals(&mut self, which: impl Iterator<Item = usize>) -> usize {
+        let fallbacks = self.normals.at(&mut self.cloud, which);
+        self.turn_new_normals();
+        fallbacks
+    }
+
+    /// Computes every missing normal; returns the fallbacks among them.
+    pub fn ensure_all_normals(&mut self) -> usize {
+        let fallbacks = self.normals.all(&mut self.cloud);
+        self.turn_new_normals();
+        fallbacks
+    }
+
+    /// Records that the cloud's points (with their times, `cloud.times`) were moved by
+    /// [`crate::deskew::Deskewer::correct`] from the velocity `before` to `after`; the
+    /// normals it turned were the ones computed then.
+    pub fn corrected(&mut self, before: &Twist, after: &Twist) {
+        self.turn = Some((*before, *after));
+    }
+
+    /// Turns the normals just computed by the recorded correction at each point's time.
+    fn turn_new_normals(&mut self) {
+        let Some((before, after)) = self.turn else {
+            return;
+        };
+        let Cloud { normals, times, .. } = &mut self.cloud;
+        for &i in self.normals.last_computed() {
+            let (Some(n), Some(&t)) = (normals.get_mut(i as usize), times.get(i as usize)) else {
+                continue;
+            };
+            let t = t as f64;
+            let rot = (se3_exp(&after.scaled(t)) * se3_exp(&before.scaled(-t))).rotation;
+            *n = (rot * n.cast::<f64>()).cast::<f32>();
+        }
+    }
 }
 
 /// Wall time of the steps of preparing a sweep (ms).
@@ -232,6 +289,9 @@ struct Workspace {
     modes: VoteModes,
     icp: Icp,
     pre: Preprocessor,
+    /// Points of a prepared cloud (`capacity.max_voxels`) and the PCA normal radius (m).
+    capacity: usize,
+    normal_radius: f32,
     fpfh: FpfhExtractor,
     matcher: Matcher,
     corr: Correspondences,
@@ -284,6 +344,9 @@ impl Registration {
             stats: PreprocessStats::default(),
             prepare_ms: 0.0,
             times: PrepareTimes::default(),
+            normals: Normals::new(self.ws.capacity, self.ws.normal_radius),
+            lazy: false,
+            turn: None,
         }
     }
 
@@ -384,7 +447,10 @@ impl Workspace {
                 cfg.icp.pair.points_per_voxel,
             ),
             icp: Icp::new(ip),
-            pre: Preprocessor::new(cfg),
+            // Each prepared cloud keeps its own normals.
+            pre: Preprocessor::with_normals(cfg, 0),
+            capacity: cfg.capacity.max_voxels,
+            normal_radius: normal_radius(cfg),
             fpfh: FpfhExtractor::new(cfg),
             corr: matcher.new_correspondences(),
             matcher,
@@ -393,20 +459,48 @@ impl Workspace {
 
     fn prepare(&mut self, raw: &[RawPoint], times: Option<&[f32]>, out: &mut Prepared) {
         let t0 = Instant::now();
+        out.turn = None;
         out.stats = self.pre.voxelize_timed(raw, times, &mut out.cloud);
+        let voxel_ms = ms(t0);
         let t1 = Instant::now();
-        out.stats.normal_fallbacks = self.pre.estimate_normals(&mut out.cloud);
-        let t2 = Instant::now();
-        let f = if out.cloud.len() >= MIN_POINTS {
-            self.fpfh.compute(&out.cloud, &mut out.features)
+        out.normals.index(&mut out.cloud);
+        let describe = out.cloud.len() >= MIN_POINTS;
+        let (mut f, normals_ms) = if out.lazy && !self.fpfh.needs_all_normals() {
+            // Keypoints by position, then only their normals, then the descriptors.
+            let index_ms = ms(t1);
+            let t = Instant::now();
+            self.fpfh.select(&out.cloud.points, &mut out.features);
+            let selection_ms = ms(t);
+            let t = Instant::now();
+            let keypoints = out.features.index.iter().map(|&i| i as usize);
+            out.stats.normal_fallbacks = out.normals.at(&mut out.cloud, keypoints);
+            let normals_ms = index_ms + ms(t);
+            let mut f = FeatureTimes::default();
+            if describe {
+                f = self
+                    .fpfh
+                    .describe(&out.cloud, &mut out.features, Instant::now());
+            }
+            f.keypoints_ms += selection_ms;
+            (f, normals_ms)
         } else {
-            out.features.clear();
-            FeatureTimes::default()
+            out.stats.normal_fallbacks = out.normals.all(&mut out.cloud);
+            let normals_ms = ms(t1);
+            let f = if describe {
+                self.fpfh.compute(&out.cloud, &mut out.features)
+            } else {
+                FeatureTimes::default()
+            };
+            (f, normals_ms)
         };
+        if !describe {
+            out.features.clear();
+            f = FeatureTimes::default();
+        }
         out.prepare_ms = ms(t0);
         out.times = PrepareTimes {
-            voxel_ms: (t1 - t0).as_secs_f64() * 1e3,
-            normals_ms: (t2 - t1).as_secs_f64() * 1e3,
+            voxel_ms,
+            normals_ms,
             keypoints_ms: f.keypoints_ms,
             spfh_ms: f.spfh_ms,
             fpfh_ms: f.fpfh_ms,

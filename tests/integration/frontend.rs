@@ -5,7 +5,9 @@ use crate::common;
 
 use std::collections::HashSet;
 
-use houghlo::cloud::{Cloud, NeighbourGrid, Point, Preprocessor, smallest_eigenvector};
+use houghlo::cloud::{
+    Cloud, NeighbourGrid, Normal, Normals, Point, Preprocessor, normal_radius, smallest_eigenvector,
+};
 use houghlo::config::KeypointMode;
 use houghlo::features::{FeatureSet, FpfhExtractor};
 use houghlo::matching::{Matcher, nearest_naive};
@@ -350,6 +352,42 @@ fn per_cell_neighbourhoods_visit_what_point_queries_visit_in_the_same_order() {
         assert!(!want.is_empty());
         assert_eq!(visited, &want, "point {i}");
     }
+}
+
+#[test]
+fn normals_on_demand_equal_the_eager_ones() {
+    let raw = scene(5, 20.0, 0.25);
+    let cfg = Config::default();
+    let mut pre = Preprocessor::new(&cfg);
+    let mut eager = pre.new_cloud();
+    pre.run(&raw, &mut eager);
+    let mut lazy = pre.new_cloud();
+    pre.voxelize(&raw, &mut lazy);
+    assert_eq!(lazy.points, eager.points);
+    let mut normals = Normals::new(cfg.capacity.max_voxels, normal_radius(&cfg));
+    normals.index(&mut lazy);
+    let n = lazy.points.len();
+    let some = || (0..n).step_by(7);
+    normals.at(&mut lazy, some());
+    assert_eq!(normals.last_computed().len(), some().count());
+    for i in 0..lazy.len() {
+        if i % 7 == 0 {
+            assert!(normals.has(i));
+            assert_eq!(lazy.normals[i], eager.normals[i], "point {i}");
+        } else {
+            assert!(!normals.has(i));
+            assert_eq!(lazy.normals[i], Normal::zeros());
+        }
+    }
+    // Computed once: asking again computes nothing.
+    normals.at(&mut lazy, some());
+    assert!(normals.last_computed().is_empty());
+    normals.all(&mut lazy);
+    assert_eq!(lazy.normals, eager.normals);
+    // A large share is computed for the whole cloud at once, with the same values.
+    normals.index(&mut lazy);
+    normals.at(&mut lazy, (0..n).step_by(2));
+    assert_eq!(lazy.normals, eager.normals);
 }
 
 #[test]
