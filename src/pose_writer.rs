@@ -1,13 +1,16 @@
-//! Trajectory files written off the hot thread: the odometry thread hands each pose to a
-//! writer thread through a lock-free single-producer single-consumer queue
-//! (`heapless::spsc`, capacity [`QUEUE`], a compile-time bound: no allocation, no lock),
-//! and the writer thread appends it to the segment's KITTI poses file as it arrives, so a
-//! crash loses at most the poses still queued, and file I/O never stalls a sweep.
+//! Trajectory files: segment 0 goes to `poses.txt`, segment `N > 0` to `poses_segN.txt`,
+//! one KITTI line (cam0 frame, via `Tr`) per pose, in order ([`Trajectory`]).
 //!
-//! Files: segment 0 goes to `poses.txt`, segment `N > 0` to `poses_segN.txt`, one KITTI
-//! line (cam0 frame, via `Tr`) per pose, in order. When the queue is full (the disk is
-//! slower than the sensor for [`QUEUE`] sweeps), the producer waits for room: no pose is
-//! dropped; the waits are counted ([`Producer::stalls`]).
+//! Two ways to write them:
+//! - [`Trajectory::push`] on the calling thread, flushed per pose (`houghlo track`: a pose
+//!   is on disk before it is published, so whatever a listener saw survives a kill);
+//! - [`write_in_background`]: the odometry thread hands each pose to a writer thread
+//!   through a lock-free single-producer single-consumer queue (`heapless::spsc`, capacity
+//!   [`QUEUE`], a compile-time bound: no allocation, no lock), and the writer appends it as
+//!   it arrives, so file I/O never stalls a sweep and a crash loses at most the poses still
+//!   queued. When the queue is full (the disk is slower than the sensor for [`QUEUE`]
+//!   sweeps), the producer waits for room: no pose is dropped; the waits are counted
+//!   ([`Producer::stalls`]).
 
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -122,24 +125,22 @@ fn drain(
     tr: &Matrix4<f64>,
     done: &AtomicBool,
 ) -> Result<Written> {
-    let mut files = Files::default();
+    let mut files = Trajectory::new(dir, tr);
     let mut failed: Option<Error> = None;
     loop {
         // Read `done` before draining: a pose queued before `done` was set is seen below.
         let finished = done.load(Ordering::Acquire);
         while let Some(rec) = rx.dequeue() {
             if failed.is_none()
-                && let Err(e) = files.append(dir, tr, &rec)
+                && let Err(e) = files.append(&rec)
             {
                 failed = Some(e);
             }
         }
-        for (path, _, w) in &mut files.open {
-            if failed.is_none()
-                && let Err(e) = w.flush()
-            {
-                failed = Some(Error::io(path.as_path(), e));
-            }
+        if failed.is_none()
+            && let Err(e) = files.flush()
+        {
+            failed = Some(e);
         }
         if finished {
             break;
@@ -148,31 +149,60 @@ fn drain(
     }
     match failed {
         Some(e) => Err(e),
-        None => Ok(Written {
-            files: files.open.into_iter().map(|(p, n, _)| (p, n)).collect(),
-        }),
+        None => Ok(files.written()),
     }
 }
 
-/// The open segment files. Appending a pose allocates nothing (the line is formatted
-/// straight into the file's buffer): the process's allocation counters, which `houghlo
-/// track` reads around each sweep, see no writer activity between segment changes.
-#[derive(Default)]
-struct Files {
+/// The trajectory files of a run in one directory: segment 0 in `poses.txt`, segment
+/// `N > 0` in `poses_segN.txt`, one KITTI line (cam0, via `Tr`) per pose, in order.
+/// Appending a pose allocates nothing (the line is formatted straight into the file's
+/// buffer): the process's allocation counters, which `houghlo track` reads around each
+/// sweep, see nothing from it between segment changes.
+pub struct Trajectory {
+    dir: PathBuf,
+    tr: Matrix4<f64>,
     /// (path, poses written, writer) per segment seen, in order of first pose.
     open: Vec<(PathBuf, u64, BufWriter<std::fs::File>)>,
     /// Segment and index into `open` of the last pose.
     current: Option<(u64, usize)>,
 }
 
-impl Files {
-    fn append(&mut self, dir: &Path, tr: &Matrix4<f64>, rec: &PoseRecord) -> Result<()> {
+impl Trajectory {
+    /// Files in `dir` (an existing directory), `tr`: velodyne -> cam0; each segment's file
+    /// is created at its first pose.
+    pub fn new(dir: &Path, tr: &Matrix4<f64>) -> Trajectory {
+        Trajectory {
+            dir: dir.to_path_buf(),
+            tr: *tr,
+            open: Vec::new(),
+            current: None,
+        }
+    }
+
+    /// As [`Trajectory::new`], and creates segment 0's `poses.txt` now: a path that cannot
+    /// be written fails before any sweep is tracked.
+    pub fn create(dir: &Path, tr: &Matrix4<f64>) -> Result<Trajectory> {
+        let mut t = Trajectory::new(dir, tr);
+        t.open_segment(0)?;
+        Ok(t)
+    }
+
+    /// Appends the pose to its segment's file and flushes that file: once this returns,
+    /// the line is in the kernel's hands and survives a kill of the process.
+    pub fn push(&mut self, rec: &PoseRecord) -> Result<()> {
+        let k = self.append(rec)?;
+        let (path, _, w) = &mut self.open[k];
+        w.flush().map_err(|e| Error::io(path.as_path(), e))
+    }
+
+    /// Appends the pose to its segment's file (buffered); returns the file's index.
+    fn append(&mut self, rec: &PoseRecord) -> Result<usize> {
         let k = match self.current {
             Some((seg, k)) if seg == rec.segment => k,
-            _ => self.open_segment(dir, rec.segment)?,
+            _ => self.open_segment(rec.segment)?,
         };
         let (path, n, w) = &mut self.open[k];
-        let cam = kitti::velo_to_cam(&rec.pose.to_homogeneous(), tr);
+        let cam = kitti::velo_to_cam(&rec.pose.to_homogeneous(), &self.tr);
         let mut line = IoFmt { w, err: None };
         let ok = kitti::write_pose_fields(&mut line, &cam)
             .and_then(|()| std::fmt::Write::write_char(&mut line, '\n'));
@@ -183,11 +213,26 @@ impl Files {
             return Err(Error::io(path.as_path(), e));
         }
         *n += 1;
+        Ok(k)
+    }
+
+    /// Flushes every file.
+    pub fn flush(&mut self) -> Result<()> {
+        for (path, _, w) in &mut self.open {
+            w.flush().map_err(|e| Error::io(path.as_path(), e))?;
+        }
         Ok(())
     }
 
-    fn open_segment(&mut self, dir: &Path, segment: u64) -> Result<usize> {
-        let path = segment_file(dir, segment);
+    /// The files so far, in segment order, with their pose counts.
+    pub fn written(&self) -> Written {
+        Written {
+            files: self.open.iter().map(|(p, n, _)| (p.clone(), *n)).collect(),
+        }
+    }
+
+    fn open_segment(&mut self, segment: u64) -> Result<usize> {
+        let path = segment_file(&self.dir, segment);
         let k = match self.open.iter().position(|(p, _, _)| *p == path) {
             Some(k) => k,
             None => {

@@ -723,7 +723,7 @@ fn published_times_round_trip_exactly_and_poses_report_the_deskew() {
         };
         t.in_pool(|t| {
             let ep = Endpoints::open("houghlo-test-timed-track", &tcfg)?;
-            t.run(&ep, &opts, &mut |_| {}, &mut |_| {})
+            t.run(&ep, &opts, &mut |_| {}, &mut |_| Ok(()))
         })
         .unwrap();
         t.counts
@@ -1014,4 +1014,103 @@ fn another_wire_version_on_the_prefix_is_named_in_the_error() {
             && err.contains("IncompatibleTypes"),
         "{err}"
     );
+}
+
+/// `kill -9` of the tracker mid-stream: every pose it had published is already in
+/// `poses.txt` (written and flushed before the publish), each line a whole KITTI pose, and
+/// the lines are the poses `replay` computes for the same sweeps.
+#[test]
+fn killed_tracker_leaves_every_published_pose_on_disk() {
+    let n = 60;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("kill9");
+    let out = tmp.path().join("track");
+    let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre]);
+    poses.wait_ready();
+    let mut track = Proc::spawn(
+        "track",
+        &["track", "--prefix", &pre, "--out", out.to_str().unwrap()],
+    );
+    track.wait_ready();
+    // Created before the first sweep.
+    assert!(out.join("poses.txt").is_file());
+    let root_s = root.to_str().unwrap();
+    let _publ = Proc::spawn(
+        "publish",
+        &[
+            "publish", "--prefix", &pre, "--kitti", root_s, "--seq", "00", "--rate", "0",
+        ],
+    );
+    poses.wait_for("10 poses", TIMEOUT, |o, _| o.len() >= 10);
+    track.child.kill().unwrap(); // SIGKILL: no chance to write anything more
+    track.wait_exit(TIMEOUT);
+    // Poses the listener prints from now on were published before the kill as well.
+    std::thread::sleep(Duration::from_millis(300));
+    let seen = poses.stdout();
+    let last_seq: usize = seen
+        .iter()
+        .map(|l| field(l, "seq").parse::<usize>().unwrap())
+        .max()
+        .unwrap();
+    assert!(last_seq < n, "the tracker was killed before the last sweep");
+
+    let text = std::fs::read_to_string(out.join("poses.txt")).unwrap();
+    assert!(text.ends_with('\n'), "a partial last line: {text:?}");
+    let lines: Vec<&str> = text.lines().collect();
+    for (k, l) in lines.iter().enumerate() {
+        let v: Vec<f64> = l.split(' ').map(|x| x.parse().unwrap()).collect();
+        assert!(
+            v.len() == 12 && v.iter().all(|x| x.is_finite()),
+            "line {k}: {l}"
+        );
+    }
+    // Rate 0 skips nothing: pose seq k is line k.
+    assert!(
+        lines.len() > last_seq && lines.len() >= seen.len(),
+        "{} lines on disk, the listener saw {} poses up to seq {last_seq}",
+        lines.len(),
+        seen.len()
+    );
+
+    let rout = tmp.path().join("replay");
+    let mut replay = Proc::spawn(
+        "replay",
+        &[
+            "replay",
+            "--kitti",
+            root_s,
+            "--seq",
+            "00",
+            "--frames",
+            &lines.len().to_string(),
+            "--out",
+            rout.to_str().unwrap(),
+        ],
+    );
+    replay.assert_success();
+    let want = std::fs::read_to_string(rout.join("00.txt")).unwrap();
+    assert_eq!(
+        text, want,
+        "the killed tracker's poses differ from replay's"
+    );
+}
+
+/// `track --out FILE` where FILE is a regular file: refused at start, naming it.
+#[test]
+fn track_refuses_an_output_directory_that_is_a_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("a-file");
+    std::fs::write(&file, "keep").unwrap();
+    let out = Command::new(common::houghlo_bin())
+        .args(["track", "--prefix", &prefix("out_file"), "--out"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert_eq!(
+        stderr.trim(),
+        format!("error: output directory {} is a file", file.display())
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep");
 }

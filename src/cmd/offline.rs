@@ -84,6 +84,17 @@ impl Files {
     }
 }
 
+/// Creates an output directory (and its parents); an existing file at `dir` is refused
+/// with a message that says so, rather than the OS's "File exists".
+pub fn create_dir(dir: &Path) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        !dir.exists() || dir.is_dir(),
+        "output directory {} is a file",
+        dir.display()
+    );
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
+}
+
 /// The estimate and stats files of a run, open from its start.
 struct Outputs {
     poses: (std::io::BufWriter<std::fs::File>, PathBuf),
@@ -94,13 +105,7 @@ impl Outputs {
     /// Creates the directory and both files (the stats with its header): a path that cannot
     /// be written fails here, before any work.
     fn create(files: &Files) -> anyhow::Result<Outputs> {
-        anyhow::ensure!(
-            !files.dir.exists() || files.dir.is_dir(),
-            "output directory {} is a file",
-            files.dir.display()
-        );
-        std::fs::create_dir_all(&files.dir)
-            .with_context(|| format!("creating {}", files.dir.display()))?;
+        create_dir(&files.dir)?;
         let open = |p: &Path| -> anyhow::Result<_> {
             let f =
                 std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;

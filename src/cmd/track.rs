@@ -1,6 +1,7 @@
 //! `houghlo track`: the odometry process. Receives sweeps over iceoryx2, runs the odometry
 //! on each sample in shared memory and publishes one pose per sweep.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -8,7 +9,7 @@ use anyhow::Context;
 use houghlo::ipc::Endpoints;
 use houghlo::ipc::tracker::{TrackOptions, Tracker};
 use houghlo::kitti;
-use houghlo::pose_writer::{self, PoseRecord, Queue as PoseQueue};
+use houghlo::pose_writer::Trajectory;
 
 use super::args::DeskewArg;
 use super::publish::{IpcArgs, node_name};
@@ -19,8 +20,9 @@ pub struct Args {
     pub ipc: IpcArgs,
     #[command(flatten)]
     pub deskew: DeskewArg,
-    /// Write the trajectory here on exit: `poses.txt` (first segment, KITTI cam0 format),
-    /// `poses_segN.txt` for later segments, `track.json` (counts).
+    /// Output directory: `poses.txt` (first segment, KITTI cam0 format) and
+    /// `poses_segN.txt` for later segments, a line per pose as it is tracked; `track.json`
+    /// (counts) on exit.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// calib.txt whose Tr converts velodyne poses to cam0 (default: KITTI seq 00-02).
@@ -43,9 +45,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Some(p) => kitti::read_calib_tr(p)?,
         None => kitti::default_tr(),
     };
-    if let Some(out) = &a.out {
-        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    }
+    // The outputs are created before the first sweep (a path that cannot be written fails
+    // now, not after the work), and each pose is written and flushed before it is
+    // published: a kill or a later error leaves every pose computed so far on disk.
+    let mut outputs = match &a.out {
+        Some(out) => {
+            super::offline::create_dir(out)?;
+            let json = out.join("track.json");
+            let f = std::fs::File::create(&json)
+                .with_context(|| format!("creating {}", json.display()))?;
+            Some((Trajectory::create(out, &tr)?, f, json))
+        }
+        None => None,
+    };
     let mut tracker = Tracker::new(&cfg)?;
     let opts = TrackOptions {
         count: a.count,
@@ -53,35 +65,29 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         reap_interval: Duration::from_millis(a.reap_ms.max(10)),
         ..TrackOptions::default()
     };
+    let mut trajectory = outputs.as_mut().map(|(t, _, _)| t);
     // The whole service loop runs on the odometry's pool thread, ports included: then a
     // sweep's receive -> push allocates nothing (`track.json` counts it, and the one
-    // allocation iceoryx2 0.10 makes per pose publish separately).
-    let serve = |tracker: &mut Tracker, poses: &mut (dyn FnMut(PoseRecord) + Send)| {
-        tracker.in_pool(|tracker| {
-            let ep = Endpoints::open(&node_name("track"), &cfg)?;
-            tracker.run(&ep, &opts, &mut |e| eprintln!("track: {e}"), poses)
-        })
-    };
-    let Some(out) = &a.out else {
-        serve(&mut tracker, &mut |_| {})?;
-        print_counts(&tracker);
-        return Ok(());
-    };
-    // With --out, each pose goes to its segment's file as it is tracked, written by a
-    // writer thread: file I/O stays off the odometry thread, and poses written before a
-    // failure are kept.
-    let mut queue = PoseQueue::new();
-    let (result, written) = pose_writer::write_in_background(&mut queue, out, &tr, |p| {
-        let r = serve(&mut tracker, &mut |rec| p.send(rec));
-        (r, p.stalls())
+    // allocation iceoryx2 0.10 makes per pose publish separately). One flushed line per
+    // pose costs one write to the page cache on that thread, about what waking a writer
+    // thread would cost, and it allocates nothing.
+    let result = tracker.in_pool(|tracker| {
+        let ep = Endpoints::open(&node_name("track"), &cfg)?;
+        tracker.run(
+            &ep,
+            &opts,
+            &mut |e| eprintln!("track: {e}"),
+            &mut |rec| match trajectory.as_deref_mut() {
+                Some(t) => t.push(&rec),
+                None => Ok(()),
+            },
+        )
     });
-    let (result, stalls) = result;
-    let json = out.join("track.json");
-    let mut counts = serde_json::to_value(tracker.counts)?;
-    counts["pose_writer_stalls"] = stalls.into();
-    let text = serde_json::to_string_pretty(&counts)?;
-    std::fs::write(&json, text).with_context(|| format!("writing {}", json.display()))?;
-    written?;
+    if let Some((_, mut f, json)) = outputs {
+        let text = serde_json::to_string_pretty(&tracker.counts)?;
+        f.write_all(text.as_bytes())
+            .with_context(|| format!("writing {}", json.display()))?;
+    }
     result?;
     print_counts(&tracker);
     Ok(())

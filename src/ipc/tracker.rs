@@ -358,16 +358,17 @@ impl Tracker {
     }
 
     /// Serves sweeps on `ep` until `opts.count` poses were published or SIGINT/SIGTERM.
-    /// `poses` gets every pose after it is published (e.g. a [`pose_writer`] producer, so
-    /// the trajectory file is written off this thread).
+    /// `poses` gets every pose before it is published (e.g. [`Trajectory::push`], so a
+    /// pose any listener saw is on disk); its error ends the run, that pose unpublished.
+    /// It runs on the service thread: an allocating `poses` shows in `allocs_publish`.
     ///
-    /// [`pose_writer`]: crate::pose_writer
+    /// [`Trajectory::push`]: crate::pose_writer::Trajectory::push
     pub fn run(
         &mut self,
         ep: &Endpoints,
         opts: &TrackOptions,
         events: &mut dyn FnMut(TrackEvent),
-        poses: &mut dyn FnMut(PoseRecord),
+        poses: &mut dyn FnMut(PoseRecord) -> Result<()>,
     ) -> Result<()> {
         let counting = crate::alloc::is_installed();
         if counting {
@@ -462,6 +463,10 @@ impl Tracker {
                     // Release the shared-memory sample before answering.
                     drop(sample);
                     let a1 = crate::alloc::snapshot();
+                    if let Err(e) = poses(self.last_record()) {
+                        failure = Some(e);
+                        return CallbackProgression::Stop;
+                    }
                     msg.pose_sent_ns = wall_ns();
                     if let Some(board) = &pose_board {
                         board.update(msg);
@@ -474,7 +479,6 @@ impl Tracker {
                         failure = Some(ipc_err("notify pose", e));
                         return CallbackProgression::Stop;
                     }
-                    poses(self.last_record());
                     if counting && self.counts.poses > opts.warmup {
                         let a2 = crate::alloc::snapshot();
                         let ours = a1.since(&a0).allocs;
