@@ -1114,3 +1114,95 @@ fn track_refuses_an_output_directory_that_is_a_file() {
     );
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep");
 }
+
+/// A 3-byte `.bin` in the middle of the sequence: `publish` warns, naming the file and
+/// the reason, and goes on; the tracker answers that sweep `rejected` (reason
+/// `unreadable`) and writes one pose per sweep, the same trajectory `replay` writes.
+#[test]
+fn publish_goes_on_past_an_unreadable_sweep() {
+    let n = 12;
+    let (tmp, root) = dataset(n);
+    let bad = root.join("sequences/00/velodyne/000005.bin");
+    std::fs::write(&bad, [1u8, 2, 3]).unwrap();
+    let pre = prefix("unreadable");
+    let out = tmp.path().join("track");
+    let ns = n.to_string();
+    let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre, "--count", &ns]);
+    poses.wait_ready();
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            &ns,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let root_s = root.to_str().unwrap();
+    let mut publ = Proc::spawn(
+        "publish",
+        &[
+            "publish", "--prefix", &pre, "--kitti", root_s, "--seq", "00", "--rate", "0",
+        ],
+    );
+    publ.assert_success();
+    track.assert_success();
+    poses.assert_success();
+
+    let warn = publ.stderr();
+    let line = warn
+        .lines()
+        .find(|l| l.contains("000005.bin"))
+        .unwrap_or_else(|| panic!("no warning naming the file: {warn}"));
+    assert!(
+        line.contains("seq 5") && line.contains("not a multiple of 16"),
+        "{line}"
+    );
+    let summary = publ.stdout().join("\n");
+    assert!(summary.contains(&format!("sent {n} sweeps")), "{summary}");
+    assert!(summary.contains("unreadable 1"), "{summary}");
+    let lines = poses.stdout();
+    assert_eq!(lines.len(), n, "{lines:?}");
+    for (k, l) in lines.iter().enumerate() {
+        assert_eq!(field(l, "seq"), k.to_string(), "{l}");
+        assert_eq!(field(l, "seg"), "0", "{l}");
+        let rejected = l.split_whitespace().nth(6) == Some("rejected");
+        assert_eq!(rejected, k == 5, "{l}");
+        if rejected {
+            assert_eq!(field(l, "reason"), "unreadable", "{l}");
+        }
+    }
+    let c = track_counts(&out);
+    assert_eq!(
+        (
+            c["poses"].as_u64(),
+            c["rejected"].as_u64(),
+            c["skipped"].as_u64()
+        ),
+        (Some(n as u64), Some(1), Some(0)),
+        "{c}"
+    );
+
+    let rout = tmp.path().join("replay");
+    let mut replay = Proc::spawn(
+        "replay",
+        &[
+            "replay",
+            "--kitti",
+            root_s,
+            "--seq",
+            "00",
+            "--out",
+            rout.to_str().unwrap(),
+        ],
+    );
+    replay.assert_success();
+    let a = std::fs::read_to_string(out.join("poses.txt")).unwrap();
+    let b = std::fs::read_to_string(rout.join("00.txt")).unwrap();
+    assert_eq!(a.lines().count(), n);
+    assert_eq!(a, b, "track and replay trajectories differ");
+}

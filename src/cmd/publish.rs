@@ -139,7 +139,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     println!(
         "publish: sent {} sweeps in {:.2} s ({:.1} Hz){}; {} poses back, tracker skipped {}; \
          sweep->pose latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms; longest send+notify {:.3} ms; \
-         truncated {}, cleaned {}, with per-point times {}, pose timeouts {}",
+         truncated {}, cleaned {}, with per-point times {}, pose timeouts {}, unreadable {}",
         r.sent,
         secs,
         r.sent as f64 / secs.max(1e-9),
@@ -153,7 +153,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         r.truncated,
         r.cleaned,
         r.timed,
-        r.pose_timeouts
+        r.pose_timeouts,
+        r.unreadable
     );
     Ok(())
 }

@@ -66,6 +66,8 @@ pub struct PublishReport {
     pub cleaned: u64,
     /// Sweeps sent with per-point times.
     pub timed: u64,
+    /// Sweeps the source could not read, sent empty with `SWEEP_UNREADABLE`.
+    pub unreadable: u64,
     /// Sweeps whose source gave times that did not pair with its points (sent without).
     pub untimed: u64,
     /// Rate 0: sends that went ahead without the previous pose (timeout).
@@ -183,8 +185,8 @@ pub fn publish(
             if opts.max_sweeps.is_some_and(|m| report.sent >= m) {
                 break 'passes;
             }
-            let n = source.points_in(i)?;
-            let take = n.min(ep.max_points);
+            let n = source.points_in(i);
+            let take = n.as_ref().map_or(0, |&n| n.min(ep.max_points));
             // Room for the points and their times: whether the source has times is known
             // only after `fill`, and the chunk is preallocated for the largest sample anyway.
             let mut sample = publisher
@@ -199,8 +201,28 @@ pub fn publish(
                 let p = sample.payload_mut();
                 std::slice::from_raw_parts_mut(p.as_mut_ptr().cast::<RawPoint>(), p.len())
             };
-            let filled = source.fill(i, &mut buf[..take])?;
-            let timed = match source.fill_times(i, times_mut(buf, take, take))? {
+            let read = n.and_then(|n| {
+                let filled = source.fill(i, &mut buf[..take])?;
+                Ok((n, filled, source.fill_times(i, times_mut(buf, take, take))?))
+            });
+            let mut flags = 0;
+            let (n, filled, times) = match read {
+                Ok(r) => r,
+                Err(e) => {
+                    // Sent empty and flagged rather than skipped: the tracker answers it
+                    // `rejected` with the odometry's prediction, as `replay` does, so pose
+                    // `seq` stays frame `seq` of the window (a gap would shift every later
+                    // pose against the ground truth) and the trajectory equals replay's.
+                    tracing::warn!(
+                        "sweep seq {seq} could not be read, sent empty (rejected by the \
+                         tracker), publishing goes on: {e}"
+                    );
+                    report.unreadable += 1;
+                    flags |= SWEEP_UNREADABLE;
+                    (0, crate::source::Filled::default(), None)
+                }
+            };
+            let timed = match times {
                 Some(t) if t == filled.kept => true,
                 Some(t) => {
                     // Times that do not pair with the points would deskew the wrong points.
@@ -215,7 +237,6 @@ pub fn publish(
                 None => false,
             };
             report.timed += timed as u64;
-            let mut flags = 0;
             if n > take {
                 flags |= SWEEP_TRUNCATED;
                 report.truncated += 1;
@@ -283,6 +304,12 @@ pub fn publish(
             seq += 1;
         }
         report.passes += 1;
+        if report.passes == 1 && report.unreadable == source.len() as u64 {
+            return Err(crate::Error::Input(format!(
+                "{}: no sweep could be read (the first error is logged above)",
+                source.describe()
+            )));
+        }
         if !opts.looping {
             break;
         }

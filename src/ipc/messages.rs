@@ -55,6 +55,12 @@ pub const SWEEP_CLEANED: u32 = 1 << 1;
 /// restarted or looped): the tracker starts a new segment.
 pub const SWEEP_DISCONTINUITY: u32 = 1 << 2;
 
+/// `SweepHeader::flags`: the publisher could not read this sweep (an unreadable or
+/// truncated file; its log names the file and the reason) and sends it with no points:
+/// the tracker answers it `rejected` ([`Reject::Unreadable`]) with the odometry's
+/// prediction, so sweep `seq` still gets pose `seq`.
+pub const SWEEP_UNREADABLE: u32 = 1 << 3;
+
 /// User header of a sweep sample; the payload is a slice of `[f32; 4]`: the first
 /// `point_count` are the sweep's points (x, y, z in metres, reflectance), followed, when
 /// `time_count > 0`, by a block of per-point times at `times_at` (see the module docs).
@@ -101,7 +107,8 @@ pub fn times_mut(payload: &mut [RawPoint], at: usize, count: usize) -> &mut [f32
 }
 
 /// `PoseMsg::status` for a sweep that was rejected (see `PoseMsg::reject`); the transform is
-/// the segment's last pose.
+/// the segment's last pose for a malformed sample, the odometry's prediction for a sweep
+/// the publisher could not read ([`SWEEP_UNREADABLE`]).
 pub const STATUS_REJECTED: u8 = 255;
 
 /// `PoseMsg::flags`: first pose of a new segment (world frame = this sweep).
@@ -283,6 +290,8 @@ pub enum Reject {
     TimesOverlapPoints { at: u32, points: u32 },
     /// The time block ends beyond the sample.
     TimesOutsideSample { at: u32, times: u32, len: usize },
+    /// The publisher could not read the sweep ([`SWEEP_UNREADABLE`]).
+    Unreadable,
 }
 
 impl Reject {
@@ -294,6 +303,7 @@ impl Reject {
             Reject::TimeCountMismatch { .. } => 3,
             Reject::TimesOverlapPoints { .. } => 4,
             Reject::TimesOutsideSample { .. } => 5,
+            Reject::Unreadable => 6,
         }
     }
 
@@ -306,6 +316,7 @@ impl Reject {
             3 => "time_count_mismatch",
             4 => "times_overlap_points",
             5 => "times_outside_sample",
+            6 => "unreadable",
             _ => "unknown",
         }
     }
@@ -334,6 +345,11 @@ impl std::fmt::Display for Reject {
                 f,
                 "time block of {times} times at element {at} ends beyond the sample of {len} \
                  elements"
+            ),
+            Reject::Unreadable => write!(
+                f,
+                "the publisher could not read this sweep (its log names the file); the pose \
+                 is the odometry's prediction"
             ),
         }
     }
@@ -571,6 +587,7 @@ mod tests {
                 times: 0,
                 len: 0,
             },
+            Reject::Unreadable,
         ];
         let mut codes: Vec<u8> = all.iter().map(|r| r.code()).collect();
         assert!(

@@ -5,6 +5,8 @@
 //! Per-sweep rules ([`Tracker::handle`], transport-free so it is unit-tested):
 //! - the header is validated against the sample ([`validate_sweep`]); a malformed sweep is
 //!   not given to the odometry but still answered, with `STATUS_REJECTED` and the reason;
+//! - a sweep the publisher could not read (`SWEEP_UNREADABLE`) goes to the odometry empty,
+//!   as in `replay`: answered `STATUS_REJECTED` with the prediction, the segment goes on;
 //! - per-point times (`time_count > 0`) go to the odometry with the points (`Sweep::times`,
 //!   read in place from the sample's time block), so a raw sweep is deskewed; the pose
 //!   reports how (`PoseMsg::deskew`);
@@ -235,11 +237,17 @@ impl Tracker {
         self.follow_sequence(h, new_publisher, &mut msg, events);
         match validate_sweep(h, payload.len(), self.max_points) {
             Err(reason) => {
-                self.counts.rejected += 1;
-                msg.status = STATUS_REJECTED;
-                msg.reject = reason.code();
                 msg.set_pose(&self.last_pose);
-                events(TrackEvent::Rejected { seq: h.seq, reason });
+                self.reject(h.seq, reason, &mut msg, events);
+            }
+            Ok(_) if h.flags & SWEEP_UNREADABLE != 0 => {
+                // As `replay` does with a sweep it cannot read: the odometry gets it empty,
+                // so its pose is the prediction and the motion model sees the time pass;
+                // the trajectory stays the one `replay` writes for the same files.
+                let est = self.odometry.push(&Sweep::new(h.seq, h.stamp_ns, &[]));
+                msg.set_estimate(&est);
+                self.last_pose = est.pose;
+                self.reject(h.seq, Reject::Unreadable, &mut msg, events);
             }
             Ok(layout) => {
                 let (points, times) = (layout.points(payload), layout.times(payload));
@@ -250,6 +258,20 @@ impl Tracker {
         msg.skipped_total = self.counts.skipped;
         msg.rejected_total = self.counts.rejected;
         msg
+    }
+
+    /// Marks `msg` rejected for `reason` and counts it.
+    fn reject(
+        &mut self,
+        seq: u64,
+        reason: Reject,
+        msg: &mut PoseMsg,
+        events: &mut dyn FnMut(TrackEvent),
+    ) {
+        self.counts.rejected += 1;
+        msg.status = STATUS_REJECTED;
+        msg.reject = reason.code();
+        events(TrackEvent::Rejected { seq, reason });
     }
 
     /// Segment bookkeeping of a sweep by its `seq`: a sweep whose `seq` does not increase,
@@ -655,6 +677,37 @@ mod tests {
         assert_ne!(m.status, STATUS_REJECTED);
         assert_eq!((m.segment, m.rejected_total, m.points), (0, 2, 12));
         assert_eq!((t.counts.timed, t.counts.accepted), (1, 1));
+    }
+
+    #[test]
+    fn unreadable_sweep_is_rejected_with_the_prediction_and_the_segment_goes_on() {
+        let mut t = tracker();
+        let pts = cloud(200);
+        for seq in 0..3 {
+            t.handle(&hdr(seq, 200), &pts, false, &mut |_| {}, &mut || {});
+        }
+        let mut reference = Odometry::new(&Config::default()).unwrap();
+        for seq in 0..3 {
+            reference.push(&Sweep::new(seq, seq * 100_000_000, &pts));
+        }
+        let want = reference.push(&Sweep::new(3, 300_000_000, &[]));
+        let mut h = hdr(3, 0);
+        h.flags = SWEEP_UNREADABLE;
+        let mut ev = Vec::new();
+        let m = t.handle(&h, &[], false, &mut |e| ev.push(e), &mut || {});
+        assert_eq!(
+            (m.status, Reject::name(m.reject)),
+            (STATUS_REJECTED, "unreadable")
+        );
+        assert_eq!((m.segment, m.rejected_total, m.skipped_total), (0, 1, 0));
+        assert_eq!(m.matrix(), want.pose.to_homogeneous());
+        assert!(ev.contains(&TrackEvent::Rejected {
+            seq: 3,
+            reason: Reject::Unreadable
+        }));
+        let m = t.handle(&hdr(4, 200), &pts, false, &mut |_| {}, &mut || {});
+        assert_ne!(m.status, STATUS_REJECTED);
+        assert_eq!((m.segment, t.counts.accepted, t.counts.rejected), (0, 4, 1));
     }
 
     #[test]
