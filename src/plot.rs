@@ -9,7 +9,9 @@ use std::path::Path;
 use std::sync::Once;
 
 use nalgebra::Matrix4;
+use plotters::drawing::DrawingAreaErrorKind;
 use plotters::prelude::*;
+use plotters_bitmap::BitMapBackendError;
 
 use crate::error::{Error, Result};
 
@@ -52,9 +54,37 @@ pub fn trajectory_png(
             path.display()
         )));
     }
+    if path.is_dir() {
+        return Err(Error::Input(format!(
+            "{}: plot not written: it is a directory (give a .png file name)",
+            path.display()
+        )));
+    }
     register_font();
-    draw(path, gt, est, title)
-        .map_err(|e| Error::io(path, std::io::Error::other(format!("plot failed: {e}"))))
+    draw(path, gt, est, title).map_err(|e| {
+        let why = format!("plot not written: {}", describe(&e));
+        Error::io(path, std::io::Error::other(why))
+    })
+}
+
+/// The reason inside a plotters error, in words: plotters prints its backend errors as
+/// debug structs (`ImageError(IoError(Os { .. }))`), so the I/O or encoding error is taken
+/// out and shown with its own message.
+fn describe(e: &DrawingAreaErrorKind<BitMapBackendError>) -> String {
+    use plotters::drawing::DrawingAreaErrorKind as Area;
+    use plotters_backend::DrawingErrorKind as Backend;
+    match e {
+        Area::BackendError(Backend::DrawingError(b)) => match b {
+            BitMapBackendError::IOError(io) => io.to_string(),
+            BitMapBackendError::ImageError(img) => img.to_string(),
+            BitMapBackendError::InvalidBuffer => "invalid pixel buffer".to_string(),
+            // Variants behind plotters-bitmap features this crate does not enable (gif).
+            #[allow(unreachable_patterns)]
+            other => other.to_string(),
+        },
+        Area::BackendError(Backend::FontError(f)) => format!("font: {f}"),
+        other => other.to_string(),
+    }
 }
 
 fn xz(p: &Matrix4<f64>) -> (f64, f64) {
@@ -93,7 +123,7 @@ fn draw(
     gt: &[Matrix4<f64>],
     est: &[Matrix4<f64>],
     title: &str,
-) -> std::result::Result<(), Box<dyn std::error::Error>> {
+) -> std::result::Result<(), DrawingAreaErrorKind<BitMapBackendError>> {
     let root = BitMapBackend::new(path, (WIDTH, HEIGHT)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut area = root.margin(8, 0, 0, 0);
