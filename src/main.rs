@@ -49,7 +49,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
-    let cli = Cli::parse();
+    let cli = parse();
     init_logging(cli.verbose);
     let result = match cli.command {
         Command::Eval(a) => cmd::eval::run(a),
@@ -70,6 +70,22 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// Parses the command line. Every option that takes a value accepts a negative number as
+/// that value (`--prior -1 0 ...`, `--rate -1`): clap would otherwise take `-1` for an
+/// unknown flag and say "unexpected argument", where the option's own check names the
+/// option and the allowed range. Only values that read as numbers are let through, so a
+/// mistyped flag is still reported as one.
+fn parse() -> Cli {
+    use clap::{CommandFactory, FromArgMatches};
+    let cmd = Cli::command().mut_subcommands(|sc| {
+        sc.mut_args(|a| match a.get_action().takes_values() {
+            true => a.allow_negative_numbers(true),
+            false => a,
+        })
+    });
+    Cli::from_arg_matches(&cmd.get_matches()).unwrap_or_else(|e| e.exit())
 }
 
 fn init_logging(verbose: u8) {
