@@ -60,27 +60,40 @@ macro_rules! section {
 
 macro_rules! check_key {
     ($v:ident, $path:ident, $key:ident, $val:expr, range($lo:expr, $hi:expr)) => {
-        $v.key_range(
-            $path,
-            stringify!($key),
-            Num::as_f64($val),
-            $lo as f64,
-            $hi as f64,
-        )?
+        $v.key_range($path, stringify!($key), $val, $lo as f64, $hi as f64)?
     };
     ($v:ident, $path:ident, $key:ident, $val:expr, section) => {
         $val.check($v, &join($path, stringify!($key)))?
     };
 }
 
-/// Numbers a range check accepts.
-trait Num: Copy {
+/// Numbers a range check accepts: compared as `f64`, shown as given (an integer exactly,
+/// not rounded through `f64` as in `18446744073709552000` for `u64::MAX`).
+pub trait Num: Copy {
     fn as_f64(self) -> f64;
+    fn show(self) -> String;
 }
-macro_rules! impl_num {
-    ($($t:ty),*) => { $(impl Num for $t { fn as_f64(self) -> f64 { self as f64 } })* };
+macro_rules! impl_int {
+    ($($t:ty),*) => { $(impl Num for $t {
+        fn as_f64(self) -> f64 { self as f64 }
+        fn show(self) -> String { self.to_string() }
+    })* };
 }
-impl_num!(usize, u32, u64, f64);
+impl_int!(usize, u32, u64, i32, i64);
+impl Num for f64 {
+    fn as_f64(self) -> f64 {
+        self
+    }
+    /// Very large or very small magnitudes in exponent form (`1e300`, not 301 digits).
+    fn show(self) -> String {
+        let a = self.abs();
+        if a.is_finite() && a != 0.0 && !(1e-6..1e15).contains(&a) {
+            format!("{self:e}")
+        } else {
+            format!("{self}")
+        }
+    }
+}
 
 fn join(path: &str, key: &str) -> String {
     if path.is_empty() {
@@ -494,15 +507,25 @@ impl Config {
 
     /// Parses TOML text; `origin` names the file in errors.
     pub fn from_toml(text: &str, origin: &Path) -> Result<Config> {
-        let de = toml::Deserializer::parse(text).map_err(|e| Error::Config {
-            path: origin.to_path_buf(),
-            key: String::new(),
-            msg: e.to_string(),
+        let de = toml::Deserializer::parse(text).map_err(|e| {
+            let (line, at) = toml_position(text, &e);
+            // A syntax error has no dotted key yet: the line and the text at the error
+            // (the repeated key of "duplicate key") name the place instead.
+            let msg = match at {
+                Some(at) if e.message() == "duplicate key" => format!("duplicate key `{at}`"),
+                Some(at) => format!("{} (at `{at}`)", e.message()),
+                None => e.message().to_string(),
+            };
+            Error::format(origin, line, msg)
         })?;
-        let cfg: Config = serde_path_to_error::deserialize(de).map_err(|e| Error::Config {
-            path: origin.to_path_buf(),
-            key: e.path().to_string(),
-            msg: e.inner().to_string().trim().to_string(),
+        let cfg: Config = serde_path_to_error::deserialize(de).map_err(|e| {
+            let (line, _) = toml_position(text, e.inner());
+            let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
+            Error::Config {
+                path: origin.to_path_buf(),
+                key: e.path().to_string(),
+                msg: format!("{}{at}", e.inner().message().trim()),
+            }
         })?;
         cfg.validate(origin)?;
         Ok(cfg)
@@ -551,7 +574,7 @@ impl Config {
         )?;
         v.range(
             "hough.smooth_candidates",
-            self.hough.smooth_candidates as f64,
+            self.hough.smooth_candidates,
             1.0,
             c.hough_bins as f64,
         )?;
@@ -563,6 +586,22 @@ impl Config {
         )?;
         Ok(())
     }
+}
+
+/// The 1-based line of a TOML error and the text it points at (one line at most), for a
+/// one-line message; toml's own `Display` draws a multi-line excerpt.
+fn toml_position(text: &str, e: &toml::de::Error) -> (Option<usize>, Option<String>) {
+    let Some(span) = e.span() else {
+        return (None, None);
+    };
+    let line = text.get(..span.start).map(|t| t.matches('\n').count() + 1);
+    let at = text
+        .get(span)
+        .and_then(|s| s.lines().next())
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(str::to_string);
+    (line, at)
 }
 
 /// Names the file and the dotted key of a failed check.
@@ -583,15 +622,31 @@ impl Validator {
         }
     }
 
-    pub fn range(&mut self, key: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
-        let ok = value.is_finite() && value >= lo && value <= hi;
-        self.check(key, ok, &format!("{value} is out of range [{lo}, {hi}]"))
+    pub fn range(&mut self, key: &str, value: impl Num, lo: f64, hi: f64) -> Result<()> {
+        let x = value.as_f64();
+        let ok = x.is_finite() && x >= lo && x <= hi;
+        let msg = || {
+            let (v, lo, hi) = (value.show(), lo.show(), hi.show());
+            format!("{v} is out of range [{lo}, {hi}]")
+        };
+        match ok {
+            true => Ok(()),
+            false => self.check(key, false, &msg()),
+        }
     }
 
     /// [`range`](Self::range) of `key` in section `path`; the dotted key is only formed
     /// when the check fails.
-    fn key_range(&mut self, path: &str, key: &str, value: f64, lo: f64, hi: f64) -> Result<()> {
-        if value.is_finite() && value >= lo && value <= hi {
+    fn key_range(
+        &mut self,
+        path: &str,
+        key: &str,
+        value: impl Num,
+        lo: f64,
+        hi: f64,
+    ) -> Result<()> {
+        let x = value.as_f64();
+        if x.is_finite() && x >= lo && x <= hi {
             return Ok(());
         }
         self.range(&join(path, key), value, lo, hi)
@@ -607,6 +662,27 @@ mod tests {
         let err = Config::from_toml("[hough]\nrot_bins = 0.1\n", Path::new("x.toml")).unwrap_err();
         let s = err.to_string();
         assert!(s.contains("x.toml") && s.contains("rot_bins"), "{s}");
+    }
+
+    #[test]
+    fn duplicate_key_is_named_with_its_file_and_line() {
+        let text = "[ipc]\nprefix = \"a\"\nprefix = \"b\"\n";
+        let err = Config::from_toml(text, Path::new("d.toml")).unwrap_err();
+        assert_eq!(err.to_string(), "d.toml:3: duplicate key `prefix`");
+    }
+
+    #[test]
+    fn large_integers_are_shown_exactly() {
+        let text = "[capacity]\nmax_points = 9223372036854775807\n";
+        let err = Config::from_toml(text, Path::new("m.toml")).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "m.toml: config key `capacity.max_points`: 9223372036854775807 is out of range \
+             [1, 16000000]"
+        );
+        let err =
+            Config::from_toml("[hough.prior]\nrot_bin = 1e300\n", Path::new("f.toml")).unwrap_err();
+        assert!(err.to_string().contains(": 1e300 is out of range"), "{err}");
     }
 
     #[test]
