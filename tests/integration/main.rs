@@ -11,5 +11,6 @@ mod eval;
 mod frontend;
 mod highway;
 mod kitti_io;
+mod messages;
 mod odometry;
 mod registration;
