@@ -1206,3 +1206,60 @@ fn publish_goes_on_past_an_unreadable_sweep() {
     assert_eq!(a.lines().count(), n);
     assert_eq!(a, b, "track and replay trajectories differ");
 }
+
+/// A process whose `capacity.max_points` or `[ipc]` settings differ from those of the
+/// process that created the prefix's services is refused at start, the setting named.
+#[test]
+fn mismatched_settings_are_refused_with_the_setting_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pre = prefix("mismatch");
+    let mut track = Proc::spawn("track", &["track", "--prefix", &pre]);
+    track.wait_ready();
+    let cases = [
+        (
+            "[capacity]\nmax_points = 1000\n",
+            "capacity.max_points is 1000 here but 200000",
+            "sweeps",
+        ),
+        (
+            "[ipc]\nsubscriber_buffer = 3\n",
+            "ipc.subscriber_buffer is 3 here but 1",
+            "sweeps",
+        ),
+        (
+            "[ipc]\npose_buffer = 8\n",
+            "ipc.pose_buffer is 8 here but 64",
+            "poses",
+        ),
+    ];
+    for (k, (toml, what, service)) in cases.iter().enumerate() {
+        let cfg = tmp.path().join(format!("c{k}.toml"));
+        std::fs::write(&cfg, toml).unwrap();
+        let out = Command::new(common::houghlo_bin())
+            .args([
+                "publish",
+                "--sim",
+                "--frames",
+                "1",
+                "--no-wait",
+                "--prefix",
+                &pre,
+            ])
+            .arg("--config")
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(
+            err.trim(),
+            format!(
+                "error: ipc: prefix `{pre}`: {what} in the process that created \
+                 `{pre}/{service}`: every process on a prefix must use the same [ipc] settings \
+                 and capacity.max_points (or use another --prefix)"
+            )
+        );
+    }
+    track.terminate();
+    track.assert_success();
+}

@@ -9,6 +9,10 @@
 //! borrowed 2, loans 2) would preallocate several times what the tracker needs, so every
 //! knob is set explicitly here from `[ipc]` (the sizes: BENCHMARKS.md, memory section).
 //!
+//! The settings that shape the two publish-subscribe services (`capacity.max_points`, the
+//! `[ipc]` queue sizes and port counts, `ipc.pose_output`) are their iceoryx2 attributes: a
+//! process whose settings differ from the service's is refused with the setting named.
+//!
 //! A service that exists on the prefix with other message types (a process of another
 //! houghlo wire version) makes [`Endpoints::open`] fail with an error that says so.
 
@@ -17,6 +21,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
@@ -93,6 +98,8 @@ impl Endpoints {
             .create::<ipc::Service>()
             .map_err(|e| ipc_err("create iceoryx2 node", e))?;
         let q = &cfg.ipc;
+        let prefix = cfg.ipc.prefix.as_str();
+        let (sweep_set, pose_set) = (sweep_settings(cfg), pose_settings(cfg));
         let sweeps = node
             .service_builder(&service_name(&names.sweeps)?)
             .publish_subscribe::<[RawPoint]>()
@@ -103,8 +110,8 @@ impl Endpoints {
             .history_size(0)
             .max_subscribers(q.max_subscribers)
             .max_publishers(q.max_publishers)
-            .open_or_create()
-            .map_err(|e| open_error(&names.sweeps, e))?;
+            .open_or_create_with_attributes(&verifier(&names.sweeps, &sweep_set)?)
+            .map_err(|e| open_error(prefix, &names.sweeps, &sweep_set, e))?;
         let poses = node
             .service_builder(&service_name(&names.poses)?)
             .publish_subscribe::<PoseMsg>()
@@ -114,8 +121,8 @@ impl Endpoints {
             .history_size(0)
             .max_subscribers(q.max_pose_subscribers)
             .max_publishers(q.max_publishers)
-            .open_or_create()
-            .map_err(|e| open_error(&names.poses, e))?;
+            .open_or_create_with_attributes(&verifier(&names.poses, &pose_set)?)
+            .map_err(|e| open_error(prefix, &names.poses, &pose_set, e))?;
         let sweep_event = open_event(&node, &names.sweep_event)?;
         let pose_event = open_event(&node, &names.pose_event)?;
         Ok(Endpoints {
@@ -223,16 +230,127 @@ const OTHER_VERSION_HINT: &str = "a service of another houghlo wire version (old
     this prefix (its message types differ from houghlo::SweepHeaderV2 / houghlo::PoseV3): \
     use a different --prefix or upgrade the other process";
 
-fn open_error(name: &str, e: PublishSubscribeOpenOrCreateError) -> crate::Error {
-    let incompatible = matches!(
-        e,
-        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
-            PublishSubscribeOpenError::IncompatibleTypes
-        )
-    );
-    match incompatible {
-        true => ipc_err(format!("open service `{name}`: {OTHER_VERSION_HINT}"), e),
-        false => ipc_err(format!("open service `{name}`"), e),
+/// The settings that shape a service, as (config key, value): every process on a prefix
+/// must agree on them. They are the service's iceoryx2 attributes: the process that
+/// creates the service defines them, every later one requires them, so a process with
+/// other settings is refused at start with the setting named ([`open_error`]) instead
+/// of failing on a QoS detail or, for `capacity.max_points`, rejecting sweeps later.
+type Settings = [(&'static str, String); 5];
+
+fn sweep_settings(cfg: &Config) -> Settings {
+    let q = &cfg.ipc;
+    [
+        ("capacity.max_points", cfg.capacity.max_points.to_string()),
+        ("ipc.subscriber_buffer", q.subscriber_buffer.to_string()),
+        ("ipc.max_subscribers", q.max_subscribers.to_string()),
+        ("ipc.max_publishers", q.max_publishers.to_string()),
+        (
+            "ipc.pose_output",
+            pose_output_name(q.pose_output).to_string(),
+        ),
+    ]
+}
+
+fn pose_settings(cfg: &Config) -> Settings {
+    let q = &cfg.ipc;
+    [
+        ("capacity.max_points", cfg.capacity.max_points.to_string()),
+        ("ipc.pose_buffer", q.pose_buffer.to_string()),
+        (
+            "ipc.max_pose_subscribers",
+            q.max_pose_subscribers.to_string(),
+        ),
+        ("ipc.max_publishers", q.max_publishers.to_string()),
+        (
+            "ipc.pose_output",
+            pose_output_name(q.pose_output).to_string(),
+        ),
+    ]
+}
+
+/// The value `ipc.pose_output` has in a config file.
+fn pose_output_name(p: crate::config::PoseOutput) -> &'static str {
+    use crate::config::PoseOutput;
+    match p {
+        PoseOutput::Stream => "stream",
+        PoseOutput::Latest => "latest",
+        PoseOutput::Both => "both",
+    }
+}
+
+fn verifier(name: &str, settings: &Settings) -> Result<AttributeVerifier> {
+    let bad = |e: &dyn std::fmt::Debug| ipc_err(format!("attributes of `{name}`"), e);
+    let mut v = AttributeVerifier::new();
+    for (key, value) in settings {
+        let k = AttributeKey::try_from(*key).map_err(|e| bad(&e))?;
+        let x = AttributeValue::try_from(value.as_str()).map_err(|e| bad(&e))?;
+        v = v.require(&k, &x).map_err(|e| bad(&e))?;
+    }
+    Ok(v)
+}
+
+/// What a process with other settings than the service's is told.
+const SAME_SETTINGS_HINT: &str =
+    "every process on a prefix must use the same [ipc] settings and capacity.max_points";
+
+/// The first of `settings` whose value differs from the one the existing service `name`
+/// was created with, as a sentence; `None` when the service cannot be read.
+fn differing_setting(name: &str, settings: &Settings) -> Option<String> {
+    let sname = ServiceName::new(name).ok()?;
+    let details = <ipc::Service as iceoryx2::service::Service>::details(
+        &sname,
+        &iceoryx2::config::Config::default(),
+        iceoryx2::service::messaging_pattern::MessagingPattern::PublishSubscribe,
+    )
+    .ok()??;
+    let attrs = details.static_details.attributes();
+    settings.iter().find_map(|(key, ours)| {
+        let k = AttributeKey::try_from(*key).ok()?;
+        match attrs.key_value(&k, 0) {
+            Some(theirs) if theirs.to_string() == *ours => None,
+            Some(theirs) => Some(format!(
+                "{key} is {ours} here but {theirs} in the process that created `{name}`"
+            )),
+            None => Some(format!(
+                "`{name}` was created without {key} (an older houghlo?)"
+            )),
+        }
+    })
+}
+
+fn open_error(
+    prefix: &str,
+    name: &str,
+    settings: &Settings,
+    e: PublishSubscribeOpenOrCreateError,
+) -> crate::Error {
+    use PublishSubscribeOpenError as O;
+    let PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(open) = &e else {
+        return ipc_err(format!("open service `{name}`"), e);
+    };
+    match open {
+        O::IncompatibleTypes => ipc_err(format!("open service `{name}`: {OTHER_VERSION_HINT}"), e),
+        O::IncompatibleAttributes => {
+            let which = differing_setting(name, settings)
+                .unwrap_or_else(|| "a setting differs from the other processes'".to_string());
+            crate::Error::Ipc(format!(
+                "prefix `{prefix}`: {which}: {SAME_SETTINGS_HINT} (or use another --prefix)"
+            ))
+        }
+        O::DoesNotSupportRequestedMinBufferSize
+        | O::DoesNotSupportRequestedMinHistorySize
+        | O::DoesNotSupportRequestedMinSubscriberBorrowedSamples
+        | O::DoesNotSupportRequestedAmountOfPublishers
+        | O::DoesNotSupportRequestedAmountOfSubscribers
+        | O::DoesNotSupportRequestedAmountOfNodes
+        | O::IncompatibleOverflowBehavior => ipc_err(
+            format!(
+                "prefix `{prefix}`: service `{name}` was created with other settings than \
+                 this process's: {SAME_SETTINGS_HINT} (or use another --prefix); iceoryx2 says"
+            ),
+            e,
+        ),
+        _ => ipc_err(format!("open service `{name}`"), e),
     }
 }
 
