@@ -1263,3 +1263,41 @@ fn mismatched_settings_are_refused_with_the_setting_named() {
     track.terminate();
     track.assert_success();
 }
+
+/// A sequence none of whose sweeps can be read is an error after the first pass (with
+/// `--loop` too), not an endless stream of empty sweeps.
+#[test]
+fn publish_fails_when_no_sweep_can_be_read() {
+    let (_tmp, root) = dataset(3);
+    for k in 0..3 {
+        let bin = root.join(format!("sequences/00/velodyne/{k:06}.bin"));
+        std::fs::write(bin, [0u8; 5]).unwrap();
+    }
+    let out = Command::new(common::houghlo_bin())
+        .args([
+            "publish",
+            "--no-wait",
+            "--loop",
+            "--rate",
+            "0",
+            "--seq",
+            "00",
+        ])
+        .args(["--prefix", &prefix("none_readable"), "--kitti"])
+        .arg(&root)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.trim().lines().last().unwrap();
+    assert!(
+        last.starts_with("error: kitti ")
+            && last.ends_with("no sweep could be read (the first error is logged above)"),
+        "{err}"
+    );
+    assert_eq!(
+        err.matches("could not be read, sent empty").count(),
+        3,
+        "{err}"
+    );
+}
