@@ -723,7 +723,7 @@ fn published_times_round_trip_exactly_and_poses_report_the_deskew() {
         };
         t.in_pool(|t| {
             let ep = Endpoints::open("houghlo-test-timed-track", &tcfg)?;
-            t.run(&ep, &opts, &mut |_| {}, &mut |_| {})
+            t.run(&ep, &opts, &mut |_| {}, &mut |_| Ok(()))
         })
         .unwrap();
         t.counts
@@ -1012,6 +1012,292 @@ fn another_wire_version_on_the_prefix_is_named_in_the_error() {
             && err.contains("another houghlo wire version (older?)")
             && err.contains("use a different --prefix or upgrade the other process")
             && err.contains("IncompatibleTypes"),
+        "{err}"
+    );
+}
+
+/// `kill -9` of the tracker mid-stream: every pose it had published is already in
+/// `poses.txt` (written and flushed before the publish), each line a whole KITTI pose, and
+/// the lines are the poses `replay` computes for the same sweeps.
+#[test]
+fn killed_tracker_leaves_every_published_pose_on_disk() {
+    let n = 60;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("kill9");
+    let out = tmp.path().join("track");
+    let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre]);
+    poses.wait_ready();
+    let mut track = Proc::spawn(
+        "track",
+        &["track", "--prefix", &pre, "--out", out.to_str().unwrap()],
+    );
+    track.wait_ready();
+    // Created before the first sweep.
+    assert!(out.join("poses.txt").is_file());
+    let root_s = root.to_str().unwrap();
+    let _publ = Proc::spawn(
+        "publish",
+        &[
+            "publish", "--prefix", &pre, "--kitti", root_s, "--seq", "00", "--rate", "0",
+        ],
+    );
+    poses.wait_for("10 poses", TIMEOUT, |o, _| o.len() >= 10);
+    track.child.kill().unwrap(); // SIGKILL: no chance to write anything more
+    track.wait_exit(TIMEOUT);
+    // Poses the listener prints from now on were published before the kill as well.
+    std::thread::sleep(Duration::from_millis(300));
+    let seen = poses.stdout();
+    let last_seq: usize = seen
+        .iter()
+        .map(|l| field(l, "seq").parse::<usize>().unwrap())
+        .max()
+        .unwrap();
+    assert!(last_seq < n, "the tracker was killed before the last sweep");
+
+    let text = std::fs::read_to_string(out.join("poses.txt")).unwrap();
+    assert!(text.ends_with('\n'), "a partial last line: {text:?}");
+    let lines: Vec<&str> = text.lines().collect();
+    for (k, l) in lines.iter().enumerate() {
+        let v: Vec<f64> = l.split(' ').map(|x| x.parse().unwrap()).collect();
+        assert!(
+            v.len() == 12 && v.iter().all(|x| x.is_finite()),
+            "line {k}: {l}"
+        );
+    }
+    // Rate 0 skips nothing: pose seq k is line k.
+    assert!(
+        lines.len() > last_seq && lines.len() >= seen.len(),
+        "{} lines on disk, the listener saw {} poses up to seq {last_seq}",
+        lines.len(),
+        seen.len()
+    );
+
+    let rout = tmp.path().join("replay");
+    let mut replay = Proc::spawn(
+        "replay",
+        &[
+            "replay",
+            "--kitti",
+            root_s,
+            "--seq",
+            "00",
+            "--frames",
+            &lines.len().to_string(),
+            "--out",
+            rout.to_str().unwrap(),
+        ],
+    );
+    replay.assert_success();
+    let want = std::fs::read_to_string(rout.join("00.txt")).unwrap();
+    assert_eq!(
+        text, want,
+        "the killed tracker's poses differ from replay's"
+    );
+}
+
+/// `track --out FILE` where FILE is a regular file: refused at start, naming it.
+#[test]
+fn track_refuses_an_output_directory_that_is_a_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let file = tmp.path().join("a-file");
+    std::fs::write(&file, "keep").unwrap();
+    let out = Command::new(common::houghlo_bin())
+        .args(["track", "--prefix", &prefix("out_file"), "--out"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert_eq!(
+        stderr.trim(),
+        format!("error: output directory {} is a file", file.display())
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep");
+}
+
+/// A 3-byte `.bin` in the middle of the sequence: `publish` warns, naming the file and
+/// the reason, and goes on; the tracker answers that sweep `rejected` (reason
+/// `unreadable`) and writes one pose per sweep, the same trajectory `replay` writes.
+#[test]
+fn publish_goes_on_past_an_unreadable_sweep() {
+    let n = 12;
+    let (tmp, root) = dataset(n);
+    let bad = root.join("sequences/00/velodyne/000005.bin");
+    std::fs::write(&bad, [1u8, 2, 3]).unwrap();
+    let pre = prefix("unreadable");
+    let out = tmp.path().join("track");
+    let ns = n.to_string();
+    let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre, "--count", &ns]);
+    poses.wait_ready();
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            &ns,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let root_s = root.to_str().unwrap();
+    let mut publ = Proc::spawn(
+        "publish",
+        &[
+            "publish", "--prefix", &pre, "--kitti", root_s, "--seq", "00", "--rate", "0",
+        ],
+    );
+    publ.assert_success();
+    track.assert_success();
+    poses.assert_success();
+
+    let warn = publ.stderr();
+    let line = warn
+        .lines()
+        .find(|l| l.contains("000005.bin"))
+        .unwrap_or_else(|| panic!("no warning naming the file: {warn}"));
+    assert!(
+        line.contains("seq 5") && line.contains("not a multiple of 16"),
+        "{line}"
+    );
+    let summary = publ.stdout().join("\n");
+    assert!(summary.contains(&format!("sent {n} sweeps")), "{summary}");
+    assert!(summary.contains("unreadable 1"), "{summary}");
+    let lines = poses.stdout();
+    assert_eq!(lines.len(), n, "{lines:?}");
+    for (k, l) in lines.iter().enumerate() {
+        assert_eq!(field(l, "seq"), k.to_string(), "{l}");
+        assert_eq!(field(l, "seg"), "0", "{l}");
+        let rejected = l.split_whitespace().nth(6) == Some("rejected");
+        assert_eq!(rejected, k == 5, "{l}");
+        if rejected {
+            assert_eq!(field(l, "reason"), "unreadable", "{l}");
+        }
+    }
+    let c = track_counts(&out);
+    assert_eq!(
+        (
+            c["poses"].as_u64(),
+            c["rejected"].as_u64(),
+            c["skipped"].as_u64()
+        ),
+        (Some(n as u64), Some(1), Some(0)),
+        "{c}"
+    );
+
+    let rout = tmp.path().join("replay");
+    let mut replay = Proc::spawn(
+        "replay",
+        &[
+            "replay",
+            "--kitti",
+            root_s,
+            "--seq",
+            "00",
+            "--out",
+            rout.to_str().unwrap(),
+        ],
+    );
+    replay.assert_success();
+    let a = std::fs::read_to_string(out.join("poses.txt")).unwrap();
+    let b = std::fs::read_to_string(rout.join("00.txt")).unwrap();
+    assert_eq!(a.lines().count(), n);
+    assert_eq!(a, b, "track and replay trajectories differ");
+}
+
+/// A process whose `capacity.max_points` or `[ipc]` settings differ from those of the
+/// process that created the prefix's services is refused at start, the setting named.
+#[test]
+fn mismatched_settings_are_refused_with_the_setting_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pre = prefix("mismatch");
+    let mut track = Proc::spawn("track", &["track", "--prefix", &pre]);
+    track.wait_ready();
+    let cases = [
+        (
+            "[capacity]\nmax_points = 1000\n",
+            "capacity.max_points is 1000 here but 200000",
+            "sweeps",
+        ),
+        (
+            "[ipc]\nsubscriber_buffer = 3\n",
+            "ipc.subscriber_buffer is 3 here but 1",
+            "sweeps",
+        ),
+        (
+            "[ipc]\npose_buffer = 8\n",
+            "ipc.pose_buffer is 8 here but 64",
+            "poses",
+        ),
+    ];
+    for (k, (toml, what, service)) in cases.iter().enumerate() {
+        let cfg = tmp.path().join(format!("c{k}.toml"));
+        std::fs::write(&cfg, toml).unwrap();
+        let out = Command::new(common::houghlo_bin())
+            .args([
+                "publish",
+                "--sim",
+                "--frames",
+                "1",
+                "--no-wait",
+                "--prefix",
+                &pre,
+            ])
+            .arg("--config")
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(
+            err.trim(),
+            format!(
+                "error: ipc: prefix `{pre}`: {what} in the process that created \
+                 `{pre}/{service}`: every process on a prefix must use the same [ipc] settings \
+                 and capacity.max_points (or use another --prefix)"
+            )
+        );
+    }
+    track.terminate();
+    track.assert_success();
+}
+
+/// A sequence none of whose sweeps can be read is an error after the first pass (with
+/// `--loop` too), not an endless stream of empty sweeps.
+#[test]
+fn publish_fails_when_no_sweep_can_be_read() {
+    let (_tmp, root) = dataset(3);
+    for k in 0..3 {
+        let bin = root.join(format!("sequences/00/velodyne/{k:06}.bin"));
+        std::fs::write(bin, [0u8; 5]).unwrap();
+    }
+    let out = Command::new(common::houghlo_bin())
+        .args([
+            "publish",
+            "--no-wait",
+            "--loop",
+            "--rate",
+            "0",
+            "--seq",
+            "00",
+        ])
+        .args(["--prefix", &prefix("none_readable"), "--kitti"])
+        .arg(&root)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.trim().lines().last().unwrap();
+    assert!(
+        last.starts_with("error: kitti ")
+            && last.ends_with("no sweep could be read (the first error is logged above)"),
+        "{err}"
+    );
+    assert_eq!(
+        err.matches("could not be read, sent empty").count(),
+        3,
         "{err}"
     );
 }
