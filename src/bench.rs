@@ -173,7 +173,7 @@ pub struct StagePercentiles {
     pub vote: Percentiles,
     pub icp: Percentiles,
     pub map: Percentiles,
-    /// The stages' steps (see [`houghlo::StageTimes`](crate::StageTimes)).
+    /// The stages' steps (see [`StageTimes`](crate::odometry::StageTimes)).
     pub sub: SubPercentiles,
 }
 

@@ -8,7 +8,7 @@
 //!   matching   Matcher::global, or Matcher::with_prior when a prior is given
 //!   voting     hough::Hough::vote (relative to the prior when given), peak
 //!   refit      weighted Procrustes on the peak triplets' correspondences, then consensus
-//!   polish     icp::align of the source cloud against the target's VoxelMap
+//!   polish     icp::Icp::align of the source cloud against the target's VoxelMap
 //! ```
 //!
 //! Every buffer lives in [`Registration`] or a [`Prepared`] slot and is sized once from the
