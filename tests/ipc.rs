@@ -220,21 +220,19 @@ fn field(line: &str, key: &str) -> String {
     panic!("no `{key}` in `{line}`")
 }
 
-#[test]
-fn every_sweep_yields_one_pose_in_order() {
-    let n = 30;
-    let (tmp, root) = dataset(n);
-    let pre = prefix("in_order");
-    let out = tmp.path().join("track");
+/// `houghlo poses` and `houghlo track --out OUT` for `n` sweeps on prefix `pre`, then
+/// `houghlo publish` of `root`'s sequence 00 at `--rate 0`; all three have exited
+/// successfully. Returns `poses` and `publish`, whose output the tests read.
+fn publish_track(pre: &str, root: &Path, out: &Path, n: usize) -> (Proc, Proc) {
     let ns = n.to_string();
-    let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre, "--count", &ns]);
+    let mut poses = Proc::spawn("poses", &["poses", "--prefix", pre, "--count", &ns]);
     poses.wait_ready();
     let mut track = Proc::spawn(
         "track",
         &[
             "track",
             "--prefix",
-            &pre,
+            pre,
             "--count",
             &ns,
             "--out",
@@ -246,12 +244,23 @@ fn every_sweep_yields_one_pose_in_order() {
     let mut publ = Proc::spawn(
         "publish",
         &[
-            "publish", "--prefix", &pre, "--kitti", root_s, "--seq", "00", "--rate", "0",
+            "publish", "--prefix", pre, "--kitti", root_s, "--seq", "00", "--rate", "0",
         ],
     );
     publ.assert_success();
     track.assert_success();
     poses.assert_success();
+    (poses, publ)
+}
+
+#[test]
+fn every_sweep_yields_one_pose_in_order() {
+    let n = 30;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("in_order");
+    let out = tmp.path().join("track");
+    let (poses, publ) = publish_track(&pre, &root, &out, n);
+    let root_s = root.to_str().unwrap();
 
     let lines = poses.stdout();
     assert_eq!(lines.len(), n, "{lines:?}");
@@ -1126,32 +1135,8 @@ fn publish_goes_on_past_an_unreadable_sweep() {
     std::fs::write(&bad, [1u8, 2, 3]).unwrap();
     let pre = prefix("unreadable");
     let out = tmp.path().join("track");
-    let ns = n.to_string();
-    let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre, "--count", &ns]);
-    poses.wait_ready();
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--count",
-            &ns,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    track.wait_ready();
+    let (poses, publ) = publish_track(&pre, &root, &out, n);
     let root_s = root.to_str().unwrap();
-    let mut publ = Proc::spawn(
-        "publish",
-        &[
-            "publish", "--prefix", &pre, "--kitti", root_s, "--seq", "00", "--rate", "0",
-        ],
-    );
-    publ.assert_success();
-    track.assert_success();
-    poses.assert_success();
 
     let warn = publ.stderr();
     let line = warn
