@@ -272,7 +272,7 @@ fn accumulate_par(
 
 /// The ICP solver with its correspondence buffer, sized once from `params.max_points`.
 pub struct Icp {
-    pub params: IcpParams,
+    params: IcpParams,
     matches: Vec<Match>,
 }
 
@@ -280,6 +280,11 @@ impl Icp {
     pub fn new(params: IcpParams) -> Icp {
         let matches = vec![Match::NONE; params.max_points.max(1)];
         Icp { params, matches }
+    }
+
+    /// The settings (fixed: the buffer is sized from `max_points`).
+    pub fn params(&self) -> &IcpParams {
+        &self.params
     }
 
     /// Aligns `src` (source frame) to `map` starting from `init` (source -> map);
