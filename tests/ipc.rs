@@ -259,8 +259,30 @@ fn every_sweep_yields_one_pose_in_order() {
     let (tmp, root) = dataset(n);
     let pre = prefix("in_order");
     let out = tmp.path().join("track");
+    // A second listener writes the stream as a KITTI file, a line per pose as it arrives.
+    let file = tmp.path().join("listened.txt");
+    let ns = n.to_string();
+    let mut to_file = Proc::spawn(
+        "poses",
+        &[
+            "poses",
+            "--prefix",
+            &pre,
+            "--count",
+            &ns,
+            "--out",
+            file.to_str().unwrap(),
+        ],
+    );
+    to_file.wait_ready();
     let (poses, publ) = publish_track(&pre, &root, &out, n);
+    to_file.assert_success();
     let root_s = root.to_str().unwrap();
+    assert_eq!(
+        std::fs::read_to_string(&file).unwrap(),
+        std::fs::read_to_string(out.join("poses.txt")).unwrap(),
+        "the listener's file and the tracker's trajectory"
+    );
 
     let lines = poses.stdout();
     assert_eq!(lines.len(), n, "{lines:?}");

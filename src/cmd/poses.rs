@@ -1,6 +1,7 @@
 //! `houghlo poses`: prints the pose stream of `houghlo track` (one line per pose) or writes
 //! it as a KITTI poses file.
 
+use std::io::Write;
 use std::path::PathBuf;
 
 use houghlo::ipc::Endpoints;
@@ -14,7 +15,8 @@ use super::publish::{IpcArgs, node_name};
 pub struct Args {
     #[command(flatten)]
     pub ipc: IpcArgs,
-    /// Write the received poses here (KITTI format, cam0) instead of printing them.
+    /// Write the received poses here (KITTI format, cam0) instead of printing them, a line
+    /// per pose as it arrives (the file is created before listening).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// calib.txt whose Tr converts to cam0 for --out (default: KITTI seq 00-02).
@@ -71,6 +73,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         Some(p) => kitti::read_calib_tr(p)?,
         None => kitti::default_tr(),
     };
+    // The output file is created before listening (a path that cannot be written fails
+    // now), and each pose is written and flushed as it arrives: an interrupted run keeps
+    // every pose received.
+    let mut out = match &a.out {
+        Some(p) => {
+            let f = std::fs::File::create(p).map_err(|e| houghlo::Error::io(p, e))?;
+            Some((std::io::BufWriter::new(f), p))
+        }
+        None => None,
+    };
     let ep = Endpoints::open(&node_name("poses"), &cfg)?;
     // The stream, or the newest-pose blackboard when `ipc.pose_output = "latest"`.
     let mut source = houghlo::ipc::board::PoseSource::open(&ep)?;
@@ -83,20 +95,31 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     eprintln!("poses: ready: listening on `{from}`");
     let mut got = 0u64;
-    let mut poses = Vec::new();
     let mut failure = None;
     let on_wake = |id: WaitSetAttachmentId<ipc::Service>| {
         if id.has_event_from(&guard) {
             let _ = listener.try_wait(|_| {});
+            let mut written = Ok(());
             let stop = source.drain(&ep, |p| {
-                if a.out.is_some() {
-                    poses.push(kitti::velo_to_cam(&p.matrix(), &tr));
-                } else {
-                    println!("{}", format_line(p, wall_ns()));
+                match out.as_mut() {
+                    Some((w, path)) => {
+                        let line = kitti::format_pose(&kitti::velo_to_cam(&p.matrix(), &tr));
+                        written = writeln!(w, "{line}")
+                            .and_then(|_| w.flush())
+                            .map_err(|e| houghlo::Error::io(path.as_path(), e));
+                        if written.is_err() {
+                            return false;
+                        }
+                    }
+                    None => println!("{}", format_line(p, wall_ns())),
                 }
                 got += 1;
                 a.count.is_none_or(|n| got < n)
             });
+            if let Err(e) = written {
+                failure = Some(e.into());
+                return CallbackProgression::Stop;
+            }
             match stop {
                 Ok(true) => return CallbackProgression::Stop,
                 Ok(false) => {}
@@ -109,9 +132,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         CallbackProgression::Continue
     };
     let run = waitset.wait_and_process(on_wake);
-    if let Some(out) = &a.out {
-        kitti::write_poses(out, &poses)?;
-        eprintln!("poses: wrote {} poses to {}", poses.len(), out.display());
+    if let Some((_, path)) = &out {
+        eprintln!("poses: wrote {got} poses to {}", path.display());
     }
     if let Some(e) = failure {
         return Err(e);

@@ -118,3 +118,25 @@ fn config_errors_name_the_file_the_key_and_the_exact_value() {
         )
     );
 }
+
+/// `poses --out` creates its file before it listens: a path that cannot be written fails
+/// at once (before, the poses were kept in memory and the path failed at exit).
+#[cfg(feature = "ipc")]
+#[test]
+fn poses_out_that_cannot_be_written_fails_before_listening() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("missing/p.txt");
+    let out = out.to_str().unwrap();
+    let err = fails(&[
+        "poses",
+        "--prefix",
+        "houghlo-test/poses-out-unwritable",
+        "--out",
+        out,
+        "--count",
+        "1",
+    ]);
+    let last = err.lines().last().unwrap();
+    assert!(last.contains(out) && last.contains("No such file"), "{err}");
+    assert!(!err.contains("ready"), "it listened first: {err}");
+}
