@@ -156,9 +156,10 @@ pub struct StageTimes {
     pub vote_ms: f64,
     /// Scan-to-map ICP.
     pub icp_ms: f64,
-    /// Local map update.
+    /// Local map update, with the normals of the points the map stores.
     pub map_ms: f64,
-    /// Prepare's steps: crop and voxel grid, normals, keypoints, SPFH, FPFH.
+    /// Prepare's steps: crop and voxel grid, normals (the keypoints'; the map's are in
+    /// `map_ms`), keypoints, SPFH, FPFH.
     pub voxel_ms: f64,
     pub normals_ms: f64,
     pub keypoints_ms: f64,
