@@ -590,15 +590,7 @@ impl Around<'_> {
     /// of [`for_each_within`](Self::for_each_within); the points as indexed.
     #[inline]
     pub fn for_each_point_within(&self, q: &Point, radius: f32, mut f: impl FnMut(&Point)) {
-        let g = self.grid;
-        let r2 = radius * radius;
-        for &(a, b) in &self.ranges {
-            for p in &g.sorted[a as usize..b as usize] {
-                if (p - q).norm_squared() <= r2 {
-                    f(p);
-                }
-            }
-        }
+        self.each_slot_within(q, radius, |k, _| f(&self.grid.sorted[k]));
     }
 
     /// Calls `f(index, squared_distance)` for every point of these cells within `radius`
@@ -606,13 +598,19 @@ impl Around<'_> {
     /// [`NeighbourGrid::for_each_within`].
     #[inline]
     pub fn for_each_within(&self, q: &Point, radius: f32, mut f: impl FnMut(u32, f32)) {
+        self.each_slot_within(q, radius, |k, d2| f(self.grid.sorted_idx[k], d2));
+    }
+
+    /// `f(sorted position, squared distance)` for every point within `radius` of `q`.
+    #[inline]
+    fn each_slot_within(&self, q: &Point, radius: f32, mut f: impl FnMut(usize, f32)) {
         let g = self.grid;
         let r2 = radius * radius;
         for &(a, b) in &self.ranges {
             for k in a as usize..b as usize {
                 let d2 = (g.sorted[k] - q).norm_squared();
                 if d2 <= r2 {
-                    f(g.sorted_idx[k], d2);
+                    f(k, d2);
                 }
             }
         }

@@ -239,6 +239,13 @@ pub struct Odometry {
 }
 
 /// Milliseconds since `t`.
+/// Deskews `slot`'s prepared cloud again, from the velocity `prior` to `measured`, and
+/// records it, so that normals computed later turn with the points as the others did.
+fn correct(deskewer: &mut Deskewer, slot: &mut Prepared, prior: &Twist, measured: &Twist) {
+    deskewer.correct(prior, measured, &mut slot.cloud);
+    slot.corrected(prior, measured);
+}
+
 /// Inserts `slot`'s cloud at `pose` into `map` and computes the normals of the points the
 /// map stored (the others are never read); `stored` is scratch for their slots.
 fn insert_into_map(
@@ -561,8 +568,7 @@ impl Odometry {
             self.redeskew_first(&measured);
         }
         let slot = &mut self.slots[self.cur];
-        self.deskewer.correct(&prior, &measured, &mut slot.cloud);
-        slot.corrected(&prior, &measured);
+        correct(&mut self.deskewer, slot, &prior, &measured);
         st.deskew_ms += ms(t);
         let (src, normals) = (&slot.cloud.points, &slot.cloud.normals);
         let r = timed(&mut st.icp_ms, || {
@@ -659,9 +665,7 @@ impl Odometry {
         if first.cloud.times.len() != first.cloud.len() || first.cloud.is_empty() {
             return;
         }
-        self.deskewer
-            .correct(&Twist::default(), measured, &mut first.cloud);
-        first.corrected(&Twist::default(), measured);
+        correct(&mut self.deskewer, first, &Twist::default(), measured);
         self.map.clear();
         insert_into_map(&mut self.map, first, &target, &mut self.stored);
     }

@@ -220,6 +220,18 @@ fn field(line: &str, key: &str) -> String {
     panic!("no `{key}` in `{line}`")
 }
 
+/// The poses file `houghlo replay` (with `extra` arguments) writes for sequence 00 of the
+/// dataset at `root`, its output under `dir`: the reference a tracked trajectory must
+/// equal.
+fn replay_poses(dir: &Path, root: &str, extra: &[&str]) -> String {
+    let rout = dir.join("replay");
+    let out = rout.to_str().unwrap();
+    let mut args = vec!["replay", "--kitti", root, "--seq", "00", "--out", out];
+    args.extend_from_slice(extra);
+    Proc::spawn("replay", &args).assert_success();
+    std::fs::read_to_string(rout.join("00.txt")).unwrap()
+}
+
 /// `houghlo poses` and `houghlo track --out OUT` for `n` sweeps on prefix `pre`, then
 /// `houghlo publish` of `root`'s sequence 00 at `--rate 0`; all three have exited
 /// successfully. Returns `poses` and `publish`, whose output the tests read.
@@ -315,22 +327,8 @@ fn every_sweep_yields_one_pose_in_order() {
     assert_eq!(est.len(), n);
 
     // The same data through `houghlo replay`: the tracked trajectory is bit-identical.
-    let rout = tmp.path().join("replay");
-    let mut replay = Proc::spawn(
-        "replay",
-        &[
-            "replay",
-            "--kitti",
-            root_s,
-            "--seq",
-            "00",
-            "--out",
-            rout.to_str().unwrap(),
-        ],
-    );
-    replay.assert_success();
     let a = std::fs::read_to_string(out.join("poses.txt")).unwrap();
-    let b = std::fs::read_to_string(rout.join("00.txt")).unwrap();
+    let b = replay_poses(tmp.path(), root_s, &[]);
     assert_eq!(a, b, "track and replay trajectories differ");
 }
 
@@ -1103,23 +1101,8 @@ fn killed_tracker_leaves_every_published_pose_on_disk() {
         seen.len()
     );
 
-    let rout = tmp.path().join("replay");
-    let mut replay = Proc::spawn(
-        "replay",
-        &[
-            "replay",
-            "--kitti",
-            root_s,
-            "--seq",
-            "00",
-            "--frames",
-            &lines.len().to_string(),
-            "--out",
-            rout.to_str().unwrap(),
-        ],
-    );
-    replay.assert_success();
-    let want = std::fs::read_to_string(rout.join("00.txt")).unwrap();
+    let frames = lines.len().to_string();
+    let want = replay_poses(tmp.path(), root_s, &["--frames", &frames]);
     assert_eq!(
         text, want,
         "the killed tracker's poses differ from replay's"
@@ -1194,22 +1177,8 @@ fn publish_goes_on_past_an_unreadable_sweep() {
         "{c}"
     );
 
-    let rout = tmp.path().join("replay");
-    let mut replay = Proc::spawn(
-        "replay",
-        &[
-            "replay",
-            "--kitti",
-            root_s,
-            "--seq",
-            "00",
-            "--out",
-            rout.to_str().unwrap(),
-        ],
-    );
-    replay.assert_success();
     let a = std::fs::read_to_string(out.join("poses.txt")).unwrap();
-    let b = std::fs::read_to_string(rout.join("00.txt")).unwrap();
+    let b = replay_poses(tmp.path(), root_s, &[]);
     assert_eq!(a.lines().count(), n);
     assert_eq!(a, b, "track and replay trajectories differ");
 }
