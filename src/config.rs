@@ -501,7 +501,7 @@ impl Config {
     /// Loads and validates a TOML file. Missing keys take the defaults of `configs/kitti.toml`.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Config> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::files::read_text(path)?;
         Self::from_toml(&text, path)
     }
 

@@ -28,9 +28,14 @@ pub struct BinStats {
 
 /// Number of records in a `.bin` file, checking that its size is a multiple of 16 bytes.
 pub fn bin_len(path: &Path) -> Result<usize> {
-    let len = std::fs::metadata(path)
-        .map_err(|e| Error::io(path, e))?
-        .len() as usize;
+    Ok(open_bin(path)?.1)
+}
+
+/// Opens a `.bin` (a regular file: see [`crate::files::open_regular`]); returns it and its
+/// number of records.
+fn open_bin(path: &Path) -> Result<(std::fs::File, usize)> {
+    let (f, len) = crate::files::open_regular(path, u64::MAX)?;
+    let len = len as usize;
     if !len.is_multiple_of(RECORD_BYTES) {
         return Err(Error::format(
             path,
@@ -40,16 +45,15 @@ pub fn bin_len(path: &Path) -> Result<usize> {
             ),
         ));
     }
-    Ok(len / RECORD_BYTES)
+    Ok((f, len / RECORD_BYTES))
 }
 
 /// Reads a `.bin` sweep into `buf` (no allocation: the file is read straight into the
 /// buffer's bytes, which may be a shared-memory sample). Non-finite points are dropped and
 /// counted; records beyond `buf.len()` are counted as truncated.
 pub fn read_bin_into(path: &Path, buf: &mut [RawPoint]) -> Result<BinStats> {
-    let n = bin_len(path)?;
+    let (mut f, n) = open_bin(path)?;
     let take = n.min(buf.len());
-    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut buf[..take]);
     f.read_exact(bytes).map_err(|e| Error::io(path, e))?;
     let (kept, non_finite) = finish_points(&mut buf[..take]);
@@ -139,7 +143,7 @@ pub fn mat34(vals: &[f64]) -> Matrix4<f64> {
 }
 
 fn open_lines(path: &Path) -> Result<impl Iterator<Item = (usize, Result<String>)> + '_> {
-    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let (f, _) = crate::files::open_regular(path, crate::files::MAX_TEXT_BYTES)?;
     Ok(BufReader::new(f)
         .lines()
         .enumerate()
@@ -383,6 +387,7 @@ pub struct Dataset {
 impl Dataset {
     pub fn open(root: impl AsRef<Path>, seq: &str) -> Result<Dataset> {
         let root = root.as_ref().to_path_buf();
+        let seq = crate::files::plain_name("sequence", seq)?;
         let seq_dir = root.join("sequences").join(seq);
         let velo = seq_dir.join("velodyne");
         let rd = std::fs::read_dir(&velo).map_err(|e| Error::io(&velo, e))?;

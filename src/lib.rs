@@ -41,6 +41,7 @@ pub mod config;
 pub mod deskew;
 pub mod error;
 pub mod eval;
+pub mod files;
 pub mod geometry;
 #[cfg(feature = "ipc")]
 pub mod ipc;

@@ -58,12 +58,15 @@ impl Kind {
     }
 }
 
+/// Largest PLY read (the whole file is read into memory): 1 GiB, 16M points of 64 bytes,
+/// past the largest sweep `capacity.max_points` allows.
+pub const MAX_PLY_BYTES: u64 = 1 << 30;
+
 /// Reads the points of a PLY file (see the module documentation).
 pub fn read_ply(path: &Path) -> Result<Vec<RawPoint>> {
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|e| Error::io(path, e))?;
+    let (mut f, len) = crate::files::open_regular(path, MAX_PLY_BYTES)?;
+    let mut bytes = Vec::with_capacity(len as usize);
+    f.read_to_end(&mut bytes).map_err(|e| Error::io(path, e))?;
     let bad = |line: Option<usize>, msg: String| Error::format(path, line, msg);
     // Header: lines up to "end_header".
     let mut pos = 0;

@@ -76,7 +76,7 @@ impl SimConfig {
     /// `scene.preset`, else urban; the file's other keys override the preset's values.
     /// Errors name the file and the dotted key.
     pub fn from_file(path: &Path, preset: Option<ScenePreset>) -> Result<SimConfig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::files::read_text(path)?;
         Self::from_toml(&text, path, preset)
     }
 

@@ -36,6 +36,7 @@ pub fn write_sequence_inspect(
     seq: &str,
     mut inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
 ) -> Result<WriteStats> {
+    let seq = crate::files::plain_name("sequence", seq)?;
     let seq_dir = root.join("sequences").join(seq);
     let velo = seq_dir.join("velodyne");
     std::fs::create_dir_all(&velo).map_err(|e| Error::io(&velo, e))?;

@@ -525,3 +525,32 @@ fn zero_frames_and_non_finite_distances_are_refused_by_name() {
         assert!(err.contains(flag) && err.contains(why), "{args:?}: {err}");
     }
 }
+
+#[cfg(feature = "cli")]
+#[test]
+fn sequence_names_cannot_leave_their_directories() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let out_s = out.to_str().unwrap();
+    let root = tmp.path().join("k");
+    let root_s = root.to_str().unwrap();
+    for args in [
+        &[
+            "replay", "--kitti", root_s, "--seq", "../../x", "--out", out_s,
+        ][..],
+        &[
+            "simulate", "--out", root_s, "--seq", "../x", "--frames", "2",
+        ][..],
+    ] {
+        let o = std::process::Command::new(crate::common::houghlo_bin())
+            .args(args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(err.contains("sequence `../"), "{args:?}: {err}");
+        assert!(err.contains("is not a plain name"), "{args:?}: {err}");
+    }
+    // Nothing was written anywhere.
+    assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
+}

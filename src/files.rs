@@ -1,0 +1,112 @@
+//! Opening the files a user names: only regular files are read (a FIFO would block a run
+//! forever, a device such as `/dev/zero` never ends), no text input is read past a bound,
+//! and names that become file names (a sequence) cannot leave the directory they go in.
+
+use std::fs::File;
+use std::path::Path;
+
+use crate::error::{Error, Result};
+
+/// Largest text input read (poses, calib, times, configs, trajectories): a poses file of a
+/// million poses is ~200 MB, far beyond any sequence, while a mistaken multi-GB file is
+/// refused before it is read into memory.
+pub const MAX_TEXT_BYTES: u64 = 256 << 20;
+
+/// Opens `path` for reading if it is a regular file of at most `max_bytes`; returns the file
+/// and its size. The error names the file and says what it is instead.
+pub fn open_regular(path: &Path, max_bytes: u64) -> Result<(File, u64)> {
+    // The kind is checked before opening: opening a FIFO for reading blocks until a writer
+    // comes.
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        let what = if meta.is_dir() {
+            "a directory"
+        } else {
+            "not a regular file (a FIFO, socket or device)"
+        };
+        return Err(Error::format(path, None, format!("is {what}")));
+    }
+    if meta.len() > max_bytes {
+        return Err(Error::format(
+            path,
+            None,
+            format!(
+                "{} bytes is more than the {} this input may have",
+                meta.len(),
+                max_bytes
+            ),
+        ));
+    }
+    let f = File::open(path).map_err(|e| Error::io(path, e))?;
+    Ok((f, meta.len()))
+}
+
+/// Reads a text input of at most [`MAX_TEXT_BYTES`] (see [`open_regular`]).
+pub fn read_text(path: &Path) -> Result<String> {
+    use std::io::Read;
+    let (mut f, len) = open_regular(path, MAX_TEXT_BYTES)?;
+    let mut s = String::with_capacity(len as usize);
+    f.read_to_string(&mut s).map_err(|e| Error::io(path, e))?;
+    Ok(s)
+}
+
+/// Checks that `name` (`what` says which option gave it) is one plain file-name component,
+/// so that a sequence name joined to a directory (`ROOT/sequences/NAME`, `OUT/NAME.txt`)
+/// stays inside it: not empty, no `/` or `\`, not `.` or `..`, no NUL.
+pub fn plain_name<'a>(what: &str, name: &'a str) -> Result<&'a str> {
+    let bad = name.is_empty() || name == "." || name == ".." || name.contains(['/', '\\', '\0']);
+    if bad {
+        return Err(Error::Input(format!(
+            "{what} `{}` is not a plain name (no path separators, not `.` or `..`, not empty)",
+            name.escape_debug()
+        )));
+    }
+    Ok(name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_that_would_leave_their_directory_are_refused() {
+        for bad in ["", ".", "..", "../00", "a/b", "a\\b", "x\0"] {
+            let e = plain_name("--seq", bad).unwrap_err().to_string();
+            assert!(e.starts_with("--seq `"), "{e}");
+        }
+        for good in ["00", "seq_01", "..a", "a.b"] {
+            assert_eq!(plain_name("--seq", good).unwrap(), good);
+        }
+    }
+
+    #[test]
+    fn directories_devices_and_oversized_files_are_refused_by_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = open_regular(dir.path(), 10).unwrap_err().to_string();
+        assert!(e.ends_with("is a directory"), "{e}");
+        let e = open_regular(Path::new("/dev/zero"), 10)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "/dev/zero: is not a regular file (a FIFO, socket or device)"
+        );
+        let f = dir.path().join("big.txt");
+        std::fs::write(&f, "0123456789A").unwrap();
+        let e = open_regular(&f, 10).unwrap_err().to_string();
+        assert!(
+            e.ends_with("11 bytes is more than the 10 this input may have"),
+            "{e}"
+        );
+        assert_eq!(open_regular(&f, 11).unwrap().1, 11);
+        let fifo = dir.path().join("fifo.bin");
+        let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+        if made.is_ok_and(|s| s.success()) {
+            let e = open_regular(&fifo, 10).unwrap_err().to_string();
+            assert!(
+                e.ends_with("is not a regular file (a FIFO, socket or device)"),
+                "{e}"
+            );
+        }
+    }
+}
