@@ -501,6 +501,11 @@ pub struct MemoryReport {
     /// A caller's buffer for one raw sweep (`capacity.max_points` x 16 B), MB: replay and
     /// the IPC tracker hold one; the shared memory of `[ipc]` is in addition.
     pub sweep_buffer_mb: f64,
+    /// [`Config::heap_estimate`] (the odometry and the sweep buffer), MB: what the heap
+    /// budget `capacity.max_heap_mb` is checked against.
+    pub estimate_mb: f64,
+    /// The budget (`capacity.max_heap_mb`, or half the machine's memory), MB.
+    pub budget_mb: f64,
 }
 
 /// A `capacity.*` key: its name, how to read it and how to set it.
@@ -578,6 +583,8 @@ pub fn memory(cfg: &Config) -> Result<MemoryReport> {
         fixed_mb: base / 1e6 - explained,
         keys,
         sweep_buffer_mb: (cfg.capacity.max_points * std::mem::size_of::<RawPoint>()) as f64 / 1e6,
+        estimate_mb: cfg.heap_estimate().total / 1e6,
+        budget_mb: cfg.heap_budget() / 1e6,
     })
 }
 
@@ -618,6 +625,11 @@ impl MemoryReport {
             s,
             "plus one raw sweep buffer in the caller (replay, IPC tracker): {:.2} MB",
             self.sweep_buffer_mb
+        );
+        let _ = writeln!(
+            s,
+            "estimate checked against the heap budget: {:.2} MB of {:.0} MB (capacity.max_heap_mb)",
+            self.estimate_mb, self.budget_mb
         );
         s
     }

@@ -142,6 +142,10 @@ section! {
         hough_bins: usize = 1 << 16 => range(16, 64e6),
         /// Voxels of the odometry's local map; the oldest are evicted first.
         map_voxels: usize = 300_000 => range(16, 64e6),
+        /// Heap budget (MB, 10^6 bytes) the capacities may take together
+        /// ([`Config::heap_estimate`]); a config over it is refused before anything is
+        /// allocated. 0: half of the machine's memory.
+        max_heap_mb: usize = 0 => range(0, 1e9),
     }
 }
 
@@ -578,6 +582,7 @@ impl Config {
             1.0,
             c.hough_bins as f64,
         )?;
+        self.check_heap(&mut v)?;
         let p = &self.ipc.prefix;
         v.check(
             "ipc.prefix",
@@ -586,6 +591,104 @@ impl Config {
         )?;
         Ok(())
     }
+}
+
+/// Heap a config costs, by the key that sizes it (see [`Config::heap_estimate`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct HeapEstimate {
+    /// (dotted key, bytes), largest first.
+    pub keys: Vec<(&'static str, f64)>,
+    /// Everything: the keys and the small fixed part (bytes).
+    pub total: f64,
+}
+
+impl Config {
+    /// The heap an [`crate::Odometry`] with this config keeps, plus the caller's one raw
+    /// sweep buffer (replay, the IPC tracker), from per-unit costs measured by `houghlo
+    /// bench --memory` (tests/integration/bench.rs keeps this within 10 % of the
+    /// measurement on several configs). Every buffer is sized once at construction, so this
+    /// is the run's heap; the shared memory of `[ipc]` is in addition.
+    pub fn heap_estimate(&self) -> HeapEstimate {
+        let c = &self.capacity;
+        let threads = self.threads as f64;
+        let (pair_ppv, map_ppv) = (
+            self.icp.pair.points_per_voxel as f64,
+            self.odometry.map.points_per_voxel as f64,
+        );
+        // Bytes per unit: a prepared voxel's point, normal, FPFH and grids plus the ICP
+        // polish's map points; a Hough bin's slots per worker; a map voxel's points.
+        let mut keys = vec![
+            ("capacity.max_points", c.max_points as f64 * (20.0 + 16.0)),
+            (
+                "capacity.max_voxels",
+                c.max_voxels as f64 * (1190.0 + 24.0 * pair_ppv + 8.0 * threads),
+            ),
+            (
+                "capacity.max_correspondences",
+                c.max_correspondences as f64 * 12.0,
+            ),
+            ("capacity.max_triplets", c.max_triplets as f64 * 24.0),
+            (
+                "capacity.hough_bins",
+                c.hough_bins as f64 * (16.0 + 36.0 * threads),
+            ),
+            (
+                "capacity.map_voxels",
+                c.map_voxels as f64 * (74.0 + 24.0 * map_ppv),
+            ),
+            (
+                "icp.*.max_points",
+                (self.icp.pair.max_points + self.icp.map.max_points) as f64 * 28.0,
+            ),
+        ];
+        keys.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let total = keys.iter().map(|k| k.1).sum::<f64>() + 0.2e6;
+        HeapEstimate { keys, total }
+    }
+
+    /// The heap budget in bytes: `capacity.max_heap_mb`, or half the machine's memory when
+    /// it is 0 (4 GB where the memory cannot be read).
+    pub fn heap_budget(&self) -> f64 {
+        match self.capacity.max_heap_mb {
+            0 => machine_memory().map_or(4e9, |m| m / 2.0),
+            mb => mb as f64 * 1e6,
+        }
+    }
+
+    /// Refuses a config whose capacities would take more heap than the budget, naming the
+    /// key that costs the most (capacities pass their ranges one by one, yet together, or
+    /// with many threads, can ask for hundreds of GB).
+    fn check_heap(&self, v: &mut Validator) -> Result<()> {
+        let est = self.heap_estimate();
+        let budget = self.heap_budget();
+        if est.total <= budget {
+            return Ok(());
+        }
+        let (key, bytes) = est.keys[0];
+        let whose = match self.capacity.max_heap_mb {
+            0 => "half of this machine's memory".to_string(),
+            _ => "capacity.max_heap_mb".to_string(),
+        };
+        v.check(
+            key,
+            false,
+            &format!(
+                "needs ~{:.0} MB of heap, and the config ~{:.0} MB in all: more than the \
+                 budget of {:.0} MB ({whose}); lower it or raise capacity.max_heap_mb",
+                bytes / 1e6,
+                est.total / 1e6,
+                budget / 1e6
+            ),
+        )
+    }
+}
+
+/// Physical memory of the machine (bytes), from `/proc/meminfo` where there is one.
+fn machine_memory() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024.0)
 }
 
 /// The 1-based line of a TOML error and the text it points at (one line at most), for a

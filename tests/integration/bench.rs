@@ -142,3 +142,70 @@ fn capacity_memory_is_documented_and_measured() {
     // Nothing big escapes the keys.
     assert!(num(&v, &["fixed_mb"]).abs() < 5.0, "{v}");
 }
+
+/// The heap estimate the budget is checked against (`Config::heap_estimate`) follows the
+/// measured heap within 10 % where threads and points per voxel scale the per-unit costs,
+/// and a config over `capacity.max_heap_mb` is refused before anything is allocated (a
+/// process that tried would be killed or abort, not print this).
+#[test]
+fn heap_estimate_follows_the_measurement_and_the_budget_refuses_before_allocating() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (name, toml) in [
+        ("default", ""),
+        (
+            "threads8",
+            "threads = 8\n[odometry.map]\npoints_per_voxel = 40\n",
+        ),
+        (
+            "pair20",
+            "[icp.pair]\npoints_per_voxel = 20\nmax_points = 200000\n",
+        ),
+        (
+            "small",
+            "[capacity]\nmax_voxels = 20000\nmap_voxels = 50000\nhough_bins = 16384\n",
+        ),
+    ] {
+        let path = tmp.path().join(format!("{name}.toml"));
+        std::fs::write(&path, toml).unwrap();
+        let v = bench_json(&["--memory", "--config", path.to_str().unwrap()]);
+        let measured = num(&v, &["total_mb"]) + num(&v, &["sweep_buffer_mb"]);
+        let est = num(&v, &["estimate_mb"]);
+        assert!(
+            (est - measured).abs() <= 0.1 * measured,
+            "{name}: estimate {est:.1} MB, measured {measured:.1} MB"
+        );
+    }
+    // Ranges pass one by one; together (or with many threads) they would take hundreds of
+    // GB.
+    for (toml, key, needs) in [
+        (
+            "threads = 256\n[capacity]\nhough_bins = 33554432\n",
+            "capacity.hough_bins",
+            "needs ~309775 MB of heap",
+        ),
+        (
+            "[capacity]\nmap_voxels = 64000000\n",
+            "capacity.map_voxels",
+            "needs ~35456 MB of heap",
+        ),
+        (
+            "[capacity]\nmax_heap_mb = 100\n",
+            "capacity.map_voxels",
+            "more than the budget of 100 MB (capacity.max_heap_mb)",
+        ),
+    ] {
+        let path = tmp.path().join("big.toml");
+        std::fs::write(&path, toml).unwrap();
+        let o = std::process::Command::new(common::houghlo_bin())
+            .args(["bench", "--memory", "--config", path.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{toml}");
+        assert!(
+            err.contains(&format!("big.toml: config key `{key}`")) && err.contains(needs),
+            "{toml}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+}
