@@ -66,6 +66,23 @@ pub struct IcpResult {
     pub information: Matrix6<f64>,
 }
 
+impl IcpResult {
+    /// Smallest over largest eigenvalue of the translation block of [`information`]
+    /// (0..1): 0 when some direction of translation is not observed at all (a plane, a
+    /// corridor's axis), 0 too when there is no information.
+    ///
+    /// [`information`]: IcpResult::information
+    pub fn translation_observability(&self) -> f64 {
+        let h = self.information.fixed_view::<3, 3>(3, 3).into_owned();
+        let eig = h.symmetric_eigen().eigenvalues;
+        let max = eig.max();
+        if max.is_nan() || max <= 0.0 {
+            return 0.0;
+        }
+        (eig.min() / max).max(0.0)
+    }
+}
+
 impl IcpParams {
     /// A pair: the source cloud against the target cloud (`[icp]` + `[icp.pair]`).
     pub fn pair(cfg: &crate::Config) -> IcpParams {

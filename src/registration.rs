@@ -192,6 +192,9 @@ pub struct PolishStats {
     pub inliers: usize,
     pub iterations: usize,
     pub converged: bool,
+    /// [`crate::icp::IcpResult::translation_observability`] at the polished pose: near 0
+    /// when the geometry leaves a direction of translation free.
+    pub observability: f64,
 }
 
 /// A registered pair.
@@ -673,6 +676,7 @@ impl Workspace {
             inliers: ir.inliers,
             iterations: ir.iterations,
             converged: ir.converged,
+            observability: ir.translation_observability(),
         };
         (if usable { ir.pose } else { *refit }, Some(stats))
     }

@@ -256,6 +256,11 @@ struct Evidence {
     max_icp_residual: f64,
     icp_inlier_ratio: Option<f64>,
     min_icp_inlier_ratio: f64,
+    /// How well the ICP observes the weakest direction of translation (0..1), against
+    /// `odometry.unobservable_ratio`: below it (a plane, ground and rails) the motion along
+    /// that direction is arbitrary, however well the rest fits.
+    icp_observability: Option<f64>,
+    min_observability: f64,
 }
 
 impl Evidence {
@@ -276,6 +281,8 @@ impl Evidence {
             max_icp_residual: o.max_icp_residual,
             icp_inlier_ratio: polish.map(|p| p.inliers as f64 / used.max(1) as f64),
             min_icp_inlier_ratio: o.min_icp_inlier_ratio,
+            icp_observability: polish.map(|p| p.observability),
+            min_observability: o.unobservable_ratio,
         }
     }
 
@@ -287,19 +294,26 @@ impl Evidence {
             && self
                 .icp_inlier_ratio
                 .is_none_or(|x| x >= self.min_icp_inlier_ratio)
+            && self
+                .icp_observability
+                .is_none_or(|x| x >= self.min_observability)
     }
 
     fn why(&self) -> String {
         format!(
             "too little evidence: {} triplets at the peak (at least {}), ICP residual {} m (at \
-             most {}), ICP inlier ratio {} (at least {})",
+             most {}), ICP inlier ratio {} (at least {}), translation observability {} (at \
+             least {})",
             self.peak_triplets,
             self.min_peak_votes,
             self.icp_residual.map_or("-".into(), |x| format!("{x:.3}")),
             self.max_icp_residual,
             self.icp_inlier_ratio
                 .map_or("-".into(), |x| format!("{x:.2}")),
-            self.min_icp_inlier_ratio
+            self.min_icp_inlier_ratio,
+            self.icp_observability
+                .map_or("-".into(), |x| format!("{x:.3}")),
+            self.min_observability
         )
     }
 }

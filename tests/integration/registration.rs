@@ -480,6 +480,7 @@ fn register_success_needs_evidence_and_truncation_is_reported() {
     let e = &j["evidence"];
     assert!(e["peak_triplets"].as_u64().unwrap() >= e["min_peak_votes"].as_u64().unwrap());
     assert!(e["icp_inlier_ratio"].as_f64().unwrap() >= 0.5, "{e}");
+    assert!(e["icp_observability"].as_f64().unwrap() >= 0.2, "{e}");
     // Random bytes: no registration, a non-zero exit naming why.
     let dir = tempfile::tempdir().unwrap();
     let junk = dir.path().join("junk.bin");
@@ -507,5 +508,62 @@ fn register_success_needs_evidence_and_truncation_is_reported() {
     assert!(
         out.contains("source: only the first 60000 of") && out.contains("capacity.max_points"),
         "{out}"
+    );
+}
+
+/// Ground and one smooth wall leave the translation along the wall free: the vote has a
+/// peak (the same cloud) and ICP fits it perfectly, yet the motion along the wall is
+/// arbitrary, so `register` must not call it a registration.
+#[cfg(feature = "cli")]
+#[test]
+fn register_refuses_a_pair_whose_geometry_leaves_a_translation_free() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("wall.bin");
+    let mut x: u64 = 7;
+    let mut uni = |lo: f32, hi: f32| {
+        x = x
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        lo + (hi - lo) * ((x >> 40) as f32 / (1u64 << 24) as f32)
+    };
+    let mut points = Vec::new();
+    for _ in 0..50_000 {
+        points.push([
+            uni(-40.0, 40.0),
+            uni(-8.0, 5.0),
+            -1.7 + uni(-0.01, 0.01),
+            0.5,
+        ]);
+    }
+    for _ in 0..30_000 {
+        points.push([
+            uni(-40.0, 40.0),
+            5.0 + uni(-0.01, 0.01),
+            uni(-1.7, 3.0),
+            0.5,
+        ]);
+    }
+    houghlo::kitti::write_bin(&path, &points).unwrap();
+    let o = std::process::Command::new(crate::common::houghlo_bin())
+        .args(["register", "--json"])
+        .args([&path, &path])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let e = &j["evidence"];
+    assert_eq!(j["success"], false, "{j}");
+    // Everything else backs it: the peak, the residual, the matched fraction.
+    assert!(
+        e["peak_triplets"].as_u64() >= e["min_peak_votes"].as_u64(),
+        "{e}"
+    );
+    assert!(e["icp_residual"].as_f64().unwrap() < 0.05, "{e}");
+    assert!(e["icp_inlier_ratio"].as_f64().unwrap() >= 0.5, "{e}");
+    assert!(e["icp_observability"].as_f64().unwrap() < 0.01, "{e}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("translation observability 0.000 (at least 0.05)"),
+        "{err}"
     );
 }
