@@ -39,6 +39,21 @@ fn register_font() {
     });
 }
 
+/// Checks that a plot can be written at `path` by creating it (empty until the plot is
+/// drawn), so a run that ends in a plot fails at its start, not after its work.
+pub fn check_writable(path: &Path) -> Result<()> {
+    if path.is_dir() {
+        return Err(Error::Input(format!(
+            "{}: plot not written: it is a directory (give a .png file name)",
+            path.display()
+        )));
+    }
+    std::fs::File::create(path).map(drop).map_err(|e| {
+        let why = format!("plot not written: {e}");
+        Error::io(path, std::io::Error::other(why))
+    })
+}
+
 /// Draws ground truth (`gt`) and estimate (`est`) seen from above into a PNG at `path`.
 /// `title` may hold several lines (`\n`); put the metric there (see
 /// [`crate::eval::Metrics::headline`]). Either trajectory may be empty, not both.
@@ -54,12 +69,7 @@ pub fn trajectory_png(
             path.display()
         )));
     }
-    if path.is_dir() {
-        return Err(Error::Input(format!(
-            "{}: plot not written: it is a directory (give a .png file name)",
-            path.display()
-        )));
-    }
+    check_writable(path)?;
     register_font();
     draw(path, gt, est, title).map_err(|e| {
         let why = format!("plot not written: {}", describe(&e));

@@ -23,6 +23,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(png) = &args.plot {
+        plot::check_writable(png)?;
+    }
     let (gt, est) = eval::read_pair(&args.gt, &args.est)?;
     let metrics = eval::evaluate(&gt, &est)?;
     if let Some(png) = &args.plot {

@@ -37,6 +37,9 @@ pub struct Args {
 pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = a.deskew.apply(a.config.load()?);
     let mut src = KittiSource::open(&a.kitti, &a.seq, a.window.window(None))?;
+    if let Some(p) = &a.plot {
+        houghlo::plot::check_writable(p)?;
+    }
     let files = Files::new(&a.out, &a.seq, false);
     let run = offline::run(&cfg, &mut src, a.seed_motion.seed_motion, &files)?;
     let written = offline::write(&run, &files)?;

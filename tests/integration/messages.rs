@@ -48,6 +48,44 @@ fn a_plot_that_cannot_be_written_names_the_file_and_the_os_reason() {
     );
 }
 
+/// `replay --plot` is checked before the sweeps are processed: nothing is computed, then lost.
+#[test]
+fn replay_checks_its_plot_path_before_the_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("kitti");
+    let sim = std::process::Command::new(crate::common::houghlo_bin())
+        .args(["simulate", "--frames", "3", "--out"])
+        .arg(&root)
+        .output()
+        .unwrap();
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let png = tmp.path().join("missing/x.png");
+    let out = tmp.path().join("out");
+    let err = fails(&[
+        "replay",
+        "--kitti",
+        root.to_str().unwrap(),
+        "--seq",
+        "00",
+        "--out",
+        out.to_str().unwrap(),
+        "--plot",
+        png.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        err.lines().last().unwrap(),
+        format!(
+            "error: {}: plot not written: No such file or directory (os error 2)",
+            png.display()
+        )
+    );
+    assert!(!out.exists(), "replay ran before failing on its plot path");
+}
+
 #[test]
 fn negative_numbers_reach_the_options_own_checks() {
     let err = fails(&["publish", "--sim", "--rate", "-1"]);
