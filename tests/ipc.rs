@@ -1277,3 +1277,78 @@ fn publish_fails_when_no_sweep_can_be_read() {
         "{err}"
     );
 }
+
+/// One tracker and one LiDAR publisher a prefix: a second of either is refused at start,
+/// naming the prefix, and the first goes on undisturbed.
+#[test]
+fn a_second_tracker_or_publisher_on_one_prefix_is_refused() {
+    // 60 sweeps at 10 Hz: the first publisher is still sending when the second starts.
+    let n = 60;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("sole");
+    let (o1, o2) = (tmp.path().join("t1"), tmp.path().join("t2"));
+    let mut t1 = Proc::spawn(
+        "track 1",
+        &["track", "--prefix", &pre, "--out", o1.to_str().unwrap()],
+    );
+    t1.wait_ready();
+    let mut t2 = Proc::spawn(
+        "track 2",
+        &["track", "--prefix", &pre, "--out", o2.to_str().unwrap()],
+    );
+    assert!(!t2.wait_exit(TIMEOUT).success());
+    let err = t2.stderr();
+    assert!(
+        err.contains(&format!(
+            "another tracker is already running on prefix `{pre}`"
+        )),
+        "{err}"
+    );
+    let publish = |name: &str| {
+        Proc::spawn(
+            name,
+            &[
+                "publish",
+                "--prefix",
+                &pre,
+                "--kitti",
+                root.to_str().unwrap(),
+                "--seq",
+                "00",
+                "--rate",
+                "10",
+            ],
+        )
+    };
+    let mut p1 = publish("publish 1");
+    p1.wait_ready();
+    let mut p2 = publish("publish 2");
+    assert!(!p2.wait_exit(TIMEOUT).success());
+    let err = p2.stderr();
+    assert!(
+        err.contains(&format!(
+            "another LiDAR publisher is already running on prefix `{pre}`"
+        )),
+        "{err}"
+    );
+    // The first pair is undisturbed: every sweep tracked (or skipped when the loaded
+    // machine made the odometry slower than 10 Hz), all in one segment.
+    p1.assert_success();
+    let t0 = Instant::now();
+    let lines = || std::fs::read_to_string(o1.join("poses.txt")).map_or(0, |s| s.lines().count());
+    let mut seen = (lines(), Instant::now());
+    while seen.1.elapsed() < Duration::from_secs(1) {
+        assert!(t0.elapsed() < TIMEOUT, "{}", t1.stderr());
+        std::thread::sleep(Duration::from_millis(50));
+        if lines() != seen.0 {
+            seen = (lines(), Instant::now());
+        }
+    }
+    t1.terminate();
+    t1.assert_success();
+    // The refused publisher never joined: one publisher, one segment.
+    let c = track_counts(&o1);
+    let (poses, skipped) = (c["poses"].as_u64().unwrap(), c["skipped"].as_u64().unwrap());
+    assert_eq!(poses + skipped, n as u64, "{c}");
+    assert_eq!(c["segments"].as_u64(), Some(1), "{c}");
+}

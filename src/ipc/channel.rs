@@ -217,10 +217,54 @@ impl Endpoints {
         self.sweeps.dynamic_config().number_of_publishers()
     }
 
+    /// Refuses to start a second `role` on the prefix: a live process already holds the one
+    /// port that role owns (dead ones are reaped first, so a restart after a crash is not
+    /// refused). Two publishers would interleave their sweeps into one trajectory, two
+    /// trackers would each answer every sweep. Two starting at the same instant can both
+    /// pass; the counts they report then show it.
+    pub fn ensure_sole(&self, role: Role) -> Result<()> {
+        let live = |ep: &Endpoints| match role {
+            Role::LidarPublisher => ep.sweep_publishers(),
+            Role::Tracker => ep.poses.dynamic_config().number_of_publishers(),
+        };
+        if live(self) > 0 {
+            self.reap_dead_nodes();
+        }
+        if live(self) == 0 {
+            return Ok(());
+        }
+        let (what, service, why) = match role {
+            Role::LidarPublisher => (
+                "LiDAR publisher",
+                &self.names.sweeps,
+                "two would interleave their sweeps into one trajectory",
+            ),
+            Role::Tracker => (
+                "tracker",
+                &self.names.poses,
+                "two would each answer every sweep",
+            ),
+        };
+        Err(crate::Error::Ipc(format!(
+            "another {what} is already running on prefix `{}` (`{service}` has a live \
+             publisher): {why}; stop it or give this one another ipc.prefix",
+            self.cfg.prefix
+        )))
+    }
+
     /// Reaps nodes of crashed processes (their ports and shared memory); returns how many.
     pub fn reap_dead_nodes(&self) -> u64 {
         self.node.try_cleanup_dead_nodes().cleanups
     }
+}
+
+/// A process of which one at a time may run on a prefix ([`Endpoints::ensure_sole`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Role {
+    /// Publishes sweeps (`houghlo publish`, `demo --ipc`'s LiDAR side).
+    LidarPublisher,
+    /// Answers sweeps with poses (`houghlo track`).
+    Tracker,
 }
 
 /// What a user reads when a publish-subscribe service cannot be opened. iceoryx2 compares

@@ -152,6 +152,7 @@ pub fn publish(
     if source.is_empty() {
         return Err(crate::Error::Input("the sweep source has no frames".into()));
     }
+    ep.ensure_sole(super::channel::Role::LidarPublisher)?;
     let publisher = ep.sweep_publisher()?;
     let notifier = ep.sweep_notifier()?;
     let mut poses = PoseTap::new(ep)?;

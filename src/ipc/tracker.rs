@@ -397,6 +397,7 @@ impl Tracker {
             self.counts.allocs_receive_push = Some(0);
             self.counts.allocs_publish = Some(0);
         }
+        ep.ensure_sole(super::channel::Role::Tracker)?;
         let subscriber = ep.sweep_subscriber()?;
         let listener = ep.sweep_listener()?;
         let output = ep.pose_output();
