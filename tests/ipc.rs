@@ -1352,3 +1352,47 @@ fn a_second_tracker_or_publisher_on_one_prefix_is_refused() {
     assert_eq!(poses + skipped, n as u64, "{c}");
     assert_eq!(c["segments"].as_u64(), Some(1), "{c}");
 }
+
+/// The README's allocation claim at the publisher's default rate (10 Hz), with the tracker
+/// slower than the sensor so that sweeps are skipped and the odometry sees gaps: after the
+/// warm-up, receive -> push -> release allocates nothing.
+#[test]
+fn default_rate_with_skipped_sweeps_allocates_nothing_after_warm_up() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pre = prefix("rate10");
+    let out = tmp.path().join("track");
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--delay-ms",
+            "150",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let mut publ = Proc::spawn(
+        "publish",
+        &[
+            "publish",
+            "--prefix",
+            &pre,
+            "--sim",
+            "--frames",
+            "40",
+            "--motion-distortion",
+        ],
+    );
+    publ.assert_success();
+    std::thread::sleep(Duration::from_millis(800));
+    track.terminate();
+    track.assert_success();
+    let c = track_counts(&out);
+    assert!(c["skipped"].as_u64().unwrap() >= 5, "{c}");
+    assert!(c["poses"].as_u64().unwrap() >= 10, "{c}");
+    assert_eq!(c["allocs_receive_push"].as_u64(), Some(0), "{c}");
+    assert_eq!(c["sweeps_allocating"].as_u64(), Some(0), "{c}");
+}
