@@ -506,6 +506,11 @@ fn zero_frames_and_non_finite_distances_are_refused_by_name() {
             "must be at least 1",
         ),
         (
+            &["simulate", "--out", "o", "--step", "0"][..],
+            "--step",
+            "0 is not in 1..",
+        ),
+        (
             &["recall", "--trajectories", "t", "--min-dist", "nan"][..],
             "--min-dist",
             "must be a finite number",

@@ -481,6 +481,22 @@ fn register_success_needs_evidence_and_truncation_is_reported() {
     assert!(e["peak_triplets"].as_u64().unwrap() >= e["min_peak_votes"].as_u64().unwrap());
     assert!(e["icp_inlier_ratio"].as_f64().unwrap() >= 0.5, "{e}");
     assert!(e["icp_observability"].as_f64().unwrap() >= 0.2, "{e}");
+    // A prior 5 m off: the prior vote finds nothing near it, or ICP takes it to the true
+    // transform; it never "registers" to where the prior points.
+    let t = &j["transform"];
+    let mut prior: Vec<String> = (0..16).map(|k| t[k].to_string()).collect();
+    prior[3] = (t[3].as_f64().unwrap() + 5.0).to_string();
+    let mut args: Vec<&std::ffi::OsStr> = vec![a.as_os_str(), b.as_os_str(), "--json".as_ref()];
+    args.push("--prior".as_ref());
+    args.extend(prior.iter().map(|v| std::ffi::OsStr::new(v.as_str())));
+    let o = run(&args);
+    let jp: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    if jp["success"] == true {
+        let dx = jp["transform"][3].as_f64().unwrap() - t[3].as_f64().unwrap();
+        assert!(dx.abs() < 0.2, "a wrong prior registered {dx} m off: {jp}");
+    } else {
+        assert!(!o.status.success());
+    }
     // Random bytes: no registration, a non-zero exit naming why.
     let dir = tempfile::tempdir().unwrap();
     let junk = dir.path().join("junk.bin");
@@ -535,6 +551,20 @@ fn register_refuses_a_pair_whose_geometry_leaves_a_translation_free() {
             0.5,
         ]);
     }
+    // The ground alone has no descriptor at all (horizontal keypoints get none).
+    let plane = dir.path().join("plane.bin");
+    houghlo::kitti::write_bin(&plane, &points).unwrap();
+    let o = std::process::Command::new(crate::common::houghlo_bin())
+        .arg("register")
+        .args([&plane, &plane])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("registration failed: fewer than 3 correspondences"),
+        "{err}"
+    );
     for _ in 0..30_000 {
         points.push([
             uni(-40.0, 40.0),
