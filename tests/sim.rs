@@ -456,7 +456,13 @@ fn sim_config_errors_name_file_and_key_and_sensor_files_load() {
         SimConfig::default(),
         "hdl64e.toml must equal the defaults"
     );
-    for (name, beams) in [("hdl32e.toml", 32), ("vls128.toml", 128)] {
+    for (name, beams) in [
+        ("hdl32e.toml", 32),
+        ("vls128.toml", 128),
+        ("vlp16.toml", 16),
+        ("os1-64.toml", 64),
+        ("os1-128.toml", 128),
+    ] {
         let c = SimConfig::from_file(&dir.join(name), Some(ScenePreset::Suburban)).unwrap();
         assert_eq!(c.sensor.elevations_deg().len(), beams);
         assert_eq!(c.scene.preset, ScenePreset::Suburban);
@@ -465,7 +471,7 @@ fn sim_config_errors_name_file_and_key_and_sensor_files_load() {
             ..short(ScenePreset::Suburban, 1)
         })
         .unwrap();
-        assert!(sim.sweep(0).points.len() > 10_000);
+        assert!(sim.sweep(0).points.len() > 10_000, "{name}");
     }
 }
 
