@@ -29,3 +29,35 @@ pub fn shared_data() -> Option<PathBuf> {
 pub fn houghlo_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_houghlo"))
 }
+
+/// The Python interpreter with the `iceoryx2` package for tests of `python/`: env
+/// `HOUGHLO_PYTHON`, else `target/python-venv/bin/python3` (made by `scripts/python_env.sh`
+/// or `.ci/run`) when it exists. Otherwise the test prints why and skips, unless
+/// `HOUGHLO_REQUIRE_PYTHON=1` (set by `.ci/run`), where it fails.
+pub fn python() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("HOUGHLO_PYTHON") {
+        return Some(PathBuf::from(p));
+    }
+    let venv = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/python-venv/bin/python3");
+    if venv.exists() {
+        return Some(venv);
+    }
+    if std::env::var("HOUGHLO_REQUIRE_PYTHON").is_ok_and(|v| v == "1") {
+        panic!(
+            "no Python environment ({} missing, HOUGHLO_PYTHON unset) and \
+             HOUGHLO_REQUIRE_PYTHON=1: run scripts/python_env.sh",
+            venv.display()
+        );
+    }
+    eprintln!(
+        "SKIP: no Python environment ({} missing, HOUGHLO_PYTHON unset; \
+         scripts/python_env.sh makes it)",
+        venv.display()
+    );
+    None
+}
+
+/// `python/houghlo_publisher.py` of this repository.
+pub fn python_publisher() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python/houghlo_publisher.py")
+}
