@@ -250,7 +250,7 @@ class HoughloPublisher:
             .max_subscribers(q["max_pose_subscribers"])
             .max_publishers(q["max_publishers"]),
             settings.pose_attributes())
-        sweep_event = self._event(f"{self.prefix}/sweeps/event")
+        self.sweep_event = sweep_event = self._event(f"{self.prefix}/sweeps/event")
         pose_event = self._event(f"{self.prefix}/poses/event")
 
         # Room for the largest sweep and its per-point times, preallocated (no growth).
@@ -286,9 +286,11 @@ class HoughloPublisher:
         return self.sweeps.dynamic_config.number_of_subscribers
 
     def wait_for_tracker(self, poll_s: float = 0.01):
-        """Blocks until a sweep subscriber is connected; raises `iox2.NodeWaitFailure` on
-        SIGINT/SIGTERM."""
-        while self.trackers() == 0:
+        """Blocks until a tracker is connected: a sweep subscriber and a listener on the
+        sweep event (the tracker creates the listener after the subscriber and reads only
+        when notified: a sweep sent in between would wait in the queue unnoticed until the
+        next one replaced it). Raises `iox2.NodeWaitFailure` on SIGINT/SIGTERM."""
+        while self.trackers() == 0 or self.sweep_event.dynamic_config.number_of_listeners == 0:
             self.node.wait(iox2.Duration.from_secs_f64(poll_s))
 
     def loan(self, points: int):
@@ -527,8 +529,10 @@ def main(argv=None) -> int:
         ap.error("the sequence directory is required")
     try:
         pub = HoughloPublisher(Settings.load(a.config), a.prefix)
-        if not a.no_wait and pub.trackers() == 0:
-            print(f"waiting for a subscriber on `{pub.sweep_service_name}`", file=sys.stderr)
+        if not a.no_wait:
+            if pub.trackers() == 0:
+                print(f"waiting for a subscriber on `{pub.sweep_service_name}`",
+                      file=sys.stderr)
             pub.wait_for_tracker()
         print("ready: publishing", file=sys.stderr)
         r = publish_kitti(pub, a.dir, a.rate, a.pose_timeout, a.count,

@@ -38,7 +38,12 @@ struct Proc {
 
 impl Proc {
     fn spawn(name: &str, args: &[&str]) -> Proc {
-        let mut child = Command::new(common::houghlo_bin())
+        Proc::spawn_program(name, &common::houghlo_bin(), args)
+    }
+
+    /// Any program (the Python publisher), collected as `houghlo` commands are.
+    fn spawn_program(name: &str, program: &Path, args: &[&str]) -> Proc {
+        let mut child = Command::new(program)
             .args(args)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -1276,4 +1281,171 @@ fn publish_fails_when_no_sweep_can_be_read() {
         3,
         "{err}"
     );
+}
+
+/// `python/houghlo_publisher.py` of sequence 00 of `root` at `--rate 0` on prefix `pre`
+/// (the poses on stdout, the summary on stderr).
+fn python_publisher(python: &Path, pre: &str, root: &Path) -> Proc {
+    let publisher = common::python_publisher();
+    let seq = root.join("sequences/00");
+    Proc::spawn_program(
+        "python publisher",
+        python,
+        &[
+            publisher.to_str().unwrap(),
+            seq.to_str().unwrap(),
+            "--prefix",
+            pre,
+            "--rate",
+            "0",
+            // Lockstep even on a loaded machine: a pose late beyond the timeout would let
+            // the next sweep replace the queued one (safe overflow), a skipped sweep.
+            "--pose-timeout",
+            "60",
+        ],
+    )
+}
+
+#[test]
+fn python_publisher_feeds_the_tracker_as_houghlo_publish_does() {
+    // A LiDAR process in another language: the `iceoryx2` Python package, the wire types
+    // of docs/WIRE.md. Every sweep gets its pose, in order, and the trajectory is replay's.
+    let Some(python) = common::python() else {
+        return;
+    };
+    let n = 30;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("python");
+    let out = tmp.path().join("track");
+    let ns = n.to_string();
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            &ns,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let mut py = python_publisher(&python, &pre, &root);
+    py.assert_success();
+    track.assert_success();
+
+    let summary = py.stderr();
+    assert!(
+        summary.contains(&format!(
+            "sent {n} sweeps, {n} poses back, tracker skipped 0, rejected 0, unreadable 0, \
+             pose timeouts 0"
+        )),
+        "{summary}"
+    );
+    let c = track_counts(&out);
+    assert_eq!(
+        (
+            c["poses"].as_u64(),
+            c["accepted"].as_u64(),
+            c["skipped"].as_u64(),
+            c["rejected"].as_u64()
+        ),
+        (Some(n as u64), Some(n as u64), Some(0), Some(0)),
+        "{c}"
+    );
+    // The tracker's receive -> push path allocates nothing with a Python publisher either.
+    assert_eq!(c["allocs_receive_push"].as_u64(), Some(0), "{c}");
+
+    // The poses the Python side decoded (one line each, in order) are the tracker's.
+    let est = kitti::read_poses(&out.join("poses.txt")).unwrap();
+    assert_eq!(est.len(), n);
+    let lines = py.stdout();
+    assert_eq!(lines.len(), n, "{lines:?}");
+    let tr = kitti::default_tr();
+    for (k, l) in lines.iter().enumerate() {
+        assert_eq!(field(l, "seq"), k.to_string(), "{l}");
+        assert_eq!(field(l, "status"), "ok", "{l}");
+        let points: usize = field(l, "points").parse().unwrap();
+        assert_eq!(points, sweep_points(k).len(), "{l}");
+        let velo = kitti::cam_to_velo(&est[k], &tr);
+        let t: Vec<f64> = l
+            .split_whitespace()
+            .skip_while(|w| *w != "t")
+            .skip(1)
+            .map(|v| v.parse().unwrap())
+            .collect();
+        assert_eq!(t.len(), 3, "{l}");
+        for (i, v) in t.iter().enumerate() {
+            assert!((v - velo[(i, 3)]).abs() < 1e-9, "{l}: {velo}");
+        }
+    }
+
+    // The same sweeps through `houghlo replay`: the tracked trajectory is bit-identical.
+    let a = std::fs::read_to_string(out.join("poses.txt")).unwrap();
+    let b = replay_poses(tmp.path(), root.to_str().unwrap(), &[]);
+    assert_eq!(a, b, "track (fed by Python) and replay trajectories differ");
+}
+
+#[test]
+fn python_publisher_started_first_creates_services_the_tracker_opens() {
+    // The other order: the Python process creates the services (types, QoS, attributes)
+    // and waits; `houghlo track` opens them and tracks.
+    let Some(python) = common::python() else {
+        return;
+    };
+    let n = 5;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("python_first");
+    let out = tmp.path().join("track");
+    let mut py = python_publisher(&python, &pre, &root);
+    py.wait_for("waiting for a subscriber", TIMEOUT, |_, e| {
+        e.contains("waiting for a subscriber")
+    });
+    let ns = n.to_string();
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            &ns,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    py.assert_success();
+    track.assert_success();
+    let seqs: Vec<String> = py.stdout().iter().map(|l| field(l, "seq")).collect();
+    let want: Vec<String> = (0..n).map(|k| k.to_string()).collect();
+    assert_eq!(seqs, want);
+    let c = track_counts(&out);
+    assert_eq!(c["accepted"].as_u64(), Some(n as u64), "{c}");
+}
+
+#[test]
+fn python_publisher_with_other_settings_is_refused_with_the_setting_named() {
+    let Some(python) = common::python() else {
+        return;
+    };
+    let (tmp, root) = dataset(2);
+    let cfg = tmp.path().join("small.toml");
+    std::fs::write(&cfg, "[capacity]\nmax_points = 1000\n").unwrap();
+    let pre = prefix("python_settings");
+    let mut track = Proc::spawn(
+        "track",
+        &["track", "--prefix", &pre, "--config", cfg.to_str().unwrap()],
+    );
+    track.wait_ready();
+    let mut py = python_publisher(&python, &pre, &root);
+    let status = py.wait_exit(TIMEOUT);
+    assert!(!status.success());
+    let err = py.stderr();
+    assert!(
+        err.contains("capacity.max_points is 200000 here but 1000 in the process that created"),
+        "{err}"
+    );
+    track.terminate();
+    track.wait_exit(TIMEOUT);
 }
