@@ -1449,3 +1449,69 @@ fn python_publisher_with_other_settings_is_refused_with_the_setting_named() {
     track.terminate();
     track.wait_exit(TIMEOUT);
 }
+
+#[test]
+fn python_send_carries_per_point_times_to_the_tracker() {
+    // The library call a driver with per-point times uses: `HoughloPublisher.send(points,
+    // stamp_ns, times)` writes the time block behind the points (docs/WIRE.md).
+    let Some(python) = common::python() else {
+        return;
+    };
+    let n = 3;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("python_times");
+    let out = tmp.path().join("track");
+    let ns = n.to_string();
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            &ns,
+            "--deskew",
+            "timestamps",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let script = format!(
+        r#"
+import sys, numpy as np
+sys.path.insert(0, {dir:?})
+import houghlo_publisher as h
+pub = h.HoughloPublisher(h.Settings(), {pre:?})
+pub.wait_for_tracker()
+for k in range({n}):
+    pts = np.fromfile({root:?} + "/sequences/00/velodyne/%06d.bin" % k, dtype=np.float32).reshape(-1, 4)
+    times = (np.arange(len(pts), dtype=np.float32) / len(pts)) * np.float32(0.1)
+    seq = pub.send(pts, k * 100_000_000, times=times)
+    p = pub.wait_for_pose(seq, 60)
+    print("seq", p.seq, "status", p.status, "reject", p.reject, "points", p.points)
+"#,
+        dir = common::python_publisher()
+            .parent()
+            .unwrap()
+            .to_str()
+            .unwrap(),
+        root = root.to_str().unwrap(),
+    );
+    let mut py = Proc::spawn_program("python send", &python, &["-c", &script]);
+    py.assert_success();
+    track.assert_success();
+    let lines = py.stdout();
+    assert_eq!(lines.len(), n, "{lines:?}");
+    for (k, l) in lines.iter().enumerate() {
+        assert_eq!(field(l, "seq"), k.to_string(), "{l}");
+        assert_eq!(field(l, "reject"), "0", "{l}");
+        assert_eq!(field(l, "points"), sweep_points(k).len().to_string(), "{l}");
+    }
+    let c = track_counts(&out);
+    assert_eq!(
+        (c["timed"].as_u64(), c["rejected"].as_u64()),
+        (Some(n as u64), Some(0)),
+        "{c}"
+    );
+}
