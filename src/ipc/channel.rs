@@ -212,6 +212,13 @@ impl Endpoints {
         self.sweeps.dynamic_config().number_of_subscribers()
     }
 
+    /// Whether a tracker is ready to read sweeps: a sweep subscriber and a listener on the
+    /// sweep event. The tracker creates its listener after its subscriber and reads on
+    /// notification only, so a sweep sent between the two would never be read.
+    pub fn tracker_ready(&self) -> bool {
+        self.sweep_subscribers() > 0 && self.sweep_event.dynamic_config().number_of_listeners() > 0
+    }
+
     /// Sweep publishers currently registered (a dead one counts until it is reaped).
     pub fn sweep_publishers(&self) -> usize {
         self.sweeps.dynamic_config().number_of_publishers()

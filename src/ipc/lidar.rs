@@ -161,11 +161,11 @@ pub fn publish(
         odometry_ms: Vec::with_capacity(1 << 16),
         ..PublishReport::default()
     };
-    if opts.wait_for_subscriber && ep.sweep_subscribers() == 0 {
+    if opts.wait_for_subscriber && !ep.tracker_ready() {
         events(PublishEvent::WaitingForSubscriber {
             service: ep.names.sweeps.clone(),
         });
-        while ep.sweep_subscribers() == 0 {
+        while !ep.tracker_ready() {
             if ep.node.wait(Duration::from_millis(10)).is_err() {
                 report.interrupted = true;
                 return Ok(report);
