@@ -25,9 +25,9 @@
 //!
 //! The API: [`Odometry`] and what it returns ([`PoseEstimate`], [`Status`], [`Health`]),
 //! the pairwise [`Registration`] ([`RegistrationReport`], [`Failure`]), the [`Config`], the
-//! sweep sources ([`SweepSource`], [`KittiSource`]; `SimSource` with `sim`), the offline
-//! loop ([`pipeline::run`]), KITTI I/O ([`kitti`]), the devkit metric ([`eval`]), the thread
-//! [`Pool`], and the trajectory [`pose_writer`]. The stage modules (`cloud`, `features`,
+//! sweep sources ([`SweepSource`], [`KittiSource`], [`PcdSource`]; `SimSource` with
+//! `sim`), the offline loop ([`pipeline::run`]), KITTI I/O ([`kitti`]), PCD I/O ([`pcd`]),
+//! the devkit metric ([`eval`]), the thread [`Pool`], and the trajectory [`pose_writer`]. The stage modules (`cloud`, `features`,
 //! `matching`, `hough`, `icp`, `map`, `table`) and the harnesses of the binary (`bench`,
 //! `recall`, `alloc`, `ply`) are public for the `houghlo` binary, the tests and the
 //! benches, hidden from the documentation, and carry no stability promise.
@@ -46,6 +46,7 @@ pub mod geometry;
 pub mod ipc;
 pub mod kitti;
 pub mod odometry;
+pub mod pcd;
 pub mod pipeline;
 #[cfg(feature = "plot")]
 pub mod plot;
@@ -86,7 +87,7 @@ pub use error::{Error, Result};
 pub use odometry::{Health, Odometry, PoseEstimate, Status, WeakSource};
 pub use pool::Pool;
 pub use registration::{Failure, Registered, Registration, RegistrationReport};
-pub use source::{KittiSource, SweepSource, Window};
+pub use source::{KittiSource, PcdSource, SweepSource, Window};
 
 /// One LiDAR return: x, y, z in metres (sensor frame), reflectance. Same layout as a KITTI
 /// `.bin` record and as the iceoryx2 sweep payload, so a sweep can be used where it lies.

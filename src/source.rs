@@ -1,5 +1,5 @@
-//! Where sweeps come from: one trait over a KITTI directory and the simulator (PCD and MCAP
-//! logs fit the same shape), used by `replay`, `demo`, `bench`, `publish`, the offline
+//! Where sweeps come from: one trait over a KITTI directory, a PCD directory and the
+//! simulator (MCAP logs fit the same shape), used by `replay`, `demo`, `bench`, `publish`, the offline
 //! [`crate::pipeline`] and the tests.
 //!
 //! A source fills a buffer the caller owns ([`SweepSource::fill`]): a reused `Vec`, a
@@ -7,11 +7,12 @@
 //! sweep. Frames are indexed `0..len()` within the selected [`Window`]; what a frame is in
 //! the underlying recording (the stats CSV's `frame`) is [`SweepSource::frame_index`].
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix4;
 
 use crate::kitti::{self, Dataset};
+use crate::pcd::PcdReader;
 use crate::{Error, RawPoint, Result};
 
 /// Which frames of a sequence or trajectory: `start, start + step, ...`, at most `frames`
@@ -151,6 +152,245 @@ impl SweepSource for KittiSource {
             "kitti {} seq {}: {} frames from {} step {}",
             self.dataset.root.display(),
             self.dataset.seq,
+            self.frames.len(),
+            self.window.start,
+            self.window.step
+        )
+    }
+}
+
+/// Where [`PcdSource`] takes what a PCD directory does not hold.
+#[derive(Clone, Debug, Default)]
+pub struct PcdOptions {
+    /// Sweep stamps, one line a sweep in the directory's order (KITTI `times.txt`
+    /// layout); 10 Hz from 0 without it.
+    pub times: Option<PathBuf>,
+    /// Ground truth, one KITTI pose line a sweep, in the frame `calib`'s `Tr` maps to.
+    pub gt: Option<PathBuf>,
+    /// A KITTI `calib.txt` whose `Tr` maps the sensor frame to the ground truth's (cam0);
+    /// without it `Tr` is the identity: ground truth and output poses in the sensor frame.
+    pub calib: Option<PathBuf>,
+}
+
+/// A directory of `*.pcd` sweeps ordered by the number in their names, each read into the
+/// caller's buffer by one [`PcdReader`] whose scratch is kept between sweeps.
+///
+/// `Tr` is the identity unless [`PcdOptions::calib`] gives one: a PCD sequence comes in
+/// the sensor frame with no camera, so ground truth for it is naturally the sensor's poses,
+/// and the written trajectory is too (a KITTI sequence converted to PCD replays in cam0
+/// with its `calib.txt`).
+pub struct PcdSource {
+    pub dir: PathBuf,
+    /// Every `.pcd` of the directory, in order.
+    pub files: Vec<PathBuf>,
+    /// File of each window frame.
+    pub frames: Vec<usize>,
+    window: Window,
+    times: Option<Vec<f64>>,
+    gt: Option<Vec<Matrix4<f64>>>,
+    tr: Matrix4<f64>,
+    reader: PcdReader,
+    /// Window frame whose header the reader holds.
+    opened: Option<usize>,
+}
+
+impl PcdSource {
+    /// Lists `dir`'s `.pcd` files, reads the optional files of `opts` and selects `window`.
+    pub fn open(dir: &Path, opts: &PcdOptions, window: Window) -> Result<PcdSource> {
+        let files = numbered_pcd_files(dir)?;
+        let n = files.len();
+        let times = match &opts.times {
+            Some(p) => {
+                let t = kitti::read_times(p)?;
+                if t.len() < n {
+                    return Err(Error::Mismatch(format!(
+                        "{}: {} timestamps for {n} sweeps in {}",
+                        p.display(),
+                        t.len(),
+                        dir.display()
+                    )));
+                }
+                Some(t)
+            }
+            None => None,
+        };
+        let poses = match &opts.gt {
+            Some(p) => {
+                let g = kitti::read_poses(p)?;
+                if g.len() != n {
+                    return Err(Error::Mismatch(format!(
+                        "{}: {} poses for {n} sweeps in {}",
+                        p.display(),
+                        g.len(),
+                        dir.display()
+                    )));
+                }
+                Some(g)
+            }
+            None => None,
+        };
+        let tr = match &opts.calib {
+            Some(p) => kitti::read_calib_tr(p)?,
+            None => Matrix4::identity(),
+        };
+        let frames: Vec<usize> = (window.start..n)
+            .step_by(window.step.max(1))
+            .take(window.frames.unwrap_or(usize::MAX))
+            .collect();
+        if frames.is_empty() {
+            return Err(Error::Input(format!(
+                "{}: no frames selected ({n} sweeps, start {} is past the end)",
+                dir.display(),
+                window.start
+            )));
+        }
+        // Re-based on the window's first frame, as `Dataset::gt_for`.
+        let gt = poses.and_then(|p| {
+            let first = p[frames[0]].try_inverse()?;
+            Some(frames.iter().map(|&i| first * p[i]).collect())
+        });
+        Ok(PcdSource {
+            dir: dir.to_path_buf(),
+            files,
+            frames,
+            window,
+            times,
+            gt,
+            tr,
+            reader: PcdReader::new(),
+            opened: None,
+        })
+    }
+
+    fn open_frame(&mut self, i: usize) -> Result<usize> {
+        self.opened = None;
+        let n = self.reader.open(&self.files[self.frames[i]])?.points;
+        self.opened = Some(i);
+        Ok(n)
+    }
+}
+
+/// The `.pcd` files of `dir` ordered by the number in their names (see [`name_number`]);
+/// a name without one, or two files with the same, is an error naming them.
+fn numbered_pcd_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut files = Vec::new();
+    for entry in rd {
+        let p = entry.map_err(|e| Error::io(dir, e))?.path();
+        if !p
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("pcd"))
+        {
+            continue;
+        }
+        let stem = p.file_stem().map(|s| s.to_string_lossy()).unwrap_or_default();
+        let Some(key) = name_number(&stem) else {
+            return Err(Error::format(
+                &p,
+                None,
+                "no number in the file name (PCD sweeps are ordered by the number in their names)",
+            ));
+        };
+        files.push((key, p));
+    }
+    if files.is_empty() {
+        return Err(Error::format(dir, None, "no .pcd sweeps in this directory"));
+    }
+    files.sort();
+    for w in files.windows(2) {
+        if w[0].0 == w[1].0 {
+            return Err(Error::format(
+                &w[1].1,
+                None,
+                format!(
+                    "same number in its name as {} (the order of the sweeps is ambiguous)",
+                    w[0].1.display()
+                ),
+            ));
+        }
+    }
+    Ok(files.into_iter().map(|(_, p)| p).collect())
+}
+
+/// The number a sweep's file name is ordered by: the last run of digits of the name, with
+/// the digits before it when a `.` joins them (`1318.05` of a `<sec>.<nsec>` stamp, as
+/// `pcl_ros` names them), as (integer part, fraction digits without trailing zeros), which
+/// compares as the decimal number does. `None` when the name has no digit.
+pub fn name_number(stem: &str) -> Option<(u128, String)> {
+    let b = stem.as_bytes();
+    let end = b.iter().rposition(u8::is_ascii_digit)? + 1;
+    let run_start = |end: usize| {
+        b[..end]
+            .iter()
+            .rposition(|c| !c.is_ascii_digit())
+            .map_or(0, |k| k + 1)
+    };
+    let start = run_start(end);
+    let (int, frac) = if start >= 2 && b[start - 1] == b'.' && b[start - 2].is_ascii_digit() {
+        (&stem[run_start(start - 1)..start - 1], &stem[start..end])
+    } else {
+        (&stem[start..end], "")
+    };
+    // Leading zeros do not change the number; a longer one than u128 holds is not a frame
+    // number or a stamp.
+    let int = int.trim_start_matches('0');
+    let int = if int.is_empty() { 0 } else { int.parse().ok()? };
+    Some((int, frac.trim_end_matches('0').to_string()))
+}
+
+impl SweepSource for PcdSource {
+    fn len(&self) -> usize {
+        self.frames.len()
+    }
+    fn points_in(&mut self, i: usize) -> Result<usize> {
+        if self.opened == Some(i) {
+            return Ok(self.reader.header().points);
+        }
+        self.open_frame(i)
+    }
+    fn fill(&mut self, i: usize, buf: &mut [RawPoint]) -> Result<Filled> {
+        if self.opened != Some(i) {
+            self.open_frame(i)?;
+        }
+        self.opened = None;
+        let stamp_s = self.stamp_ns(i) as f64 * 1e-9;
+        let path = &self.files[self.frames[i]];
+        let s = self.reader.read_opened(path, buf, stamp_s)?;
+        Ok(Filled {
+            kept: s.kept,
+            cleaned: s.non_finite > 0,
+            truncated: s.truncated,
+        })
+    }
+    fn fill_times(&mut self, _i: usize, times: &mut [f32]) -> Result<Option<usize>> {
+        // The times of the sweep `fill` read last (the pipeline asks right after it).
+        Ok(self.reader.times().map(|t| {
+            let n = t.len().min(times.len());
+            times[..n].copy_from_slice(&t[..n]);
+            n
+        }))
+    }
+    fn stamp_ns(&self, i: usize) -> u64 {
+        let f = self.frames[i];
+        let t = self
+            .times
+            .as_ref()
+            .map_or(f as f64 * 0.1, |t| t[f]);
+        (t * 1e9).round() as u64
+    }
+    fn gt_cam(&self, i: usize) -> Option<Matrix4<f64>> {
+        self.gt.as_ref().map(|g| g[i])
+    }
+    fn tr(&self) -> Matrix4<f64> {
+        self.tr
+    }
+    fn frame_index(&self, i: usize) -> usize {
+        self.frames[i]
+    }
+    fn describe(&self) -> String {
+        format!(
+            "pcd {}: {} frames from {} step {}",
+            self.dir.display(),
             self.frames.len(),
             self.window.start,
             self.window.step

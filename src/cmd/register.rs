@@ -1,5 +1,5 @@
-//! `houghlo register SOURCE TARGET`: registers two sweeps (KITTI `.bin` or `.ply`) by Hough
-//! voting and prints the transform mapping SOURCE points into the TARGET frame.
+//! `houghlo register SOURCE TARGET`: registers two sweeps (KITTI `.bin`, `.ply` or `.pcd`)
+//! by Hough voting and prints the transform mapping SOURCE points into the TARGET frame.
 //!
 //! Raw sweeps (`--deskew azimuth`): the pair is taken as consecutive, SOURCE one turn after
 //! TARGET (the odometry's order), both deskewed with one constant velocity: `--motion` (the
@@ -18,17 +18,17 @@ use super::args::{ConfigArg, DeskewArg, JsonArg};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Source sweep (.bin KITTI velodyne, or .ply).
+    /// Source sweep (.bin KITTI velodyne, .ply or .pcd).
     source: PathBuf,
-    /// Target sweep (.bin or .ply).
+    /// Target sweep (.bin, .ply or .pcd).
     target: PathBuf,
     #[command(flatten)]
     config: ConfigArg,
     /// Predicted source -> target transform: 16 numbers, row-major 4x4.
     #[arg(long, num_args = 16, value_name = "F", allow_negative_numbers = true)]
     prior: Option<Vec<f64>>,
-    /// `off` or `azimuth` (.bin and .ply carry no per-point time, so `timestamps` and
-    /// `auto` mean off here).
+    /// `off` or `azimuth` (a pair is registered without per-point time, so `timestamps`
+    /// and `auto` mean off here).
     #[command(flatten)]
     deskew: DeskewArg,
     /// With `--deskew azimuth`: the sensor's motion over one turn (the pose of SOURCE's
@@ -82,8 +82,9 @@ fn read_points(path: &Path) -> anyhow::Result<Vec<RawPoint>> {
     match ext.as_deref() {
         Some("ply") => Ok(houghlo::ply::read_ply(path)?),
         Some("bin") => Ok(houghlo::kitti::read_bin(path)?.0),
+        Some("pcd") => Ok(houghlo::pcd::read_pcd(path)?.0),
         _ => anyhow::bail!(
-            "{}: unknown sweep format (expected a .bin KITTI velodyne file or a .ply file)",
+            "{}: unknown sweep format (expected a .bin KITTI velodyne file, a .ply or a .pcd file)",
             path.display()
         ),
     }

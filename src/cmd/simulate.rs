@@ -1,4 +1,5 @@
-//! `houghlo simulate`: synthetic sweeps along a trajectory, written in KITTI layout.
+//! `houghlo simulate`: synthetic sweeps along a trajectory, written in KITTI layout or as a
+//! PCD directory.
 
 use std::path::PathBuf;
 
@@ -7,14 +8,33 @@ use houghlo::sim::{ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource}
 
 use super::args::{DistortionArg, JsonArg, WindowArgs};
 
+/// How `simulate` writes a sequence.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Layout {
+    /// ROOT/sequences/SEQ/{velodyne/NNNNNN.bin, calib.txt, times.txt}, ROOT/poses/SEQ.txt.
+    #[default]
+    Kitti,
+    /// DIR/{NNNNNN.pcd, times.txt, poses.txt} (poses in the sensor frame).
+    Pcd,
+}
+
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root: writes ROOT/sequences/SEQ/... and ROOT/poses/SEQ.txt.
+    /// Dataset root: writes ROOT/sequences/SEQ/... and ROOT/poses/SEQ.txt (with --format
+    /// pcd: the directory of the .pcd files).
     #[arg(long, required_unless_present = "bench")]
     out: Option<PathBuf>,
-    /// Sequence name (two digits by KITTI convention).
+    /// Sequence name (two digits by KITTI convention; not used by --format pcd).
     #[arg(long, default_value = "00")]
     seq: String,
+    /// Output layout: kitti (.bin sweeps) or pcd (.pcd sweeps, with a per-point `time`
+    /// field for --motion-distortion).
+    #[arg(long, value_enum, default_value_t = Layout::Kitti)]
+    format: Layout,
+    /// DATA kind of --format pcd files: ascii, binary or binary_compressed (default
+    /// binary).
+    #[arg(long, value_name = "KIND")]
+    pcd_data: Option<houghlo::pcd::Format>,
     /// Scene preset.
     #[arg(long, value_enum)]
     scene: Option<ScenePreset>,
@@ -87,6 +107,10 @@ fn report(
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.pcd_data.is_none() || a.format == Layout::Pcd,
+        "--pcd-data is the DATA kind of --format pcd files: add --format pcd"
+    );
     let config = match &a.config {
         Some(p) => SimConfig::from_file(p, a.scene)?,
         None => SimConfig::preset(a.scene.unwrap_or(ScenePreset::Urban)),
@@ -146,23 +170,26 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let out = a.out.as_ref().context("--out is required")?;
     let mut above = 0usize;
-    let stats = houghlo::sim::write_sequence_inspect(&mut sim, out, &a.seq, |i, sim, pts| {
+    let inspect = |i, sim: &Simulator, pts: &[houghlo::RawPoint]| {
         if a.json.json {
             above += sim.points_above_ground(i, pts, ABOVE_GROUND);
         }
         bar.inc(1);
-    })?;
+    };
+    let (stats, written) = match a.format {
+        Layout::Kitti => (
+            houghlo::sim::write_sequence_inspect(&mut sim, out, &a.seq, inspect)?,
+            out.join("sequences").join(&a.seq),
+        ),
+        Layout::Pcd => (
+            houghlo::sim::write_pcd_sequence(&mut sim, out, a.pcd_data.unwrap_or_default(), inspect)?,
+            out.clone(),
+        ),
+    };
     bar.finish_and_clear();
     if a.json.json {
         let mut extra = serde_json::Map::new();
-        extra.insert(
-            "out".into(),
-            out.join("sequences")
-                .join(&a.seq)
-                .display()
-                .to_string()
-                .into(),
-        );
+        extra.insert("out".into(), written.display().to_string().into());
         let r = report(
             &sim,
             stats.frames,
@@ -178,7 +205,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "wrote {} sweeps ({:.0} points/sweep) to {} in {:.1} s ({:.1} sweeps/s)",
         stats.frames,
         stats.points as f64 / stats.frames.max(1) as f64,
-        out.join("sequences").join(&a.seq).display(),
+        written.display(),
         stats.seconds,
         stats.frames as f64 / stats.seconds.max(1e-9)
     );

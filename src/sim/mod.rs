@@ -42,7 +42,7 @@ pub use scene::{FamilyCounts, SceneDensity};
 pub use scene::{SceneParams, ScenePreset};
 pub use sensor::SensorConfig;
 pub use shapes::{Material, Prim};
-pub use write::{WriteStats, write_sequence, write_sequence_inspect};
+pub use write::{WriteStats, write_pcd_sequence, write_sequence, write_sequence_inspect};
 
 /// Metres of road generated before the first and after the last frame.
 const SCENE_MARGIN: f64 = 150.0;

@@ -1,4 +1,4 @@
-//! Writing a simulated sequence in KITTI layout, one sweep at a time.
+//! Writing a simulated sequence in KITTI layout or as a PCD directory, one sweep at a time.
 
 use std::path::Path;
 
@@ -60,6 +60,42 @@ pub fn write_sequence_inspect(
     }
     kitti::write_times(&seq_dir.join("times.txt"), &times)?;
     kitti::write_poses(&poses_dir.join(format!("{seq}.txt")), &poses)?;
+    stats.seconds = t0.elapsed().as_secs_f64();
+    Ok(stats)
+}
+
+/// Writes `dir/{NNNNNN.pcd, times.txt, poses.txt}`: each sweep as PCD in `format` (with a
+/// `time` field of per-point times when the simulator makes raw sweeps), the stamps, and
+/// the ground truth in the sensor frame (`Tr^-1 P Tr` of the cam0 poses, relative to the
+/// first frame), which is what `replay --pcd DIR --gt DIR/poses.txt` takes without
+/// `--calib`. `inspect` as in [`write_sequence_inspect`].
+pub fn write_pcd_sequence(
+    sim: &mut Simulator,
+    dir: &Path,
+    format: crate::pcd::Format,
+    mut inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
+) -> Result<WriteStats> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let t0 = std::time::Instant::now();
+    let n = sim.len();
+    let tr = sim.tr();
+    let mut buf = Vec::with_capacity(sim.max_points());
+    let mut poses = Vec::with_capacity(n);
+    let mut times = Vec::with_capacity(n);
+    let mut stats = WriteStats::default();
+    for i in 0..n {
+        sim.sweep_into(i, &mut buf);
+        let point_times = sim.motion_distortion().then(|| sim.times());
+        let path = dir.join(format!("{i:06}.pcd"));
+        crate::pcd::write_pcd_timed(&path, &buf, point_times, format)?;
+        poses.push(kitti::cam_to_velo(&sim.pose_cam(i), &tr));
+        times.push(sim.stamp_ns(i) as f64 * 1e-9);
+        stats.frames += 1;
+        stats.points += buf.len();
+        inspect(i, sim, &buf);
+    }
+    kitti::write_times(&dir.join("times.txt"), &times)?;
+    kitti::write_poses(&dir.join("poses.txt"), &poses)?;
     stats.seconds = t0.elapsed().as_secs_f64();
     Ok(stats)
 }
