@@ -117,7 +117,9 @@ impl Ty {
     /// The little-endian value at the front of `b` (which holds at least its size).
     fn read(self, b: &[u8]) -> f64 {
         fn a<const N: usize>(b: &[u8]) -> [u8; N] {
-            b[..N].try_into().expect("the caller passes the value's bytes")
+            b[..N]
+                .try_into()
+                .expect("the caller passes the value's bytes")
         }
         match self {
             Ty::I8 => b[0] as i8 as f64,
@@ -303,7 +305,16 @@ impl PcdReader {
                 self.load(path, end)?;
                 let h = &self.header;
                 let rec = &self.bytes[h.body..end];
-                decode_records(h, rec, h.point_bytes, |f| f.offset, take, buf, &mut self.times, stamp_s);
+                decode_records(
+                    h,
+                    rec,
+                    h.point_bytes,
+                    |f| f.offset,
+                    take,
+                    buf,
+                    &mut self.times,
+                    stamp_s,
+                );
             }
             Format::BinaryCompressed => {
                 let csize = self.compressed_size(path)?;
@@ -332,11 +343,24 @@ impl PcdReader {
             Format::Ascii => {
                 self.load(path, self.len)?;
                 let h = &self.header;
-                decode_ascii(path, h, &self.bytes[h.body..self.len], take, buf, &mut self.times, stamp_s)?;
+                decode_ascii(
+                    path,
+                    h,
+                    &self.bytes[h.body..self.len],
+                    take,
+                    buf,
+                    &mut self.times,
+                    stamp_s,
+                )?;
             }
         }
         self.file = None;
-        let (kept, non_finite) = compact(&mut buf[..take], self.header.timed.then_some(&mut self.times[..take]));
+        let times = if self.header.timed {
+            Some(&mut self.times[..take])
+        } else {
+            None
+        };
+        let (kept, non_finite) = compact(&mut buf[..take], times);
         self.timed = self.header.timed.then_some(kept);
         Ok(BinStats {
             kept,
@@ -598,7 +622,12 @@ fn decode_ascii(
                     format!("expected {} values, found {n}", h.values_per_point),
                 ));
             }
-            buf[i] = [vals[0] as f32, vals[1] as f32, vals[2] as f32, vals[3] as f32];
+            buf[i] = [
+                vals[0] as f32,
+                vals[1] as f32,
+                vals[2] as f32,
+                vals[3] as f32,
+            ];
             if let Some((s, role)) = h.time {
                 times[i] = to_offset(s.ty, role, vals[4], stamp_s);
             }
@@ -657,7 +686,9 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
     let bad = |line: usize, msg: String| Error::format(path, Some(line), msg);
     h.fields.clear();
     let (mut width, mut height, mut points) = (None, None, None);
-    let mut have = [false; 3]; // SIZE, TYPE, COUNT seen
+    // Line of the SIZE, TYPE and COUNT lines (0: not seen) and of FIELDS.
+    let mut have = [0usize; 3];
+    let mut fields_line = 0;
     let mut pos = 0;
     let mut lineno = 0;
     let data = loop {
@@ -694,7 +725,12 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
                 for name in toks {
                     let role = Role::of(name);
                     if role != Role::Skip && h.fields.iter().any(|f| f.role == role) {
-                        return Err(bad(lineno, format!("field `{name}` given twice (or `time`, `t` and `timestamp` together)")));
+                        return Err(bad(
+                            lineno,
+                            format!(
+                                "field `{name}` given twice (or `time`, `t` and `timestamp` together)"
+                            ),
+                        ));
                     }
                     h.fields.push(Field {
                         role,
@@ -706,12 +742,16 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
                 if h.fields.is_empty() {
                     return Err(bad(lineno, "FIELDS names no field".into()));
                 }
+                fields_line = lineno;
             }
             "SIZE" | "TYPE" | "COUNT" => {
                 if h.fields.is_empty() {
                     return Err(bad(lineno, format!("{key} before FIELDS")));
                 }
-                let which = ["SIZE", "TYPE", "COUNT"].iter().position(|k| *k == key).unwrap();
+                let which = ["SIZE", "TYPE", "COUNT"]
+                    .iter()
+                    .position(|k| *k == key)
+                    .unwrap();
                 let mut n = 0;
                 for (k, tok) in toks.enumerate() {
                     n = k + 1;
@@ -727,7 +767,10 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
                                 f.size = v;
                             } else {
                                 if v == 0 {
-                                    return Err(bad(lineno, "COUNT 0: a field needs at least one value".into()));
+                                    return Err(bad(
+                                        lineno,
+                                        "COUNT 0: a field needs at least one value".into(),
+                                    ));
                                 }
                                 f.count = v;
                             }
@@ -751,12 +794,13 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
                         format!("{key} has {n} values for {} fields", h.fields.len()),
                     ));
                 }
-                have[which] = true;
+                have[which] = lineno;
             }
             "WIDTH" | "HEIGHT" | "POINTS" => {
-                let v = toks.next().and_then(|t| t.parse::<usize>().ok()).ok_or_else(|| {
-                    bad(lineno, format!("{key} needs a count"))
-                })?;
+                let v = toks
+                    .next()
+                    .and_then(|t| t.parse::<usize>().ok())
+                    .ok_or_else(|| bad(lineno, format!("{key} needs a count")))?;
                 *match key {
                     "WIDTH" => &mut width,
                     "HEIGHT" => &mut height,
@@ -781,12 +825,15 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
         return Err(bad(data_line, "no FIELDS line before DATA".into()));
     }
     for (k, key) in ["SIZE", "TYPE"].iter().enumerate() {
-        if !have[k] {
+        if have[k] == 0 {
             return Err(bad(data_line, format!("no {key} line before DATA")));
         }
     }
     let (Some((w, _)), Some((hh, hline))) = (width, height) else {
-        return Err(bad(data_line, "WIDTH and HEIGHT are required before DATA".into()));
+        return Err(bad(
+            data_line,
+            "WIDTH and HEIGHT are required before DATA".into(),
+        ));
     };
     let n = w
         .checked_mul(hh)
@@ -814,8 +861,11 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
         };
         let ty = Ty::of(letter, f.size).ok_or_else(|| {
             bad(
-                data_line,
-                format!("a field of TYPE {letter} cannot have SIZE {} (F: 4 or 8; U, I: 1, 2, 4 or 8)", f.size),
+                have[0].max(have[1]),
+                format!(
+                    "a field of TYPE {letter} cannot have SIZE {} (F: 4 or 8; U, I: 1, 2, 4 or 8)",
+                    f.size
+                ),
             )
         })?;
         f.ty = Some(ty);
@@ -829,21 +879,20 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
         };
         if f.role != Role::Skip && f.count != 1 {
             return Err(bad(
-                data_line,
+                have[2],
                 format!("field `{name}` has COUNT {} (it must be 1)", f.count),
             ));
         }
         if matches!(f.role, Role::X | Role::Y | Role::Z) && !ty.is_float() {
             return Err(bad(
-                data_line,
-                format!("field `{name}` is {} (coordinates must be F 4 or F 8)", ty.name()),
+                have[1],
+                format!(
+                    "field `{name}` is {} (coordinates must be F 4 or F 8)",
+                    ty.name()
+                ),
             ));
         }
-        let slot = Slot {
-            ty,
-            offset,
-            column,
-        };
+        let slot = Slot { ty, offset, column };
         match f.role {
             Role::X => h.xyz[0] = Some(slot),
             Role::Y => h.xyz[1] = Some(slot),
@@ -863,8 +912,11 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
     }
     if let Some(k) = h.xyz.iter().position(Option::is_none) {
         return Err(bad(
-            data_line,
-            format!("no `{}` field (x, y and z are required)", ["x", "y", "z"][k]),
+            fields_line,
+            format!(
+                "no `{}` field (x, y and z are required)",
+                ["x", "y", "z"][k]
+            ),
         ));
     }
     h.point_bytes = offset;
@@ -920,7 +972,12 @@ pub fn write_pcd_timed(
     let n = points.len();
     let nf = if times.is_some() { 5 } else { 4 };
     let (fields, sizes, types, counts) = if times.is_some() {
-        ("x y z intensity time", "4 4 4 4 4", "F F F F F", "1 1 1 1 1")
+        (
+            "x y z intensity time",
+            "4 4 4 4 4",
+            "F F F F F",
+            "1 1 1 1 1",
+        )
     } else {
         ("x y z intensity", "4 4 4 4", "F F F F", "1 1 1 1")
     };
@@ -931,7 +988,13 @@ pub fn write_pcd_timed(
         format.as_str()
     )
     .into_bytes();
-    let value = |i: usize, k: usize| if k < 4 { points[i][k] } else { times.unwrap()[i] };
+    let value = |i: usize, k: usize| {
+        if k < 4 {
+            points[i][k]
+        } else {
+            times.unwrap()[i]
+        }
+    };
     match format {
         Format::Ascii => {
             for i in 0..n {
@@ -1008,7 +1071,9 @@ pub fn lzf_decompress(input: &[u8], out: &mut [u8]) -> std::result::Result<(), S
                 ip += 1;
             }
             len += 2;
-            let dist = ((ctrl & 0x1f) << 8) + *input.get(ip).ok_or_else(|| short("a back-reference"))? as usize + 1;
+            let dist = ((ctrl & 0x1f) << 8)
+                + *input.get(ip).ok_or_else(|| short("a back-reference"))? as usize
+                + 1;
             ip += 1;
             if dist > op {
                 return Err(format!(

@@ -277,13 +277,13 @@ fn numbered_pcd_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for entry in rd {
         let p = entry.map_err(|e| Error::io(dir, e))?.path();
-        if !p
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("pcd"))
-        {
+        if !p.extension().is_some_and(|e| e.eq_ignore_ascii_case("pcd")) {
             continue;
         }
-        let stem = p.file_stem().map(|s| s.to_string_lossy()).unwrap_or_default();
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy())
+            .unwrap_or_default();
         let Some(key) = name_number(&stem) else {
             return Err(Error::format(
                 &p,
@@ -372,10 +372,7 @@ impl SweepSource for PcdSource {
     }
     fn stamp_ns(&self, i: usize) -> u64 {
         let f = self.frames[i];
-        let t = self
-            .times
-            .as_ref()
-            .map_or(f as f64 * 0.1, |t| t[f]);
+        let t = self.times.as_ref().map_or(f as f64 * 0.1, |t| t[f]);
         (t * 1e9).round() as u64
     }
     fn gt_cam(&self, i: usize) -> Option<Matrix4<f64>> {

@@ -27,19 +27,21 @@ pub struct Args {
     #[command(flatten)]
     pub input: InputArgs,
     /// Sequence name with --kitti, e.g. 00.
-    #[arg(long, requires = "kitti")]
+    // `requires` alone is not checked when the required argument conflicts with a present
+    // one (--pcd): clap drops such requirements, so the conflict is stated too.
+    #[arg(long, requires = "kitti", conflicts_with = "pcd")]
     pub seq: Option<String>,
     /// With --pcd: sweep stamps, one line (s) a sweep in the directory's order (KITTI
     /// `times.txt`); 10 Hz without it.
-    #[arg(long, requires = "pcd", value_name = "FILE")]
+    #[arg(long, requires = "pcd", conflicts_with = "kitti", value_name = "FILE")]
     pub times: Option<PathBuf>,
     /// With --pcd: ground truth, a KITTI poses line a sweep (in the sensor frame, or the
     /// frame --calib's Tr maps to).
-    #[arg(long, requires = "pcd", value_name = "POSES")]
+    #[arg(long, requires = "pcd", conflicts_with = "kitti", value_name = "POSES")]
     pub gt: Option<PathBuf>,
     /// With --pcd: a KITTI calib.txt whose Tr maps the sensor to the ground truth's frame
     /// (cam0); without it Tr is the identity (poses in the sensor frame).
-    #[arg(long, requires = "pcd", value_name = "FILE")]
+    #[arg(long, requires = "pcd", conflicts_with = "kitti", value_name = "FILE")]
     pub calib: Option<PathBuf>,
     #[command(flatten)]
     pub window: WindowArgs,
@@ -71,7 +73,10 @@ impl<'a> Input<'a> {
         match (&a.input.kitti, &a.input.pcd) {
             (Some(root), None) => Ok(Input::Kitti {
                 root,
-                seq: a.seq.as_deref().ok_or_else(|| anyhow::anyhow!("--kitti needs --seq"))?,
+                seq: a
+                    .seq
+                    .as_deref()
+                    .ok_or_else(|| anyhow::anyhow!("--kitti needs --seq"))?,
             }),
             (None, Some(dir)) => Ok(Input::Pcd {
                 dir,

@@ -182,7 +182,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             out.join("sequences").join(&a.seq),
         ),
         Layout::Pcd => (
-            houghlo::sim::write_pcd_sequence(&mut sim, out, a.pcd_data.unwrap_or_default(), inspect)?,
+            houghlo::sim::write_pcd_sequence(
+                &mut sim,
+                out,
+                a.pcd_data.unwrap_or_default(),
+                inspect,
+            )?,
             out.clone(),
         ),
     };

@@ -13,4 +13,5 @@ mod highway;
 mod kitti_io;
 mod messages;
 mod odometry;
+mod pcd;
 mod registration;
