@@ -210,6 +210,8 @@ pub struct Header {
     pub body: usize,
     /// The file has a per-point time field (`time`, `t` or `timestamp`).
     pub timed: bool,
+    /// That field is absolute (`timestamp`): its offsets need the sweep's real stamp.
+    pub absolute_time: bool,
     /// Lines up to and including `DATA` (numbers the ascii body's lines in errors).
     header_lines: usize,
     fields: Vec<Field>,
@@ -922,6 +924,7 @@ fn parse_header(path: &Path, bytes: &[u8], h: &mut Header) -> Result<()> {
     h.point_bytes = offset;
     h.values_per_point = column;
     h.timed = h.time.is_some();
+    h.absolute_time = matches!(h.time, Some((_, Role::AbsTime)));
     Ok(())
 }
 

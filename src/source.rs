@@ -353,8 +353,17 @@ impl SweepSource for PcdSource {
             self.open_frame(i)?;
         }
         self.opened = None;
-        let stamp_s = self.stamp_ns(i) as f64 * 1e-9;
         let path = &self.files[self.frames[i]];
+        if self.times.is_none() && self.reader.header().absolute_time {
+            // Offsets from made-up 10 Hz stamps would be decades: the deskew would fling
+            // every point away.
+            return Err(Error::format(
+                path,
+                None,
+                "per-point `timestamp` is absolute: give the sweeps' stamps (--times FILE)",
+            ));
+        }
+        let stamp_s = self.stamp_ns(i) as f64 * 1e-9;
         let s = self.reader.read_opened(path, buf, stamp_s)?;
         Ok(Filled {
             kept: s.kept,

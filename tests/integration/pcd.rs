@@ -2,6 +2,7 @@
 //! the same points, hand-made edge cases and their errors, the PCD directory source, and
 //! `replay --pcd` / `register` / `simulate --format pcd` on the command line.
 
+#[cfg(feature = "cli")]
 use crate::common;
 
 use std::path::{Path, PathBuf};
@@ -138,7 +139,7 @@ fn per_point_times_round_trip_and_follow_the_kept_points() {
     let p = dir.path().join("untimed.pcd");
     pcd::write_pcd(&p, &pts, Format::Binary).unwrap();
     let mut r = pcd::PcdReader::new();
-    r.read_into(&p, &mut vec![[0.0; 4]; 10], 0.0).unwrap();
+    r.read_into(&p, &mut [[0.0; 4]; 10], 0.0).unwrap();
     assert!(r.times().is_none());
 }
 
@@ -569,6 +570,32 @@ fn a_pcd_source_feeds_per_point_times_and_reports_unreadable_sweeps() {
     let p = dir.path().join("1.pcd");
     let (msg, _) = format_err(src.fill(1, &mut buf), &p);
     assert!(msg.contains("SIZE"), "{msg}");
+
+    // An absolute `timestamp` (F 8 s, Hesai-style) is taken from the sweep's stamp, which
+    // then has to be real: without --times it is an error.
+    let d = dir.path().join("abs");
+    std::fs::create_dir(&d).unwrap();
+    let header = "FIELDS x y z timestamp\nSIZE 4 4 4 8\nTYPE F F F F\nWIDTH 2\nHEIGHT 1\n\
+                  DATA ascii\n";
+    let body = "1 2 3 1700000000.05\n4 5 6 1700000000.1375\n";
+    let p = handmade(&d, "000000.pcd", &format!("{header}{body}"), &[]);
+    let times = dir.path().join("times.txt");
+    std::fs::write(&times, "1700000000.1\n").unwrap();
+    let opts = PcdOptions {
+        times: Some(times),
+        ..PcdOptions::default()
+    };
+    let mut src = PcdSource::open(&d, &opts, Window::default()).unwrap();
+    assert_eq!(src.fill(0, &mut buf).unwrap().kept, 2);
+    assert_eq!(src.fill_times(0, &mut tbuf).unwrap(), Some(2));
+    assert!(
+        (tbuf[0] + 0.05).abs() < 1e-5 && (tbuf[1] - 0.0375).abs() < 1e-5,
+        "{:?}",
+        &tbuf[..2]
+    );
+    let mut src = PcdSource::open(&d, &PcdOptions::default(), Window::default()).unwrap();
+    let (msg, _) = format_err(src.fill(0, &mut buf), &p);
+    assert!(msg.contains("absolute") && msg.contains("--times"), "{msg}");
 }
 
 #[test]
