@@ -787,3 +787,43 @@ fn register_reads_pcd_sweeps_of_real_data() {
     let tx = from_pcd["transform"][3].as_f64().unwrap();
     assert!(tx > 0.5 && tx < 1.0, "{tx}");
 }
+
+/// `simulate --format pcd --motion-distortion`: each raw sweep carries its per-point times
+/// (a turn's spread around the stamp), which the PCD source hands to the deskew.
+#[cfg(feature = "cli")]
+#[test]
+fn simulated_raw_pcd_sweeps_carry_per_point_times() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("raw");
+    ok(&houghlo(os![
+        "simulate",
+        "--format",
+        "pcd",
+        "--pcd-data",
+        "binary_compressed",
+        "--motion-distortion",
+        "--frames",
+        "2",
+        "--seed",
+        "1",
+        "--out",
+        &d
+    ]));
+    let mut src = PcdSource::open(&d, &PcdOptions::default(), Window::default()).unwrap();
+    assert_eq!(src.len(), 2);
+    let mut buf = vec![[0.0f32; 4]; 200_000];
+    let mut times = vec![0.0f32; 200_000];
+    let f = src.fill(1, &mut buf).unwrap();
+    let n = src
+        .fill_times(1, &mut times)
+        .unwrap()
+        .expect("a time field");
+    assert_eq!(n, f.kept);
+    let (lo, hi) = times[..n]
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), &t| (a.min(t), b.max(t)));
+    assert!(
+        lo < -0.04 && hi > 0.04 && lo > -0.06 && hi < 0.06,
+        "{lo} {hi}"
+    );
+}
