@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 pub use crate::deskew::{DeskewMode, Spin};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, one_line};
 
 /// Declares a config section: a struct whose every field is one key, written once as
 /// `name: Type = default => check,` under its doc comment. `check` is `range(lo, hi)`
@@ -507,24 +507,16 @@ impl Config {
 
     /// Parses TOML text; `origin` names the file in errors.
     pub fn from_toml(text: &str, origin: &Path) -> Result<Config> {
-        let de = toml::Deserializer::parse(text).map_err(|e| {
-            let (line, at) = toml_position(text, &e);
-            // A syntax error has no dotted key yet: the line and the text at the error
-            // (the repeated key of "duplicate key") name the place instead.
-            let msg = match at {
-                Some(at) if e.message() == "duplicate key" => format!("duplicate key `{at}`"),
-                Some(at) => format!("{} (at `{at}`)", e.message()),
-                None => e.message().to_string(),
-            };
-            Error::format(origin, line, msg)
-        })?;
+        let de = toml::Deserializer::parse(text).map_err(|e| syntax_error(text, origin, &e))?;
         let cfg: Config = serde_path_to_error::deserialize(de).map_err(|e| {
             let (line, _) = toml_position(text, e.inner());
             let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
+            // The key and the message quote the file's text, which may hold any
+            // character (a quoted key with a newline).
             Error::Config {
                 path: origin.to_path_buf(),
-                key: e.path().to_string(),
-                msg: format!("{}{at}", e.inner().message().trim()),
+                key: one_line(&e.path().to_string()),
+                msg: one_line(&format!("{}{at}", e.inner().message().trim())),
             }
         })?;
         cfg.validate(origin)?;
@@ -586,6 +578,19 @@ impl Config {
         )?;
         Ok(())
     }
+}
+
+/// A TOML syntax error of `text` (from `origin`) as one line. A syntax error has no dotted
+/// key yet: the line and the text at the error (the repeated key of "duplicate key") name
+/// the place instead.
+pub(crate) fn syntax_error(text: &str, origin: &Path, e: &toml::de::Error) -> Error {
+    let (line, at) = toml_position(text, e);
+    let msg = match at {
+        Some(at) if e.message() == "duplicate key" => format!("duplicate key `{at}`"),
+        Some(at) => format!("{} (at `{at}`)", e.message()),
+        None => e.message().to_string(),
+    };
+    Error::format(origin, line, one_line(&msg))
 }
 
 /// The 1-based line of a TOML error and the text it points at (one line at most), for a

@@ -52,3 +52,18 @@ impl Error {
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// `text` from an input (a key, a value, a parser's message) made safe for a one-line
+/// error: control characters and Unicode line separators are escaped (`\n`, `\u{2028}`),
+/// so a quoted TOML key with a newline cannot split the message or drive a terminal.
+pub fn one_line(text: &str) -> String {
+    let mut s = String::with_capacity(text.len());
+    for c in text.chars() {
+        if c.is_control() || matches!(c, '\u{2028}' | '\u{2029}') {
+            s.extend(c.escape_default());
+        } else {
+            s.push(c);
+        }
+    }
+    s
+}

@@ -253,13 +253,13 @@ pub fn read_calib_tr(path: &Path) -> Result<Matrix4<f64>> {
         if let Some(rest) = line.strip_prefix("Tr:") {
             let tr = mat34(&parse_floats(path, lineno, rest, 12)?);
             // Every pose conversion inverts Tr; a singular or scaled one would fail or
-            // silently distort the trajectory.
-            if crate::geometry::pose_from_matrix(&tr).is_none() {
+            // silently distort the trajectory, and a far one would cancel the poses'
+            // translations to rounding noise.
+            if let Some(why) = pose_problem(&tr) {
                 return Err(Error::format(
                     path,
                     Some(lineno),
-                    "`Tr:` is not a rigid transform (its rotation block must be orthonormal \
-                     within 1e-3 with determinant +1)",
+                    format!("`Tr:` is not a rigid transform: {why}"),
                 ));
             }
             return Ok(tr);

@@ -33,8 +33,8 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
 use crate::RawPoint;
-use crate::config::Validator;
-use crate::error::{Error, Result};
+use crate::config::{self, Validator};
+use crate::error::{Error, Result, one_line};
 use crate::{geometry, kitti};
 
 pub use route::TrajectorySource;
@@ -81,23 +81,25 @@ impl SimConfig {
     }
 
     pub fn from_toml(text: &str, origin: &Path, preset: Option<ScenePreset>) -> Result<SimConfig> {
-        let cfg_err = |key: String, msg: String| Error::Config {
+        // Keys and messages quote the file's text, which may hold any character; toml's
+        // `Display` draws a multi-line excerpt, its `message` is the one line.
+        let cfg_err = |key: String, msg: &str| Error::Config {
             path: origin.to_path_buf(),
-            key,
-            msg,
+            key: one_line(&key),
+            msg: one_line(msg.trim()),
         };
         let user: toml::Table =
-            toml::from_str(text).map_err(|e| cfg_err(String::new(), e.to_string()))?;
+            toml::from_str(text).map_err(|e| config::syntax_error(text, origin, &e))?;
         let file_preset = match user.get("scene").and_then(|s| s.get("preset")) {
             Some(v) => Some(
                 ScenePreset::deserialize(v.clone())
-                    .map_err(|e| cfg_err("scene.preset".into(), e.to_string()))?,
+                    .map_err(|e| cfg_err("scene.preset".into(), e.message()))?,
             ),
             None => None,
         };
         let p = preset.or(file_preset).unwrap_or(ScenePreset::Urban);
         let mut merged = toml::Table::try_from(SimConfig::preset(p))
-            .map_err(|e| cfg_err(String::new(), e.to_string()))?;
+            .map_err(|e| cfg_err(String::new(), &e.to_string()))?;
         merge(&mut merged, user);
         if let Some(toml::Value::Table(s)) = merged.get_mut("scene") {
             s.insert(
@@ -105,12 +107,8 @@ impl SimConfig {
                 toml::Value::try_from(p).expect("preset serialises"),
             );
         }
-        let cfg: SimConfig = serde_path_to_error::deserialize(merged).map_err(|e| {
-            cfg_err(
-                e.path().to_string(),
-                e.inner().to_string().trim().to_string(),
-            )
-        })?;
+        let cfg: SimConfig = serde_path_to_error::deserialize(merged)
+            .map_err(|e| cfg_err(e.path().to_string(), e.inner().message()))?;
         cfg.validate(origin)?;
         Ok(cfg)
     }
