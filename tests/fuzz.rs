@@ -725,9 +725,14 @@ fn check_config(bytes: &[u8]) -> Result<(), TestCaseError> {
     let parse = |p: &Path| houghlo::Config::from_toml(&text, p);
     let (path, r, _dir) = parse_file("odometry.toml", text.as_bytes(), parse)?;
     if let Ok(cfg) = r {
-        let v = toml::Value::try_from(&cfg).unwrap();
-        prop_assert!(all_finite(&v));
         prop_assert!(cfg.capacity.hough_bins.is_power_of_two());
+        // TOML integers are i64: a u64 seed above that is read but cannot be written.
+        let Ok(v) = toml::Value::try_from(&cfg) else {
+            let big = i64::MAX as u64;
+            prop_assert!(cfg.features.seed > big || cfg.hough.seed > big);
+            return Ok(());
+        };
+        prop_assert!(all_finite(&v));
         // What was accepted is written and read back unchanged.
         let again = houghlo::Config::from_toml(&toml::to_string(&cfg).unwrap(), &path);
         prop_assert_eq!(again.ok(), Some(cfg));
@@ -796,6 +801,46 @@ fn fuzz_sim_config_toml() {
     fuzz(DEFAULT_CASES, (input, preset), |(b, p)| {
         check_sim_config(&b.0, p)
     });
+}
+
+/// Every float key of every preset's simulator config, and of the odometry config,
+/// refuses `nan` naming that key: the fuzzer found one (`scene.traffic_lane`) that had no
+/// range; this walks them all.
+#[cfg(feature = "sim")]
+#[test]
+fn every_float_key_refuses_nan() {
+    use houghlo::sim::{ScenePreset, SimConfig};
+    let sim = [
+        ScenePreset::Urban,
+        ScenePreset::Suburban,
+        ScenePreset::Highway,
+        ScenePreset::Tunnel,
+        ScenePreset::Sparse,
+    ]
+    .map(|p| toml::Value::try_from(SimConfig::preset(p)).unwrap());
+    let odo = toml::Value::try_from(houghlo::Config::default()).unwrap();
+    let mut checked = 0;
+    for (is_sim, v) in sim.iter().map(|v| (true, v)).chain([(false, &odo)]) {
+        let mut keys = Vec::new();
+        leaves("", v, &mut keys);
+        for (key, val) in keys {
+            if !matches!(val, toml::Value::Float(_)) {
+                continue;
+            }
+            let (section, leaf) = key.rsplit_once('.').unwrap_or(("", &key));
+            let text = format!("[{section}]\n{leaf} = nan\n").replace("[]\n", "");
+            let path = Path::new("nan.toml");
+            let r = if is_sim {
+                SimConfig::from_toml(&text, path, None).map(|_| ())
+            } else {
+                houghlo::Config::from_toml(&text, path).map(|_| ())
+            };
+            let err = r.expect_err(&key).to_string();
+            assert!(err.contains(leaf), "{key}: {err}");
+            checked += 1;
+        }
+    }
+    assert!(checked > 100, "{checked} keys");
 }
 
 /// A trajectory file for the simulator and how much of it to drive.

@@ -1277,3 +1277,256 @@ fn publish_fails_when_no_sweep_can_be_read() {
         "{err}"
     );
 }
+
+/// splitmix64: the soak test's seeded choices (when to kill which process, the rates).
+struct SoakRng(u64);
+
+impl SoakRng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `lo..=hi`.
+    fn range(&mut self, lo: u64, hi: u64) -> u64 {
+        lo + self.next() % (hi - lo + 1)
+    }
+}
+
+/// Complete lines of a file that is being written (a partial last line is left out).
+fn complete_lines(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let end = text.rfind('\n').map_or(0, |i| i + 1);
+    text[..end].lines().map(str::to_string).collect()
+}
+
+/// One life of the tracker: `houghlo poses --out` listening first, then `houghlo track
+/// --out` (its own directory: a restarted tracker starts its files anew).
+struct TrackerLife {
+    listener: Proc,
+    track: Proc,
+    heard: PathBuf,
+    out: PathBuf,
+}
+
+impl TrackerLife {
+    fn start(pre: &str, dir: &Path, life: usize) -> TrackerLife {
+        let heard = dir.join(format!("heard-{life}.txt"));
+        let out = dir.join(format!("track-{life}"));
+        let mut listener = Proc::spawn(
+            &format!("poses {life}"),
+            &["poses", "--prefix", pre, "--out", heard.to_str().unwrap()],
+        );
+        listener.wait_ready();
+        let mut track = Proc::spawn(
+            &format!("track {life}"),
+            &["track", "--prefix", pre, "--out", out.to_str().unwrap()],
+        );
+        track.wait_ready();
+        TrackerLife {
+            listener,
+            track,
+            heard,
+            out,
+        }
+    }
+
+    /// Poses the listener has written so far.
+    fn heard(&self) -> usize {
+        complete_lines(&self.heard).len()
+    }
+
+    /// `kill -9` of the tracker, then the check: its trajectory files (segment order) hold
+    /// every pose the listener received, in order, each a whole finite KITTI line.
+    /// Returns the poses checked.
+    fn kill_and_check(&mut self) -> usize {
+        self.track.child.kill().unwrap();
+        self.track.wait_exit(TIMEOUT);
+        // What the listener receives from now on was published before the kill.
+        std::thread::sleep(Duration::from_millis(300));
+        self.listener.terminate();
+        self.listener.wait_exit(TIMEOUT);
+        let heard = complete_lines(&self.heard);
+        let mut on_disk = Vec::new();
+        for seg in 0.. {
+            let name = match seg {
+                0 => "poses.txt".to_string(),
+                n => format!("poses_seg{n}.txt"),
+            };
+            let path = self.out.join(name);
+            let Ok(text) = std::fs::read_to_string(&path) else {
+                break;
+            };
+            assert!(
+                text.is_empty() || text.ends_with('\n'),
+                "{}: a partial last line",
+                path.display()
+            );
+            for l in text.lines() {
+                let v: Vec<f64> = l.split(' ').map(|x| x.parse().unwrap()).collect();
+                assert!(
+                    v.len() == 12 && v.iter().all(|x| x.is_finite()),
+                    "{}: {l}",
+                    path.display()
+                );
+                on_disk.push(l.to_string());
+            }
+        }
+        // The listener's poses, in order, among the tracker's: a pose queue that
+        // overflowed would leave gaps in what the listener heard, never extra poses.
+        let mut k = 0;
+        for (i, h) in heard.iter().enumerate() {
+            while k < on_disk.len() && on_disk[k] != *h {
+                k += 1;
+            }
+            assert!(
+                k < on_disk.len(),
+                "{}: pose {i} the listener received is not on disk ({} poses heard, {} on disk); \
+                 track stderr:\n{}",
+                self.out.display(),
+                heard.len(),
+                on_disk.len(),
+                self.track.stderr()
+            );
+            k += 1;
+        }
+        heard.len()
+    }
+}
+
+/// The publisher, `--loop`ing the sequence (each pass a new segment) at a seeded rate: 0
+/// (a sweep when the previous pose is back, or after 300 ms without one) or 40 Hz.
+fn soak_publisher(pre: &str, root: &Path, rng: &mut SoakRng, life: usize) -> Proc {
+    let rate = if rng.next() % 2 == 0 { "0" } else { "40" };
+    let root_s = root.to_str().unwrap();
+    Proc::spawn(
+        &format!("publish {life} (rate {rate})"),
+        &[
+            "publish",
+            "--prefix",
+            pre,
+            "--kitti",
+            root_s,
+            "--seq",
+            "00",
+            "--rate",
+            rate,
+            "--loop",
+            "--pose-timeout-ms",
+            "300",
+        ],
+    )
+}
+
+/// Soak: about `sweeps` sweeps published over IPC while the publisher and the tracker are
+/// `kill -9`ed `kills` times at seeded random points (after a random number of poses, plus
+/// a random delay inside a sweep) and restarted; after each tracker kill its trajectory on
+/// disk must hold every pose the `houghlo poses` listener received from it. Prints the
+/// numbers for TESTING.md.
+fn soak(sweeps: usize, kills: usize, seed: u64) {
+    let t0 = Instant::now();
+    let mut rng = SoakRng(seed);
+    let (tmp, root) = dataset(100);
+    let pre = prefix(&format!("soak{seed}"));
+    let (mut tracker_lives, mut publisher_lives) = (0, 0);
+    let mut tracker = TrackerLife::start(&pre, tmp.path(), tracker_lives);
+    let mut publisher = soak_publisher(&pre, &root, &mut rng, publisher_lives);
+    let (mut heard_before, mut checked) = (0, 0);
+    let (mut tracker_kills, mut publisher_kills) = (0, 0);
+    // Poses between kills: uniform around an even share, at least enough for the
+    // restarted side to be running and its dead peer reaped (1 s) before the next kill.
+    let share = (sweeps / (kills + 1)) as u64;
+    // Half the kills hit the tracker, half the publisher, in a seeded order; a last kill
+    // of the tracker ends the run with its check.
+    let mut victims: Vec<bool> = (0..kills).map(|k| k % 2 == 0).collect();
+    for i in (1..victims.len()).rev() {
+        victims.swap(i, rng.range(0, i as u64) as usize);
+    }
+    for kill in 0..=kills {
+        let last = kill == kills;
+        let want = if last {
+            sweeps.saturating_sub(heard_before + tracker.heard()).max(1)
+        } else {
+            rng.range((share / 2).max(20), (share * 3 / 2).max(40)) as usize
+        };
+        let start = tracker.heard();
+        // A stall, not a slow machine, fails: the clock restarts at every new pose.
+        let (mut t, mut seen) = (Instant::now(), start);
+        while tracker.heard() < start + want {
+            if tracker.heard() > seen {
+                (t, seen) = (Instant::now(), tracker.heard());
+            }
+            for p in [&mut tracker.track, &mut tracker.listener, &mut publisher] {
+                assert!(
+                    p.child.try_wait().unwrap().is_none(),
+                    "{} exited; stderr:\n{}",
+                    p.name,
+                    p.stderr()
+                );
+            }
+            assert!(
+                t.elapsed() < TIMEOUT,
+                "no pose for {TIMEOUT:?}: {} of {want} poses; track stderr:\n{}\npublish \
+                 stderr:\n{}",
+                tracker.heard() - start,
+                tracker.track.stderr(),
+                publisher.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        std::thread::sleep(Duration::from_millis(rng.range(0, 50)));
+        if last || victims[kill] {
+            tracker_kills += 1;
+            let heard = tracker.kill_and_check();
+            heard_before += heard;
+            checked += heard;
+            eprintln!(
+                "soak: kill {kill}: tracker, {heard} poses checked ({checked} in all, {:.0} s)",
+                t0.elapsed().as_secs_f64()
+            );
+            if !last {
+                tracker_lives += 1;
+                tracker = TrackerLife::start(&pre, tmp.path(), tracker_lives);
+            }
+        } else {
+            publisher_kills += 1;
+            publisher.child.kill().unwrap();
+            publisher.wait_exit(TIMEOUT);
+            std::thread::sleep(Duration::from_millis(rng.range(0, 500)));
+            publisher_lives += 1;
+            publisher = soak_publisher(&pre, &root, &mut rng, publisher_lives);
+        }
+    }
+    eprintln!(
+        "soak seed {seed}: {checked} poses checked on disk, {tracker_kills} kills of the \
+         tracker (the last one ends the run), {publisher_kills} of the publisher, {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(
+        checked >= sweeps,
+        "{checked} poses checked, {sweeps} wanted"
+    );
+}
+
+/// The seed of the soak tests (`HOUGHLO_SOAK_SEED`, default 1).
+fn soak_seed() -> u64 {
+    std::env::var("HOUGHLO_SOAK_SEED")
+        .map(|s| s.parse().expect("HOUGHLO_SOAK_SEED must be an integer"))
+        .unwrap_or(1)
+}
+
+/// The CI soak: a few hundred sweeps, 4 kills.
+#[test]
+fn soak_kill9_of_publisher_and_tracker_loses_no_published_pose() {
+    soak(400, 4, soak_seed());
+}
+
+/// The full soak: 10,000 sweeps, 40 kills (several minutes; TESTING.md has the result).
+#[test]
+#[ignore = "several minutes: run with --ignored (TESTING.md)"]
+fn soak_full_10000_sweeps() {
+    soak(10_000, 40, soak_seed());
+}

@@ -775,6 +775,7 @@ impl SceneParams {
             1.0,
             8.0,
         )?;
+        v.range("scene.traffic_lane", self.traffic_lane, -100.0, 100.0)?;
         for (i, l) in self.traffic_lanes.iter().enumerate() {
             v.range(
                 &format!("scene.traffic_lanes[{i}].offset"),
