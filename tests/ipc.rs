@@ -1400,7 +1400,11 @@ impl TrackerLife {
 /// The publisher, `--loop`ing the sequence (each pass a new segment) at a seeded rate: 0
 /// (a sweep when the previous pose is back, or after 300 ms without one) or 40 Hz.
 fn soak_publisher(pre: &str, root: &Path, rng: &mut SoakRng, life: usize) -> Proc {
-    let rate = if rng.next() % 2 == 0 { "0" } else { "40" };
+    let rate = if rng.next().is_multiple_of(2) {
+        "0"
+    } else {
+        "40"
+    };
     let root_s = root.to_str().unwrap();
     Proc::spawn(
         &format!("publish {life} (rate {rate})"),
@@ -1478,7 +1482,8 @@ fn soak(sweeps: usize, kills: usize, seed: u64) {
             std::thread::sleep(Duration::from_millis(10));
         }
         std::thread::sleep(Duration::from_millis(rng.range(0, 50)));
-        if last || victims[kill] {
+        // The last kill (no entry) is the tracker's.
+        if victims.get(kill).copied().unwrap_or(true) {
             tracker_kills += 1;
             let heard = tracker.kill_and_check();
             heard_before += heard;
