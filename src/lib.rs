@@ -34,7 +34,7 @@
 //!
 //! Cargo features (see `Cargo.toml`): without any, the crate is the embeddable odometry
 //! core; `sim` adds the simulator, `source::SimSource` and the `recall` benchmark, `ipc`
-//! the iceoryx2 transport, `plot` the trajectory PNGs, `cli` (default) all of them and the
+//! the iceoryx2 transport, `mcap` ROS 2 bags ([`rosbag`], `source::McapSource`), `plot` the trajectory PNGs, `cli` (default) all of them and the
 //! `houghlo` binary.
 
 pub mod config;
@@ -52,6 +52,8 @@ pub mod plot;
 pub mod pool;
 pub mod pose_writer;
 pub mod registration;
+#[cfg(feature = "mcap")]
+pub mod rosbag;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod source;

@@ -1,5 +1,5 @@
-//! Where sweeps come from: one trait over a KITTI directory and the simulator (PCD and MCAP
-//! logs fit the same shape), used by `replay`, `demo`, `bench`, `publish`, the offline
+//! Where sweeps come from: one trait over a KITTI directory, the simulator and ROS 2 bags
+//! (`McapSource`, feature `mcap`; PCD logs fit the same shape), used by `replay`, `demo`, `bench`, `publish`, the offline
 //! [`crate::pipeline`] and the tests.
 //!
 //! A source fills a buffer the caller owns ([`SweepSource::fill`]): a reused `Vec`, a
@@ -64,6 +64,10 @@ pub trait SweepSource {
     /// Index of frame `i` in the underlying recording or trajectory.
     fn frame_index(&self, i: usize) -> usize {
         i
+    }
+    /// Name of the sensor frame when the recording has one (a ROS bag's `frame_id`).
+    fn frame_id(&self) -> Option<&str> {
+        None
     }
     /// What the source reads, for reports ("kitti ROOT seq 00: 3 frames from 0 step 1").
     fn describe(&self) -> String;
@@ -158,6 +162,8 @@ impl SweepSource for KittiSource {
     }
 }
 
+#[cfg(feature = "mcap")]
+pub use crate::rosbag::McapSource;
 #[cfg(feature = "sim")]
 pub use simulated::SimSource;
 

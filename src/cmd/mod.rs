@@ -2,6 +2,7 @@ pub mod args;
 pub mod bench;
 pub mod demo;
 pub mod eval;
+pub mod input;
 pub mod offline;
 pub mod poses;
 pub mod publish;

@@ -158,6 +158,27 @@ pub fn write(run: &Run, files: &Files) -> anyhow::Result<Written> {
     Ok(Written { est_cam, report })
 }
 
+/// The estimate as a ROS 2 bag ([`houghlo::rosbag::OdometryWriter`]): each sweep's pose
+/// (sensor frame of the first sweep) at its stamp, with the velocity of its last motion.
+pub fn write_mcap(path: &Path, run: &Run, sensor_frame: &str) -> anyhow::Result<()> {
+    let mut w = houghlo::rosbag::OdometryWriter::create(path, sensor_frame)?;
+    let mut prev: Option<u64> = None;
+    for e in &run.estimates {
+        let dt = prev.map_or(0.0, |p| e.stamp_ns.saturating_sub(p) as f64 * 1e-9);
+        prev = Some(e.stamp_ns);
+        let (lin, ang) = if dt > 0.0 {
+            let t = e.delta.translation.vector / dt;
+            let r = houghlo::geometry::rotvec(&e.delta.rotation) / dt;
+            ([t.x, t.y, t.z], [r.x, r.y, r.z])
+        } else {
+            ([0.0; 3], [0.0; 3])
+        };
+        w.push(e.stamp_ns, &e.pose, lin, ang)?;
+    }
+    w.finish()?;
+    Ok(())
+}
+
 /// Trajectory plot (top view, cam0 x/z) of the estimate, with the ground truth when known;
 /// the title carries the metric headline.
 pub fn plot(path: &Path, run: &Run, written: &Written, title: &str) -> anyhow::Result<()> {

@@ -1,24 +1,38 @@
-//! `houghlo replay`: streams a KITTI sequence through the odometry, writes the trajectory
-//! (cam0, KITTI format) and per-sweep stats, and prints the metric when ground truth exists.
+//! `houghlo replay`: streams a KITTI sequence or a ROS 2 bag through the odometry, writes the
+//! trajectory (KITTI format) and per-sweep stats, and prints the metric when ground truth
+//! exists.
 
 use std::path::PathBuf;
 
-use houghlo::source::KittiSource;
+use anyhow::Context;
 
 use super::args::{ConfigArg, DeskewArg, JsonArg, SeedArg, WindowArgs};
+use super::input::{Input, McapArgs};
 use super::offline::{self, Files};
 
 #[derive(clap::Args)]
+#[command(group(clap::ArgGroup::new("input").required(true).args(["kitti", "mcap"])))]
 pub struct Args {
     /// KITTI odometry root (holds `sequences/XX/` and optionally `poses/XX.txt`).
-    #[arg(long)]
-    pub kitti: PathBuf,
+    #[arg(long, requires = "seq")]
+    pub kitti: Option<PathBuf>,
     /// Sequence name, e.g. 00.
-    #[arg(long)]
-    pub seq: String,
+    #[arg(long, requires = "kitti")]
+    pub seq: Option<String>,
+    #[command(flatten)]
+    pub mcap: McapArgs,
+    /// Ground truth of --mcap: a KITTI poses file of sensor poses, one per message of the
+    /// topic.
+    #[arg(long, requires = "mcap", value_name = "POSES")]
+    pub gt: Option<PathBuf>,
+    /// Also write the estimate as a ROS 2 bag: nav_msgs/msg/Odometry on /houghlo/odometry
+    /// and tf2_msgs/msg/TFMessage on /tf (odom -> the sensor frame).
+    #[arg(long, value_name = "FILE")]
+    pub mcap_out: Option<PathBuf>,
     #[command(flatten)]
     pub window: WindowArgs,
-    /// Output directory for `XX.txt` (poses, cam0) and `XX_stats.csv`.
+    /// Output directory for `<stem>.txt` (poses) and `<stem>_stats.csv` (stem: the sequence,
+    /// or the bag's file name).
     #[arg(long)]
     pub out: PathBuf,
     #[command(flatten)]
@@ -36,12 +50,23 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = a.deskew.apply(a.config.load()?);
-    let mut src = KittiSource::open(&a.kitti, &a.seq, a.window.window(None))?;
-    let files = Files::new(&a.out, &a.seq, false);
-    let run = offline::run(&cfg, &mut src, a.seed_motion.seed_motion, &files)?;
+    let input = Input::from_args(
+        a.kitti.as_deref(),
+        a.seq.as_deref(),
+        &a.mcap,
+        a.gt.as_deref(),
+    )?
+    .context("give --kitti DIR --seq XX or --mcap FILE")?;
+    let mut src = input.open(a.window.window(None))?;
+    let stem = input.stem();
+    let files = Files::new(&a.out, &stem, false);
+    let run = offline::run(&cfg, src.as_mut(), a.seed_motion.seed_motion, &files)?;
     let written = offline::write(&run, &files)?;
+    if let Some(p) = &a.mcap_out {
+        offline::write_mcap(p, &run, src.frame_id().unwrap_or("velodyne"))?;
+    }
     if let Some(p) = &a.plot {
-        offline::plot(p, &run, &written, &format!("houghlo replay {}", a.seq))?;
+        offline::plot(p, &run, &written, &format!("houghlo replay {stem}"))?;
     }
     if a.json.json {
         println!("{}", written.report.json()?);
@@ -52,11 +77,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             files.poses.display(),
             files.stats.display()
         );
-        if let Some(p) = &a.plot {
+        for p in [&a.plot, &a.mcap_out].into_iter().flatten() {
             println!("wrote {}", p.display());
         }
         if run.gt_cam.is_none() {
-            println!("(no ground truth poses/{}.txt: no metric)", a.seq);
+            println!("({}: no metric)", input.gt_hint());
         }
     }
     Ok(())

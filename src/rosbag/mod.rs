@@ -1,0 +1,174 @@
+//! ROS 2 bags (MCAP): sweeps from a `sensor_msgs/msg/PointCloud2` topic ([`McapSource`]),
+//! ground truth from a `geometry_msgs/msg/PoseStamped` or `nav_msgs/msg/Odometry` topic,
+//! and the estimate written back as `nav_msgs/msg/Odometry` plus `/tf`
+//! ([`OdometryWriter`]), so Foxglove or RViz shows the track over the points.
+//!
+//! The container is the `mcap` crate (Foxglove's reference implementation: indexed reading,
+//! zstd and lz4 chunks, the writer). The messages are decoded by a small CDR parser of their
+//! fixed layouts ([`cdr`], [`msg`]) rather than a generic CDR or ROS-IDL crate: these four
+//! messages are a few primitives, strings and sequences whose alignment rule (each primitive
+//! on a multiple of its size, counted from the end of the 4-byte encapsulation header) is one
+//! line, while a generic decoder would copy the point data into owned values and need the
+//! schema parsed at run time; decoding in place lets a sweep go straight from the chunk buffer
+//! into the caller's point buffer.
+
+pub mod cdr;
+pub mod msg;
+mod source;
+mod write;
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{Read, Seek};
+use std::path::{Path, PathBuf};
+
+use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
+
+pub use source::{GroundTruth, McapOptions, McapSource};
+pub use write::{OdometryWriter, SweepWriter};
+
+use crate::{Error, Result};
+
+/// The cloud topic read when none is given (and the file has it).
+pub const DEFAULT_TOPIC: &str = "/points";
+
+/// An open MCAP file and its summary (schemas, channels, chunk indexes).
+pub(crate) struct Bag {
+    pub path: PathBuf,
+    file: File,
+    size: u64,
+    pub summary: mcap::Summary,
+}
+
+impl Bag {
+    pub fn open(path: &Path) -> Result<Bag> {
+        let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        let fmt = |m: String| Error::format(path, None, m);
+        let mut reader =
+            SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
+        while let Some(ev) = reader.next_event() {
+            match ev.map_err(|e| fmt(format!("not a readable MCAP file: {e}")))? {
+                SummaryReadEvent::ReadRequest(n) => {
+                    let got = file
+                        .read(reader.insert(n))
+                        .map_err(|e| Error::io(path, e))?;
+                    reader.notify_read(got);
+                }
+                SummaryReadEvent::SeekRequest(to) => {
+                    let at = file.seek(to).map_err(|e| Error::io(path, e))?;
+                    reader.notify_seeked(at);
+                }
+            }
+        }
+        let summary = reader.finish().ok_or_else(|| {
+            fmt(
+                "has no summary section (an unfinished recording? `mcap recover` rewrites it \
+                 with one)"
+                    .into(),
+            )
+        })?;
+        if summary.chunk_indexes.is_empty()
+            && summary.stats.as_ref().is_some_and(|s| s.message_count > 0)
+        {
+            return Err(fmt(
+                "its messages are not in indexed chunks, which houghlo needs \
+                 (`mcap convert` rewrites it chunked)"
+                    .into(),
+            ));
+        }
+        Ok(Bag {
+            path: path.to_path_buf(),
+            file,
+            size,
+            summary,
+        })
+    }
+
+    /// An error about this file.
+    pub fn err(&self, msg: String) -> Error {
+        Error::format(&self.path, None, msg)
+    }
+
+    /// Every topic with its schema name, sorted.
+    fn topic_schemas(&self) -> BTreeMap<&str, &str> {
+        self.summary
+            .channels
+            .values()
+            .map(|c| {
+                let schema = c.schema.as_ref().map_or("(no schema)", |s| s.name.as_str());
+                (c.topic.as_str(), schema)
+            })
+            .collect()
+    }
+
+    pub fn topics(&self) -> Vec<String> {
+        self.topic_schemas()
+            .into_iter()
+            .map(|(t, s)| format!("{t} ({s})"))
+            .collect()
+    }
+
+    pub fn schema_of(&self, topic: &str) -> Option<&str> {
+        self.topic_schemas().get(topic).copied()
+    }
+
+    pub fn channel_id(&self, topic: &str) -> Option<u16> {
+        self.summary
+            .channels
+            .values()
+            .find(|c| c.topic == topic)
+            .map(|c| c.id)
+    }
+
+    /// The cloud topic: `topic` when given (it must be a CDR `PointCloud2`), else `/points`
+    /// when present, else the only `PointCloud2` topic.
+    pub fn cloud_topic(&self, topic: Option<&str>) -> Result<String> {
+        let all = self.topic_schemas();
+        let clouds: Vec<&str> = all
+            .iter()
+            .filter(|(_, s)| **s == msg::POINT_CLOUD2)
+            .map(|(t, _)| *t)
+            .collect();
+        let list = |v: &[&str]| match v.len() {
+            0 => "none".to_string(),
+            _ => v.join(", "),
+        };
+        let t = match topic {
+            Some(t) => t,
+            None if all.contains_key(DEFAULT_TOPIC) => DEFAULT_TOPIC,
+            None if clouds.len() == 1 => clouds[0],
+            None => {
+                return Err(self.err(format!(
+                    "no {DEFAULT_TOPIC} topic and {} {} topics ({}): choose one with --topic",
+                    if clouds.is_empty() { "no" } else { "several" },
+                    msg::POINT_CLOUD2,
+                    list(&clouds)
+                )));
+            }
+        };
+        let Some(schema) = all.get(t) else {
+            return Err(self.err(format!(
+                "no topic {t} ({} topics: {})",
+                msg::POINT_CLOUD2,
+                list(&clouds)
+            )));
+        };
+        if *schema != msg::POINT_CLOUD2 {
+            return Err(self.err(format!(
+                "topic {t} is {schema}, not {} ({} topics: {})",
+                msg::POINT_CLOUD2,
+                msg::POINT_CLOUD2,
+                list(&clouds)
+            )));
+        }
+        let channel = self.summary.channels.values().find(|c| c.topic == t);
+        if let Some(c) = channel.filter(|c| c.message_encoding != "cdr") {
+            return Err(self.err(format!(
+                "topic {t} is encoded as {:?}, not cdr",
+                c.message_encoding
+            )));
+        }
+        Ok(t.to_string())
+    }
+}

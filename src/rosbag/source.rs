@@ -1,0 +1,409 @@
+//! [`McapSource`]: the sweeps of one `PointCloud2` topic of an MCAP file.
+
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+use mcap::sans_io::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
+use nalgebra::{Isometry3, Matrix4};
+
+use super::Bag;
+use super::msg::{self, Cloud, TimeField};
+use crate::source::{Filled, SweepSource, Window};
+use crate::{Error, RawPoint, Result, kitti};
+
+/// Where ground truth comes from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum GroundTruth {
+    None,
+    /// A `PoseStamped` or `Odometry` topic of the same file, matched to sweeps by stamp.
+    Topic(String),
+    /// A KITTI poses file (3x4 rows) of sensor poses, one per message of the cloud topic.
+    Poses(PathBuf),
+}
+
+/// How to open an MCAP file as a sweep source.
+#[derive(Clone, Debug)]
+pub struct McapOptions {
+    /// The `PointCloud2` topic; `None`: `/points`, else the file's only `PointCloud2` topic.
+    pub topic: Option<String>,
+    pub gt: GroundTruth,
+    pub window: Window,
+}
+
+impl Default for McapOptions {
+    fn default() -> Self {
+        McapOptions {
+            topic: None,
+            gt: GroundTruth::None,
+            window: Window::default(),
+        }
+    }
+}
+
+/// A ground-truth stamp may differ from its sweep's by this much and still match exactly;
+/// beyond it the pose is interpolated between its neighbours.
+const STAMP_TOLERANCE_NS: u64 = 1_000_000;
+/// Ground truth is interpolated only between poses at most this far apart.
+const MAX_GT_GAP_NS: u64 = 500_000_000;
+
+/// The sweeps of a `PointCloud2` topic. Opening indexes the topic (one pass over its
+/// chunks: log time and stamp of each message); [`SweepSource::fill`] then decodes one message
+/// straight into the caller's buffer. Messages are read in log-time order by one
+/// `mcap` indexed reader that is kept between calls, so reading frames in order decompresses
+/// each chunk once, and the chunk and message buffers are reused (no allocation per sweep
+/// once they have grown to the largest); a jump back or ahead starts a new reader at that
+/// message's log time.
+///
+/// Ground truth is the sensor pose in the frame of the window's first sweep, so
+/// [`SweepSource::tr`] is the identity: the estimate and the ground truth are both sensor
+/// poses (KITTI's cam0 conversion does not apply to a ROS bag).
+pub struct McapSource {
+    bag: Bag,
+    topic: String,
+    /// Log time and header stamp of every message on the topic, in log-time order.
+    messages: Vec<(u64, u64)>,
+    /// Message index of each window frame.
+    frames: Vec<usize>,
+    window: Window,
+    gt: Option<Vec<Matrix4<f64>>>,
+    /// The live reader and the index of the message it yields next.
+    reader: Option<(IndexedReader, usize)>,
+    chunk: Vec<u8>,
+    /// The loaded message's CDR bytes, and its index.
+    msg: Vec<u8>,
+    loaded: Option<usize>,
+    frame_id: String,
+    time_field: Option<TimeField>,
+}
+
+impl McapSource {
+    pub fn open(path: &Path, opts: &McapOptions) -> Result<McapSource> {
+        let bag = Bag::open(path)?;
+        let topic = bag.cloud_topic(opts.topic.as_deref())?;
+        let gt_topic = match &opts.gt {
+            GroundTruth::Topic(t) => {
+                let schema = bag.schema_of(t).ok_or_else(|| {
+                    bag.err(format!(
+                        "no topic {t} (topics: {})",
+                        bag.topics().join(", ")
+                    ))
+                })?;
+                if schema != msg::POSE_STAMPED && schema != msg::ODOMETRY {
+                    return Err(bag.err(format!(
+                        "{t} is {schema}, not {} or {}",
+                        msg::POSE_STAMPED,
+                        msg::ODOMETRY
+                    )));
+                }
+                Some((t.clone(), schema.to_string()))
+            }
+            _ => None,
+        };
+        let mut src = McapSource {
+            topic,
+            messages: Vec::new(),
+            frames: Vec::new(),
+            window: opts.window,
+            gt: None,
+            reader: None,
+            chunk: Vec::new(),
+            msg: Vec::new(),
+            loaded: None,
+            frame_id: String::new(),
+            time_field: None,
+            bag,
+        };
+        let poses = src.index(gt_topic.as_ref())?;
+        let n = src.messages.len();
+        if n == 0 {
+            return Err(src.bag.err(format!("{} has no messages", src.topic)));
+        }
+        let w = opts.window;
+        src.frames = (w.start..n)
+            .step_by(w.step.max(1))
+            .take(w.frames.unwrap_or(usize::MAX))
+            .collect();
+        if src.frames.is_empty() {
+            return Err(src.bag.err(format!(
+                "no frames selected ({} has {n} messages, start {} is past its end)",
+                src.topic, w.start
+            )));
+        }
+        src.gt = match &opts.gt {
+            GroundTruth::None => None,
+            GroundTruth::Topic(t) => Some(src.match_poses(t, &poses)?),
+            GroundTruth::Poses(p) => Some(src.file_poses(p)?),
+        };
+        // The first frame's layout names the time field (describe() and the deskew warning).
+        let first = src.frames[0];
+        src.load(first)?;
+        let cloud = src.cloud(first)?;
+        let (frame_id, time_field) = (
+            cloud.frame_id.to_string(),
+            cloud.layout.time.map(|(_, k)| k),
+        );
+        (src.frame_id, src.time_field) = (frame_id, time_field);
+        if src.time_field.is_none() {
+            tracing::warn!(
+                "{}: {} has no per-point time field ({}): its sweeps are not deskewed \
+                 (--deskew azimuth estimates the times from the azimuth)",
+                src.bag.path.display(),
+                src.topic,
+                TimeField::NAMES.map(|(n, _)| n).join(", ")
+            );
+        }
+        Ok(src)
+    }
+
+    /// The cloud topic read.
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+    /// The per-point time field of the first sweep, when it has one.
+    pub fn time_field(&self) -> Option<TimeField> {
+        self.time_field
+    }
+
+    /// One pass over the topic (and the ground-truth topic): the log time and stamp of each
+    /// cloud, the stamped poses.
+    fn index(&mut self, gt: Option<&(String, String)>) -> Result<Vec<(u64, Isometry3<f64>)>> {
+        let mut topics = vec![self.topic.clone()];
+        topics.extend(gt.map(|(t, _)| t.clone()));
+        let cloud_ch = self.bag.channel_id(&self.topic);
+        let opts = IndexedReaderOptions::new().include_topics(topics);
+        let mut reader = IndexedReader::new_with_options(&self.bag.summary, opts)
+            .map_err(|e| self.bag.err(e.to_string()))?;
+        let mut poses = Vec::new();
+        let mut gt_count = 0usize;
+        let (bag, chunk) = (&mut self.bag, &mut self.chunk);
+        while let Some(ev) = reader.next_event() {
+            match ev.map_err(|e| bag.err(e.to_string()))? {
+                IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                    bag.read_at(offset, length, chunk)?;
+                    reader
+                        .insert_chunk_record_data(offset, chunk)
+                        .map_err(|e| bag.err(e.to_string()))?;
+                }
+                IndexedReadEvent::Message { header, data } => {
+                    if Some(header.channel_id) == cloud_ch {
+                        let k = self.messages.len();
+                        let stamp = cloud_stamp(data)
+                            .map_err(|e| bag.err(format!("{} message {k}: {e}", self.topic)))?;
+                        self.messages.push((header.log_time, stamp));
+                    } else if let Some((t, schema)) = gt {
+                        let p = msg::parse_pose(schema, data)
+                            .map_err(|e| bag.err(format!("{t} message {gt_count}: {e}")))?;
+                        poses.push(p);
+                        gt_count += 1;
+                    }
+                }
+            }
+        }
+        poses.sort_by_key(|p| p.0);
+        Ok(poses)
+    }
+
+    /// Ground truth from stamped poses: each window frame's pose at its stamp (exact
+    /// within 1 ms, else interpolated between the poses around it), re-based on the first.
+    fn match_poses(
+        &self,
+        topic: &str,
+        poses: &[(u64, Isometry3<f64>)],
+    ) -> Result<Vec<Matrix4<f64>>> {
+        let mut out = Vec::with_capacity(self.frames.len());
+        for (i, &m) in self.frames.iter().enumerate() {
+            let s = self.messages[m].1;
+            let k = poses.partition_point(|p| p.0 < s);
+            let near = |j: usize| {
+                poses
+                    .get(j)
+                    .filter(|p| p.0.abs_diff(s) <= STAMP_TOLERANCE_NS)
+            };
+            let pose = match (near(k), k.checked_sub(1).and_then(near)) {
+                (Some(p), _) | (None, Some(p)) => p.1,
+                _ => match (k.checked_sub(1).map(|j| poses[j]), poses.get(k)) {
+                    (Some(a), Some(b)) if b.0 - a.0 <= MAX_GT_GAP_NS => {
+                        let f = (s - a.0) as f64 / (b.0 - a.0) as f64;
+                        a.1.lerp_slerp(&b.1, f)
+                    }
+                    _ => {
+                        return Err(self.bag.err(format!(
+                            "{topic} has no pose at the stamp of sweep {i} ({} message {m}, \
+                             stamp {s} ns) nor two within {} ms around it",
+                            self.topic,
+                            MAX_GT_GAP_NS / 1_000_000
+                        )));
+                    }
+                },
+            };
+            out.push(pose.to_homogeneous());
+        }
+        Ok(rebase(out))
+    }
+
+    /// Ground truth from a KITTI poses file with one pose per message of the topic.
+    fn file_poses(&self, path: &Path) -> Result<Vec<Matrix4<f64>>> {
+        let poses = kitti::read_poses(path)?;
+        if poses.len() < self.messages.len() {
+            return Err(Error::Mismatch(format!(
+                "{}: {} poses, {} has {} messages on {}",
+                path.display(),
+                poses.len(),
+                self.bag.path.display(),
+                self.messages.len(),
+                self.topic
+            )));
+        }
+        Ok(rebase(self.frames.iter().map(|&m| poses[m]).collect()))
+    }
+
+    /// Reads message `m` of the topic into `self.msg`.
+    fn load(&mut self, m: usize) -> Result<()> {
+        if self.loaded == Some(m) {
+            return Ok(());
+        }
+        self.loaded = None;
+        if self.reader.as_ref().is_none_or(|r| r.1 != m) {
+            let log_time = self.messages[m].0;
+            // Messages with the same log time before `m` come out of the reader first.
+            let first = self.messages[..m].partition_point(|x| x.0 < log_time);
+            let opts = IndexedReaderOptions::new()
+                .include_topics([self.topic.clone()])
+                .starting_at(log_time);
+            let r = IndexedReader::new_with_options(&self.bag.summary, opts)
+                .map_err(|e| self.bag.err(e.to_string()))?;
+            self.reader = Some((r, first));
+        }
+        let (bag, chunk, out) = (&mut self.bag, &mut self.chunk, &mut self.msg);
+        let (reader, next) = self.reader.as_mut().expect("set above");
+        let topic = &self.topic;
+        let fail = |bag: &Bag, e: String| bag.err(format!("{topic} message {m}: {e}"));
+        loop {
+            let Some(ev) = reader.next_event() else {
+                return Err(fail(bag, "the file ends before it".into()));
+            };
+            match ev.map_err(|e| fail(bag, e.to_string()))? {
+                IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                    bag.read_at(offset, length, chunk)
+                        .map_err(|e| fail(bag, e.to_string()))?;
+                    reader
+                        .insert_chunk_record_data(offset, chunk)
+                        .map_err(|e| fail(bag, e.to_string()))?;
+                }
+                IndexedReadEvent::Message { data, .. } => {
+                    *next += 1;
+                    if *next == m + 1 {
+                        out.clear();
+                        out.extend_from_slice(data);
+                        break;
+                    }
+                }
+            }
+        }
+        self.loaded = Some(m);
+        Ok(())
+    }
+
+    /// The loaded message `m` decoded (its layout checked against its data).
+    fn cloud(&self, m: usize) -> Result<Cloud<'_>> {
+        Cloud::parse(&self.msg)
+            .map_err(|e| self.bag.err(format!("{} message {m}: {e}", self.topic)))
+    }
+}
+
+/// The stamp of a `PointCloud2` without decoding the rest.
+fn cloud_stamp(data: &[u8]) -> std::result::Result<u64, String> {
+    let mut r = super::cdr::Reader::new(data)?;
+    let sec = r.i32("header.stamp.sec")?;
+    let nsec = r.u32("header.stamp.nanosec")?;
+    if sec < 0 || nsec >= 1_000_000_000 {
+        return Err(format!(
+            "header.stamp {sec} s {nsec} ns is not a valid time"
+        ));
+    }
+    Ok(sec as u64 * 1_000_000_000 + nsec as u64)
+}
+
+/// Poses relative to the first (`P_0 = I`).
+fn rebase(mut poses: Vec<Matrix4<f64>>) -> Vec<Matrix4<f64>> {
+    if let Some(inv) = poses.first().and_then(|p| p.try_inverse()) {
+        for p in poses.iter_mut() {
+            *p = inv * *p;
+        }
+    }
+    poses
+}
+
+impl SweepSource for McapSource {
+    fn len(&self) -> usize {
+        self.frames.len()
+    }
+    fn points_in(&mut self, i: usize) -> Result<usize> {
+        let m = self.frames[i];
+        self.load(m)?;
+        Ok(self.cloud(m)?.len())
+    }
+    fn fill(&mut self, i: usize, buf: &mut [RawPoint]) -> Result<Filled> {
+        let m = self.frames[i];
+        self.load(m)?;
+        let (kept, dropped, truncated) = self.cloud(m)?.points_into(buf);
+        Ok(Filled {
+            kept,
+            cleaned: dropped > 0,
+            truncated,
+        })
+    }
+    fn fill_times(&mut self, i: usize, times: &mut [f32]) -> Result<Option<usize>> {
+        let m = self.frames[i];
+        self.load(m)?;
+        Ok(self.cloud(m)?.times_into(times))
+    }
+    fn stamp_ns(&self, i: usize) -> u64 {
+        self.messages[self.frames[i]].1
+    }
+    fn gt_cam(&self, i: usize) -> Option<Matrix4<f64>> {
+        self.gt.as_ref().map(|g| g[i])
+    }
+    fn tr(&self) -> Matrix4<f64> {
+        Matrix4::identity()
+    }
+    fn frame_index(&self, i: usize) -> usize {
+        self.frames[i]
+    }
+    fn frame_id(&self) -> Option<&str> {
+        Some(&self.frame_id)
+    }
+    fn describe(&self) -> String {
+        let time = match self.time_field {
+            Some(k) => format!("per-point time `{}`", k.name()),
+            None => "no per-point time (not deskewed)".to_string(),
+        };
+        format!(
+            "mcap {} {}: {} sweeps from {} step {}, {time}",
+            self.bag.path.display(),
+            self.topic,
+            self.frames.len(),
+            self.window.start,
+            self.window.step
+        )
+    }
+}
+
+impl Bag {
+    /// Reads `length` bytes at `offset` into `buf` (reused).
+    fn read_at(&mut self, offset: u64, length: usize, buf: &mut Vec<u8>) -> Result<()> {
+        if offset.saturating_add(length as u64) > self.size {
+            return Err(self.err(format!(
+                "a chunk at byte {offset} of {length} bytes runs past the end ({} bytes): \
+                 truncated file?",
+                self.size
+            )));
+        }
+        buf.resize(length, 0);
+        let path = &self.path;
+        self.file
+            .seek(SeekFrom::Start(offset))
+            .and_then(|_| self.file.read_exact(buf))
+            .map_err(|e| Error::io(path, e))
+    }
+}
