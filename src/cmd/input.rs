@@ -8,7 +8,7 @@ use houghlo::SweepSource;
 use houghlo::rosbag::{GroundTruth, McapOptions, McapSource};
 use houghlo::source::{KittiSource, Window};
 
-/// `--mcap FILE [--topic T] [--gt-topic T]`: a ROS 2 bag.
+/// `--mcap FILE [--topic T]`: a ROS 2 bag.
 #[derive(clap::Args)]
 pub struct McapArgs {
     /// ROS 2 bag (MCAP) with sensor_msgs/msg/PointCloud2 sweeps (zstd, lz4 or plain chunks).
@@ -17,10 +17,19 @@ pub struct McapArgs {
     /// PointCloud2 topic of --mcap (default /points, else the file's only PointCloud2 topic).
     #[arg(long, requires = "mcap")]
     pub topic: Option<String>,
+}
+
+/// Ground truth of `--mcap`: `--gt-topic T` or `--gt POSES`.
+#[derive(clap::Args)]
+pub struct McapGtArgs {
     /// Ground truth of --mcap: a geometry_msgs/msg/PoseStamped or nav_msgs/msg/Odometry topic
     /// of sensor poses, matched to the sweeps by stamp.
-    #[arg(long, requires = "mcap", value_name = "TOPIC")]
+    #[arg(long, requires = "mcap", value_name = "TOPIC", conflicts_with = "gt")]
     pub gt_topic: Option<String>,
+    /// Ground truth of --mcap: a KITTI poses file of sensor poses, one per message of the
+    /// topic.
+    #[arg(long, requires = "mcap", value_name = "POSES")]
+    pub gt: Option<PathBuf>,
 }
 
 /// A recording to read.
@@ -30,13 +39,13 @@ pub enum Input {
 }
 
 impl Input {
-    /// The input of `--kitti/--seq` or `--mcap` (`gt`: `--gt POSES`); `None` when neither is
-    /// given.
+    /// The input of `--kitti/--seq` or `--mcap` (with its ground truth, when given); `None`
+    /// when neither is given.
     pub fn from_args(
         kitti: Option<&Path>,
         seq: Option<&str>,
         mcap: &McapArgs,
-        gt: Option<&Path>,
+        gt: Option<&McapGtArgs>,
     ) -> anyhow::Result<Option<Input>> {
         if let Some(root) = kitti {
             let seq = seq.context("--kitti needs --seq XX")?;
@@ -48,11 +57,11 @@ impl Input {
         let Some(file) = &mcap.mcap else {
             return Ok(None);
         };
-        let gt = match (&mcap.gt_topic, gt) {
-            (Some(t), None) => GroundTruth::Topic(t.clone()),
-            (None, Some(p)) => GroundTruth::Poses(p.to_path_buf()),
-            (None, None) => GroundTruth::None,
-            (Some(_), Some(_)) => anyhow::bail!("--gt-topic and --gt: give one ground truth"),
+        let gt = match gt.map(|g| (&g.gt_topic, &g.gt)) {
+            Some((Some(t), None)) => GroundTruth::Topic(t.clone()),
+            Some((None, Some(p))) => GroundTruth::Poses(p.clone()),
+            Some((Some(_), Some(_))) => anyhow::bail!("--gt-topic and --gt: give one"),
+            _ => GroundTruth::None,
         };
         let opts = McapOptions {
             topic: mcap.topic.clone(),

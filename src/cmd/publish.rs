@@ -1,21 +1,22 @@
-//! `houghlo publish`: the LiDAR process. Streams a KITTI sequence or simulated sweeps into
-//! shared memory (iceoryx2) for `houghlo track`.
+//! `houghlo publish`: the LiDAR process. Streams a KITTI sequence, a ROS 2 bag or simulated
+//! sweeps into shared memory (iceoryx2) for `houghlo track`.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use anyhow::Context;
 use houghlo::Config;
 use houghlo::ipc::Endpoints;
 use houghlo::ipc::lidar::{self, PublishOptions};
 use houghlo::odometry::record::Percentiles;
 use houghlo::sim::ScenePreset;
-use houghlo::source::{KittiSource, SimSource, SweepSource};
+use houghlo::source::{SimSource, SweepSource};
 
 use super::args::{ConfigArg, DistortionArg, WindowArgs};
+use super::input::{Input, McapArgs};
 
 #[derive(clap::Args)]
 #[command(
+    group(clap::ArgGroup::new("input").required(true).args(["kitti", "mcap", "sim"])),
     mut_arg("frames", |a| a.help("At most this many frames (per pass with --loop)")),
     mut_arg("motion_distortion", |a| a
         .requires("sim")
@@ -26,12 +27,14 @@ use super::args::{ConfigArg, DistortionArg, WindowArgs};
 pub struct Args {
     /// KITTI odometry root (holds `sequences/XX/`); each `.bin` is read straight into the
     /// shared-memory sample.
-    #[arg(long, required_unless_present = "sim", conflicts_with = "sim")]
+    #[arg(long)]
     pub kitti: Option<PathBuf>,
     /// Sequence name with --kitti, e.g. 00.
     #[arg(long, requires = "kitti")]
     pub seq: Option<String>,
-    /// Publish simulated sweeps (built-in route) instead of a KITTI sequence.
+    #[command(flatten)]
+    pub mcap: McapArgs,
+    /// Publish simulated sweeps (built-in route) instead of a recording.
     #[arg(long)]
     pub sim: bool,
     /// Scene preset of --sim.
@@ -107,9 +110,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     let cfg = a.ipc.config()?;
     let window = a.window.window(None);
-    let mut source: Box<dyn SweepSource> = if let Some(root) = &a.kitti {
-        let seq = a.seq.as_deref().context("--kitti needs --seq XX")?;
-        Box::new(KittiSource::open(root, seq, window)?)
+    let input = Input::from_args(a.kitti.as_deref(), a.seq.as_deref(), &a.mcap, None)?;
+    let mut source: Box<dyn SweepSource> = if let Some(input) = input {
+        input.open(window)?
     } else {
         let scene = a.scene.unwrap_or(ScenePreset::Urban);
         let raw = a.distortion.motion_distortion;

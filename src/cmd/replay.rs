@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 
 use super::args::{ConfigArg, DeskewArg, JsonArg, SeedArg, WindowArgs};
-use super::input::{Input, McapArgs};
+use super::input::{Input, McapArgs, McapGtArgs};
 use super::offline::{self, Files};
 
 #[derive(clap::Args)]
@@ -21,10 +21,8 @@ pub struct Args {
     pub seq: Option<String>,
     #[command(flatten)]
     pub mcap: McapArgs,
-    /// Ground truth of --mcap: a KITTI poses file of sensor poses, one per message of the
-    /// topic.
-    #[arg(long, requires = "mcap", value_name = "POSES")]
-    pub gt: Option<PathBuf>,
+    #[command(flatten)]
+    pub gt: McapGtArgs,
     /// Also write the estimate as a ROS 2 bag: nav_msgs/msg/Odometry on /houghlo/odometry
     /// and tf2_msgs/msg/TFMessage on /tf (odom -> the sensor frame).
     #[arg(long, value_name = "FILE")]
@@ -50,13 +48,8 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = a.deskew.apply(a.config.load()?);
-    let input = Input::from_args(
-        a.kitti.as_deref(),
-        a.seq.as_deref(),
-        &a.mcap,
-        a.gt.as_deref(),
-    )?
-    .context("give --kitti DIR --seq XX or --mcap FILE")?;
+    let input = Input::from_args(a.kitti.as_deref(), a.seq.as_deref(), &a.mcap, Some(&a.gt))?
+        .context("give --kitti DIR --seq XX or --mcap FILE")?;
     let mut src = input.open(a.window.window(None))?;
     let stem = input.stem();
     let files = Files::new(&a.out, &stem, false);

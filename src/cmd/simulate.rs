@@ -1,4 +1,5 @@
-//! `houghlo simulate`: synthetic sweeps along a trajectory, written in KITTI layout.
+//! `houghlo simulate`: synthetic sweeps along a trajectory, written in KITTI layout or as a
+//! ROS 2 bag.
 
 use std::path::PathBuf;
 
@@ -9,9 +10,14 @@ use super::args::{DistortionArg, JsonArg, WindowArgs};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset root: writes ROOT/sequences/SEQ/... and ROOT/poses/SEQ.txt.
+    /// Dataset root: writes ROOT/sequences/SEQ/... and ROOT/poses/SEQ.txt (with --format
+    /// mcap: the bag file to write).
     #[arg(long, required_unless_present = "bench")]
     out: Option<PathBuf>,
+    /// Output format: kitti (.bin sweeps, poses, times) or mcap (a ROS 2 bag: /points
+    /// PointCloud2 with per-point `time` for raw sweeps, /ground_truth PoseStamped).
+    #[arg(long, value_enum, default_value_t = Format::Kitti)]
+    format: Format,
     /// Sequence name (two digits by KITTI convention).
     #[arg(long, default_value = "00")]
     seq: String,
@@ -35,8 +41,8 @@ pub struct Args {
     /// Moving cars in the traffic lane (outliers).
     #[arg(long, default_value_t = 0)]
     dynamic: usize,
-    /// Raw sweeps (written as .bin without per-point time: replay them with
-    /// `--deskew azimuth`).
+    /// Raw sweeps (as .bin without per-point time: replay them with `--deskew azimuth`;
+    /// as mcap with it).
     #[command(flatten)]
     distortion: DistortionArg,
     /// Measure sweeps per second on one thread instead of writing (no files).
@@ -44,6 +50,12 @@ pub struct Args {
     bench: bool,
     #[command(flatten)]
     json: JsonArg,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Format {
+    Kitti,
+    Mcap,
 }
 
 /// Height above the ground (m) from which a point counts as a feature off the ground.
@@ -146,23 +158,30 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let out = a.out.as_ref().context("--out is required")?;
     let mut above = 0usize;
-    let stats = houghlo::sim::write_sequence_inspect(&mut sim, out, &a.seq, |i, sim, pts| {
+    let inspect = |i, sim: &Simulator, pts: &[houghlo::RawPoint]| {
         if a.json.json {
             above += sim.points_above_ground(i, pts, ABOVE_GROUND);
         }
         bar.inc(1);
-    })?;
+    };
+    let (stats, written) = match a.format {
+        Format::Kitti => (
+            houghlo::sim::write_sequence_inspect(&mut sim, out, &a.seq, inspect)?,
+            out.join("sequences").join(&a.seq),
+        ),
+        Format::Mcap => {
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+            }
+            let stats = houghlo::sim::write_mcap_inspect(&mut sim, out, inspect)?;
+            (stats, out.clone())
+        }
+    };
     bar.finish_and_clear();
     if a.json.json {
         let mut extra = serde_json::Map::new();
-        extra.insert(
-            "out".into(),
-            out.join("sequences")
-                .join(&a.seq)
-                .display()
-                .to_string()
-                .into(),
-        );
+        extra.insert("out".into(), written.display().to_string().into());
         let r = report(
             &sim,
             stats.frames,
@@ -178,7 +197,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         "wrote {} sweeps ({:.0} points/sweep) to {} in {:.1} s ({:.1} sweeps/s)",
         stats.frames,
         stats.points as f64 / stats.frames.max(1) as f64,
-        out.join("sequences").join(&a.seq).display(),
+        written.display(),
         stats.seconds,
         stats.frames as f64 / stats.seconds.max(1e-9)
     );

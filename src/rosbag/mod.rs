@@ -48,7 +48,11 @@ impl Bag {
         let mut reader =
             SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
         while let Some(ev) = reader.next_event() {
-            match ev.map_err(|e| fmt(format!("not a readable MCAP file: {e}")))? {
+            let ev = match ev {
+                Ok(ev) => ev,
+                Err(e) => return Err(fmt(Self::unreadable(&mut file, e))),
+            };
+            match ev {
                 SummaryReadEvent::ReadRequest(n) => {
                     let got = file
                         .read(reader.insert(n))
@@ -83,6 +87,23 @@ impl Bag {
             size,
             summary,
         })
+    }
+
+    /// Why the summary could not be read: a file with MCAP's magic but no footer was cut
+    /// short (or is still being written); one without it is not MCAP.
+    fn unreadable(file: &mut File, e: mcap::McapError) -> String {
+        let mut magic = [0u8; 8];
+        let starts = file.seek(std::io::SeekFrom::Start(0)).is_ok()
+            && file.read_exact(&mut magic).is_ok()
+            && magic == mcap::MAGIC;
+        if starts {
+            format!(
+                "an MCAP file without a readable end ({e}): truncated, or still being \
+                 recorded? (`mcap recover` repairs it)"
+            )
+        } else {
+            format!("not a readable MCAP file: {e}")
+        }
     }
 
     /// An error about this file.

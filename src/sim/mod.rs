@@ -42,6 +42,8 @@ pub use scene::{FamilyCounts, SceneDensity};
 pub use scene::{SceneParams, ScenePreset};
 pub use sensor::SensorConfig;
 pub use shapes::{Material, Prim};
+#[cfg(feature = "mcap")]
+pub use write::write_mcap_inspect;
 pub use write::{WriteStats, write_sequence, write_sequence_inspect};
 
 /// Metres of road generated before the first and after the last frame.

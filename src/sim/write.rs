@@ -63,3 +63,30 @@ pub fn write_sequence_inspect(
     stats.seconds = t0.elapsed().as_secs_f64();
     Ok(stats)
 }
+
+/// Writes the sequence as a ROS 2 bag at `path` ([`crate::rosbag::SweepWriter`]): each sweep
+/// on `/points` (frame `velodyne`, with its per-point `time` when the sweeps are raw) and its
+/// ground-truth sensor pose relative to the first sweep on `/ground_truth`, both at the
+/// sweep's stamp. `inspect` as in [`write_sequence_inspect`].
+#[cfg(feature = "mcap")]
+pub fn write_mcap_inspect(
+    sim: &mut Simulator,
+    path: &Path,
+    mut inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
+) -> Result<WriteStats> {
+    let mut w = crate::rosbag::SweepWriter::create(path, "velodyne")?;
+    let t0 = std::time::Instant::now();
+    let mut buf = Vec::with_capacity(sim.max_points());
+    let mut stats = WriteStats::default();
+    for i in 0..sim.len() {
+        sim.sweep_into(i, &mut buf);
+        let times = sim.motion_distortion().then(|| sim.times());
+        w.push(sim.stamp_ns(i), &buf, times, &sim.pose_velo(i))?;
+        stats.frames += 1;
+        stats.points += buf.len();
+        inspect(i, sim, &buf);
+    }
+    w.finish()?;
+    stats.seconds = t0.elapsed().as_secs_f64();
+    Ok(stats)
+}

@@ -11,6 +11,7 @@ mod eval;
 mod frontend;
 mod highway;
 mod kitti_io;
+mod mcap;
 mod messages;
 mod odometry;
 mod registration;
