@@ -1277,3 +1277,69 @@ fn publish_fails_when_no_sweep_can_be_read() {
         "{err}"
     );
 }
+
+/// `publish --mcap` of a raw simulated bag (per-point `time`) to `track`: the tracked
+/// trajectory (written with an identity Tr, the bag's sensor frame) is bit-identical to
+/// `replay --mcap` of the same bag, and every sweep went out with its per-point times.
+#[test]
+fn publish_mcap_tracks_as_replay_mcap() {
+    let n = 8;
+    let tmp = tempfile::tempdir().unwrap();
+    let bag = tmp.path().join("raw.mcap");
+    let bag_s = bag.to_str().unwrap();
+    let ns = n.to_string();
+    Proc::spawn(
+        "simulate",
+        &[
+            "simulate",
+            "--format",
+            "mcap",
+            "--motion-distortion",
+            "--frames",
+            &ns,
+            "--out",
+            bag_s,
+        ],
+    )
+    .assert_success();
+    let calib = tmp.path().join("calib.txt");
+    kitti::write_calib(&calib, &nalgebra::Matrix4::identity()).unwrap();
+    let pre = prefix("mcap");
+    let out = tmp.path().join("track");
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            &ns,
+            "--calib",
+            calib.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let mut publ = Proc::spawn(
+        "publish",
+        &["publish", "--prefix", &pre, "--mcap", bag_s, "--rate", "0"],
+    );
+    publ.assert_success();
+    track.assert_success();
+    let summary = publ.stdout().join("\n");
+    assert!(
+        summary.contains(&format!("with per-point times {n}")),
+        "{summary}"
+    );
+    let rout = tmp.path().join("replay");
+    Proc::spawn(
+        "replay",
+        &["replay", "--mcap", bag_s, "--out", rout.to_str().unwrap()],
+    )
+    .assert_success();
+    let a = std::fs::read_to_string(out.join("poses.txt")).unwrap();
+    let b = std::fs::read_to_string(rout.join("raw.txt")).unwrap();
+    assert_eq!(a.lines().count(), n);
+    assert_eq!(a, b, "track and replay trajectories differ");
+}
