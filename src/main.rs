@@ -28,15 +28,17 @@ struct Cli {
 enum Command {
     /// KITTI odometry metric (devkit), ATE and RPE of an estimate against ground truth.
     Eval(cmd::eval::Args),
-    /// Synthetic LiDAR sweeps along a trajectory, written in KITTI layout.
+    /// Synthetic LiDAR sweeps along a trajectory, written in KITTI layout or as a ROS 2 bag.
     Simulate(cmd::simulate::Args),
     /// Register two sweeps by Hough voting.
     Register(cmd::register::Args),
-    /// Stream a KITTI sequence through the odometry; write poses, stats and the metric.
+    /// Stream a KITTI sequence or a ROS 2 bag through the odometry; write poses, stats and
+    /// the metric.
     Replay(cmd::replay::Args),
     /// Simulate a drive in process and run the odometry on it (no download needed).
     Demo(cmd::demo::Args),
-    /// LiDAR process: publish sweeps (KITTI or simulated) over iceoryx2 shared memory.
+    /// LiDAR process: publish sweeps (KITTI, a ROS 2 bag or simulated) over iceoryx2 shared
+    /// memory.
     Publish(cmd::publish::Args),
     /// Odometry process: track sweeps from shared memory, publish one pose per sweep.
     Track(cmd::track::Args),

@@ -125,6 +125,11 @@ fn stamp(r: &mut cdr::Reader) -> CdrResult<u64> {
     Ok(sec as u64 * 1_000_000_000 + nsec as u64)
 }
 
+/// The `header.stamp` (ns) of a stamped message, without decoding the rest.
+pub fn header_stamp(msg: &[u8]) -> CdrResult<u64> {
+    stamp(&mut cdr::Reader::new(msg)?)
+}
+
 fn header<'a>(r: &mut cdr::Reader<'a>) -> CdrResult<(u64, &'a str)> {
     let s = stamp(r)?;
     Ok((s, r.string("header.frame_id")?))

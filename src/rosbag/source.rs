@@ -186,9 +186,9 @@ impl McapSource {
                 }
                 IndexedReadEvent::Message { header, data } => {
                     if Some(header.channel_id) == cloud_ch {
-                        let k = self.messages.len();
-                        let stamp = cloud_stamp(data)
-                            .map_err(|e| bag.err(format!("{} message {k}: {e}", self.topic)))?;
+                        // A message whose header does not decode keeps its log time as its
+                        // stamp; reading it reports why (that sweep is rejected, not the bag).
+                        let stamp = msg::header_stamp(data).unwrap_or(header.log_time);
                         self.messages.push((header.log_time, stamp));
                     } else if let Some((t, schema)) = gt {
                         let p = msg::parse_pose(schema, data)
@@ -309,19 +309,6 @@ impl McapSource {
         Cloud::parse(&self.msg)
             .map_err(|e| self.bag.err(format!("{} message {m}: {e}", self.topic)))
     }
-}
-
-/// The stamp of a `PointCloud2` without decoding the rest.
-fn cloud_stamp(data: &[u8]) -> std::result::Result<u64, String> {
-    let mut r = super::cdr::Reader::new(data)?;
-    let sec = r.i32("header.stamp.sec")?;
-    let nsec = r.u32("header.stamp.nanosec")?;
-    if sec < 0 || nsec >= 1_000_000_000 {
-        return Err(format!(
-            "header.stamp {sec} s {nsec} ns is not a valid time"
-        ));
-    }
-    Ok(sec as u64 * 1_000_000_000 + nsec as u64)
 }
 
 /// Poses relative to the first (`P_0 = I`).
