@@ -1,5 +1,5 @@
-//! Where sweeps come from: one trait over a KITTI directory, a PCD directory and the
-//! simulator (MCAP logs fit the same shape), used by `replay`, `demo`, `bench`, `publish`, the offline
+//! Where sweeps come from: one trait over a KITTI directory, a PCD directory, ROS 2 bags
+//! (`McapSource`, feature `mcap`) and the simulator, used by `replay`, `demo`, `bench`, `publish`, the offline
 //! [`crate::pipeline`] and the tests.
 //!
 //! A source fills a buffer the caller owns ([`SweepSource::fill`]): a reused `Vec`, a
@@ -52,6 +52,10 @@ pub trait SweepSource {
     /// many, or `None` when the source has no per-point time (motion-compensated sweeps).
     fn fill_times(&mut self, _i: usize, _times: &mut [f32]) -> Result<Option<usize>> {
         Ok(None)
+    }
+    /// Name of the sensor frame when the recording has one (a ROS bag's `frame_id`).
+    fn frame_id(&self) -> Option<&str> {
+        None
     }
     /// Timestamp of frame `i` (ns).
     fn stamp_ns(&self, i: usize) -> u64;
@@ -404,6 +408,8 @@ impl SweepSource for PcdSource {
     }
 }
 
+#[cfg(feature = "mcap")]
+pub use crate::rosbag::McapSource;
 #[cfg(feature = "sim")]
 pub use simulated::SimSource;
 

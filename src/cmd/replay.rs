@@ -1,52 +1,58 @@
-//! `houghlo replay`: streams a KITTI sequence or a PCD directory through the odometry,
-//! writes the trajectory (cam0, KITTI format) and per-sweep stats, and prints the metric
-//! when ground truth exists.
+//! `houghlo replay`: streams a KITTI sequence, a PCD directory or a ROS 2 bag through the
+//! odometry, writes the trajectory (KITTI format) and per-sweep stats, and prints the
+//! metric when ground truth exists.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use houghlo::source::{KittiSource, PcdOptions, PcdSource, SweepSource, Window};
+use anyhow::Context;
+use houghlo::rosbag::GroundTruth;
+use houghlo::source::PcdOptions;
 
 use super::args::{ConfigArg, DeskewArg, JsonArg, SeedArg, WindowArgs};
+use super::input::{Input, McapArgs};
 use super::offline::{self, Files};
 
-/// Where the sweeps come from: exactly one of these.
 #[derive(clap::Args)]
-#[group(required = true, multiple = false)]
-pub struct InputArgs {
+#[command(group(clap::ArgGroup::new("input").required(true).args(["kitti", "pcd", "mcap"])))]
+pub struct Args {
     /// KITTI odometry root (holds `sequences/XX/` and optionally `poses/XX.txt`); with --seq.
     #[arg(long, requires = "seq")]
     pub kitti: Option<PathBuf>,
+    /// Sequence name with --kitti, e.g. 00.
+    // `requires` alone is not checked when the required argument conflicts with a present
+    // one: clap drops such requirements, so the conflicts are stated too.
+    #[arg(long, requires = "kitti", conflicts_with_all = ["pcd", "mcap"])]
+    pub seq: Option<String>,
     /// Directory of `*.pcd` sweeps (PCL ascii, binary or binary_compressed), ordered by the
     /// number in their names; with --times, --gt, --calib.
     #[arg(long, value_name = "DIR")]
     pub pcd: Option<PathBuf>,
-}
-
-#[derive(clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    pub input: InputArgs,
-    /// Sequence name with --kitti, e.g. 00.
-    // `requires` alone is not checked when the required argument conflicts with a present
-    // one (--pcd): clap drops such requirements, so the conflict is stated too.
-    #[arg(long, requires = "kitti", conflicts_with = "pcd")]
-    pub seq: Option<String>,
     /// With --pcd: sweep stamps, one line (s) a sweep in the directory's order (KITTI
     /// `times.txt`); 10 Hz without it.
-    #[arg(long, requires = "pcd", conflicts_with = "kitti", value_name = "FILE")]
+    #[arg(long, requires = "pcd", conflicts_with_all = ["kitti", "mcap"], value_name = "FILE")]
     pub times: Option<PathBuf>,
-    /// With --pcd: ground truth, a KITTI poses line a sweep (in the sensor frame, or the
-    /// frame --calib's Tr maps to).
-    #[arg(long, requires = "pcd", conflicts_with = "kitti", value_name = "POSES")]
-    pub gt: Option<PathBuf>,
     /// With --pcd: a KITTI calib.txt whose Tr maps the sensor to the ground truth's frame
     /// (cam0); without it Tr is the identity (poses in the sensor frame).
-    #[arg(long, requires = "pcd", conflicts_with = "kitti", value_name = "FILE")]
+    #[arg(long, requires = "pcd", conflicts_with_all = ["kitti", "mcap"], value_name = "FILE")]
     pub calib: Option<PathBuf>,
     #[command(flatten)]
+    pub mcap: McapArgs,
+    /// Ground truth of --pcd or --mcap: a KITTI poses file, one line a sweep (sensor poses;
+    /// with --pcd --calib, in the frame its Tr maps to).
+    #[arg(long, conflicts_with = "kitti", value_name = "POSES")]
+    pub gt: Option<PathBuf>,
+    /// Ground truth of --mcap: a geometry_msgs/msg/PoseStamped or nav_msgs/msg/Odometry topic
+    /// of sensor poses, matched to the sweeps by stamp.
+    #[arg(long, requires = "mcap", value_name = "TOPIC", conflicts_with = "gt")]
+    pub gt_topic: Option<String>,
+    /// Also write the estimate as a ROS 2 bag: nav_msgs/msg/Odometry on /houghlo/odometry
+    /// and tf2_msgs/msg/TFMessage on /tf (odom -> the sensor frame).
+    #[arg(long, value_name = "FILE")]
+    pub mcap_out: Option<PathBuf>,
+    #[command(flatten)]
     pub window: WindowArgs,
-    /// Output directory for `<stem>.txt` (poses, cam0) and `<stem>_stats.csv`; the stem is
-    /// the sequence name (--kitti) or the directory's name (--pcd).
+    /// Output directory for `<stem>.txt` (poses) and `<stem>_stats.csv`; the stem is the
+    /// sequence name (--kitti), the directory's name (--pcd) or the bag's file name (--mcap).
     #[arg(long)]
     pub out: PathBuf,
     #[command(flatten)]
@@ -62,63 +68,23 @@ pub struct Args {
     pub plot: Option<PathBuf>,
 }
 
-/// The input of a replay, chosen by [`InputArgs`].
-enum Input<'a> {
-    Kitti { root: &'a Path, seq: &'a str },
-    Pcd { dir: &'a Path, opts: PcdOptions },
-}
-
-impl<'a> Input<'a> {
-    fn of(a: &'a Args) -> anyhow::Result<Input<'a>> {
-        match (&a.input.kitti, &a.input.pcd) {
-            (Some(root), None) => Ok(Input::Kitti {
-                root,
-                seq: a
-                    .seq
-                    .as_deref()
-                    .ok_or_else(|| anyhow::anyhow!("--kitti needs --seq"))?,
-            }),
-            (None, Some(dir)) => Ok(Input::Pcd {
-                dir,
-                opts: PcdOptions {
-                    times: a.times.clone(),
-                    gt: a.gt.clone(),
-                    calib: a.calib.clone(),
-                },
-            }),
-            _ => anyhow::bail!("give one of --kitti or --pcd"),
-        }
-    }
-
-    fn open(&self, window: Window) -> anyhow::Result<Box<dyn SweepSource>> {
-        Ok(match self {
-            Input::Kitti { root, seq } => Box::new(KittiSource::open(root, seq, window)?),
-            Input::Pcd { dir, opts } => Box::new(PcdSource::open(dir, opts, window)?),
-        })
-    }
-
-    /// The output files' stem and the run's name.
-    fn stem(&self) -> String {
-        match self {
-            Input::Kitti { seq, .. } => seq.to_string(),
-            Input::Pcd { dir, .. } => dir
-                .file_name()
-                .map_or_else(|| "pcd".to_string(), |n| n.to_string_lossy().into_owned()),
-        }
-    }
-
-    /// Why there is no metric.
-    fn no_gt(&self) -> String {
-        match self {
-            Input::Kitti { seq, .. } => format!("no ground truth poses/{seq}.txt"),
-            Input::Pcd { .. } => "no --gt".to_string(),
-        }
-    }
-}
-
 pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = a.deskew.apply(a.config.load()?);
-    let input = Input::of(&a)?;
+    let pcd = a.pcd.as_deref().map(|dir| {
+        let opts = PcdOptions {
+            times: a.times.clone(),
+            gt: a.gt.clone(),
+            calib: a.calib.clone(),
+        };
+        (dir, opts)
+    });
+    let mcap_gt = match (&a.gt_topic, &a.gt) {
+        (Some(t), _) => GroundTruth::Topic(t.clone()),
+        (None, Some(p)) => GroundTruth::Poses(p.clone()),
+        (None, None) => GroundTruth::None,
+    };
+    let input = Input::from_args(a.kitti.as_deref(), a.seq.as_deref(), pcd, &a.mcap, mcap_gt)?
+        .context("give --kitti DIR --seq XX, --pcd DIR or --mcap FILE")?;
     let mut src = input.open(a.window.window(None))?;
     if let Some(p) = &a.plot {
         houghlo::plot::check_writable(p)?;
@@ -127,6 +93,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let files = Files::new(&a.out, &stem, false);
     let run = offline::run(&cfg, src.as_mut(), a.seed_motion.seed_motion, &files)?;
     let written = offline::write(&run, &files)?;
+    if let Some(p) = &a.mcap_out {
+        offline::write_mcap(p, &run, src.frame_id().unwrap_or("velodyne"))?;
+    }
     if let Some(p) = &a.plot {
         offline::plot(p, &run, &written, &format!("houghlo replay {stem}"))?;
     }
@@ -139,11 +108,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             files.poses.display(),
             files.stats.display()
         );
-        if let Some(p) = &a.plot {
+        for p in [&a.plot, &a.mcap_out].into_iter().flatten() {
             println!("wrote {}", p.display());
         }
         if run.gt_cam.is_none() {
-            println!("({}: no metric)", input.no_gt());
+            println!("({}: no metric)", input.gt_hint());
         }
     }
     Ok(())

@@ -1,5 +1,5 @@
 //! `houghlo simulate`: synthetic sweeps along a trajectory, written in KITTI layout or as a
-//! PCD directory.
+//! PCD directory or a ROS 2 bag.
 
 use std::path::PathBuf;
 
@@ -16,19 +16,22 @@ pub enum Layout {
     Kitti,
     /// DIR/{NNNNNN.pcd, times.txt, poses.txt} (poses in the sensor frame).
     Pcd,
+    /// A ROS 2 bag: /points PointCloud2 (with a per-point `time` for raw sweeps) and
+    /// /ground_truth PoseStamped.
+    Mcap,
 }
 
 #[derive(clap::Args)]
 pub struct Args {
     /// Dataset root: writes ROOT/sequences/SEQ/... and ROOT/poses/SEQ.txt (with --format
-    /// pcd: the directory of the .pcd files).
+    /// pcd: the directory of the .pcd files; with --format mcap: the bag file to write).
     #[arg(long, required_unless_present = "bench")]
     out: Option<PathBuf>,
-    /// Sequence name (two digits by KITTI convention; not used by --format pcd).
+    /// Sequence name (two digits by KITTI convention; not used by --format pcd or mcap).
     #[arg(long, default_value = "00")]
     seq: String,
-    /// Output layout: kitti (.bin sweeps) or pcd (.pcd sweeps, with a per-point `time`
-    /// field for --motion-distortion).
+    /// Output layout: kitti (.bin sweeps), pcd (.pcd sweeps, with a per-point `time`
+    /// field for --motion-distortion) or mcap (a ROS 2 bag, per-point `time` likewise).
     #[arg(long, value_enum, default_value_t = Layout::Kitti)]
     format: Layout,
     /// DATA kind of --format pcd files: ascii, binary or binary_compressed (default
@@ -55,8 +58,8 @@ pub struct Args {
     /// Moving cars in the traffic lane (outliers).
     #[arg(long, default_value_t = 0)]
     dynamic: usize,
-    /// Raw sweeps (written as .bin without per-point time: replay them with
-    /// `--deskew azimuth`).
+    /// Raw sweeps (as .bin without per-point time: replay them with `--deskew azimuth`;
+    /// as pcd or mcap with it).
     #[command(flatten)]
     distortion: DistortionArg,
     /// Measure sweeps per second on one thread instead of writing (no files).
@@ -190,6 +193,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             )?,
             out.clone(),
         ),
+        Layout::Mcap => {
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+            }
+            let stats = houghlo::sim::write_mcap_inspect(&mut sim, out, inspect)?;
+            (stats, out.clone())
+        }
     };
     bar.finish_and_clear();
     if a.json.json {
