@@ -427,6 +427,26 @@ impl Normals {
         fallbacks
     }
 
+    /// Whether the neighbourhood of point `i` (the normal's PCA support) spreads over a
+    /// surface: the middle eigenvalue of its covariance is at least `min_planarity` times
+    /// the largest. A neighbourhood holding one scan ring of a sparse sensor is a line
+    /// (middle eigenvalue ~ 0): its smallest eigenvector is arbitrary in the plane
+    /// perpendicular to the line, so the normal says nothing about the surface. False for
+    /// a point with fewer than 3 neighbours or not indexed.
+    pub fn is_planar(&self, i: usize, min_planarity: f64) -> bool {
+        let Some((p, around)) = self.grid.around_of(i) else {
+            return false;
+        };
+        let (cnt, s, ss) = moments(Some(&around), p, self.radius);
+        if cnt < 3 {
+            return false;
+        }
+        let e = covariance(cnt, &s, &ss).symmetric_eigenvalues();
+        let (lo, hi) = (e.min(), e.max());
+        let mid = e.sum() - lo - hi;
+        hi > 0.0 && mid >= min_planarity * hi
+    }
+
     /// The normal of a point the grid did not index (beyond its capacity, or without a
     /// cell): from the indexed points around it, if any.
     fn unindexed_normal(&self, cloud: &mut Cloud, i: usize) -> usize {

@@ -441,7 +441,31 @@ section! {
         points_per_voxel: usize = 20 => range(1, 1e4),
         /// Edge of a voxel (m); also bounds the ICP association radius.
         voxel_size: f64 = 1.0 => range(0.01, 100),
+        /// A stored point whose normal's neighbourhood is a line (middle / largest
+        /// eigenvalue of its covariance below this) is stored without a normal, so
+        /// scan-to-map ICP matches it point-to-point: on a sparse sensor (rings 2 deg
+        /// apart) one sweep's neighbourhood often holds a single ring, whose PCA normal is
+        /// arbitrary about the ring. 0 stores every normal.
+        min_planarity: f64 = 0.0 => range(0, 1),
+        /// Where the map's normals come from: "sweep" (each stored point keeps the PCA
+        /// normal of the sweep it came from) or "voxel" (a voxel's points take the normal of
+        /// all the points it holds, re-estimated when a sweep adds to it, if at least
+        /// `voxel_normal_points` of them spread over a surface by `min_planarity`, else
+        /// 0.1): several sweeps' rings span a surface one sparse sweep samples along a line.
+        normals: MapNormals = MapNormals::Sweep,
+        /// Fewest points of a voxel whose normal `normals = "voxel"` re-estimates.
+        voxel_normal_points: usize = 6 => range(3, 1e4),
     }
+}
+
+/// Where the local map's normals come from (`odometry.map.normals`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MapNormals {
+    /// The PCA normal of the sweep a point came from.
+    Sweep,
+    /// The PCA normal of all the points of the point's voxel (several sweeps').
+    Voxel,
 }
 
 /// The tracker's pose output (`ipc.pose_output`).

@@ -242,6 +242,65 @@ impl VoxelMap {
         self.normals[slot] = normal;
     }
 
+    /// Re-estimates the normals of the voxels the last insert added points to from all the
+    /// points each voxel holds (several sweeps'), for voxels of at least `min_points`
+    /// points whose spread is a surface (middle / largest eigenvalue of the covariance at
+    /// least `min_planarity`); every point of such a voxel gets the voxel's normal, turned
+    /// to agree with the normal it had (or towards `viewpoint` when it had none). A sparse
+    /// sensor's sweep samples a surface along one or two rings, and a normal from one ring
+    /// is arbitrary about it; the map's accumulated rings span the surface. Returns the
+    /// voxels re-estimated. Allocates nothing.
+    pub fn refresh_normals(
+        &mut self,
+        min_points: usize,
+        min_planarity: f64,
+        viewpoint: &Point,
+    ) -> usize {
+        let mut done = 0;
+        for v in 0..self.vox_key.len() {
+            if self.vox_stamp[v] != self.stamp {
+                continue;
+            }
+            let n = self.vox_count[v] as usize;
+            if n < min_points.max(3) {
+                continue;
+            }
+            let base = v * self.per_voxel;
+            let pts = &self.points[base..base + n];
+            let o = pts[0];
+            let mut s = nalgebra::Vector3::<f64>::zeros();
+            let mut ss = nalgebra::Matrix3::<f64>::zeros();
+            for p in pts {
+                let d = (p - o).cast::<f64>();
+                s += d;
+                ss += d * d.transpose();
+            }
+            let k = 1.0 / n as f64;
+            let m = s * k;
+            let cov = ss * k - m * m.transpose();
+            let e = cov.symmetric_eigenvalues();
+            let (lo, hi) = (e.min(), e.max());
+            let mid = e.sum() - lo - hi;
+            if !(hi > 0.0 && mid >= min_planarity * hi) {
+                continue;
+            }
+            let Some(nrm) = crate::cloud::smallest_eigenvector(&cov) else {
+                continue;
+            };
+            let nrm = nrm.cast::<f32>();
+            for j in base..base + n {
+                let reference = if self.normals[j].norm_squared() > 0.25 {
+                    self.normals[j]
+                } else {
+                    viewpoint - self.points[j]
+                };
+                self.normals[j] = if nrm.dot(&reference) < 0.0 { -nrm } else { nrm };
+            }
+            done += 1;
+        }
+        done
+    }
+
     /// Stores one map-frame point in its voxel, unless the voxel cannot be created
     /// (`dropped`) or is full or already has a point within `min_spacing` (`skipped`).
     /// Returns the slot it went to.
@@ -479,5 +538,44 @@ mod tests {
         // Spacing 0.5 m: 0.1, 0.66 (and nothing else fits the 0.5 rule within the voxel).
         assert_eq!(st.added, 2);
         assert_eq!(st.skipped, 8);
+    }
+
+    /// Two rings of a sparse sensor crossing a wall x = 5.5 at two heights: each ring is a
+    /// line, so its sweep normal is arbitrary about it (here along z, wrong); the voxel's
+    /// points of both rings span the wall and give its normal.
+    #[test]
+    fn voxel_normals_come_from_the_accumulated_points() {
+        let mut map = VoxelMap::new(16, 1.0, 20);
+        let wrong = Normal::z();
+        let ring = |z: f32| -> Vec<Point> {
+            (0..4)
+                .map(|k| Point::new(5.5, 0.1 + 0.25 * k as f32, z))
+                .collect()
+        };
+        let first = ring(0.2);
+        map.insert(&first, &vec![wrong; first.len()], &Pose::identity());
+        assert_eq!(map.iter().count(), 4);
+        // One ring alone is a line: not re-estimated, the sweep normal stays.
+        assert_eq!(map.refresh_normals(4, 0.1, &Point::origin()), 0);
+        assert!(map.iter().all(|(_, n)| *n == wrong));
+        let second = ring(0.8);
+        map.insert(&second, &vec![wrong; second.len()], &Pose::identity());
+        assert_eq!(map.refresh_normals(4, 0.1, &Point::origin()), 1);
+        assert_eq!(map.iter().count(), 8);
+        for (_, n) in map.iter() {
+            assert!((n.x.abs() - 1.0).abs() < 1e-4, "{n}");
+        }
+        // Points stored without normals get the wall's normal towards the viewpoint.
+        let mut bare = VoxelMap::new(16, 1.0, 20);
+        bare.insert(&first, &[], &Pose::identity());
+        bare.insert(&second, &[], &Pose::identity());
+        assert_eq!(bare.refresh_normals(4, 0.1, &Point::origin()), 1);
+        for (_, n) in bare.iter() {
+            assert!((n - Normal::new(-1.0, 0.0, 0.0)).norm() < 1e-4, "{n}");
+        }
+        // Too few points for the voxel: nothing re-estimated.
+        let mut sparse = VoxelMap::new(16, 1.0, 20);
+        sparse.insert(&first[..3], &[wrong; 3], &Pose::identity());
+        assert_eq!(sparse.refresh_normals(4, 0.1, &Point::origin()), 0);
     }
 }

@@ -40,6 +40,8 @@ use std::time::Instant;
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
 
+use crate::cloud::Normal;
+use crate::config::{LocalMap, MapNormals};
 use crate::deskew::{Deskewed, Deskewer};
 use crate::geometry::{Pose, Twist, se3_log};
 use crate::icp::{self, Icp, IcpParams, IcpResult};
@@ -253,7 +255,9 @@ fn insert_into_map(
     slot: &mut Prepared,
     pose: &Pose,
     stored: &mut Vec<(u32, u32)>,
+    cfg: &LocalMap,
 ) {
+    let min_planarity = cfg.min_planarity;
     stored.clear();
     map.insert_recorded(&slot.cloud.points, &[], pose, |m, i| {
         stored.push((m as u32, i as u32))
@@ -265,7 +269,21 @@ fn insert_into_map(
         .into_inner()
         .cast::<f32>();
     for &(m, i) in stored.iter() {
-        map.set_normal(m as usize, rot * slot.cloud.normals[i as usize]);
+        let i = i as usize;
+        if min_planarity > 0.0 && !slot.is_planar(i, min_planarity) {
+            map.set_normal(m as usize, Normal::zeros());
+        } else {
+            map.set_normal(m as usize, rot * slot.cloud.normals[i]);
+        }
+    }
+    if cfg.normals == MapNormals::Voxel {
+        let planarity = if cfg.min_planarity > 0.0 {
+            cfg.min_planarity
+        } else {
+            0.1
+        };
+        let viewpoint = nalgebra::Point3::from(pose.translation.vector.cast::<f32>());
+        map.refresh_normals(cfg.voxel_normal_points, planarity, &viewpoint);
     }
 }
 
@@ -667,7 +685,13 @@ impl Odometry {
         }
         correct(&mut self.deskewer, first, &Twist::default(), measured);
         self.map.clear();
-        insert_into_map(&mut self.map, first, &target, &mut self.stored);
+        insert_into_map(
+            &mut self.map,
+            first,
+            &target,
+            &mut self.stored,
+            &self.cfg.map,
+        );
     }
 
     /// Step 4: chains the estimate and feeds the motion model. A measured motion updates
@@ -706,7 +730,13 @@ impl Odometry {
         // is no map to corrupt yet).
         if status != Status::Fallback || self.map.is_empty() {
             let s = &mut self.slots[self.cur];
-            insert_into_map(&mut self.map, s, &self.pose, &mut self.stored);
+            insert_into_map(
+                &mut self.map,
+                s,
+                &self.pose,
+                &mut self.stored,
+                &self.cfg.map,
+            );
         }
         self.target_pose = Some(self.pose);
         self.cur = 1 - self.cur;

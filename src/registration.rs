@@ -78,6 +78,12 @@ impl Prepared {
         fallbacks
     }
 
+    /// Whether the normal of point `i` comes from a surface-like neighbourhood (see
+    /// [`Normals::is_planar`]).
+    pub fn is_planar(&self, i: usize, min_planarity: f64) -> bool {
+        self.normals.is_planar(i, min_planarity)
+    }
+
     /// Computes every missing normal; returns the fallbacks among them.
     pub fn ensure_all_normals(&mut self) -> usize {
         let fallbacks = self.normals.all(&mut self.cloud);

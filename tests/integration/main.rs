@@ -14,3 +14,4 @@ mod kitti_io;
 mod messages;
 mod odometry;
 mod registration;
+mod sensors;
