@@ -450,8 +450,9 @@ section! {
         /// Where the map's normals come from: "sweep" (each stored point keeps the PCA
         /// normal of the sweep it came from) or "voxel" (a voxel's points take the normal of
         /// all the points it holds, re-estimated when a sweep adds to it, if at least
-        /// `voxel_normal_points` of them spread over a surface by `min_planarity`, else
-        /// 0.1): several sweeps' rings span a surface one sparse sweep samples along a line.
+        /// `voxel_normal_points` of them spread over a surface by `min_planarity`, or by 0.1
+        /// when that is 0): several sweeps' rings span a surface one sparse sweep samples
+        /// along a line.
         normals: MapNormals = MapNormals::Sweep,
         /// Fewest points of a voxel whose normal `normals = "voxel"` re-estimates.
         voxel_normal_points: usize = 6 => range(3, 1e4),
