@@ -16,3 +16,4 @@ mod messages;
 mod odometry;
 mod pcd;
 mod registration;
+mod sensors;
