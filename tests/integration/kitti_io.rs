@@ -475,7 +475,7 @@ fn times_shorter_than_the_sweeps_is_an_error_naming_both_counts() {
 #[test]
 fn io_error_reason_is_not_repeated() {
     let dir = tempfile::tempdir().unwrap();
-    let e = kitti::read_poses(dir.path()).unwrap_err();
+    let e = kitti::read_poses(&dir.path().join("missing.txt")).unwrap_err();
     // As anyhow's `{:#}` prints it: the message, then each source.
     let mut chain = e.to_string();
     let mut source = std::error::Error::source(&e);
