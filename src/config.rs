@@ -622,8 +622,8 @@ pub struct HeapEstimate {
 impl Config {
     /// The heap an [`crate::Odometry`] with this config keeps, plus the caller's one raw
     /// sweep buffer (replay, the IPC tracker), from per-unit costs measured by `houghlo
-    /// bench --memory` (tests/integration/bench.rs keeps this within 10 % of the
-    /// measurement on several configs). Every buffer is sized once at construction, so this
+    /// bench --memory` (tests/integration/bench.rs keeps it close to the measurement on
+    /// several configs; BENCHMARKS.md "Heap budget"). Every buffer is sized once at construction, so this
     /// is the run's heap; the shared memory of `[ipc]` is in addition.
     pub fn heap_estimate(&self) -> HeapEstimate {
         let c = &self.capacity;

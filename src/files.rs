@@ -7,9 +7,9 @@ use std::path::Path;
 
 use crate::error::{Error, Result};
 
-/// Largest text input read (poses, calib, times, configs, trajectories): a poses file of a
-/// million poses is ~200 MB, far beyond any sequence, while a mistaken multi-GB file is
-/// refused before it is read into memory.
+/// Largest text input read (poses, calib, times, configs, trajectories): far beyond the
+/// poses file of any sequence, while a mistaken multi-GB file is refused before it is read
+/// into memory.
 pub const MAX_TEXT_BYTES: u64 = 256 << 20;
 
 /// Opens `path` for reading if it is a regular file of at most `max_bytes`; returns the file

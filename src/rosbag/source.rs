@@ -203,8 +203,9 @@ impl McapSource {
         Ok(poses)
     }
 
-    /// Ground truth from stamped poses: each window frame's pose at its stamp (exact
-    /// within 1 ms, else interpolated between the poses around it), re-based on the first.
+    /// Ground truth from stamped poses: each window frame's pose at its stamp (the pose
+    /// stamped with it, else interpolated between the poses around it), re-based on the
+    /// first.
     fn match_poses(
         &self,
         topic: &str,
