@@ -96,16 +96,38 @@ pub struct Preprocessor {
     max_r2: f32,
     inv_voxel: f32,
     max_points: usize,
-    /// Voxel key -> index into `sums` / `counts`. Full: a new voxel is refused and its
-    /// points counted in `voxel_overflow_points` (the cloud has no room for it anyway).
+    /// The voxel grid of each part of a sweep (one per pool thread, at most
+    /// `MAX_GRID_PARTS`), merged into the first in point order.
+    parts: Vec<VoxelSums>,
+    normals: Normals,
+}
+
+/// Points below which a sweep is gridded in one part (the split costs more than it saves).
+const MIN_POINTS_PER_PART: usize = 16_384;
+
+/// Most parts a sweep's voxel grid is split into (each holds a table of
+/// `capacity.max_voxels`).
+const MAX_GRID_PARTS: usize = 4;
+
+/// Parts a sweep's voxel grid is split into with `threads` threads.
+pub(crate) fn grid_parts(threads: usize) -> usize {
+    threads.clamp(1, MAX_GRID_PARTS)
+}
+
+/// The voxel grid of a run of points: voxel key -> index into the sums, in order of each
+/// voxel's first point. Full: a new voxel is refused and its points counted in
+/// `voxel_overflow_points` (the cloud has no room for it anyway).
+struct VoxelSums {
     voxels: FixedTable,
+    /// Each voxel's key, by index.
+    keys: Vec<u64>,
     sums: Vec<[f64; 3]>,
     counts: Vec<u32>,
     /// Sum of the per-point times per voxel (when given).
     tsums: Vec<f64>,
-    normals: Normals,
     /// The last voxel looked up (key, index); `NO_KEY` after a reset.
     last: (u64, usize),
+    stats: PreprocessStats,
 }
 
 impl Preprocessor {
@@ -124,18 +146,16 @@ impl Preprocessor {
             max_r2: (p.max_range * p.max_range) as f32,
             inv_voxel: (1.0 / p.voxel_size) as f32,
             max_points: cfg.capacity.max_points,
-            voxels: FixedTable::new(max_voxels),
-            sums: Vec::with_capacity(max_voxels),
-            counts: Vec::with_capacity(max_voxels),
-            tsums: Vec::with_capacity(max_voxels),
+            parts: (0..grid_parts(cfg.threads))
+                .map(|_| VoxelSums::new(max_voxels))
+                .collect(),
             normals: Normals::new(normal_points, normal_radius(cfg)),
-            last: (NO_KEY, 0),
         }
     }
 
     /// A cloud with capacity `capacity.max_voxels`.
     pub fn new_cloud(&self) -> Cloud {
-        Cloud::with_capacity(self.voxels.capacity())
+        Cloud::with_capacity(self.parts[0].voxels.capacity())
     }
 
     /// Crop + voxel grid + normals: `raw` -> `out` (cleared first). Allocates nothing.
@@ -171,79 +191,122 @@ impl Preprocessor {
         out: &mut Cloud,
     ) -> PreprocessStats {
         out.clear();
-        self.tsums.clear();
-        self.voxels.clear();
-        self.sums.clear();
-        self.counts.clear();
-        self.last = (NO_KEY, 0);
-        let take = raw.len().min(self.max_points);
-        let mut stats = PreprocessStats {
-            input: raw.len(),
-            truncated: raw.len() - take,
-            ..Default::default()
-        };
+        let input = raw.len();
+        let take = input.min(self.max_points);
+        let (raw, times) = (&raw[..take], times.filter(|t| t.len() >= take));
         // Never more voxels than the output cloud can hold (a caller-made cloud may be
         // smaller than `capacity.max_voxels`).
-        let limit = self.voxels.capacity().min(out.capacity());
-        match times.filter(|t| t.len() >= take) {
-            None => {
-                for p in &raw[..take] {
-                    self.add_point(p, limit, &mut stats);
-                }
-            }
-            Some(times) => {
-                for (p, &t) in raw[..take].iter().zip(times) {
-                    if let Some(id) = self.add_point(p, limit, &mut stats) {
-                        if id == self.tsums.len() {
-                            self.tsums.push(0.0);
-                        }
-                        self.tsums[id] += t as f64;
-                    }
-                }
-                let t = self.tsums.iter().zip(&self.counts);
-                out.times.extend(t.map(|(s, &c)| (s / c as f64) as f32));
+        let limit = self.parts[0].voxels.capacity().min(out.capacity());
+        let n = self.parts.len().min(take / MIN_POINTS_PER_PART).max(1);
+        let chunk = take.div_ceil(n).max(1);
+        let crop = (self.min_r2, self.max_r2, self.inv_voxel);
+        // Each part grids a contiguous run of the points; merged in order, the voxels keep
+        // the order of their first point and the cap keeps the first `limit` of them, as
+        // one pass over all the points would.
+        self.parts[..n]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(k, part)| {
+                let lo = (k * chunk).min(take);
+                let hi = ((k + 1) * chunk).min(take);
+                part.grid(&raw[lo..hi], times.map(|t| &t[lo..hi]), crop, limit);
+            });
+        let (first, rest) = self.parts.split_at_mut(1);
+        let acc = &mut first[0];
+        let rest = &rest[..n - 1];
+        if rest.iter().any(|p| p.stats.voxel_overflow_points > 0) {
+            // A later part filled its grid: some of the voxels it refused may be earlier
+            // parts' (whose points count), which only one pass can tell. Rare: the sweep
+            // has more voxels than the capacity.
+            acc.grid(raw, times, crop, limit);
+        } else {
+            for part in rest {
+                acc.merge(part, limit);
             }
         }
-        self.emit_centroids(out);
+        let mut stats = PreprocessStats {
+            input,
+            truncated: input - take,
+            ..acc.stats
+        };
+        if times.is_some() {
+            let t = acc.tsums.iter().zip(&acc.counts);
+            out.times.extend(t.map(|(s, &c)| (s / c as f64) as f32));
+        }
+        acc.emit_centroids(out);
         stats.voxels = out.len();
         stats
     }
 
-    /// Crops one raw point or adds it to its voxel's sums (counted in `stats` when dropped);
-    /// returns the voxel.
-    #[inline]
-    fn add_point(
-        &mut self,
-        p: &RawPoint,
-        limit: usize,
-        stats: &mut PreprocessStats,
-    ) -> Option<usize> {
-        let (x, y, z) = (p[0], p[1], p[2]);
-        let r2 = x * x + y * y + z * z;
-        // Written so that NaN fails the test and is cropped.
-        if !(r2 >= self.min_r2 && r2 <= self.max_r2) {
-            stats.cropped += 1;
-            return None;
+    /// PCA normals for `cloud.points` into `cloud.normals` (all neighbours within
+    /// `features.normal_radius * v`, the point itself included, as Open3D), oriented towards
+    /// the sensor at the origin. Returns the number of fallback normals. Uses the current
+    /// rayon pool; allocates nothing.
+    pub fn estimate_normals(&mut self, cloud: &mut Cloud) -> usize {
+        self.normals.index(cloud);
+        self.normals.all(cloud)
+    }
+}
+
+impl VoxelSums {
+    fn new(max_voxels: usize) -> VoxelSums {
+        VoxelSums {
+            voxels: FixedTable::new(max_voxels),
+            keys: Vec::with_capacity(max_voxels),
+            sums: Vec::with_capacity(max_voxels),
+            counts: Vec::with_capacity(max_voxels),
+            tsums: Vec::with_capacity(max_voxels),
+            last: (NO_KEY, 0),
+            stats: PreprocessStats::default(),
         }
-        // Beyond the key range: far outside any valid `max_range`, cropped as well.
-        let Some(key) = VoxelKey::of(&Point::new(x, y, z), self.inv_voxel) else {
-            stats.cropped += 1;
-            return None;
-        };
-        let Some(id) = self.voxel_id(key.key(), limit) else {
-            stats.voxel_overflow_points += 1;
-            return None;
-        };
-        let s = &mut self.sums[id];
-        s[0] += x as f64;
-        s[1] += y as f64;
-        s[2] += z as f64;
-        self.counts[id] += 1;
-        Some(id)
     }
 
-    /// Index of the voxel `key` into `sums` / `counts`, created when new and fewer than
-    /// `limit` voxels exist; `None` when it is new and the cloud is full.
+    /// Grids `raw` (with its `times`) from empty: crop `(min_r2, max_r2, inv_voxel)`, at
+    /// most `limit` voxels.
+    fn grid(
+        &mut self,
+        raw: &[RawPoint],
+        times: Option<&[f32]>,
+        (min_r2, max_r2, inv_voxel): (f32, f32, f32),
+        limit: usize,
+    ) {
+        self.voxels.clear();
+        self.keys.clear();
+        self.sums.clear();
+        self.counts.clear();
+        self.tsums.clear();
+        self.last = (NO_KEY, 0);
+        self.stats = PreprocessStats::default();
+        for (i, p) in raw.iter().enumerate() {
+            let (x, y, z) = (p[0], p[1], p[2]);
+            let r2 = x * x + y * y + z * z;
+            // Written so that NaN fails the test and is cropped.
+            if !(r2 >= min_r2 && r2 <= max_r2) {
+                self.stats.cropped += 1;
+                continue;
+            }
+            // Beyond the key range: far outside any valid `max_range`, cropped as well.
+            let Some(key) = VoxelKey::of(&Point::new(x, y, z), inv_voxel) else {
+                self.stats.cropped += 1;
+                continue;
+            };
+            let Some(id) = self.voxel_id(key.key(), limit) else {
+                self.stats.voxel_overflow_points += 1;
+                continue;
+            };
+            let s = &mut self.sums[id];
+            s[0] += x as f64;
+            s[1] += y as f64;
+            s[2] += z as f64;
+            self.counts[id] += 1;
+            if let Some(t) = times {
+                self.tsums[id] += t[i] as f64;
+            }
+        }
+    }
+
+    /// Index of the voxel `key` into the sums, created when new and fewer than `limit`
+    /// voxels exist; `None` when it is new and the grid is full.
     #[inline]
     fn voxel_id(&mut self, key: u64, limit: usize) -> Option<usize> {
         // Consecutive points of a scan line often share a voxel: no table probe then.
@@ -261,9 +324,31 @@ impl Preprocessor {
         let inserted = self.voxels.insert(key, next as u32);
         debug_assert!(inserted.is_ok(), "limit <= capacity");
         self.last = (key, next);
+        self.keys.push(key);
         self.sums.push([0.0; 3]);
         self.counts.push(0);
+        self.tsums.push(0.0);
         Some(next)
+    }
+
+    /// Adds `later`, the grid of the points after this grid's, voxel by voxel in its
+    /// order: a voxel both hold sums up, a new one is appended while fewer than `limit`
+    /// exist, else its points are dropped as overflow.
+    fn merge(&mut self, later: &VoxelSums, limit: usize) {
+        self.stats.cropped += later.stats.cropped;
+        self.stats.voxel_overflow_points += later.stats.voxel_overflow_points;
+        for (j, &key) in later.keys.iter().enumerate() {
+            let Some(id) = self.voxel_id(key, limit) else {
+                self.stats.voxel_overflow_points += later.counts[j] as usize;
+                continue;
+            };
+            let (s, t) = (&mut self.sums[id], &later.sums[j]);
+            s[0] += t[0];
+            s[1] += t[1];
+            s[2] += t[2];
+            self.counts[id] += later.counts[j];
+            self.tsums[id] += later.tsums[j];
+        }
     }
 
     /// One point per voxel, the centroid of its points, in voxel creation order.
@@ -276,15 +361,6 @@ impl Preprocessor {
                 (s[2] * inv) as f32,
             ));
         }
-    }
-
-    /// PCA normals for `cloud.points` into `cloud.normals` (all neighbours within
-    /// `features.normal_radius * v`, the point itself included, as Open3D), oriented towards
-    /// the sensor at the origin. Returns the number of fallback normals. Uses the current
-    /// rayon pool; allocates nothing.
-    pub fn estimate_normals(&mut self, cloud: &mut Cloud) -> usize {
-        self.normals.index(cloud);
-        self.normals.all(cloud)
     }
 }
 

@@ -427,6 +427,19 @@ section! {
         /// vote's estimate there comes from the sensor's sampling pattern, and the prior
         /// is kept (once it is trusted; before, the vote still gives the first motion).
         unobservable_ratio: f64 = 0.05 => range(0, 1),
+        /// When the Hough vote runs: "always" (every sweep: the vote finds the motion, ICP
+        /// polishes it) or "on_doubt" (while the prediction is trusted and the sweep comes
+        /// on time, scan-to-map ICP from the prediction first; the vote, and the descriptors
+        /// it needs, only when that ICP is in doubt: unhealthy, a poor fit, degenerate, or
+        /// moved the pose farther from the prediction than `doubt_translation` /
+        /// `doubt_rotation`). A dropped sweep, a fallback or a jolt still gets the global
+        /// vote; a steady drive pays for ICP alone.
+        vote: VoteWhen = VoteWhen::OnDoubt,
+        /// With `vote = "on_doubt"`: how far (m) ICP may move the pose from the prediction
+        /// before the vote is asked.
+        doubt_translation: f64 = 0.25 => range(0, 1e3),
+        /// With `vote = "on_doubt"`: the same for the rotation (deg).
+        doubt_rotation: f64 = 1.0 => range(0, 360),
         map: LocalMap = LocalMap::default() => section,
     }
 }
@@ -457,6 +470,16 @@ section! {
         /// Fewest points of a voxel whose normal `normals = "voxel"` re-estimates.
         voxel_normal_points: usize = 6 => range(3, 1e4),
     }
+}
+
+/// When the odometry runs its Hough vote (`odometry.vote`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VoteWhen {
+    /// Every sweep.
+    Always,
+    /// When ICP from a trusted prediction is in doubt.
+    OnDoubt,
 }
 
 /// Where the local map's normals come from (`odometry.map.normals`).
@@ -628,17 +651,20 @@ impl Config {
     pub fn heap_estimate(&self) -> HeapEstimate {
         let c = &self.capacity;
         let threads = self.threads as f64;
+        // The voxel grid's table and sums per part of a sweep gridded in parallel.
+        let grid_parts = crate::cloud::grid_parts(self.threads) as f64;
         let (pair_ppv, map_ppv) = (
             self.icp.pair.points_per_voxel as f64,
             self.odometry.map.points_per_voxel as f64,
         );
-        // Bytes per unit: a prepared voxel's point, normal, FPFH and grids plus the ICP
-        // polish's map points; a Hough bin's slots per worker; a map voxel's points.
+        // Bytes per unit: a prepared voxel's point, normal, FPFH and grids (the voxel grid's
+        // once per part) plus the ICP polish's map points; a Hough bin's slots per worker; a map voxel's points.
         let mut keys = vec![
             ("capacity.max_points", c.max_points as f64 * (20.0 + 16.0)),
             (
                 "capacity.max_voxels",
-                c.max_voxels as f64 * (1190.0 + 24.0 * pair_ppv + 8.0 * threads),
+                c.max_voxels as f64
+                    * (1190.0 + 24.0 * pair_ppv + 8.0 * threads + 90.0 * (grid_parts - 1.0)),
             ),
             (
                 "capacity.max_correspondences",

@@ -268,6 +268,9 @@ fn plane_to_plane(
     acc.sq += r2;
 }
 
+/// Parts per thread of an accumulation (see `align`).
+const SPLIT_PER_THREAD: usize = 4;
+
 fn accumulate_par(
     ctx: &Ctx,
     range: std::ops::Range<usize>,
@@ -355,10 +358,19 @@ fn align(
         max_d: (p.max_distance.min(map.voxel_size())) as f32,
         k2: p.kernel * p.kernel,
     };
+    // A point's search costs what its neighbourhood holds (near the sensor the map's voxels
+    // are full, far away sparse): parts a few times the threads let an idle thread steal
+    // the rest of a costly half. The split, and so the sum, does not depend on who runs a
+    // part: the result is deterministic.
+    let parts = if p.threads > 1 {
+        p.threads * SPLIT_PER_THREAD
+    } else {
+        1
+    };
     let mut pose = *init;
     let mut search = true;
     for it in 0..p.max_iterations {
-        let acc = accumulate_par(&base.at(&pose), 0..used, matches, search, p.threads);
+        let acc = accumulate_par(&base.at(&pose), 0..used, matches, search, parts);
         res.iterations = it + 1;
         res.searches += search as usize;
         res.information = acc.h;
@@ -376,7 +388,7 @@ fn align(
     }
     res.pose = pose;
     // The statistics describe the returned pose, not the last linearisation point.
-    let acc = accumulate_par(&base.at(&pose), 0..used, matches, search, p.threads);
+    let acc = accumulate_par(&base.at(&pose), 0..used, matches, search, parts);
     res.searches += search as usize;
     res.inliers = acc.n;
     res.residual = if acc.n > 0 {

@@ -3,9 +3,11 @@
 //! Per sweep, [`Odometry::push`] runs five named steps:
 //! 1. **predict** the motion with a constant-velocity model ([`motion::ConstantVelocity`]);
 //! 2. **prepare** the sweep once: deskew it with the predicted velocity when it is raw
-//!    ([`crate::deskew`]), then crop, voxel grid, normals and FPFH into a registration slot;
+//!    ([`crate::deskew`]), then crop and voxel grid into a registration slot (normals and
+//!    FPFH when a vote needs them: on every sweep with `odometry.vote = "always"`);
 //! 3. **estimate** its pose by the registration strategies, in order:
-//!    the *prior vote* (a Hough vote against the previous sweep relative to the
+//!    *tracking* (`odometry.vote = "on_doubt"`, the default: scan-to-map ICP from a trusted
+//!    prediction of a sweep on time, kept unless it is in doubt), the *prior vote* (a Hough vote against the previous sweep relative to the
 //!    prediction, then ICP against the local map from its peak), the *global vote* (no
 //!    prior, then ICP against the map; the better of the two is kept), and the *pairwise
 //!    rescue* (when the map does not cover the sweep: the usable vote polished by ICP
@@ -41,7 +43,7 @@ use std::time::Instant;
 use nalgebra::{Isometry3, Matrix3, Vector3};
 
 use crate::cloud::Normal;
-use crate::config::{LocalMap, MapNormals};
+use crate::config::{LocalMap, MapNormals, VoteWhen};
 use crate::deskew::{Deskewed, Deskewer};
 use crate::geometry::{Pose, Twist, se3_log};
 use crate::icp::{self, Icp, IcpParams, IcpResult};
@@ -100,6 +102,9 @@ pub struct Health {
     pub degeneracy: f32,
     /// The estimate came from a global vote (no prior).
     pub global_vote: bool,
+    /// A Hough vote ran for this sweep (with `odometry.vote = "on_doubt"`, none runs while
+    /// ICP from a trusted prediction is healthy).
+    pub voted: bool,
     /// Whether the sweep was deskewed, and with which motion.
     pub deskew: Deskewed,
     /// A degenerate sweep's weakest translation direction (unit, sensor frame, sign such
@@ -314,6 +319,8 @@ struct Prediction {
     /// gathered since the last measured sweep; infinite while the prior is not trusted.
     sigma: f64,
     first: bool,
+    /// The sweep comes about one interval after the last (none dropped in between).
+    on_time: bool,
 }
 
 /// A vote against the target sweep and what the odometry may use of it.
@@ -345,6 +352,7 @@ impl Health {
         self.inliers = v.report.registered().map_or(0, |r| r.inliers as u32);
         self.dropped_votes = s.dropped_votes + s.out_of_range_votes;
         self.global_vote = v.global;
+        self.voted = true;
         self
     }
 }
@@ -518,12 +526,17 @@ impl Odometry {
         } else {
             f64::INFINITY
         };
+        let on_time = match (self.prior.gap_s(stamp_ns), self.prior.last_gap_s()) {
+            (Some(gap), Some(last)) => gap <= ON_TIME_GAP * last,
+            _ => false,
+        };
         Prediction {
             delta,
             guess,
             step_var,
             sigma,
             first,
+            on_time,
         }
     }
 
@@ -541,7 +554,10 @@ impl Odometry {
             ms(t)
         };
         let slot = &mut self.slots[self.cur];
-        self.reg.prepare_timed(d.points, d.times, slot);
+        self.reg.voxelize(d.points, d.times, slot);
+        if self.cfg.vote == VoteWhen::Always {
+            self.reg.describe(slot);
+        }
         // The deskew took the first `capacity.max_points` points: the rest still counts.
         slot.stats.truncated += sweep.points.len() - d.points.len();
         slot.stats.input = sweep.points.len();
@@ -753,6 +769,10 @@ impl Odometry {
         health: Health,
         st: &mut StageTimes,
     ) -> Candidate {
+        if let Some(c) = self.track(p, health, st) {
+            return c;
+        }
+        self.describe_slots(st);
         // The prediction as a source -> target transform (the target may be several
         // sweeps back when sweeps in between were unusable).
         let rel_prior = target.inverse() * p.guess;
@@ -774,6 +794,50 @@ impl Odometry {
         };
         self.pairwise_rescue(target, usable, health, st)
             .unwrap_or(best)
+    }
+
+    /// Step 3a, with `odometry.vote = "on_doubt"`: scan-to-map ICP from a trusted
+    /// prediction of a sweep on time, the candidate when nothing about it is in doubt (a
+    /// healthy, good fit, no weak direction, and the pose moved from the prediction by no
+    /// more than `doubt_translation` / `doubt_rotation`); `None` sends the sweep to the
+    /// votes.
+    fn track(&mut self, p: &Prediction, health: Health, st: &mut StageTimes) -> Option<Candidate> {
+        if self.cfg.vote != VoteWhen::OnDoubt || !self.prior_trusted || !p.on_time || p.first {
+            return None;
+        }
+        let cloud = &self.slots[self.cur].cloud;
+        let r = timed(&mut st.icp_ms, || {
+            self.icp
+                .align(&self.map, &cloud.points, &cloud.normals, &p.guess)
+        });
+        st.add_icp(&r);
+        let mut health = health;
+        let (pose, status) = self.judge_icp(&r, &p.guess, p.sigma, None, &mut health);
+        let c = Candidate {
+            pose,
+            status,
+            health,
+        };
+        let (moved, turned) = motion::difference(&p.guess, &pose);
+        let calm =
+            moved <= self.cfg.doubt_translation && turned.to_degrees() <= self.cfg.doubt_rotation;
+        let sure = status == Status::Ok && self.fits(&c) && calm;
+        tracing::debug!(?status, moved, turned, sure, "track");
+        sure.then_some(c)
+    }
+
+    /// The descriptors of the current sweep and of the target, where they are not computed
+    /// yet (`odometry.vote = "on_doubt"` computes them only for a vote).
+    fn describe_slots(&mut self, st: &mut StageTimes) {
+        for slot in &mut self.slots {
+            let t = self.reg.describe(slot);
+            let ms = t.normals_ms + t.keypoints_ms + t.spfh_ms + t.fpfh_ms;
+            st.prepare_ms += ms;
+            st.normals_ms += t.normals_ms;
+            st.keypoints_ms += t.keypoints_ms;
+            st.spfh_ms += t.spfh_ms;
+            st.fpfh_ms += t.fpfh_ms;
+        }
     }
 
     /// A Hough vote of the current sweep against the target, relative to `prior` when
@@ -1004,6 +1068,10 @@ impl Odometry {
         (pose, Status::Degenerate)
     }
 }
+
+/// A sweep whose gap from the last is at most this many times the last interval comes on
+/// time: none was dropped in between (the next interval is twice the last).
+const ON_TIME_GAP: f64 = 1.5;
 
 /// Coasting widens the prediction's variance along weak directions by at most this many
 /// steps' worth: enough for the vote to catch up with an acceleration the prior missed, not

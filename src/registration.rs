@@ -54,6 +54,9 @@ pub struct Prepared {
     /// slot, on demand.
     normals: Normals,
     lazy: bool,
+    /// The descriptors (`features`) are computed: [`Registration::describe`] computes them
+    /// once for a sweep voxelised alone.
+    described: bool,
     /// A correction applied to the cloud's points since it was prepared, as (before,
     /// after) velocities: a normal computed later from the points as prepared turns with
     /// it, as the ones computed before did.
@@ -76,6 +79,16 @@ impl Prepared {
         let fallbacks = self.normals.at(&mut self.cloud, which);
         self.turn_new_normals();
         fallbacks
+    }
+
+    /// Whether the descriptors are computed (see [`Registration::describe`]).
+    pub fn is_described(&self) -> bool {
+        self.described
+    }
+
+    /// Lazy and the descriptors read only the keypoints' normals.
+    fn keypoint_normals_only(&self, fpfh: &FpfhExtractor) -> bool {
+        self.lazy && !fpfh.needs_all_normals()
     }
 
     /// Whether the normal of point `i` comes from a surface-like neighbourhood (see
@@ -355,6 +368,7 @@ impl Registration {
             times: PrepareTimes::default(),
             normals: Normals::new(self.ws.capacity, self.ws.normal_radius),
             lazy: false,
+            described: false,
             turn: None,
         }
     }
@@ -377,6 +391,22 @@ impl Registration {
     pub fn prepare_timed(&mut self, raw: &[RawPoint], times: Option<&[f32]>, out: &mut Prepared) {
         let ws = &mut self.ws;
         self.pool.install(|| ws.prepare(raw, times, out));
+    }
+
+    /// The geometry half of [`prepare_timed`](Self::prepare_timed): crop, voxel grid and
+    /// the normals' index (every normal unless the slot is lazy), without the descriptors;
+    /// [`describe`](Self::describe) adds them when a vote needs them. Allocates nothing.
+    pub fn voxelize(&mut self, raw: &[RawPoint], times: Option<&[f32]>, out: &mut Prepared) {
+        let ws = &mut self.ws;
+        self.pool.install(|| ws.voxelize(raw, times, out));
+    }
+
+    /// The descriptors of a sweep [voxelised](Self::voxelize) alone, from its points as
+    /// they are now (deskewed again since, if it was); nothing when it is described
+    /// already. Returns the time of the steps it ran. Allocates nothing.
+    pub fn describe(&mut self, out: &mut Prepared) -> PrepareTimes {
+        let ws = &mut self.ws;
+        self.pool.install(|| ws.describe(out))
     }
 
     /// Registers `source` to `target` (transform: source -> target). With a `prior`
@@ -467,53 +497,79 @@ impl Workspace {
     }
 
     fn prepare(&mut self, raw: &[RawPoint], times: Option<&[f32]>, out: &mut Prepared) {
+        self.voxelize(raw, times, out);
+        self.describe(out);
+    }
+
+    /// The geometry of a sweep: crop, voxel grid, the normals' neighbour index (and every
+    /// normal for a slot that is not lazy).
+    fn voxelize(&mut self, raw: &[RawPoint], times: Option<&[f32]>, out: &mut Prepared) {
         let t0 = Instant::now();
         out.turn = None;
+        out.described = false;
+        out.features.clear();
         out.stats = self.pre.voxelize_timed(raw, times, &mut out.cloud);
         let voxel_ms = ms(t0);
         let t1 = Instant::now();
         out.normals.index(&mut out.cloud);
+        if !out.keypoint_normals_only(&self.fpfh) {
+            out.stats.normal_fallbacks = out.normals.all(&mut out.cloud);
+        }
+        out.prepare_ms = ms(t0);
+        out.times = PrepareTimes {
+            voxel_ms,
+            normals_ms: ms(t1),
+            ..PrepareTimes::default()
+        };
+    }
+
+    /// The descriptors of a voxelised sweep (once: a described sweep is left as it is);
+    /// returns the time of this call's steps, which are also added to `out.times`.
+    fn describe(&mut self, out: &mut Prepared) -> PrepareTimes {
+        if out.described {
+            return PrepareTimes::default();
+        }
+        out.described = true;
+        let t0 = Instant::now();
         let describe = out.cloud.len() >= MIN_POINTS;
-        let (mut f, normals_ms) = if out.lazy && !self.fpfh.needs_all_normals() {
+        let (f, normals_ms) = if !describe {
+            (FeatureTimes::default(), 0.0)
+        } else if out.keypoint_normals_only(&self.fpfh) {
             // Keypoints by position, then only their normals, then the descriptors.
-            let index_ms = ms(t1);
             let t = Instant::now();
             self.fpfh.select(&out.cloud.points, &mut out.features);
             let selection_ms = ms(t);
             let t = Instant::now();
             let keypoints = out.features.index.iter().map(|&i| i as usize);
-            out.stats.normal_fallbacks = out.normals.at(&mut out.cloud, keypoints);
-            let normals_ms = index_ms + ms(t);
-            let mut f = FeatureTimes::default();
-            if describe {
-                f = self
-                    .fpfh
-                    .describe(&out.cloud, &mut out.features, Instant::now());
-            }
+            out.stats.normal_fallbacks += out.normals.at(&mut out.cloud, keypoints);
+            // A sweep deskewed again since it was voxelised turns these normals as it
+            // turned the ones computed before.
+            out.turn_new_normals();
+            let normals_ms = ms(t);
+            let mut f = self
+                .fpfh
+                .describe(&out.cloud, &mut out.features, Instant::now());
             f.keypoints_ms += selection_ms;
             (f, normals_ms)
         } else {
-            out.stats.normal_fallbacks = out.normals.all(&mut out.cloud);
-            let normals_ms = ms(t1);
-            let f = if describe {
-                self.fpfh.compute(&out.cloud, &mut out.features)
-            } else {
-                FeatureTimes::default()
-            };
-            (f, normals_ms)
+            (self.fpfh.compute(&out.cloud, &mut out.features), 0.0)
         };
         if !describe {
             out.features.clear();
-            f = FeatureTimes::default();
         }
-        out.prepare_ms = ms(t0);
-        out.times = PrepareTimes {
-            voxel_ms,
+        let times = PrepareTimes {
+            voxel_ms: 0.0,
             normals_ms,
             keypoints_ms: f.keypoints_ms,
             spfh_ms: f.spfh_ms,
             fpfh_ms: f.fpfh_ms,
         };
+        out.prepare_ms += ms(t0);
+        out.times.normals_ms += normals_ms;
+        out.times.keypoints_ms += f.keypoints_ms;
+        out.times.spfh_ms += f.spfh_ms;
+        out.times.fpfh_ms += f.fpfh_ms;
+        times
     }
 
     /// Runs [`parts`](Self::parts) and reports it with its statistics and total time.

@@ -834,3 +834,76 @@ fn nearest_neighbours_match_a_kd_tree() {
         "{hits} of {checked} queries had a neighbour"
     );
 }
+
+/// A sweep is gridded in parts on the pool's threads and merged in point order: the same
+/// voxels in the same order (their first point's), the same centroids and times up to the
+/// f64 sums' rounding, the same cap and the same counts as one pass.
+#[test]
+fn voxel_grid_in_parts_equals_one_pass() {
+    // 120k points over a 60 m square in 1 m cells, with NaNs and far points; `mixed`: each
+    // cell hit from anywhere in the sequence (most voxels get points in several parts),
+    // else the first half of the points left of x = 0 and the second half right of it
+    // (each part's voxels new, so a cap is met while merging).
+    let cloud = |mixed: bool| {
+        let mut rng = Rng(11);
+        let mut raw: Vec<RawPoint> = Vec::new();
+        for i in 0..120_000 {
+            let x = match (mixed, i < 60_000) {
+                (true, _) => rng.range(-30.0, 30.0),
+                (false, true) => rng.range(-30.0, 0.0),
+                (false, false) => rng.range(0.0, 30.0),
+            };
+            let p = match i % 997 {
+                0 => [f32::NAN, 1.0, 1.0, 0.0],
+                1 => [500.0, 0.0, 0.0, 0.0],
+                _ => [x, rng.range(-30.0, 30.0), rng.range(-2.0, 2.0), 0.0],
+            };
+            raw.push(p);
+        }
+        raw
+    };
+    for (mixed, caps) in [(true, [60_000, 2_000]), (false, [60_000, 10_000])] {
+        let raw = cloud(mixed);
+        check_parts(&raw, caps);
+    }
+}
+
+fn check_parts(raw: &[RawPoint], caps: [usize; 2]) {
+    let times: Vec<f32> = (0..raw.len()).map(|i| i as f32 * 1e-6).collect();
+    let grid = |threads: usize, max_voxels: usize| {
+        let mut cfg = Config {
+            threads,
+            ..Config::default()
+        };
+        cfg.preprocess.voxel_size = 1.0;
+        cfg.capacity.max_voxels = max_voxels;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let mut pre = Preprocessor::new(&cfg);
+        let mut cloud = pre.new_cloud();
+        let st = pool.install(|| pre.voxelize_timed(raw, Some(&times), &mut cloud));
+        (st, cloud)
+    };
+    for max_voxels in caps {
+        let (st1, one) = grid(1, max_voxels);
+        for threads in [2, 4] {
+            let (st, parts) = grid(threads, max_voxels);
+            assert_eq!(st, st1, "stats, {threads} threads, cap {max_voxels}");
+            assert_eq!(parts.len(), one.len());
+            for (i, (a, b)) in one.points.iter().zip(&parts.points).enumerate() {
+                assert!((a - b).norm() < 1e-5, "voxel {i}: {a} vs {b}");
+            }
+            for (a, b) in one.times.iter().zip(&parts.times) {
+                assert!((a - b).abs() < 1e-6, "time {a} vs {b}");
+            }
+        }
+        eprintln!("cap {max_voxels}: {st1:?}");
+        assert!(st1.cropped > 0);
+        if max_voxels == caps[1] {
+            assert_eq!(st1.voxels, caps[1]);
+            assert!(st1.voxel_overflow_points > 0);
+        }
+    }
+}

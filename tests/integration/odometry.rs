@@ -436,3 +436,106 @@ fn step_ten_at_highway_speed_along_kitti_01_keeps_track() {
     assert!(err < 0.001 * len, "max position error {err} m over {len} m");
     assert_eq!(lost, 0, "fallback/degenerate sweeps");
 }
+
+/// The default config with `odometry.vote = "on_doubt"`.
+fn on_doubt() -> Config {
+    let mut cfg = Config::default();
+    cfg.odometry.vote = houghlo::config::VoteWhen::OnDoubt;
+    cfg
+}
+
+/// `seq` without sweep `k`: with `shift_stamps` the later sweeps take the stamps one
+/// earlier, so the clock says one interval passed where the sensor moved two (a jolt: the
+/// velocity doubles for a sweep, then halves); without, the stamps keep a gap (a sweep
+/// dropped on the way).
+fn without_sweep(mut seq: Seq, k: usize, shift_stamps: bool) -> Seq {
+    seq.sweeps.remove(k);
+    seq.gt.remove(k);
+    if shift_stamps {
+        seq.stamps.pop();
+    } else {
+        seq.stamps.remove(k);
+    }
+    seq
+}
+
+#[test]
+fn on_doubt_tracks_a_steady_drive_with_few_votes() {
+    let seq = simulate(ScenePreset::Urban, 60, 1, 0);
+    let est = run(&on_doubt(), &seq, |_| false);
+    assert_finite(&est);
+    let len = path_length(&seq.gt);
+    let err = max_position_error(&est, &seq.gt);
+    let voted: Vec<usize> = (0..est.len()).filter(|&i| est[i].health.voted).collect();
+    let ok = est.iter().filter(|e| e.status == Status::Ok).count();
+    eprintln!(
+        "on_doubt urban: {len:.1} m, max position error {err:.3} m, {ok}/60 ok, voted {voted:?}"
+    );
+    // The first motion is measured by the vote (nothing is trusted yet).
+    assert!(est[1].health.voted, "sweep 1 was not voted");
+    assert!(
+        voted.len() <= 12,
+        "{} of 60 sweeps voted on a steady drive",
+        voted.len()
+    );
+    // The same bound as the vote on every sweep (`urban_sequence_has_small_drift`).
+    assert!(
+        err < 0.01 * len + 0.05,
+        "max position error {err} m over {len} m"
+    );
+    assert!(ok >= 55, "only {ok} of 60 sweeps ok");
+}
+
+#[test]
+fn on_doubt_votes_after_a_jolt_and_keeps_track() {
+    let k = 30;
+    let seq = without_sweep(simulate(ScenePreset::Urban, 60, 1, 0), k, true);
+    for cfg in [Config::default(), on_doubt()] {
+        let est = run(&cfg, &seq, |_| false);
+        assert_finite(&est);
+        let len = path_length(&seq.gt);
+        let err = max_position_error(&est, &seq.gt);
+        let jolt = (est[k].pose.translation.vector - seq.gt[k].translation.vector).norm();
+        eprintln!(
+            "jolt ({:?}): {len:.1} m, max position error {err:.3} m, at the jolt {jolt:.3} m, voted there {}",
+            cfg.odometry.vote, est[k].health.voted
+        );
+        assert!(est[k].health.voted, "the jolted sweep was not voted");
+        assert!(
+            est.iter().all(|e| e.status != Status::Fallback),
+            "a fallback sweep"
+        );
+        assert!(
+            err < 0.01 * len + 0.05,
+            "max position error {err} m over {len} m"
+        );
+    }
+}
+
+#[test]
+fn on_doubt_votes_after_a_dropped_sweep() {
+    let k = 30;
+    let seq = without_sweep(simulate(ScenePreset::Urban, 60, 1, 0), k, false);
+    let est = run(&on_doubt(), &seq, |_| false);
+    assert_finite(&est);
+    assert!(est[k].health.voted, "the sweep after the gap was not voted");
+    let len = path_length(&seq.gt);
+    let err = max_position_error(&est, &seq.gt);
+    assert!(
+        err < 0.01 * len + 0.05,
+        "max position error {err} m over {len} m"
+    );
+    // Every 5th frame, 0.5 s apart: the constant-velocity guess is metres off in the
+    // turns, and the vote is asked there (`dropped_frames_still_track`'s bound).
+    let seq = simulate(ScenePreset::Urban, 20, 5, 0);
+    let est = run(&on_doubt(), &seq, |_| false);
+    assert_finite(&est);
+    let (len, err) = (path_length(&seq.gt), max_position_error(&est, &seq.gt));
+    let fallbacks = est.iter().filter(|e| e.status == Status::Fallback).count();
+    eprintln!("on_doubt step 5: {len:.1} m, max position error {err:.3} m, {fallbacks} fallback");
+    assert!(
+        err < 0.03 * len + 0.1,
+        "max position error {err} m over {len} m"
+    );
+    assert!(fallbacks <= 2, "{fallbacks} fallback sweeps");
+}
