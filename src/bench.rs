@@ -210,6 +210,11 @@ pub struct Report {
     /// End-to-end `push` latency (ms), measured around the call.
     pub latency_ms: Percentiles,
     pub latency_mean_ms: f64,
+    /// Measured sweeps a Hough vote ran for (all of them with `odometry.vote = "always"`),
+    /// and the push latency (ms) of those and of the others (tracked by ICP alone).
+    pub voted_sweeps: usize,
+    pub latency_voted_ms: Percentiles,
+    pub latency_tracked_ms: Percentiles,
     pub stages_ms: StagePercentiles,
     /// Measured sweeps / total time in `push` (back-to-back throughput).
     pub sweeps_per_s: f64,
@@ -317,6 +322,10 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
         None => None,
     };
     let per = |x: u64| counting.then(|| x as f64 / measured as f64);
+    let push_where = |voted: bool| {
+        let v = m.iter().zip(&latency).filter(|(e, _)| e.health.voted == voted);
+        Percentiles::of(&v.map(|(_, &t)| t).collect::<Vec<_>>())
+    };
     Ok(Report {
         source: data.source.clone(),
         sweeps: measured,
@@ -326,6 +335,9 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
         mean_points: data.mean_points(),
         latency_ms: Percentiles::of(&latency),
         latency_mean_ms: total_ms / measured as f64,
+        voted_sweeps: m.iter().filter(|e| e.health.voted).count(),
+        latency_voted_ms: push_where(true),
+        latency_tracked_ms: push_where(false),
         stages_ms: StagePercentiles {
             deskew: stage(|e| e.stages.deskew_ms),
             prepare: stage(|e| e.stages.prepare_ms),
@@ -431,6 +443,13 @@ impl Report {
         row("  searches #", &sub.icp_searches);
         row("map", &st.map);
         row("push total", &self.latency_ms);
+        let tracked = self.sweeps - self.voted_sweeps;
+        if self.voted_sweeps > 0 {
+            row(&format!("  voted ({})", self.voted_sweeps), &self.latency_voted_ms);
+        }
+        if tracked > 0 {
+            row(&format!("  tracked ({tracked})"), &self.latency_tracked_ms);
+        }
         let _ = writeln!(
             s,
             "mean {:.2} ms, {:.1} sweeps/s, {:.1} % of sweeps over the {:.0} ms budget",

@@ -347,8 +347,8 @@ section! {
     /// polish (`[icp.pair]`) and the odometry's scan-to-map ICP (`[icp.map]`).
     pub struct Icp {
         /// Converged when an update is below both steps (rad, m).
-        min_rot_step: f64 = 1e-5 => range(0, 1),
-        min_trans_step: f64 = 1e-4 => range(0, 10),
+        min_rot_step: f64 = 1e-4 => range(0, 1),
+        min_trans_step: f64 = 1e-3 => range(0, 10),
         /// An iteration after a step that moved every source point less than this (m)
         /// keeps the previous correspondences instead of searching the map again.
         reuse_within: f64 = 0.02 => range(0, 10),
@@ -383,7 +383,7 @@ section! {
         /// Geman-McClure kernel scale (m).
         kernel: f64 = 0.2 => range(1e-4, 100),
         /// Source points used per iteration (an even stride over the voxelised sweep).
-        max_points: usize = 8_000 => range(6, 16e6),
+        max_points: usize = 6_000 => range(6, 16e6),
         /// The residual: `point_to_plane` or `plane_to_plane` (measured on the highway,
         /// BENCHMARKS.md).
         cost: IcpCost = IcpCost::PointToPlane,

@@ -5,6 +5,7 @@
 // Simulated sweeps.
 #![cfg(feature = "sim")]
 
+use houghlo::config::VoteWhen;
 use houghlo::odometry::Odometry;
 use houghlo::sim::{ScenePreset, SimSpec, Simulator};
 use houghlo::{Config, Sweep};
@@ -14,14 +15,21 @@ static GLOBAL: houghlo::alloc::CountingAlloc = houghlo::alloc::CountingAlloc;
 
 #[test]
 fn steady_state_push_allocates_nothing() {
-    // Compensated sweeps, and raw ones with per-point times (both deskew passes run).
-    for raw in [false, true] {
-        let n = steady_state_allocations(raw);
-        assert_eq!(n, 0, "{n} allocations in steady state (raw sweeps: {raw})");
+    // Compensated sweeps, and raw ones with per-point times (both deskew passes run); a vote
+    // on every sweep, and votes only when in doubt (with a jolt in the window, so a tracked
+    // sweep's target gets its descriptors late and the votes run).
+    for vote in [VoteWhen::Always, VoteWhen::OnDoubt] {
+        for raw in [false, true] {
+            let n = steady_state_allocations(raw, vote);
+            assert_eq!(
+                n, 0,
+                "{n} allocations in steady state (raw sweeps: {raw}, vote: {vote:?})"
+            );
+        }
     }
 }
 
-fn steady_state_allocations(raw: bool) -> u64 {
+fn steady_state_allocations(raw: bool, vote: VoteWhen) -> u64 {
     let spec = SimSpec {
         frames: Some(40),
         ..SimSpec::preset(ScenePreset::Urban)
@@ -36,19 +44,29 @@ fn steady_state_allocations(raw: bool) -> u64 {
         })
         .unzip();
     let stamps: Vec<u64> = (0..sim.len()).map(|i| sim.stamp_ns(i)).collect();
-    let mut odo = Odometry::new(&Config::default()).unwrap();
+    let mut cfg = Config::default();
+    cfg.odometry.vote = vote;
+    let mut odo = Odometry::new(&cfg).unwrap();
     // The rayon pool starts its threads (and allocates) on first use: warm it up too.
     let warm = 6;
+    // With `on_doubt`, sweep 20 is skipped and the later ones take the stamps one earlier:
+    // the sensor moves two intervals in one (a jolt).
+    let jolt = 20;
+    let sweep_at = |i: usize| match vote {
+        VoteWhen::OnDoubt if i >= jolt => i + 1,
+        _ => i,
+    };
     let push = |i: usize, odo: &mut Odometry| {
-        let s = Sweep::new(i as u64, stamps[i], &sweeps[i]);
+        let k = sweep_at(i);
+        let s = Sweep::new(i as u64, stamps[i], &sweeps[k]);
         if raw {
-            assert_eq!(times[i].len(), sweeps[i].len());
-            odo.push(&s.with_times(&times[i]))
+            assert_eq!(times[k].len(), sweeps[k].len());
+            odo.push(&s.with_times(&times[k]))
         } else {
             odo.push(&s)
         }
     };
-    // 34 measured sweeps: more than the 63 / 3 cross-thread jobs after which rayon's
+    // 33 measured sweeps: more than the 63 / 3 cross-thread jobs after which rayon's
     // injector queue would allocate if a stage handed work across threads.
     let pool = odo.pool();
     let counted = pool.install(|| {
@@ -59,16 +77,20 @@ fn steady_state_allocations(raw: bool) -> u64 {
         // An empty sweep takes the degenerate path: it must not allocate either.
         let empty: [[f32; 4]; 0] = [];
         let before = houghlo::alloc::snapshot();
-        for i in warm..sweeps.len() {
+        let mut voted = 0;
+        for i in warm..sweeps.len() - 1 {
             let e = push(i, odo);
             assert!(!raw || e.health.deskew != houghlo::deskew::Deskewed::No);
+            voted += usize::from(e.health.voted);
         }
         odo.push(&Sweep::new(
             99,
             stamps[sweeps.len() - 1] + 100_000_000,
             &empty,
         ));
-        houghlo::alloc::snapshot().since(&before)
+        let counted = houghlo::alloc::snapshot().since(&before);
+        assert!(voted > 0, "no sweep of the window voted ({vote:?})");
+        counted
     });
     counted.allocs
 }
