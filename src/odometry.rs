@@ -555,7 +555,9 @@ impl Odometry {
         };
         let slot = &mut self.slots[self.cur];
         self.reg.voxelize(d.points, d.times, slot);
-        if self.cfg.vote == VoteWhen::Always {
+        // Without a trusted prediction this sweep votes (and the first sweep is the next
+        // one's target): describing it now spares that vote describing two sweeps.
+        if self.cfg.vote == VoteWhen::Always || !self.prior_trusted {
             self.reg.describe(slot);
         }
         // The deskew took the first `capacity.max_points` points: the rest still counts.
