@@ -323,7 +323,10 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
     };
     let per = |x: u64| counting.then(|| x as f64 / measured as f64);
     let push_where = |voted: bool| {
-        let v = m.iter().zip(&latency).filter(|(e, _)| e.health.voted == voted);
+        let v = m
+            .iter()
+            .zip(&latency)
+            .filter(|(e, _)| e.health.voted == voted);
         Percentiles::of(&v.map(|(_, &t)| t).collect::<Vec<_>>())
     };
     Ok(Report {
@@ -445,7 +448,10 @@ impl Report {
         row("push total", &self.latency_ms);
         let tracked = self.sweeps - self.voted_sweeps;
         if self.voted_sweeps > 0 {
-            row(&format!("  voted ({})", self.voted_sweeps), &self.latency_voted_ms);
+            row(
+                &format!("  voted ({})", self.voted_sweeps),
+                &self.latency_voted_ms,
+            );
         }
         if tracked > 0 {
             row(&format!("  tracked ({tracked})"), &self.latency_tracked_ms);

@@ -658,7 +658,8 @@ impl Config {
             self.odometry.map.points_per_voxel as f64,
         );
         // Bytes per unit: a prepared voxel's point, normal, FPFH and grids (the voxel grid's
-        // once per part) plus the ICP polish's map points; a Hough bin's slots per worker; a map voxel's points.
+        // once per part) plus the ICP polish's map points; a Hough bin's slots per worker;
+        // a map voxel's points.
         let mut keys = vec![
             ("capacity.max_points", c.max_points as f64 * (20.0 + 16.0)),
             (

@@ -7,8 +7,9 @@
 //!    FPFH when a vote needs them: on every sweep with `odometry.vote = "always"`);
 //! 3. **estimate** its pose by the registration strategies, in order:
 //!    *tracking* (`odometry.vote = "on_doubt"`, the default: scan-to-map ICP from a trusted
-//!    prediction of a sweep on time, kept unless it is in doubt), the *prior vote* (a Hough vote against the previous sweep relative to the
-//!    prediction, then ICP against the local map from its peak), the *global vote* (no
+//!    prediction of a sweep on time, kept unless it is in doubt), the *prior vote* (a
+//!    Hough vote against the previous sweep relative to the prediction, then ICP against
+//!    the local map from its peak), the *global vote* (no
 //!    prior, then ICP against the map; the better of the two is kept), and the *pairwise
 //!    rescue* (when the map does not cover the sweep: the usable vote polished by ICP
 //!    against the previous sweep);
