@@ -319,6 +319,25 @@ impl Icp {
     ) -> IcpResult {
         align(map, src, normals, init, &self.params, &mut self.matches)
     }
+
+    /// [`align`](Self::align), converged at `scale` times the configured steps: a first
+    /// pass that a second run refines (after the second deskew), where iterating to a
+    /// millimetre would only be repeated. Allocates nothing.
+    pub fn align_loose(
+        &mut self,
+        map: &VoxelMap,
+        src: &[Point],
+        normals: &[Normal],
+        init: &Pose,
+        scale: f64,
+    ) -> IcpResult {
+        let p = IcpParams {
+            min_rot_step: self.params.min_rot_step * scale,
+            min_trans_step: self.params.min_trans_step * scale,
+            ..self.params.clone()
+        };
+        align(map, src, normals, init, &p, &mut self.matches)
+    }
 }
 
 /// How far (m) the step `(w, v)` applied at `pose` moves a source point at most, for source

@@ -239,6 +239,9 @@ pub struct Odometry {
     /// The prediction rests on a measured (or seeded) motion and the last sweep did not
     /// fall back: the prior-centred vote can be trusted to look in the right place.
     prior_trusted: bool,
+    /// The current sweep is raw, deskewed with the prediction, and gets the second deskew's
+    /// polish (see `redeskew`).
+    polish_follows: bool,
     /// Variance (m^2) the prediction has gathered along weak directions over the sweeps
     /// since the last measured one: coasting through an acceleration drifts, and a wider
     /// gate lets the vote catch up again.
@@ -417,6 +420,7 @@ impl Odometry {
             pose: Isometry3::identity(),
             prior: ConstantVelocity::default(),
             prior_trusted: false,
+            polish_follows: false,
             coast_var: 0.0,
             sweeps: 0,
         })
@@ -493,6 +497,11 @@ impl Odometry {
         let mut stages = StageTimes::default();
         let prediction = self.predict(sweep.stamp_ns);
         let (points, deskew) = self.prepare(sweep, &mut stages);
+        // A raw sweep deskewed with the predicted motion is deskewed again and polished by
+        // ICP once its motion is measured: its first ICP runs to a coarser tolerance.
+        self.polish_follows = deskew == Deskewed::Prior
+            && !prediction.first
+            && self.prior.gap_s(sweep.stamp_ns).is_some();
         let mut c = self.estimate(&prediction, points, &mut stages);
         c.health.deskew = deskew;
         let c = self.redeskew(&prediction, c, sweep.stamp_ns, &mut stages);
@@ -597,16 +606,22 @@ impl Odometry {
             return c;
         }
         let measured = self.velocity_at_stamp(&(self.pose.inverse() * c.pose), dt);
-        if !self.deskewer.worth_correcting(&prior, &measured) {
+        let worth = self.deskewer.worth_correcting(&prior, &measured);
+        // Not worth a second deskew: the polish still refines the first ICP's coarse
+        // tolerance.
+        if !worth && !self.polish_follows {
             return c;
         }
         let t = Instant::now();
-        if self.sweeps == 1 {
-            self.redeskew_first(&measured);
+        if worth {
+            if self.sweeps == 1 {
+                self.redeskew_first(&measured);
+            }
+            let slot = &mut self.slots[self.cur];
+            correct(&mut self.deskewer, slot, &prior, &measured);
+            st.deskew_ms += ms(t);
         }
-        let slot = &mut self.slots[self.cur];
-        correct(&mut self.deskewer, slot, &prior, &measured);
-        st.deskew_ms += ms(t);
+        let slot = &self.slots[self.cur];
         let (src, normals) = (&slot.cloud.points, &slot.cloud.normals);
         let r = timed(&mut st.icp_ms, || {
             self.icp.align(&self.map, src, normals, &c.pose)
@@ -624,18 +639,20 @@ impl Odometry {
             iterations = r.iterations,
             "redeskew"
         );
+        let deskew = if worth {
+            Deskewed::Measured
+        } else {
+            c.health.deskew
+        };
         if status == Status::Fallback {
             // The points (and so the map) are deskewed better either way; the pose of the
             // first ICP stands.
             return Candidate {
-                health: Health {
-                    deskew: Deskewed::Measured,
-                    ..c.health
-                },
+                health: Health { deskew, ..c.health },
                 ..c
             };
         }
-        health.deskew = Deskewed::Measured;
+        health.deskew = deskew;
         // A recovered sweep stays recovered: the polish does not change how it was found.
         let status = if c.status == Status::Recovered {
             c.status
@@ -808,11 +825,7 @@ impl Odometry {
         if self.cfg.vote != VoteWhen::OnDoubt || !self.prior_trusted || !p.on_time || p.first {
             return None;
         }
-        let cloud = &self.slots[self.cur].cloud;
-        let r = timed(&mut st.icp_ms, || {
-            self.icp
-                .align(&self.map, &cloud.points, &cloud.normals, &p.guess)
-        });
+        let r = timed(&mut st.icp_ms, || self.first_icp(&p.guess));
         st.add_icp(&r);
         let mut health = health;
         let (pose, status) = self.judge_icp(&r, &p.guess, p.sigma, None, &mut health);
@@ -827,6 +840,18 @@ impl Odometry {
         let sure = status == Status::Ok && self.fits(&c) && calm;
         tracing::debug!(?status, moved, turned, sure, "track");
         sure.then_some(c)
+    }
+
+    /// Scan-to-map ICP of the current sweep from `init`, coarse when the polish after the
+    /// second deskew follows.
+    fn first_icp(&mut self, init: &Pose) -> IcpResult {
+        let cloud = &self.slots[self.cur].cloud;
+        let (pts, nrm) = (&cloud.points, &cloud.normals);
+        if self.polish_follows {
+            self.icp.align_loose(&self.map, pts, nrm, init, COARSE_FIRST_ICP)
+        } else {
+            self.icp.align(&self.map, pts, nrm, init)
+        }
     }
 
     /// The descriptors of the current sweep and of the target, where they are not computed
@@ -908,11 +933,7 @@ impl Odometry {
         st: &mut StageTimes,
     ) -> Candidate {
         let init = vote.usable.map_or(p.guess, |t| motion::chain(target, &t));
-        let cloud = &self.slots[self.cur].cloud;
-        let r = timed(&mut st.icp_ms, || {
-            self.icp
-                .align(&self.map, &cloud.points, &cloud.normals, &init)
-        });
+        let r = timed(&mut st.icp_ms, || self.first_icp(&init));
         st.add_icp(&r);
         tracing::debug!(
             iterations = r.iterations,
@@ -1071,6 +1092,10 @@ impl Odometry {
         (pose, Status::Degenerate)
     }
 }
+
+/// The first ICP of a raw sweep that is deskewed again and polished converges at this many
+/// times `[icp]`'s steps.
+const COARSE_FIRST_ICP: f64 = 10.0;
 
 /// A sweep whose gap from the last is at most this many times the last interval comes on
 /// time: none was dropped in between (the next interval is twice the last).
