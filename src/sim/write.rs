@@ -15,6 +15,26 @@ pub struct WriteStats {
     pub seconds: f64,
 }
 
+/// Renders every sweep of `sim` in order into one buffer (so memory stays flat), hands it
+/// to `write`, counts it and then passes it to `inspect`. `seconds` is left to the caller,
+/// whose files are not finished yet.
+fn for_each_sweep(
+    sim: &mut Simulator,
+    mut write: impl FnMut(usize, &Simulator, &[RawPoint]) -> Result<()>,
+    mut inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
+) -> Result<WriteStats> {
+    let mut buf = Vec::with_capacity(sim.max_points());
+    let mut stats = WriteStats::default();
+    for i in 0..sim.len() {
+        sim.sweep_into(i, &mut buf);
+        write(i, sim, &buf)?;
+        stats.frames += 1;
+        stats.points += buf.len();
+        inspect(i, sim, &buf);
+    }
+    Ok(stats)
+}
+
 /// Writes `ROOT/sequences/SEQ/{velodyne/NNNNNN.bin, calib.txt, times.txt}` and
 /// `ROOT/poses/SEQ.txt` (cam0 poses relative to the first frame, exactly the ray-cast
 /// ones). Sweeps are written as they are rendered, so memory stays flat. `progress` is
@@ -34,7 +54,7 @@ pub fn write_sequence_inspect(
     sim: &mut Simulator,
     root: &Path,
     seq: &str,
-    mut inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
+    inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
 ) -> Result<WriteStats> {
     let seq = crate::files::plain_name("sequence", seq)?;
     let seq_dir = root.join("sequences").join(seq);
@@ -46,19 +66,18 @@ pub fn write_sequence_inspect(
 
     let t0 = std::time::Instant::now();
     let n = sim.len();
-    let mut buf = Vec::with_capacity(sim.max_points());
     let mut poses = Vec::with_capacity(n);
     let mut times = Vec::with_capacity(n);
-    let mut stats = WriteStats::default();
-    for i in 0..n {
-        sim.sweep_into(i, &mut buf);
-        kitti::write_bin(&velo.join(format!("{i:06}.bin")), &buf)?;
-        poses.push(sim.pose_cam(i));
-        times.push(sim.stamp_ns(i) as f64 * 1e-9);
-        stats.frames += 1;
-        stats.points += buf.len();
-        inspect(i, sim, &buf);
-    }
+    let mut stats = for_each_sweep(
+        sim,
+        |i, sim, buf| {
+            kitti::write_bin(&velo.join(format!("{i:06}.bin")), buf)?;
+            poses.push(sim.pose_cam(i));
+            times.push(sim.stamp_ns(i) as f64 * 1e-9);
+            Ok(())
+        },
+        inspect,
+    )?;
     kitti::write_times(&seq_dir.join("times.txt"), &times)?;
     kitti::write_poses(&poses_dir.join(format!("{seq}.txt")), &poses)?;
     stats.seconds = t0.elapsed().as_secs_f64();
@@ -74,27 +93,26 @@ pub fn write_pcd_sequence(
     sim: &mut Simulator,
     dir: &Path,
     format: crate::pcd::Format,
-    mut inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
+    inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
 ) -> Result<WriteStats> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let t0 = std::time::Instant::now();
     let n = sim.len();
     let tr = sim.tr();
-    let mut buf = Vec::with_capacity(sim.max_points());
     let mut poses = Vec::with_capacity(n);
     let mut times = Vec::with_capacity(n);
-    let mut stats = WriteStats::default();
-    for i in 0..n {
-        sim.sweep_into(i, &mut buf);
-        let point_times = sim.motion_distortion().then(|| sim.times());
-        let path = dir.join(format!("{i:06}.pcd"));
-        crate::pcd::write_pcd_timed(&path, &buf, point_times, format)?;
-        poses.push(kitti::cam_to_velo(&sim.pose_cam(i), &tr));
-        times.push(sim.stamp_ns(i) as f64 * 1e-9);
-        stats.frames += 1;
-        stats.points += buf.len();
-        inspect(i, sim, &buf);
-    }
+    let mut stats = for_each_sweep(
+        sim,
+        |i, sim, buf| {
+            let point_times = sim.motion_distortion().then(|| sim.times());
+            let path = dir.join(format!("{i:06}.pcd"));
+            crate::pcd::write_pcd_timed(&path, buf, point_times, format)?;
+            poses.push(kitti::cam_to_velo(&sim.pose_cam(i), &tr));
+            times.push(sim.stamp_ns(i) as f64 * 1e-9);
+            Ok(())
+        },
+        inspect,
+    )?;
     kitti::write_times(&dir.join("times.txt"), &times)?;
     kitti::write_poses(&dir.join("poses.txt"), &poses)?;
     stats.seconds = t0.elapsed().as_secs_f64();
@@ -109,20 +127,18 @@ pub fn write_pcd_sequence(
 pub fn write_mcap_inspect(
     sim: &mut Simulator,
     path: &Path,
-    mut inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
+    inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
 ) -> Result<WriteStats> {
     let mut w = crate::rosbag::SweepWriter::create(path, "velodyne")?;
     let t0 = std::time::Instant::now();
-    let mut buf = Vec::with_capacity(sim.max_points());
-    let mut stats = WriteStats::default();
-    for i in 0..sim.len() {
-        sim.sweep_into(i, &mut buf);
-        let times = sim.motion_distortion().then(|| sim.times());
-        w.push(sim.stamp_ns(i), &buf, times, &sim.pose_velo(i))?;
-        stats.frames += 1;
-        stats.points += buf.len();
-        inspect(i, sim, &buf);
-    }
+    let mut stats = for_each_sweep(
+        sim,
+        |i, sim, buf| {
+            let times = sim.motion_distortion().then(|| sim.times());
+            w.push(sim.stamp_ns(i), buf, times, &sim.pose_velo(i))
+        },
+        inspect,
+    )?;
     w.finish()?;
     stats.seconds = t0.elapsed().as_secs_f64();
     Ok(stats)
