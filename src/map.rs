@@ -71,6 +71,14 @@ pub struct VoxelMap {
     normals: Vec<Normal>,
     n_points: usize,
     stamp: u32,
+    /// Dense indices of the voxels the last insert added points to, each once, for
+    /// [`VoxelMap::refresh_normals`]; capacity fixed by [`VoxelMap::track_touched`] (0: not
+    /// kept).
+    touched: Vec<u32>,
+    /// Whether `touched` lists every voxel the last insert added to at its current index:
+    /// not when the list is not kept or overflowed, or after a voxel was removed since (a
+    /// removal moves the last voxel).
+    touched_valid: bool,
 }
 
 impl VoxelMap {
@@ -94,7 +102,18 @@ impl VoxelMap {
             normals: vec![Normal::zeros(); capacity * per_voxel],
             n_points: 0,
             stamp: 0,
+            touched: Vec::new(),
+            touched_valid: false,
         }
+    }
+
+    /// Keeps the list of the voxels each insert adds points to, for up to `max_voxels` a
+    /// insert (allocated now), so that [`refresh_normals`](Self::refresh_normals) visits
+    /// those instead of every voxel of the map. An insert that adds to more voxels than that
+    /// leaves the refresh to visit every voxel.
+    pub fn track_touched(&mut self, max_voxels: usize) {
+        self.touched = Vec::with_capacity(max_voxels.min(self.capacity));
+        self.touched_valid = false;
     }
 
     pub fn voxel_size(&self) -> f64 {
@@ -117,6 +136,7 @@ impl VoxelMap {
 
     /// Removes everything (O(voxels in use)).
     pub fn clear(&mut self) {
+        self.touched_valid = false;
         self.index.clear();
         self.vox_key.clear();
         self.vox_count.clear();
@@ -131,6 +151,7 @@ impl VoxelMap {
 
     /// Removes dense voxel `v` (swap-remove: the last voxel moves into `v`).
     fn remove_voxel(&mut self, v: usize) {
+        self.touched_valid = false;
         self.index.remove(self.vox_key[v]);
         self.n_points -= self.vox_count[v] as usize;
         let last = self.vox_key.len() - 1;
@@ -216,6 +237,8 @@ impl VoxelMap {
             evicted: self.make_room(points.len().min(self.capacity)),
             ..Default::default()
         };
+        self.touched.clear();
+        self.touched_valid = self.touched.capacity() > 0;
         let rot = pose
             .rotation
             .to_rotation_matrix()
@@ -249,7 +272,8 @@ impl VoxelMap {
     /// to agree with the normal it had (or towards `viewpoint` when it had none). A sparse
     /// sensor's sweep samples a surface along one or two rings, and a normal from one ring
     /// is arbitrary about it; the map's accumulated rings span the surface. Returns the
-    /// voxels re-estimated. Allocates nothing.
+    /// voxels re-estimated. Visits only those voxels when the map keeps their list
+    /// ([`track_touched`](Self::track_touched)), else every voxel. Allocates nothing.
     pub fn refresh_normals(
         &mut self,
         min_points: usize,
@@ -257,48 +281,65 @@ impl VoxelMap {
         viewpoint: &Point,
     ) -> usize {
         let mut done = 0;
-        for v in 0..self.vox_key.len() {
-            if self.vox_stamp[v] != self.stamp {
-                continue;
+        if self.touched_valid {
+            for t in 0..self.touched.len() {
+                let v = self.touched[t] as usize;
+                done += self.refresh_voxel(v, min_points, min_planarity, viewpoint) as usize;
             }
-            let n = self.vox_count[v] as usize;
-            if n < min_points.max(3) {
-                continue;
+        } else {
+            for v in 0..self.vox_key.len() {
+                if self.vox_stamp[v] == self.stamp {
+                    done += self.refresh_voxel(v, min_points, min_planarity, viewpoint) as usize;
+                }
             }
-            let base = v * self.per_voxel;
-            let pts = &self.points[base..base + n];
-            let o = pts[0];
-            let mut s = nalgebra::Vector3::<f64>::zeros();
-            let mut ss = nalgebra::Matrix3::<f64>::zeros();
-            for p in pts {
-                let d = (p - o).cast::<f64>();
-                s += d;
-                ss += d * d.transpose();
-            }
-            let k = 1.0 / n as f64;
-            let m = s * k;
-            let cov = ss * k - m * m.transpose();
-            let e = cov.symmetric_eigenvalues();
-            let (lo, hi) = (e.min(), e.max());
-            let mid = e.sum() - lo - hi;
-            if !(hi > 0.0 && mid >= min_planarity * hi) {
-                continue;
-            }
-            let Some(nrm) = crate::cloud::smallest_eigenvector(&cov) else {
-                continue;
-            };
-            let nrm = nrm.cast::<f32>();
-            for j in base..base + n {
-                let reference = if self.normals[j].norm_squared() > 0.25 {
-                    self.normals[j]
-                } else {
-                    viewpoint - self.points[j]
-                };
-                self.normals[j] = if nrm.dot(&reference) < 0.0 { -nrm } else { nrm };
-            }
-            done += 1;
         }
         done
+    }
+
+    /// [`refresh_normals`](Self::refresh_normals) of voxel `v`; whether it was re-estimated.
+    fn refresh_voxel(
+        &mut self,
+        v: usize,
+        min_points: usize,
+        min_planarity: f64,
+        viewpoint: &Point,
+    ) -> bool {
+        let n = self.vox_count[v] as usize;
+        if n < min_points.max(3) {
+            return false;
+        }
+        let base = v * self.per_voxel;
+        let pts = &self.points[base..base + n];
+        let o = pts[0];
+        let mut s = nalgebra::Vector3::<f64>::zeros();
+        let mut ss = nalgebra::Matrix3::<f64>::zeros();
+        for p in pts {
+            let d = (p - o).cast::<f64>();
+            s += d;
+            ss += d * d.transpose();
+        }
+        let k = 1.0 / n as f64;
+        let m = s * k;
+        let cov = ss * k - m * m.transpose();
+        let e = cov.symmetric_eigenvalues();
+        let (lo, hi) = (e.min(), e.max());
+        let mid = e.sum() - lo - hi;
+        if !(hi > 0.0 && mid >= min_planarity * hi) {
+            return false;
+        }
+        let Some(nrm) = crate::cloud::smallest_eigenvector(&cov) else {
+            return false;
+        };
+        let nrm = nrm.cast::<f32>();
+        for j in base..base + n {
+            let reference = if self.normals[j].norm_squared() > 0.25 {
+                self.normals[j]
+            } else {
+                viewpoint - self.points[j]
+            };
+            self.normals[j] = if nrm.dot(&reference) < 0.0 { -nrm } else { nrm };
+        }
+        true
     }
 
     /// Stores one map-frame point in its voxel, unless the voxel cannot be created
@@ -317,6 +358,14 @@ impl VoxelMap {
         if !self.accepts(v, &q) {
             st.skipped += 1;
             return None;
+        }
+        // The voxel's first point of this insert: a voxel stamped before, or created now.
+        if self.touched_valid && (self.vox_stamp[v] != self.stamp || self.vox_count[v] == 0) {
+            if self.touched.len() < self.touched.capacity() {
+                self.touched.push(v as u32);
+            } else {
+                self.touched_valid = false;
+            }
         }
         let slot = v * self.per_voxel + self.vox_count[v] as usize;
         self.points[slot] = q;
@@ -577,5 +626,64 @@ mod tests {
         let mut sparse = VoxelMap::new(16, 1.0, 20);
         sparse.insert(&first[..3], &[wrong; 3], &Pose::identity());
         assert_eq!(sparse.refresh_normals(4, 0.1, &Point::origin()), 0);
+    }
+
+    /// The touched list gives the refresh of every stamped voxel: the same normals bit for
+    /// bit and the same counts, through evictions, `remove_far` between an insert and its
+    /// refresh, and inserts that overflow the list.
+    #[test]
+    fn touched_list_refreshes_what_the_full_scan_does() {
+        let mut seed = 12345u64;
+        let mut rnd = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let mut full = VoxelMap::new(300, 1.0, 6);
+        let mut listed = VoxelMap::new(300, 1.0, 6);
+        listed.track_touched(1000);
+        let mut small = VoxelMap::new(300, 1.0, 6);
+        small.track_touched(150);
+        let (mut listed_used, mut overflowed, mut refreshed) = (0, 0, 0);
+        for sweep in 0..30 {
+            // Two walls and the ground around a sensor moving along x, with noise; every
+            // other sweep adds to more voxels than `small` lists.
+            let x0 = sweep as f32 * 0.7;
+            let pts: Vec<Point> = (0..[400, 150][sweep % 2])
+                .map(|k| {
+                    let (u, v, w) = (rnd() * 16.0 - 8.0, rnd() * 3.0, rnd() * 0.02);
+                    match k % 3 {
+                        0 => Point::new(x0 + u, 6.0 + w, v),
+                        1 => Point::new(x0 + u, -5.0 + w, v),
+                        _ => Point::new(x0 + u, rnd() * 10.0 - 5.0, -1.7 + w),
+                    }
+                })
+                .collect();
+            let nrm: Vec<Normal> = (0..pts.len())
+                .map(|_| Normal::new(rnd() - 0.5, rnd() - 0.5, 1.0).normalize())
+                .collect();
+            let pose = Pose::translation(0.0, 0.01 * sweep as f64, 0.0);
+            let view = Point::new(x0, 0.0, 0.0);
+            for m in [&mut full, &mut listed, &mut small] {
+                m.insert(&pts, &nrm, &pose);
+                if sweep % 7 == 3 {
+                    m.remove_far(&Point3::new(x0 as f64, 0.0, 0.0), 9.0);
+                }
+            }
+            listed_used += listed.touched_valid as usize;
+            overflowed += !small.touched_valid as usize;
+            let n = full.refresh_normals(4, 0.1, &view);
+            refreshed += n;
+            assert_eq!(listed.refresh_normals(4, 0.1, &view), n);
+            assert_eq!(small.refresh_normals(4, 0.1, &view), n);
+            for m in [&listed, &small] {
+                assert_eq!(m.len(), full.len());
+                assert!(full.iter().eq(m.iter()), "sweep {sweep}");
+            }
+        }
+        assert!(refreshed > 20, "{refreshed}");
+        assert!(listed_used >= 25, "{listed_used}");
+        assert!(overflowed > 0 && overflowed < 30, "{overflowed}");
     }
 }

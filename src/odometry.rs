@@ -390,6 +390,15 @@ impl Odometry {
         for s in &mut slots {
             s.set_lazy_normals(cfg.icp.map.cost == crate::config::IcpCost::PointToPlane);
         }
+        let mut map = VoxelMap::new(
+            cfg.capacity.map_voxels,
+            o.map.voxel_size,
+            o.map.points_per_voxel,
+        );
+        // An insert adds to at most one voxel per prepared voxel of the sweep.
+        if o.map.normals == MapNormals::Voxel {
+            map.track_touched(cfg.capacity.max_voxels);
+        }
         Ok(Odometry {
             cfg: o.clone(),
             deskewer: Deskewer::new(&cfg.deskew, cfg.capacity.max_points),
@@ -399,11 +408,7 @@ impl Odometry {
             stored: Vec::with_capacity(cfg.capacity.max_voxels),
             cur: 0,
             target_pose: None,
-            map: VoxelMap::new(
-                cfg.capacity.map_voxels,
-                o.map.voxel_size,
-                o.map.points_per_voxel,
-            ),
+            map,
             icp: Icp::new(IcpParams::map(cfg)),
             pose: Isometry3::identity(),
             prior: ConstantVelocity::default(),
