@@ -4,6 +4,7 @@
 // Runs the `houghlo` binary (iceoryx2 processes).
 #![cfg(feature = "cli")]
 
+#[macro_use]
 mod common;
 
 use std::io::{BufRead, BufReader};
@@ -711,16 +712,14 @@ fn different_prefixes_do_not_see_each_other() {
 #[test]
 fn demo_over_ipc_tracks_every_simulated_sweep() {
     let dir = tempfile::tempdir().unwrap();
-    let out = Command::new(common::houghlo_bin())
-        .args(["demo", "--ipc", "--frames", "12", "--out"])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "demo --ipc failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::ok(&common::houghlo(os![
+        "demo",
+        "--ipc",
+        "--frames",
+        "12",
+        "--out",
+        dir.path()
+    ]));
     let est = kitti::read_poses(&dir.path().join("ipc/poses.txt")).unwrap();
     let gt = kitti::read_poses(&dir.path().join("ipc/demo_gt.txt")).unwrap();
     assert_eq!(est.len(), 12);
@@ -961,25 +960,19 @@ fn demo_over_ipc_deskews_raw_sweeps_without_allocating() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("latest.toml");
     std::fs::write(&cfg, "[ipc]\npose_output = \"latest\"\n").unwrap();
-    let out = Command::new(common::houghlo_bin())
-        .args([
-            "demo",
-            "--ipc",
-            "--motion-distortion",
-            "--deskew",
-            "timestamps",
-        ])
-        .args(["--frames", &n.to_string(), "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "demo --ipc --motion-distortion failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::ok(&common::houghlo(os![
+        "demo",
+        "--ipc",
+        "--motion-distortion",
+        "--deskew",
+        "timestamps",
+        "--frames",
+        &n.to_string(),
+        "--config",
+        &cfg,
+        "--out",
+        dir.path()
+    ]));
     let c = track_counts(&dir.path().join("ipc"));
     assert_eq!(
         (c["poses"].as_u64(), c["timed"].as_u64()),
@@ -1120,13 +1113,13 @@ fn track_refuses_an_output_directory_that_is_a_file() {
     let tmp = tempfile::tempdir().unwrap();
     let file = tmp.path().join("a-file");
     std::fs::write(&file, "keep").unwrap();
-    let out = Command::new(common::houghlo_bin())
-        .args(["track", "--prefix", &prefix("out_file"), "--out"])
-        .arg(&file)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
+    let stderr = common::failed(&common::houghlo(os![
+        "track",
+        "--prefix",
+        &prefix("out_file"),
+        "--out",
+        &file
+    ]));
     assert_eq!(
         stderr.trim(),
         format!("error: output directory {} is a file", file.display())
@@ -1216,22 +1209,17 @@ fn mismatched_settings_are_refused_with_the_setting_named() {
     for (k, (toml, what, service)) in cases.iter().enumerate() {
         let cfg = tmp.path().join(format!("c{k}.toml"));
         std::fs::write(&cfg, toml).unwrap();
-        let out = Command::new(common::houghlo_bin())
-            .args([
-                "publish",
-                "--sim",
-                "--frames",
-                "1",
-                "--no-wait",
-                "--prefix",
-                &pre,
-            ])
-            .arg("--config")
-            .arg(&cfg)
-            .output()
-            .unwrap();
-        assert!(!out.status.success());
-        let err = String::from_utf8_lossy(&out.stderr);
+        let err = common::failed(&common::houghlo(os![
+            "publish",
+            "--sim",
+            "--frames",
+            "1",
+            "--no-wait",
+            "--prefix",
+            &pre,
+            "--config",
+            &cfg
+        ]));
         assert_eq!(
             err.trim(),
             format!(
@@ -1254,22 +1242,19 @@ fn publish_fails_when_no_sweep_can_be_read() {
         let bin = root.join(format!("sequences/00/velodyne/{k:06}.bin"));
         std::fs::write(bin, [0u8; 5]).unwrap();
     }
-    let out = Command::new(common::houghlo_bin())
-        .args([
-            "publish",
-            "--no-wait",
-            "--loop",
-            "--rate",
-            "0",
-            "--seq",
-            "00",
-        ])
-        .args(["--prefix", &prefix("none_readable"), "--kitti"])
-        .arg(&root)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = common::failed(&common::houghlo(os![
+        "publish",
+        "--no-wait",
+        "--loop",
+        "--rate",
+        "0",
+        "--seq",
+        "00",
+        "--prefix",
+        &prefix("none_readable"),
+        "--kitti",
+        &root
+    ]));
     let last = err.trim().lines().last().unwrap();
     assert!(
         last.starts_with("error: kitti ")

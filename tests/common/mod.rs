@@ -2,6 +2,7 @@
 #![allow(dead_code)]
 
 use std::path::PathBuf;
+use std::process::Output;
 
 /// `../shared/data` next to the repository (or `$HOUGHLO_SHARED_DATA`). Tests that need it
 /// call this: when it is absent they print why and skip, unless `HOUGHLO_REQUIRE_DATA=1`
@@ -28,6 +29,51 @@ pub fn shared_data() -> Option<PathBuf> {
 #[cfg(feature = "cli")]
 pub fn houghlo_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_houghlo"))
+}
+
+/// Runs `houghlo` with `args` to completion, its stdout and stderr captured (strings and
+/// paths together: `os![...]`).
+#[cfg(feature = "cli")]
+pub fn houghlo<S: AsRef<std::ffi::OsStr>>(args: impl IntoIterator<Item = S>) -> Output {
+    let args: Vec<S> = args.into_iter().collect();
+    std::process::Command::new(houghlo_bin())
+        .args(&args)
+        .output()
+        .unwrap_or_else(|e| panic!("running houghlo {:?}: {e}", os_args(&args)))
+}
+
+/// The stdout of a run that must have succeeded; otherwise panics with its status and
+/// stderr.
+pub fn ok(o: &Output) -> String {
+    assert!(
+        o.status.success(),
+        "failed ({}): {}",
+        o.status,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// The stderr of a run that must have failed; otherwise panics with its stdout.
+pub fn failed(o: &Output) -> String {
+    assert!(
+        !o.status.success(),
+        "succeeded, expected an error: {}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[cfg(feature = "cli")]
+fn os_args<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Vec<&std::ffi::OsStr> {
+    args.iter().map(|a| a.as_ref()).collect()
+}
+
+/// Command-line arguments of mixed types (`&str`, `&Path`, `&String`) as one
+/// `&[&OsStr]`, for [`houghlo`].
+#[allow(unused_macros)]
+macro_rules! os {
+    ($($a:expr),* $(,)?) => { &[$(std::ffi::OsStr::new($a)),*] as &[&std::ffi::OsStr] };
 }
 
 /// The Python interpreter with the `iceoryx2` package for tests of `python/`: env

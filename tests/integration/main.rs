@@ -2,6 +2,7 @@
 //! binary: one link instead of six (the IPC tests, the simulator tests with their counting
 //! allocator and the allocation tests stay separate processes).
 
+#[macro_use]
 #[path = "../common/mod.rs"]
 mod common;
 

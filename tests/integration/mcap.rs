@@ -95,15 +95,17 @@ fn replay_mcap_tracks_the_sample_bags() {
     let out = tempfile::tempdir().unwrap();
     let mut reports = Vec::new();
     for f in ["vlp16_raw_20.mcap", "vlp16_raw_20_pcl_layout.mcap"] {
-        let o = std::process::Command::new(common::houghlo_bin())
-            .args(["replay", "--json", "--gt-topic", "/ground_truth", "--mcap"])
-            .arg(dir.join(f))
-            .arg("--out")
-            .arg(out.path())
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let o = common::ok(&common::houghlo(os![
+            "replay",
+            "--json",
+            "--gt-topic",
+            "/ground_truth",
+            "--mcap",
+            &dir.join(f),
+            "--out",
+            out.path()
+        ]));
+        let r: serde_json::Value = serde_json::from_str(&o).unwrap();
         let ate = r["ate_rmse_m"].as_f64().unwrap();
         let rpe = r["rpe"]["t_m"].as_f64().unwrap();
         assert!(ate < 0.05, "{f}: ATE {ate} m");
@@ -129,20 +131,16 @@ fn simulated_raw_bag_tracks_exactly_as_the_in_memory_sweeps() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("raw.mcap");
     let frames = 12;
-    let o = std::process::Command::new(common::houghlo_bin())
-        .args([
-            "simulate",
-            "--format",
-            "mcap",
-            "--motion-distortion",
-            "--frames",
-        ])
-        .arg(frames.to_string())
-        .arg("--out")
-        .arg(&bag)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::ok(&common::houghlo(os![
+        "simulate",
+        "--format",
+        "mcap",
+        "--motion-distortion",
+        "--frames",
+        &frames.to_string(),
+        "--out",
+        &bag
+    ]));
     let spec = SimSpec {
         frames: Some(frames),
         ..SimSpec::default()
@@ -535,31 +533,26 @@ fn kitti_poses_file_as_ground_truth() {
 fn odometry_bag_reads_back() {
     let dir = tempfile::tempdir().unwrap();
     let bag_in = dir.path().join("in.mcap");
-    let o = std::process::Command::new(common::houghlo_bin())
-        .args([
-            "simulate",
-            "--format",
-            "mcap",
-            "--motion-distortion",
-            "--frames",
-            "6",
-            "--out",
-        ])
-        .arg(&bag_in)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::ok(&common::houghlo(os![
+        "simulate",
+        "--format",
+        "mcap",
+        "--motion-distortion",
+        "--frames",
+        "6",
+        "--out",
+        &bag_in
+    ]));
     let odo = dir.path().join("odo.mcap");
-    let o = std::process::Command::new(common::houghlo_bin())
-        .args(["replay", "--mcap"])
-        .arg(&bag_in)
-        .arg("--out")
-        .arg(dir.path())
-        .arg("--mcap-out")
-        .arg(&odo)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::ok(&common::houghlo(os![
+        "replay",
+        "--mcap",
+        &bag_in,
+        "--out",
+        dir.path(),
+        "--mcap-out",
+        &odo
+    ]));
     let est = houghlo::kitti::read_poses(&dir.path().join("in.txt")).unwrap();
     assert_eq!(est.len(), 6);
     let bytes = std::fs::read(&odo).unwrap();

@@ -3,7 +3,7 @@
 //! `replay --pcd` / `register` / `simulate --format pcd` on the command line.
 
 #[cfg(feature = "cli")]
-use crate::common;
+use crate::common::{self, houghlo, ok};
 
 use std::path::{Path, PathBuf};
 
@@ -609,25 +609,6 @@ fn name_numbers_compare_as_decimals() {
     assert_eq!(name_number("cloud"), None);
 }
 
-#[cfg(feature = "cli")]
-fn houghlo(args: &[&std::ffi::OsStr]) -> std::process::Output {
-    std::process::Command::new(common::houghlo_bin())
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-#[cfg(feature = "cli")]
-fn ok(o: &std::process::Output) -> String {
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-#[cfg(feature = "cli")]
-macro_rules! os {
-    ($($a:expr),* $(,)?) => { &[$(std::ffi::OsStr::new($a)),*] as &[&std::ffi::OsStr] };
-}
-
 /// The same simulated drive (seed 3, 10 sweeps) written as KITTI `.bin` and as PCD in each
 /// DATA kind: `replay --pcd` with the KITTI stamps, ground truth and calib gives a poses
 /// file identical byte for byte to `replay --kitti`; with the PCD directory's own
@@ -642,9 +623,7 @@ fn replay_pcd_gives_the_poses_of_the_same_sweeps_as_bin() {
         let out = out.to_str().unwrap();
         a.push(out);
         a.extend_from_slice(extra);
-        ok(&houghlo(
-            &a.iter().map(std::ffi::OsStr::new).collect::<Vec<_>>(),
-        ));
+        ok(&houghlo(a));
     };
     let k = t.join("kitti");
     sim(&[], &k);
@@ -742,16 +721,13 @@ fn replay_takes_exactly_one_input_and_its_own_options() {
         ),
         (os!["replay", "--kitti", "k", "--out", "o"], "--seq"),
     ] {
-        let o = houghlo(args);
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success(), "{args:?}");
+        let err = common::failed(&houghlo(args));
         assert!(err.contains(want), "{args:?}: {err}");
     }
     // A directory that does not exist: named.
     let dir = tempfile::tempdir().unwrap();
-    let o = houghlo(os!["replay", "--pcd", "d", "--out", dir.path()]);
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("error: d:"));
+    let err = common::failed(&houghlo(os!["replay", "--pcd", "d", "--out", dir.path()]));
+    assert!(err.contains("error: d:"), "{err}");
     let o = houghlo(os!["simulate", "--out", dir.path(), "--pcd-data", "ascii"]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("add --format pcd"));
 }
