@@ -1943,3 +1943,98 @@ fn publish_mcap_tracks_as_replay_mcap() {
     assert_eq!(a.lines().count(), n);
     assert_eq!(a, b, "track and replay trajectories differ");
 }
+
+/// `publish --pcd DIR --times FILE` of raw simulated PCD sweeps (binary_compressed, with a
+/// per-point `time` field) to `track`: the tracked trajectory (identity Tr, the sensor
+/// frame) is bit-identical to `replay --pcd` of the same directory, every sweep went out
+/// with its per-point times, and the stamps are those of the times file.
+#[test]
+fn publish_pcd_tracks_as_replay_pcd() {
+    let n = 8;
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("drive");
+    let dir_s = dir.to_str().unwrap();
+    let ns = n.to_string();
+    Proc::spawn(
+        "simulate",
+        &[
+            "simulate",
+            "--format",
+            "pcd",
+            "--pcd-data",
+            "binary_compressed",
+            "--motion-distortion",
+            "--frames",
+            &ns,
+            "--out",
+            dir_s,
+        ],
+    )
+    .assert_success();
+    // Stamps other than the 10 Hz default, so the tracker's stamps show they were read.
+    let times = tmp.path().join("times.txt");
+    let stamps: Vec<f64> = (0..n).map(|k| 100.0 + k as f64 * 0.1).collect();
+    kitti::write_times(&times, &stamps).unwrap();
+    let times_s = times.to_str().unwrap();
+    let calib = tmp.path().join("calib.txt");
+    kitti::write_calib(&calib, &nalgebra::Matrix4::identity()).unwrap();
+    let pre = prefix("pcd");
+    let out = tmp.path().join("track");
+    let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre, "--count", &ns]);
+    poses.wait_ready();
+    let mut track = Proc::spawn(
+        "track",
+        &[
+            "track",
+            "--prefix",
+            &pre,
+            "--count",
+            &ns,
+            "--calib",
+            calib.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    track.wait_ready();
+    let mut publ = Proc::spawn(
+        "publish",
+        &[
+            "publish", "--prefix", &pre, "--pcd", dir_s, "--times", times_s, "--rate", "0",
+        ],
+    );
+    publ.assert_success();
+    track.assert_success();
+    poses.assert_success();
+    let summary = publ.stdout().join("\n");
+    assert!(summary.contains(&format!("sent {n} sweeps")), "{summary}");
+    assert!(
+        summary.contains(&format!("with per-point times {n}")),
+        "{summary}"
+    );
+    let heard: Vec<String> = poses.stdout();
+    let lines: Vec<&String> = heard.iter().filter(|l| l.starts_with("seq ")).collect();
+    assert_eq!(lines.len(), n, "{heard:?}");
+    for (k, l) in lines.iter().enumerate() {
+        assert_eq!(field(l, "seq"), k.to_string(), "{l}");
+        assert_eq!(field(l, "t"), format!("{:.3}", stamps[k]), "{l}");
+    }
+    let rout = tmp.path().join("replay");
+    Proc::spawn(
+        "replay",
+        &[
+            "replay",
+            "--pcd",
+            dir_s,
+            "--times",
+            times_s,
+            "--out",
+            rout.to_str().unwrap(),
+        ],
+    )
+    .assert_success();
+    let a = std::fs::read_to_string(out.join("poses.txt")).unwrap();
+    let b = std::fs::read_to_string(rout.join("drive.txt")).unwrap();
+    assert_eq!(a.lines().count(), n);
+    assert_eq!(a, b, "track and replay trajectories differ");
+}

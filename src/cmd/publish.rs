@@ -1,5 +1,5 @@
-//! `houghlo publish`: the LiDAR process. Streams a KITTI sequence, a ROS 2 bag or simulated
-//! sweeps into shared memory (iceoryx2) for `houghlo track`.
+//! `houghlo publish`: the LiDAR process. Streams a KITTI sequence, a PCD directory, a ROS 2
+//! bag or simulated sweeps into shared memory (iceoryx2) for `houghlo track`.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -9,18 +9,18 @@ use houghlo::ipc::Endpoints;
 use houghlo::ipc::lidar::{self, PublishOptions};
 use houghlo::odometry::record::Percentiles;
 use houghlo::sim::ScenePreset;
-use houghlo::source::{SimSource, SweepSource};
+use houghlo::source::{PcdOptions, SimSource, SweepSource};
 
 use super::args::{ConfigArg, DistortionArg, WindowArgs};
 use super::input::{Input, McapArgs};
 
 #[derive(clap::Args)]
 #[command(
-    group(clap::ArgGroup::new("input").required(true).args(["kitti", "mcap", "sim"])),
+    group(clap::ArgGroup::new("input").required(true).args(["kitti", "pcd", "mcap", "sim"])),
     mut_arg("frames", |a| a.help("At most this many frames (per pass with --loop)")),
     mut_arg("motion_distortion", |a| a
         .requires("sim")
-        .conflicts_with("kitti")
+        .conflicts_with_all(["kitti", "pcd", "mcap"])
         .help("With --sim: raw sweeps (each column cast from the sensor pose at its firing \
                time), each sent with its per-point times for the tracker's deskew"))
 )]
@@ -30,8 +30,18 @@ pub struct Args {
     #[arg(long)]
     pub kitti: Option<PathBuf>,
     /// Sequence name with --kitti, e.g. 00.
-    #[arg(long, requires = "kitti")]
+    // `requires` alone is not checked when the required argument conflicts with a present
+    // one (clap drops such requirements), so the conflicts are stated too.
+    #[arg(long, requires = "kitti", conflicts_with_all = ["pcd", "mcap"])]
     pub seq: Option<String>,
+    /// Directory of `*.pcd` sweeps (PCL ascii, binary or binary_compressed), ordered by the
+    /// number in their names; a `time` field is sent as the per-point times.
+    #[arg(long, value_name = "DIR")]
+    pub pcd: Option<PathBuf>,
+    /// With --pcd: sweep stamps, one line (s) a sweep in the directory's order (KITTI
+    /// `times.txt`); 10 Hz without it.
+    #[arg(long, requires = "pcd", conflicts_with_all = ["kitti", "mcap"], value_name = "FILE")]
+    pub times: Option<PathBuf>,
     #[command(flatten)]
     pub mcap: McapArgs,
     /// Publish simulated sweeps (built-in route) instead of a recording.
@@ -110,10 +120,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     let cfg = a.ipc.config()?;
     let window = a.window.window(None);
+    let pcd = a.pcd.as_deref().map(|dir| {
+        let opts = PcdOptions {
+            times: a.times.clone(),
+            ..PcdOptions::default()
+        };
+        (dir, opts)
+    });
     let input = Input::from_args(
         a.kitti.as_deref(),
         a.seq.as_deref(),
-        None,
+        pcd,
         &a.mcap,
         houghlo::rosbag::GroundTruth::None,
     )?;
