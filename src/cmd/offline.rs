@@ -18,14 +18,15 @@ use nalgebra::Matrix4;
 /// stderr), reading into one buffer of `capacity.max_points`; with `seed`, the motion prior
 /// starts from the ground truth's first motion (an error when there is none). The outputs
 /// of `files` are created before the first sweep and get each pose and stats row as it is
-/// computed (flushed), so a later error or a kill leaves every computed pose on disk.
+/// computed (flushed), so a later error or a kill leaves every computed pose on disk; so
+/// does the ROS 2 bag of `files.mcap`, whose sensor frame is the source's `frame_id`.
 pub fn run(
     cfg: &Config,
     src: &mut dyn SweepSource,
     seed: bool,
     files: &Files,
 ) -> anyhow::Result<Run> {
-    let mut out = Outputs::create(files)?;
+    let mut out = Outputs::create(files, src.frame_id().unwrap_or("velodyne"))?;
     let tr = src.tr();
     let mut odo = Odometry::new(cfg)?;
     if seed && !src.is_empty() {
@@ -47,6 +48,7 @@ pub fn run(
         out.push(frames[i], e, rejected, &tr)
     })?;
     bar.finish_and_clear();
+    out.finish()?;
     let rejected = run.rejected.iter().filter(|&&r| r).count();
     if rejected > 0 {
         tracing::warn!(
@@ -65,12 +67,14 @@ pub fn run(
 }
 
 /// Where a run's files go: `dir/<stem>.txt` (estimate), `dir/<stem>_gt.txt` (ground
-/// truth, when asked for) and `dir/<stem>_stats.csv`.
+/// truth, when asked for), `dir/<stem>_stats.csv` and the estimate as a ROS 2 bag (when
+/// asked for: `mcap`).
 pub struct Files {
     pub dir: PathBuf,
     pub poses: PathBuf,
     pub gt: Option<PathBuf>,
     pub stats: PathBuf,
+    pub mcap: Option<PathBuf>,
 }
 
 impl Files {
@@ -80,6 +84,7 @@ impl Files {
             poses: dir.join(format!("{stem}.txt")),
             gt: with_gt.then(|| dir.join(format!("{stem}_gt.txt"))),
             stats: dir.join(format!("{stem}_stats.csv")),
+            mcap: None,
         }
     }
 }
@@ -95,16 +100,18 @@ pub fn create_dir(dir: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
 }
 
-/// The estimate and stats files of a run, open from its start.
+/// The estimate and stats files of a run (and its bag), open from its start.
 struct Outputs {
     poses: (std::io::BufWriter<std::fs::File>, PathBuf),
     stats: (std::io::BufWriter<std::fs::File>, PathBuf),
+    mcap: Option<OdometryBag>,
 }
 
 impl Outputs {
-    /// Creates the directory and both files (the stats with its header): a path that cannot
-    /// be written fails here, before any work.
-    fn create(files: &Files) -> anyhow::Result<Outputs> {
+    /// Creates the directory and the files (the stats with its header; the bag of
+    /// `files.mcap` with `sensor_frame` as the child frame): a path that cannot be written
+    /// fails here, before any work.
+    fn create(files: &Files, sensor_frame: &str) -> anyhow::Result<Outputs> {
         create_dir(&files.dir)?;
         let open = |p: &Path| -> anyhow::Result<_> {
             let f =
@@ -114,14 +121,18 @@ impl Outputs {
         let mut out = Outputs {
             poses: open(&files.poses)?,
             stats: open(&files.stats)?,
+            mcap: None,
         };
+        if let Some(p) = &files.mcap {
+            out.mcap = Some(OdometryBag::create(p, sensor_frame)?);
+        }
         let (w, p) = &mut out.stats;
         writeln!(w, "{}", record::CSV_HEADER)
             .with_context(|| format!("writing {}", p.display()))?;
         Ok(out)
     }
 
-    /// Appends one sweep's pose (cam0) and stats row, and flushes both.
+    /// Appends one sweep's pose (cam0), stats row and bag messages, and flushes them.
     fn push(
         &mut self,
         frame: usize,
@@ -137,7 +148,52 @@ impl Outputs {
         let (w, p) = &mut self.stats;
         record::write_stats_row(w, frame, e, rejected.then_some("rejected"))
             .and_then(|_| w.flush())
-            .map_err(|err| houghlo::Error::io(p.as_path(), err))
+            .map_err(|err| houghlo::Error::io(p.as_path(), err))?;
+        match &mut self.mcap {
+            Some(bag) => bag.push(e),
+            None => Ok(()),
+        }
+    }
+
+    /// Completes the bag (its summary); the text files are complete already.
+    fn finish(self) -> houghlo::Result<()> {
+        self.mcap.map_or(Ok(()), OdometryBag::finish)
+    }
+}
+
+/// The estimate as a ROS 2 bag ([`houghlo::rosbag::OdometryWriter`]), written as the run
+/// goes: each sweep's pose (sensor frame of the first sweep) at its stamp, with the
+/// velocity of its last motion, in a chunk of its own, so a killed run leaves a bag that
+/// a reader streams up to its last pose (an error or the end of the run completes it).
+struct OdometryBag {
+    w: houghlo::rosbag::OdometryWriter,
+    prev: Option<u64>,
+}
+
+impl OdometryBag {
+    fn create(path: &Path, sensor_frame: &str) -> houghlo::Result<OdometryBag> {
+        let w = houghlo::rosbag::OdometryWriter::create(path, sensor_frame)?;
+        Ok(OdometryBag { w, prev: None })
+    }
+
+    fn push(&mut self, e: &houghlo::PoseEstimate) -> houghlo::Result<()> {
+        let dt = self
+            .prev
+            .map_or(0.0, |p| e.stamp_ns.saturating_sub(p) as f64 * 1e-9);
+        self.prev = Some(e.stamp_ns);
+        let (lin, ang) = if dt > 0.0 {
+            let t = e.delta.translation.vector / dt;
+            let r = houghlo::geometry::rotvec(&e.delta.rotation) / dt;
+            ([t.x, t.y, t.z], [r.x, r.y, r.z])
+        } else {
+            ([0.0; 3], [0.0; 3])
+        };
+        self.w.push(e.stamp_ns, &e.pose, lin, ang)?;
+        self.w.flush()
+    }
+
+    fn finish(self) -> houghlo::Result<()> {
+        self.w.finish()
     }
 }
 
@@ -156,27 +212,6 @@ pub fn write(run: &Run, files: &Files) -> anyhow::Result<Written> {
     }
     let report = run.report(&est_cam)?;
     Ok(Written { est_cam, report })
-}
-
-/// The estimate as a ROS 2 bag ([`houghlo::rosbag::OdometryWriter`]): each sweep's pose
-/// (sensor frame of the first sweep) at its stamp, with the velocity of its last motion.
-pub fn write_mcap(path: &Path, run: &Run, sensor_frame: &str) -> anyhow::Result<()> {
-    let mut w = houghlo::rosbag::OdometryWriter::create(path, sensor_frame)?;
-    let mut prev: Option<u64> = None;
-    for e in &run.estimates {
-        let dt = prev.map_or(0.0, |p| e.stamp_ns.saturating_sub(p) as f64 * 1e-9);
-        prev = Some(e.stamp_ns);
-        let (lin, ang) = if dt > 0.0 {
-            let t = e.delta.translation.vector / dt;
-            let r = houghlo::geometry::rotvec(&e.delta.rotation) / dt;
-            ([t.x, t.y, t.z], [r.x, r.y, r.z])
-        } else {
-            ([0.0; 3], [0.0; 3])
-        };
-        w.push(e.stamp_ns, &e.pose, lin, ang)?;
-    }
-    w.finish()?;
-    Ok(())
 }
 
 /// Trajectory plot (top view, cam0 x/z) of the estimate, with the ground truth when known;

@@ -46,7 +46,8 @@ pub struct Args {
     #[arg(long, requires = "mcap", value_name = "TOPIC", conflicts_with = "gt")]
     pub gt_topic: Option<String>,
     /// Also write the estimate as a ROS 2 bag: nav_msgs/msg/Odometry on /houghlo/odometry
-    /// and tf2_msgs/msg/TFMessage on /tf (odom -> the sensor frame).
+    /// and tf2_msgs/msg/TFMessage on /tf (odom -> the sensor frame), each sweep's as it is
+    /// computed.
     #[arg(long, value_name = "FILE")]
     pub mcap_out: Option<PathBuf>,
     #[command(flatten)]
@@ -90,12 +91,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         houghlo::plot::check_writable(p)?;
     }
     let stem = input.stem();
-    let files = Files::new(&a.out, &stem, false);
+    let mut files = Files::new(&a.out, &stem, false);
+    files.mcap = a.mcap_out.clone();
     let run = offline::run(&cfg, src.as_mut(), a.seed_motion.seed_motion, &files)?;
     let written = offline::write(&run, &files)?;
-    if let Some(p) = &a.mcap_out {
-        offline::write_mcap(p, &run, src.frame_id().unwrap_or("velodyne"))?;
-    }
     if let Some(p) = &a.plot {
         offline::plot(p, &run, &written, &format!("houghlo replay {stem}"))?;
     }

@@ -63,6 +63,10 @@ impl Out {
         r.map_err(|e| self.err(e))
     }
 
+    fn flush(&mut self) -> Result<()> {
+        self.w.flush().map_err(|e| self.err(e))
+    }
+
     fn finish(&mut self) -> Result<()> {
         self.w.finish().map(|_| ()).map_err(|e| self.err(e))
     }
@@ -118,6 +122,13 @@ impl OdometryWriter {
         o.write(self.odom, stamp_ns)?;
         msg::tf_message(&mut o.buf, stamp_ns, ODOM_FRAME, &self.child, pose);
         o.write(self.tf, stamp_ns)
+    }
+
+    /// Closes the current chunk and flushes the file: what was pushed so far reads back
+    /// even if the process dies before [`finish`](Self::finish) (a reader streaming the
+    /// file meets its end after the last complete chunk).
+    pub fn flush(&mut self) -> Result<()> {
+        self.out.flush()
     }
 
     /// Writes the summary and closes the file.

@@ -589,3 +589,74 @@ fn odometry_bag_reads_back() {
         assert!((a - b).abs().max() < 1e-6, "{a} vs {b}");
     }
 }
+
+/// `replay --mcap-out` writes each sweep's messages as its pose is computed: a replay
+/// killed mid-run leaves a bag that streams every pose it had written to the poses file
+/// (the last one may be cut between the two files), equal to those poses.
+#[cfg(feature = "cli")]
+#[test]
+fn killed_replay_leaves_its_poses_in_the_bag() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag_in = dir.path().join("long.mcap");
+    let frames = 60;
+    common::ok(&common::houghlo(os![
+        "simulate",
+        "--format",
+        "mcap",
+        "--frames",
+        &frames.to_string(),
+        "--out",
+        &bag_in
+    ]));
+    let odo = dir.path().join("odo.mcap");
+    let poses = dir.path().join("long.txt");
+    let mut child = std::process::Command::new(common::houghlo_bin())
+        .args(["replay", "--mcap"])
+        .arg(&bag_in)
+        .arg("--out")
+        .arg(dir.path())
+        .arg("--mcap-out")
+        .arg(&odo)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let lines = || {
+        std::fs::read_to_string(&poses)
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    let t0 = std::time::Instant::now();
+    while lines() < 5 {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "replay ended before the kill"
+        );
+        assert!(t0.elapsed().as_secs() < 300, "no poses after 300 s");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    child.kill().unwrap(); // SIGKILL: nothing is finished
+    child.wait().unwrap();
+    let est = houghlo::kitti::read_poses(&poses).unwrap();
+    assert!(est.len() >= 5 && est.len() < frames, "{} poses", est.len());
+    let bytes = std::fs::read(&odo).unwrap();
+    let opts = ::mcap::read::Options::IgnoreEndMagic.into();
+    let mut odoms = Vec::new();
+    for m in ::mcap::MessageStream::new_with_options(&bytes, opts).unwrap() {
+        // The stream ends where the killed writer stopped (no summary, no end magic).
+        let Ok(m) = m else { break };
+        if m.channel.topic == "/houghlo/odometry" {
+            let (_, pose) = msg::parse_pose(msg::ODOMETRY, &m.data).unwrap();
+            odoms.push(pose.to_homogeneous());
+        }
+    }
+    assert!(
+        odoms.len() + 1 >= est.len() && odoms.len() <= est.len(),
+        "{} poses in the bag, {} in the poses file",
+        odoms.len(),
+        est.len()
+    );
+    for (a, b) in odoms.iter().zip(&est) {
+        assert!((a - b).abs().max() < 1e-6, "{a} vs {b}");
+    }
+}
