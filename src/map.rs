@@ -282,10 +282,14 @@ impl VoxelMap {
     ) -> usize {
         let mut done = 0;
         if self.touched_valid {
-            for t in 0..self.touched.len() {
-                let v = self.touched[t] as usize;
-                done += self.refresh_voxel(v, min_points, min_planarity, viewpoint) as usize;
+            // Taken out for the loop (`refresh_voxel` borrows the map) and put back: no
+            // allocation.
+            let touched = std::mem::take(&mut self.touched);
+            for &v in &touched {
+                done +=
+                    self.refresh_voxel(v as usize, min_points, min_planarity, viewpoint) as usize;
             }
+            self.touched = touched;
         } else {
             for v in 0..self.vox_key.len() {
                 if self.vox_stamp[v] == self.stamp {
