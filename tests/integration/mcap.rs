@@ -95,15 +95,17 @@ fn replay_mcap_tracks_the_sample_bags() {
     let out = tempfile::tempdir().unwrap();
     let mut reports = Vec::new();
     for f in ["vlp16_raw_20.mcap", "vlp16_raw_20_pcl_layout.mcap"] {
-        let o = std::process::Command::new(common::houghlo_bin())
-            .args(["replay", "--json", "--gt-topic", "/ground_truth", "--mcap"])
-            .arg(dir.join(f))
-            .arg("--out")
-            .arg(out.path())
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let o = common::ok(&common::houghlo(os![
+            "replay",
+            "--json",
+            "--gt-topic",
+            "/ground_truth",
+            "--mcap",
+            &dir.join(f),
+            "--out",
+            out.path()
+        ]));
+        let r: serde_json::Value = serde_json::from_str(&o).unwrap();
         let ate = r["ate_rmse_m"].as_f64().unwrap();
         let rpe = r["rpe"]["t_m"].as_f64().unwrap();
         assert!(ate < 0.05, "{f}: ATE {ate} m");
@@ -129,20 +131,16 @@ fn simulated_raw_bag_tracks_exactly_as_the_in_memory_sweeps() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("raw.mcap");
     let frames = 12;
-    let o = std::process::Command::new(common::houghlo_bin())
-        .args([
-            "simulate",
-            "--format",
-            "mcap",
-            "--motion-distortion",
-            "--frames",
-        ])
-        .arg(frames.to_string())
-        .arg("--out")
-        .arg(&bag)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::ok(&common::houghlo(os![
+        "simulate",
+        "--format",
+        "mcap",
+        "--motion-distortion",
+        "--frames",
+        &frames.to_string(),
+        "--out",
+        &bag
+    ]));
     let spec = SimSpec {
         frames: Some(frames),
         ..SimSpec::default()
@@ -535,31 +533,26 @@ fn kitti_poses_file_as_ground_truth() {
 fn odometry_bag_reads_back() {
     let dir = tempfile::tempdir().unwrap();
     let bag_in = dir.path().join("in.mcap");
-    let o = std::process::Command::new(common::houghlo_bin())
-        .args([
-            "simulate",
-            "--format",
-            "mcap",
-            "--motion-distortion",
-            "--frames",
-            "6",
-            "--out",
-        ])
-        .arg(&bag_in)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::ok(&common::houghlo(os![
+        "simulate",
+        "--format",
+        "mcap",
+        "--motion-distortion",
+        "--frames",
+        "6",
+        "--out",
+        &bag_in
+    ]));
     let odo = dir.path().join("odo.mcap");
-    let o = std::process::Command::new(common::houghlo_bin())
-        .args(["replay", "--mcap"])
-        .arg(&bag_in)
-        .arg("--out")
-        .arg(dir.path())
-        .arg("--mcap-out")
-        .arg(&odo)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::ok(&common::houghlo(os![
+        "replay",
+        "--mcap",
+        &bag_in,
+        "--out",
+        dir.path(),
+        "--mcap-out",
+        &odo
+    ]));
     let est = houghlo::kitti::read_poses(&dir.path().join("in.txt")).unwrap();
     assert_eq!(est.len(), 6);
     let bytes = std::fs::read(&odo).unwrap();
@@ -592,6 +585,77 @@ fn odometry_bag_reads_back() {
         }
     }
     assert_eq!((odoms.len(), tfs), (6, 6));
+    for (a, b) in odoms.iter().zip(&est) {
+        assert!((a - b).abs().max() < 1e-6, "{a} vs {b}");
+    }
+}
+
+/// `replay --mcap-out` writes each sweep's messages as its pose is computed: a replay
+/// killed mid-run leaves a bag that streams every pose it had written to the poses file
+/// (the last one may be cut between the two files), equal to those poses.
+#[cfg(feature = "cli")]
+#[test]
+fn killed_replay_leaves_its_poses_in_the_bag() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag_in = dir.path().join("long.mcap");
+    let frames = 60;
+    common::ok(&common::houghlo(os![
+        "simulate",
+        "--format",
+        "mcap",
+        "--frames",
+        &frames.to_string(),
+        "--out",
+        &bag_in
+    ]));
+    let odo = dir.path().join("odo.mcap");
+    let poses = dir.path().join("long.txt");
+    let mut child = std::process::Command::new(common::houghlo_bin())
+        .args(["replay", "--mcap"])
+        .arg(&bag_in)
+        .arg("--out")
+        .arg(dir.path())
+        .arg("--mcap-out")
+        .arg(&odo)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let lines = || {
+        std::fs::read_to_string(&poses)
+            .map(|t| t.lines().count())
+            .unwrap_or(0)
+    };
+    let t0 = std::time::Instant::now();
+    while lines() < 5 {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "replay ended before the kill"
+        );
+        assert!(t0.elapsed().as_secs() < 300, "no poses after 300 s");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    child.kill().unwrap(); // SIGKILL: nothing is finished
+    child.wait().unwrap();
+    let est = houghlo::kitti::read_poses(&poses).unwrap();
+    assert!(est.len() >= 5 && est.len() < frames, "{} poses", est.len());
+    let bytes = std::fs::read(&odo).unwrap();
+    let opts = ::mcap::read::Options::IgnoreEndMagic.into();
+    let mut odoms = Vec::new();
+    for m in ::mcap::MessageStream::new_with_options(&bytes, opts).unwrap() {
+        // The stream ends where the killed writer stopped (no summary, no end magic).
+        let Ok(m) = m else { break };
+        if m.channel.topic == "/houghlo/odometry" {
+            let (_, pose) = msg::parse_pose(msg::ODOMETRY, &m.data).unwrap();
+            odoms.push(pose.to_homogeneous());
+        }
+    }
+    assert!(
+        odoms.len() + 1 >= est.len() && odoms.len() <= est.len(),
+        "{} poses in the bag, {} in the poses file",
+        odoms.len(),
+        est.len()
+    );
     for (a, b) in odoms.iter().zip(&est) {
         assert!((a - b).abs().max() < 1e-6, "{a} vs {b}");
     }
