@@ -101,6 +101,42 @@ pub struct HoughSummary {
     pub bins: u32,
 }
 
+/// Where the ground truth falls in a vote's table ([`Hough::truth_bin`]).
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct TruthBin {
+    /// Raw votes in the truth's bin, and its rank by raw votes (1 = the most voted bin; bins
+    /// tied with it share its rank).
+    pub votes: u32,
+    pub rank: u32,
+    /// Raw votes in the truth's 3^6 neighbourhood, and the raw-vote rank of its best bin
+    /// (the truth's bin may split its votes with a neighbour).
+    pub near_votes: u32,
+    pub near_best_rank: u32,
+    /// Chebyshev distance (bins) of the peak from the truth's bin (0: the peak is the truth).
+    pub peak_distance: u32,
+    /// Gaussian-smoothed score at the truth's bin (sigma of the vote's params, whether or
+    /// not the vote smoothed), its rank among the peak candidates' scores, and the peak's
+    /// score.
+    pub gaussian_score: f64,
+    pub gaussian_rank: u32,
+    pub peak_score: f64,
+}
+
+/// The 729 packed key offsets of the 3^6 neighbourhood and their squared lengths (bins).
+fn neighbour_offsets() -> impl Iterator<Item = (i64, f64)> {
+    (0..729usize).map(|code| {
+        let mut c = code;
+        let (mut off, mut r2) = (0i64, 0.0);
+        for &shift in &SHIFTS {
+            let d = (c % 3) as i64 - 1;
+            c /= 3;
+            off += d << shift;
+            r2 += (d * d) as f64;
+        }
+        (off, r2)
+    })
+}
+
 /// Packs 6 bin indices; `None` when a field is out of range. Field values are kept in
 /// `[1, 2^bits - 2]` so a +-1 neighbour never leaves its field, which lets neighbours be
 /// formed by adding a signed packed offset.
@@ -266,16 +302,7 @@ impl Hough {
             return;
         }
         self.kernel.clear();
-        for code in 0..729usize {
-            let mut c = code;
-            let mut off = 0i64;
-            let mut r2 = 0.0;
-            for &shift in &SHIFTS {
-                let d = (c % 3) as i64 - 1;
-                c /= 3;
-                off += d << shift;
-                r2 += (d * d) as f64;
-            }
+        for (off, r2) in neighbour_offsets() {
             self.kernel.push((off, (-r2 / (2.0 * sigma * sigma)).exp()));
         }
         self.kernel_sigma = sigma;
@@ -423,6 +450,45 @@ impl Hough {
         }
     }
 
+    /// Where the transform `truth` (source -> target) falls in the last vote's table, voted
+    /// with `p` (the params of that vote): a diagnostic of whether the votes held the truth
+    /// and how far the peak stood from it. `None` before a vote with a peak, or when the
+    /// truth's bin is outside the key range.
+    pub fn truth_bin(&self, truth: &Pose, p: &HoughParams) -> Option<TruthBin> {
+        if self.peak_key == NO_KEY {
+            return None;
+        }
+        let d = match &self.prior {
+            Some(prior) => prior.inverse() * truth,
+            None => *truth,
+        };
+        let key = pack(bin_of(&d, p))?;
+        let table = &self.workers[0].table;
+        let votes = table.get(key).unwrap_or(0);
+        let (mut near_votes, mut near_best) = (0u32, 0u32);
+        let mut truth_score = 0.0;
+        let s2 = 2.0 * p.smooth_sigma * p.smooth_sigma;
+        for (off, r2) in neighbour_offsets() {
+            if let Some(c) = table.get((key as i64 + off) as u64) {
+                near_votes += c;
+                near_best = near_best.max(c);
+                truth_score += (-r2 / s2).exp() * c as f64;
+            }
+        }
+        let more = |v: u32| table.entries().filter(|&(_, c)| c > v).count() as u32;
+        let peak_score = self.scores.iter().copied().fold(f64::MIN, f64::max);
+        Some(TruthBin {
+            votes,
+            rank: more(votes) + 1,
+            near_votes,
+            near_best_rank: more(near_best) + 1,
+            peak_distance: chebyshev(&unpack(self.peak_key), &unpack(key)) as u32,
+            gaussian_score: truth_score,
+            gaussian_rank: self.scores.iter().filter(|&&s| s > truth_score).count() as u32 + 1,
+            peak_score,
+        })
+    }
+
     /// Calls `f(triplet correspondences)` for every triplet of the last vote whose bin lies
     /// within `radius` bins (Chebyshev) of the peak.
     pub fn for_each_peak_triplet(&self, radius: i32, mut f: impl FnMut(&[u32; 3])) {
@@ -537,9 +603,14 @@ fn bin_index(t: &Pose, inp: &VoteInput) -> [i64; 6] {
         Some(pi) => pi * t,
         None => *t,
     };
+    bin_of(&d, inp.p)
+}
+
+/// The 6-D bin of the vote `d` (already relative to the prior).
+#[inline]
+fn bin_of(d: &Pose, p: &HoughParams) -> [i64; 6] {
     let r = rotvec(&d.rotation);
     let tv = d.translation.vector;
-    let p = inp.p;
     [
         (r.x / p.rot_bin).floor() as i64,
         (r.y / p.rot_bin).floor() as i64,

@@ -24,8 +24,9 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::geometry::{Pose, rre_deg, rte};
+use crate::hough::TruthBin;
 use crate::odometry::record::Percentiles;
-use crate::registration::{Failure, Registration, RegistrationReport};
+use crate::registration::{Failure, Prepared, Registration, RegistrationReport};
 use crate::sim::{ScenePreset, SimConfig, SimSpec, Simulator};
 use crate::{Config, RawPoint};
 
@@ -113,6 +114,9 @@ pub struct Options {
     pub seed: u64,
     /// Threads of the registration pool (sets `threads`; verified).
     pub threads: usize,
+    /// Also measure, per pair, the correspondences against the truth and where the truth
+    /// fell in the Hough table ([`PairRecord::diagnostics`]; not timed).
+    pub diagnose: bool,
 }
 
 impl Default for Options {
@@ -124,6 +128,7 @@ impl Default for Options {
             preset: ScenePreset::Urban,
             seed: 0,
             threads: 2,
+            diagnose: false,
         }
     }
 }
@@ -174,7 +179,31 @@ pub struct PairRecord {
     pub voting_ms: f64,
     pub refit_ms: f64,
     pub icp_ms: f64,
+    /// With [`Options::diagnose`]: why a pair is hard (absent from the JSON otherwise).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub diagnostics: Option<PairDiagnostics>,
 }
+
+/// What the votes of a pair had to work with, against the ground truth.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct PairDiagnostics {
+    /// A correspondence is a true inlier when the truth maps its source point within this
+    /// (m, [`DIAG_INLIER_VOXELS`] voxels) of its target point.
+    pub inlier_radius_m: f64,
+    /// True inliers among all correspondences, and among the mutual ones.
+    pub true_inliers: usize,
+    pub inlier_ratio: f64,
+    pub mutual: usize,
+    pub mutual_inliers: usize,
+    pub mutual_inlier_ratio: f64,
+    /// Triplets that passed the tuple test (votes cast).
+    pub triplets_passed: u32,
+    /// Where the truth fell in the table (`None`: outside the key range, or no vote).
+    pub truth: Option<TruthBin>,
+}
+
+/// Radius of a true inlier correspondence, in voxels.
+pub const DIAG_INLIER_VOXELS: f64 = 2.0;
 
 /// Recall and mean errors of the successes of one estimate (a row of the ablation).
 #[derive(Clone, Debug, Serialize)]
@@ -303,9 +332,13 @@ pub fn run(
                 verify_threads(&reg, opts.threads)?;
                 verified = true;
             }
-            let rec = record(&s.name, (i, j), &truth, &r, [a.len(), b.len()], time_ms, {
+            let mut rec = record(&s.name, (i, j), &truth, &r, [a.len(), b.len()], time_ms, {
                 ps.prepare_ms + pt.prepare_ms
             });
+            if opts.diagnose {
+                let radius = DIAG_INLIER_VOXELS * cfg.preprocess.voxel_size;
+                rec.diagnostics = Some(diagnose(&reg, &ps, &pt, &truth, &r, radius));
+            }
             progress(&rec);
             records.push(rec);
         }
@@ -389,6 +422,34 @@ fn percentiles(records: &[PairRecord], f: impl Fn(&PairRecord) -> f64) -> Percen
     Percentiles::of(&records.iter().map(f).collect::<Vec<_>>())
 }
 
+/// The correspondences of the last registration against `truth`, and the truth's bin.
+fn diagnose(
+    reg: &Registration,
+    src: &Prepared,
+    tgt: &Prepared,
+    truth: &Pose,
+    r: &RegistrationReport,
+    radius: f64,
+) -> PairDiagnostics {
+    let (pairs, mutual) = reg.last_correspondences();
+    let t32 = truth.cast::<f32>();
+    let r2 = (radius * radius) as f32;
+    let (sp, tp) = (&src.cloud.points, &tgt.cloud.points);
+    let inlier = |&(a, b): &(u32, u32)| (t32 * sp[a as usize] - tp[b as usize]).norm_squared() < r2;
+    let true_inliers = pairs.iter().filter(|p| inlier(p)).count();
+    let mutual_inliers = pairs[..mutual].iter().filter(|p| inlier(p)).count();
+    PairDiagnostics {
+        inlier_radius_m: radius,
+        true_inliers,
+        inlier_ratio: ratio(true_inliers, pairs.len()),
+        mutual,
+        mutual_inliers,
+        mutual_inlier_ratio: ratio(mutual_inliers, mutual),
+        triplets_passed: r.vote.triplets_passed,
+        truth: reg.truth_bin(truth, None),
+    }
+}
+
 fn ratio(k: usize, n: usize) -> f64 {
     if n == 0 { 0.0 } else { k as f64 / n as f64 }
 }
@@ -424,6 +485,7 @@ fn record(
         voting_ms: r.time_ms.voting,
         refit_ms: r.time_ms.refit,
         icp_ms: r.time_ms.icp,
+        diagnostics: None,
     }
 }
 
@@ -492,6 +554,40 @@ impl Report {
                 q.time_ms_p50
             );
         }
+        if self.records.iter().any(|r| r.diagnostics.is_some()) {
+            let _ = writeln!(
+                s,
+                "{:<10} {:>5} {:>13} {:>13} {:>11} {:>10} {:>14} {:>11}",
+                "diagnose",
+                "pairs",
+                "inlier ratio",
+                "true inliers",
+                "peak@truth",
+                "truth 2-10",
+                "truth beyond 10",
+                "truth empty"
+            );
+            let rows: [(&str, fn(&&PairRecord) -> bool); 3] = [
+                ("all", |_| true),
+                ("successes", |r| r.final_.success),
+                ("failures", |r| !r.final_.success),
+            ];
+            for (name, keep) in rows {
+                let d = DiagnosticSummary::of(self.records.iter().filter(keep));
+                let _ = writeln!(
+                    s,
+                    "{:<10} {:>5} {:>12.1}% {:>13.0} {:>11} {:>10} {:>14} {:>11}",
+                    name,
+                    d.pairs,
+                    100.0 * d.inlier_ratio_p50,
+                    d.true_inliers_p50,
+                    d.peak_at_truth,
+                    d.truth_rank_2_10,
+                    d.truth_rank_beyond_10,
+                    d.truth_empty
+                );
+            }
+        }
         let failures: Vec<&PairRecord> =
             self.records.iter().filter(|r| !r.final_.success).collect();
         for f in failures {
@@ -509,8 +605,73 @@ impl Report {
                 f.peak_ratio,
                 f.failure.map(|w| format!(", {w}")).unwrap_or_default()
             );
+            if let Some(d) = &f.diagnostics {
+                let _ = writeln!(s, "        {}", d.line());
+            }
         }
         s
+    }
+}
+
+impl PairDiagnostics {
+    /// One line for the summary of a failed pair.
+    pub fn line(&self) -> String {
+        let truth = match &self.truth {
+            Some(t) => format!(
+                "truth bin: {} votes (rank {}), 3^6 neighbourhood {} votes (best rank {}), \
+                 gaussian rank {}, peak {} bins away",
+                t.votes, t.rank, t.near_votes, t.near_best_rank, t.gaussian_rank, t.peak_distance
+            ),
+            None => "truth bin: outside the table".to_string(),
+        };
+        format!(
+            "true inliers {} ({:.1} %), mutual {} of {} ({:.1} %), {} triplets passed; {truth}",
+            self.true_inliers,
+            100.0 * self.inlier_ratio,
+            self.mutual_inliers,
+            self.mutual,
+            100.0 * self.mutual_inlier_ratio,
+            self.triplets_passed
+        )
+    }
+}
+
+/// Diagnostics summed over a set of pairs: median inlier ratios and where the truth fell.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct DiagnosticSummary {
+    pub pairs: usize,
+    pub inlier_ratio_p50: f64,
+    pub true_inliers_p50: f64,
+    /// Pairs whose truth bin held no vote, was the peak (distance 0 or 1), or ranked
+    /// 2-10 / beyond 10 by Gaussian score.
+    pub truth_empty: usize,
+    pub peak_at_truth: usize,
+    pub truth_rank_2_10: usize,
+    pub truth_rank_beyond_10: usize,
+}
+
+impl DiagnosticSummary {
+    pub fn of<'a>(records: impl Iterator<Item = &'a PairRecord>) -> DiagnosticSummary {
+        let ds: Vec<&PairDiagnostics> = records.filter_map(|r| r.diagnostics.as_ref()).collect();
+        let p50 = |f: fn(&PairDiagnostics) -> f64| {
+            Percentiles::of(&ds.iter().map(|d| f(d)).collect::<Vec<_>>()).p50
+        };
+        let mut out = DiagnosticSummary {
+            pairs: ds.len(),
+            inlier_ratio_p50: p50(|d| d.inlier_ratio),
+            true_inliers_p50: p50(|d| d.true_inliers as f64),
+            ..Default::default()
+        };
+        for d in &ds {
+            match &d.truth {
+                Some(t) if t.peak_distance <= 1 => out.peak_at_truth += 1,
+                Some(t) if t.near_votes == 0 => out.truth_empty += 1,
+                Some(t) if t.gaussian_rank <= 10 => out.truth_rank_2_10 += 1,
+                Some(_) => out.truth_rank_beyond_10 += 1,
+                None => out.truth_empty += 1,
+            }
+        }
+        out
     }
 }
 

@@ -31,7 +31,7 @@ use crate::cloud::{Cloud, Normals, PreprocessStats, Preprocessor, normal_radius}
 use crate::config::Config;
 use crate::features::{FeatureSet, FeatureTimes, FpfhExtractor};
 use crate::geometry::{Pose, Twist, se3_exp, weighted_procrustes};
-use crate::hough::{Hough, HoughParams, HoughSummary};
+use crate::hough::{Hough, HoughParams, HoughSummary, TruthBin};
 use crate::icp::{Icp, IcpParams, IcpResult};
 use crate::map::VoxelMap;
 use crate::matching::{Correspondences, Matcher};
@@ -423,6 +423,21 @@ impl Registration {
             r.time_ms.total = ms(t0);
             r
         })
+    }
+
+    /// The correspondences of the last [`register`](Self::register) as (source point,
+    /// target point) indices into the prepared clouds, mutual pairs first, and how many
+    /// are mutual.
+    pub fn last_correspondences(&self) -> (&[(u32, u32)], usize) {
+        let c = &self.ws.corr;
+        (&c.pairs, c.mutual.min(c.pairs.len()))
+    }
+
+    /// Where `truth` (source -> target) fell in the table of the last vote, made with
+    /// `prior` (the same as given to [`register`](Self::register)): see
+    /// [`Hough::truth_bin`]. A diagnostic; it scans the table.
+    pub fn truth_bin(&self, truth: &Pose, prior: Option<&Pose>) -> Option<TruthBin> {
+        self.ws.hough.truth_bin(truth, self.ws.modes.select(prior))
     }
 
     /// The internal slots filled by the last [`Registration::register_raw`] (source,

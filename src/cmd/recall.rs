@@ -40,6 +40,10 @@ pub struct Args {
     pub threads: usize,
     #[command(flatten)]
     pub config: ConfigArg,
+    /// Also measure per pair the correspondences against the truth (inlier ratio within 2
+    /// voxels) and where the truth fell in the Hough table (JSON: `diagnostics`).
+    #[arg(long)]
+    pub diagnose: bool,
     /// Also write one CSV row per pair here.
     #[arg(long)]
     pub csv: Option<PathBuf>,
@@ -57,6 +61,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         preset: a.preset,
         seed: a.seed,
         threads: a.threads,
+        diagnose: a.diagnose,
     };
     let report = recall::run(&cfg, &seqs, &opts, |r| {
         tracing::info!(
