@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::deskew::{DeskewMode, Spin};
 use crate::error::{Error, Result, one_line};
+pub use crate::hough::RefineMode;
 
 /// Declares a config section: a struct whose every field is one key, written once as
 /// `name: Type = default => check,` under its doc comment. `check` is `range(lo, hi)`
@@ -261,8 +262,14 @@ section! {
         seed: u64 = 0x5eed,
         /// Tuple test: edge lengths must agree within this (x v); the paper's 3 v.
         tuple_tolerance: f64 = 3.0 => range(0.01, 100),
-        /// Gaussian smoothing of the table over the 3^6 neighbourhood before the peak.
-        smooth: bool = true,
+        /// What scores the bins before the peak is taken: `"none"` (raw votes),
+        /// `"gaussian"` (Gaussian smoothing over the 3^6 neighbourhood, the paper's
+        /// non-learned refinement). Unset: `smooth`'s choice, else `"gaussian"` (see
+        /// [`Hough::refine_mode`]).
+        refine: Option<RefineMode> = None,
+        /// Older name of `refine`: `true` = `"gaussian"`, `false` = `"none"` (a file may
+        /// give one of the two, or both agreeing).
+        smooth: Option<bool> = None,
         /// Standard deviation of the smoothing kernel (bins).
         smooth_sigma: f64 = 1.0 => range(0.05, 10),
         /// Bins (most raw votes first) on which the smoothed score is evaluated (at most
@@ -526,6 +533,23 @@ section! {
     }
 }
 
+impl Hough {
+    /// The refinement in effect: `refine`, else the one `smooth` names, else Gaussian.
+    pub fn refine_mode(&self) -> RefineMode {
+        let legacy = self.smooth.map(|on| match on {
+            true => RefineMode::Gaussian,
+            false => RefineMode::None,
+        });
+        self.refine.or(legacy).unwrap_or(RefineMode::Gaussian)
+    }
+
+    /// Selects `mode` (and forgets the older `smooth`, which could contradict it).
+    pub fn set_refine(&mut self, mode: RefineMode) {
+        self.refine = Some(mode);
+        self.smooth = None;
+    }
+}
+
 impl Config {
     /// Loads and validates a TOML file. Missing keys take the defaults of `configs/kitti.toml`.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Config> {
@@ -599,6 +623,17 @@ impl Config {
             1.0,
             c.hough_bins as f64,
         )?;
+        if let (Some(r), Some(_)) = (self.hough.refine, self.hough.smooth) {
+            let legacy = Hough {
+                refine: None,
+                ..self.hough.clone()
+            };
+            v.check(
+                "hough.smooth",
+                legacy.refine_mode() == r,
+                "contradicts hough.refine (smooth is its older name: give one of the two)",
+            )?;
+        }
         self.check_heap(&mut v)?;
         let p = &self.ipc.prefix;
         v.check(
@@ -869,6 +904,29 @@ mod tests {
         assert!(err.to_string().contains("preprocess.max_range"), "{err}");
         // 1e4 m over 0.01 m voxels: 1e6 cells, accepted.
         Config::from_toml(fine, Path::new("z.toml")).unwrap();
+    }
+
+    #[test]
+    fn refine_mode_and_its_older_name() {
+        let mode = |text: &str| {
+            Config::from_toml(text, Path::new("h.toml")).map(|c| c.hough.refine_mode())
+        };
+        assert_eq!(mode("").unwrap(), RefineMode::Gaussian);
+        assert_eq!(mode("[hough]\nsmooth = false\n").unwrap(), RefineMode::None);
+        assert_eq!(
+            mode("[hough]\nsmooth = true\n").unwrap(),
+            RefineMode::Gaussian
+        );
+        assert_eq!(
+            mode("[hough]\nrefine = \"none\"\n").unwrap(),
+            RefineMode::None
+        );
+        let both = "[hough]\nrefine = \"none\"\nsmooth = false\n";
+        assert_eq!(mode(both).unwrap(), RefineMode::None);
+        let err = mode("[hough]\nrefine = \"none\"\nsmooth = true\n").unwrap_err();
+        assert!(err.to_string().contains("hough.smooth"), "{err}");
+        let err = mode("[hough]\nrefine = \"blur\"\n").unwrap_err();
+        assert!(err.to_string().contains("hough.refine"), "{err}");
     }
 
     #[test]

@@ -62,8 +62,8 @@ pub struct HoughParams {
     /// Triplets drawn per vote (at most the capacity given to [`Hough::new`]).
     pub triplets: usize,
     pub seed: u64,
-    /// Gaussian smoothing over the 3^6 neighbourhood before taking the peak.
-    pub smooth: bool,
+    /// How the bins are scored before the peak is taken.
+    pub refine: RefineMode,
     /// Standard deviation of the smoothing kernel (bins).
     pub smooth_sigma: f64,
     /// Bins (most raw votes first) on which the smoothed score is evaluated.
@@ -72,6 +72,17 @@ pub struct HoughParams {
     pub inlier_radius: i32,
     /// The second peak is the best bin farther than this (bins, Chebyshev) from the peak.
     pub second_peak_radius: i32,
+}
+
+/// How the bins of a vote are scored before the peak is taken (`hough.refine`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum RefineMode {
+    /// Raw votes.
+    None,
+    /// Gaussian-weighted votes of the 3^6 neighbourhood (`smooth_sigma`).
+    Gaussian,
 }
 
 /// Outcome of one vote.
@@ -173,8 +184,8 @@ fn chebyshev(a: &[i32; 6], b: &[i32; 6]) -> i32 {
 /// Score of a bin: its raw votes, or with smoothing the kernel-weighted votes of its 3^6
 /// neighbourhood (exact lookups).
 #[inline]
-fn score(table: &FixedTable, kernel: &[(i64, f64)], smooth: bool, key: u64, raw: u32) -> f64 {
-    if !smooth {
+fn score(table: &FixedTable, kernel: &[(i64, f64)], mode: RefineMode, key: u64, raw: u32) -> f64 {
+    if mode == RefineMode::None {
         return raw as f64;
     }
     let mut s = 0.0;
@@ -376,7 +387,7 @@ impl Hough {
     }
 
     fn find_peak(&mut self, p: &HoughParams, summary: &mut HoughSummary) {
-        if p.smooth {
+        if p.refine == RefineMode::Gaussian {
             self.build_kernel(p.smooth_sigma);
         }
         self.select_candidates(p);
@@ -416,7 +427,7 @@ impl Hough {
         self.scores.clear();
         let mut best = (f64::MIN, NO_KEY, 0u32);
         for &(raw, key) in &self.cand {
-            let s = score(table, &self.kernel, p.smooth, key, raw);
+            let s = score(table, &self.kernel, p.refine, key, raw);
             self.scores.push(s);
             if better(s, key, &best) {
                 best = (s, key, raw);

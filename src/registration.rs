@@ -262,7 +262,7 @@ impl VoteModes {
             min_edge: (min_edge * v) as f32,
             triplets,
             seed: h.seed,
-            smooth: h.smooth,
+            refine: h.refine_mode(),
             smooth_sigma: h.smooth_sigma,
             smooth_candidates: h.smooth_candidates,
             inlier_radius: h.inlier_radius as i32,

@@ -6,6 +6,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Context;
+use houghlo::hough::RefineMode;
 use houghlo::recall::{self, Options, Sequence};
 use houghlo::sim::ScenePreset;
 
@@ -40,6 +41,9 @@ pub struct Args {
     pub threads: usize,
     #[command(flatten)]
     pub config: ConfigArg,
+    /// How the Hough bins are scored before the peak (sets `hough.refine`).
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub refine: Option<RefineMode>,
     /// Also measure per pair the correspondences against the truth (inlier ratio within 2
     /// voxels) and where the truth fell in the Hough table (JSON: `diagnostics`).
     #[arg(long)]
@@ -52,7 +56,10 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = a.config.load()?;
+    let mut cfg = a.config.load()?;
+    if let Some(m) = a.refine {
+        cfg.hough.set_refine(m);
+    }
     let seqs = Sequence::from_dir(&a.trajectories, &a.seqs)?;
     let opts = Options {
         min_dist: a.min_dist,

@@ -24,6 +24,9 @@ pub struct Args {
     target: PathBuf,
     #[command(flatten)]
     config: ConfigArg,
+    /// How the Hough bins are scored before the peak (sets `hough.refine`).
+    #[arg(long, value_enum, value_name = "MODE")]
+    refine: Option<houghlo::hough::RefineMode>,
     /// Predicted source -> target transform: 16 numbers, row-major 4x4.
     #[arg(long, num_args = 16, value_name = "F", allow_negative_numbers = true)]
     prior: Option<Vec<f64>>,
@@ -91,7 +94,10 @@ fn read_points(path: &Path) -> anyhow::Result<Vec<RawPoint>> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let cfg = args.deskew.apply(args.config.load()?);
+    let mut cfg = args.deskew.apply(args.config.load()?);
+    if let Some(m) = args.refine {
+        cfg.hough.set_refine(m);
+    }
     let prior = args
         .prior
         .as_deref()

@@ -24,7 +24,7 @@ fn params(triplets: usize) -> HoughParams {
         min_edge: 0.45,
         triplets,
         seed: 11,
-        smooth: true,
+        refine: houghlo::hough::RefineMode::Gaussian,
         smooth_sigma: 1.0,
         smooth_candidates: 1024,
         inlier_radius: 2,
@@ -596,4 +596,56 @@ fn register_refuses_a_pair_whose_geometry_leaves_a_translation_free() {
         err.contains("translation observability 0.000 (at least 0.05)"),
         "{err}"
     );
+}
+
+/// `recall --refine none --diagnose`: the mode is accepted, the diagnostics measure the
+/// truth (inliers, the truth's bin at the peak on easy pairs), and without `--diagnose` the JSON has no `diagnostics` field (the
+/// existing records are a contract). An unknown mode is refused by name. Needs ../shared.
+#[cfg(feature = "cli")]
+#[test]
+fn recall_refine_flag_and_diagnostics() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let dir = data.join("kitti-trajectories");
+    let run = |extra: &[&str]| {
+        let o = std::process::Command::new(common::houghlo_bin())
+            .args(["recall", "--trajectories", dir.to_str().unwrap()])
+            .args([
+                "--seqs",
+                "00",
+                "--frames",
+                "120",
+                "--pairs-per-seq",
+                "2",
+                "--json",
+            ])
+            .args(extra)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        (
+            o.status.success(),
+            String::from_utf8_lossy(&o.stdout).to_string(),
+            err,
+        )
+    };
+    let (ok, out, err) = run(&["--refine", "none", "--diagnose"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let recs = v["records"].as_array().unwrap();
+    assert_eq!(recs.len(), 2);
+    for r in recs {
+        let d = &r["diagnostics"];
+        assert!(d["true_inliers"].as_u64().unwrap() > 20, "{d}");
+        assert!(d["inlier_ratio"].as_f64().unwrap() > 0.005, "{d}");
+        assert!(d["truth"]["peak_distance"].as_u64().unwrap() <= 1, "{d}");
+        assert!(d["truth"]["near_votes"].as_u64().unwrap() >= 10, "{d}");
+    }
+    let (ok, out, err) = run(&[]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(v["records"][0].get("diagnostics").is_none(), "{out}");
+    let (ok, _, err) = run(&["--refine", "blur"]);
+    assert!(!ok && err.contains("--refine"), "{err}");
 }
