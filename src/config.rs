@@ -264,12 +264,16 @@ section! {
         tuple_tolerance: f64 = 3.0 => range(0.01, 100),
         /// What scores the bins before the peak is taken: `"none"` (raw votes),
         /// `"gaussian"` (Gaussian smoothing over the 3^6 neighbourhood, the paper's
-        /// non-learned refinement). Unset: `smooth`'s choice, else `"gaussian"` (see
+        /// non-learned refinement), `"learned"` (the trained scorer of `houghlo::learned`
+        /// on the global vote; votes around a prior keep the Gaussian). Unset: `smooth`'s choice, else `"gaussian"` (see
         /// [`Hough::refine_mode`]).
         refine: Option<RefineMode> = None,
         /// Older name of `refine`: `true` = `"gaussian"`, `false` = `"none"` (a file may
         /// give one of the two, or both agreeing).
         smooth: Option<bool> = None,
+        /// Weights of `refine = "learned"` (a file written by `houghlo train-refine`);
+        /// unset: the shipped `configs/refine/learned.toml`, compiled in.
+        refine_weights: Option<PathBuf> = None,
         /// Standard deviation of the smoothing kernel (bins).
         smooth_sigma: f64 = 1.0 => range(0.05, 10),
         /// Bins (most raw votes first) on which the smoothed score is evaluated (at most

@@ -64,6 +64,8 @@ pub struct HoughParams {
     pub seed: u64,
     /// How the bins are scored before the peak is taken.
     pub refine: RefineMode,
+    /// The learned scorer's weights (read with [`RefineMode::Learned`]).
+    pub learned: LearnedScorer,
     /// Standard deviation of the smoothing kernel (bins).
     pub smooth_sigma: f64,
     /// Bins (most raw votes first) on which the smoothed score is evaluated.
@@ -83,6 +85,37 @@ pub enum RefineMode {
     None,
     /// Gaussian-weighted votes of the 3^6 neighbourhood (`smooth_sigma`).
     Gaussian,
+    /// The learned scorer ([`LearnedScorer`]) on the global vote; a vote relative to a
+    /// prior keeps the Gaussian smoothing.
+    Learned,
+}
+
+/// Inputs per bin of the learned scorer: `ln(1 + S_ab)` for the votes `S_ab` of the 3^6
+/// neighbours with `a` non-zero rotation offsets and `b` non-zero translation offsets
+/// (a, b in 0..=3: a factorised, symmetric 3^6 kernel), then the bin centre's roll-pitch
+/// `|r_x| + |r_y|` (rad) and `|t_z|` (m).
+pub const LEARNED_FEATURES: usize = 18;
+
+/// The learned bin scorer: `exp(w . x)` over the [`LEARNED_FEATURES`] inputs `x` of a bin
+/// (positive, so the peak ratio keeps its meaning). Trained by `houghlo train-refine`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LearnedScorer {
+    pub weights: [f64; LEARNED_FEATURES],
+}
+
+impl LearnedScorer {
+    /// The scorer with the weight of the bin's own votes at 1 and every other at 0 (ranks
+    /// like raw votes): where training starts.
+    pub fn raw_votes() -> LearnedScorer {
+        let mut weights = [0.0; LEARNED_FEATURES];
+        weights[0] = 1.0;
+        LearnedScorer { weights }
+    }
+
+    #[inline]
+    pub fn logit(&self, x: &[f64; LEARNED_FEATURES]) -> f64 {
+        self.weights.iter().zip(x).map(|(w, x)| w * x).sum()
+    }
 }
 
 /// Outcome of one vote.
@@ -125,11 +158,10 @@ pub struct TruthBin {
     pub near_best_rank: u32,
     /// Chebyshev distance (bins) of the peak from the truth's bin (0: the peak is the truth).
     pub peak_distance: u32,
-    /// Gaussian-smoothed score at the truth's bin (sigma of the vote's params, whether or
-    /// not the vote smoothed), its rank among the peak candidates' scores, and the peak's
-    /// score.
-    pub gaussian_score: f64,
-    pub gaussian_rank: u32,
+    /// The vote's score (its `refine` mode) at the truth's bin, its rank among the peak
+    /// candidates' scores, and the peak's score.
+    pub score: f64,
+    pub score_rank: u32,
     pub peak_score: f64,
 }
 
@@ -184,9 +216,21 @@ fn chebyshev(a: &[i32; 6], b: &[i32; 6]) -> i32 {
 /// Score of a bin: its raw votes, or with smoothing the kernel-weighted votes of its 3^6
 /// neighbourhood (exact lookups).
 #[inline]
-fn score(table: &FixedTable, kernel: &[(i64, f64)], mode: RefineMode, key: u64, raw: u32) -> f64 {
-    if mode == RefineMode::None {
-        return raw as f64;
+fn score(
+    table: &FixedTable,
+    kernel: &[(i64, f64)],
+    shells: &[u8],
+    key: u64,
+    raw: u32,
+    p: &HoughParams,
+) -> f64 {
+    match p.refine {
+        RefineMode::None => return raw as f64,
+        RefineMode::Learned => {
+            let x = learned_features(table, kernel, shells, key, p);
+            return p.learned.logit(&x).min(700.0).exp();
+        }
+        RefineMode::Gaussian => {}
     }
     let mut s = 0.0;
     for &(off, w) in kernel {
@@ -196,6 +240,52 @@ fn score(table: &FixedTable, kernel: &[(i64, f64)], mode: RefineMode, key: u64, 
         }
     }
     s
+}
+
+/// The learned scorer's inputs of bin `key` ([`LEARNED_FEATURES`]); `kernel` holds the
+/// 729 offsets in [`neighbour_offsets`] order (its weights are not read), `shells` their
+/// [`shell`]s.
+#[inline]
+fn learned_features(
+    table: &FixedTable,
+    kernel: &[(i64, f64)],
+    shells: &[u8],
+    key: u64,
+    p: &HoughParams,
+) -> [f64; LEARNED_FEATURES] {
+    let mut s = [0.0f64; 16];
+    for (&(off, _), &sh) in kernel.iter().zip(shells) {
+        if let Some(c) = table.get((key as i64 + off) as u64) {
+            s[sh as usize] += c as f64;
+        }
+    }
+    let mut x = [0.0; LEARNED_FEATURES];
+    for (xi, si) in x.iter_mut().zip(&s) {
+        *xi = si.ln_1p();
+    }
+    let i = unpack(key);
+    let centre = |v: i32, bin: f64| ((v as f64 + 0.5) * bin).abs();
+    x[16] = centre(i[0], p.rot_bin) + centre(i[1], p.rot_bin);
+    x[17] = centre(i[5], p.trans_bin);
+    x
+}
+
+/// The shell `4 a + b` of neighbour `code` (base-3 digits, rotation first): `a` non-zero
+/// rotation offsets, `b` non-zero translation offsets.
+#[inline]
+fn shell(code: usize) -> usize {
+    let (mut c, mut a, mut b) = (code, 0, 0);
+    for d in 0..6 {
+        if c % 3 != 1 {
+            if d < 3 {
+                a += 1;
+            } else {
+                b += 1;
+            }
+        }
+        c /= 3;
+    }
+    4 * a + b
 }
 
 /// Higher score first, ties by the smaller key: the peak does not depend on the order of
@@ -276,6 +366,8 @@ pub struct Hough {
     scores: Vec<f64>,
     /// Smoothing kernel: packed key offset and weight for the 3^6 neighbourhood.
     kernel: Vec<(i64, f64)>,
+    /// The [`shell`] of each kernel offset (the learned scorer's factorised kernel).
+    shells: Vec<u8>,
     kernel_sigma: f64,
     peak_key: u64,
     prior: Option<Pose>,
@@ -302,6 +394,7 @@ impl Hough {
             cand: Vec::with_capacity(max_bins),
             scores: Vec::with_capacity(max_candidates.min(max_bins)),
             kernel: Vec::with_capacity(729),
+            shells: (0..729).map(|c| shell(c) as u8).collect(),
             kernel_sigma: f64::NAN,
             peak_key: NO_KEY,
             prior: None,
@@ -387,7 +480,7 @@ impl Hough {
     }
 
     fn find_peak(&mut self, p: &HoughParams, summary: &mut HoughSummary) {
-        if p.refine == RefineMode::Gaussian {
+        if p.refine != RefineMode::None {
             self.build_kernel(p.smooth_sigma);
         }
         self.select_candidates(p);
@@ -427,7 +520,7 @@ impl Hough {
         self.scores.clear();
         let mut best = (f64::MIN, NO_KEY, 0u32);
         for &(raw, key) in &self.cand {
-            let s = score(table, &self.kernel, p.refine, key, raw);
+            let s = score(table, &self.kernel, &self.shells, key, raw, p);
             self.scores.push(s);
             if better(s, key, &best) {
                 best = (s, key, raw);
@@ -477,15 +570,13 @@ impl Hough {
         let table = &self.workers[0].table;
         let votes = table.get(key).unwrap_or(0);
         let (mut near_votes, mut near_best) = (0u32, 0u32);
-        let mut truth_score = 0.0;
-        let s2 = 2.0 * p.smooth_sigma * p.smooth_sigma;
-        for (off, r2) in neighbour_offsets() {
+        for (off, _) in neighbour_offsets() {
             if let Some(c) = table.get((key as i64 + off) as u64) {
                 near_votes += c;
                 near_best = near_best.max(c);
-                truth_score += (-r2 / s2).exp() * c as f64;
             }
         }
+        let truth_score = score(table, &self.kernel, &self.shells, key, votes, p);
         let more = |v: u32| table.entries().filter(|&(_, c)| c > v).count() as u32;
         let peak_score = self.scores.iter().copied().fold(f64::MIN, f64::max);
         Some(TruthBin {
@@ -494,10 +585,36 @@ impl Hough {
             near_votes,
             near_best_rank: more(near_best) + 1,
             peak_distance: chebyshev(&unpack(self.peak_key), &unpack(key)) as u32,
-            gaussian_score: truth_score,
-            gaussian_rank: self.scores.iter().filter(|&&s| s > truth_score).count() as u32 + 1,
+            score: truth_score,
+            score_rank: self.scores.iter().filter(|&&s| s > truth_score).count() as u32 + 1,
             peak_score,
         })
+    }
+
+    /// The learned scorer's inputs of every peak candidate of the last vote (made with
+    /// `p`), each labelled whether it lies within 1 bin (Chebyshev) of `truth`'s bin:
+    /// training samples of `houghlo train-refine`. Appends to `out`; returns how many.
+    pub fn samples(
+        &mut self,
+        truth: &Pose,
+        p: &HoughParams,
+        out: &mut Vec<([f64; LEARNED_FEATURES], bool)>,
+    ) -> usize {
+        if self.peak_key == NO_KEY {
+            return 0;
+        }
+        self.build_kernel(p.smooth_sigma);
+        let d = match &self.prior {
+            Some(prior) => prior.inverse() * truth,
+            None => *truth,
+        };
+        let t = bin_of(&d, p).map(|v| v as i32);
+        let table = &self.workers[0].table;
+        for &(_, key) in &self.cand {
+            let x = learned_features(table, &self.kernel, &self.shells, key, p);
+            out.push((x, chebyshev(&unpack(key), &t) <= 1));
+        }
+        self.cand.len()
     }
 
     /// Calls `f(triplet correspondences)` for every triplet of the last vote whose bin lies

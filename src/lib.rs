@@ -46,6 +46,7 @@ pub mod geometry;
 #[cfg(feature = "ipc")]
 pub mod ipc;
 pub mod kitti;
+pub mod learned;
 pub mod odometry;
 pub mod pcd;
 pub mod pipeline;

@@ -48,6 +48,8 @@ enum Command {
     Bench(cmd::bench::Args),
     /// Global registration recall and time on KITTI-protocol pairs (>= 10 m apart).
     Recall(cmd::recall::Args),
+    /// Train the learned Hough refinement on simulated pairs; write its weights file.
+    TrainRefine(cmd::train_refine::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -64,6 +66,7 @@ fn main() -> std::process::ExitCode {
         Command::Poses(a) => cmd::poses::run(a),
         Command::Bench(a) => cmd::bench::run(a),
         Command::Recall(a) => cmd::recall::run(a),
+        Command::TrainRefine(a) => cmd::train_refine::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -619,8 +619,8 @@ impl PairDiagnostics {
         let truth = match &self.truth {
             Some(t) => format!(
                 "truth bin: {} votes (rank {}), 3^6 neighbourhood {} votes (best rank {}), \
-                 gaussian rank {}, peak {} bins away",
-                t.votes, t.rank, t.near_votes, t.near_best_rank, t.gaussian_rank, t.peak_distance
+                 score rank {}, peak {} bins away",
+                t.votes, t.rank, t.near_votes, t.near_best_rank, t.score_rank, t.peak_distance
             ),
             None => "truth bin: outside the table".to_string(),
         };
@@ -642,8 +642,8 @@ pub struct DiagnosticSummary {
     pub pairs: usize,
     pub inlier_ratio_p50: f64,
     pub true_inliers_p50: f64,
-    /// Pairs whose truth bin held no vote, was the peak (distance 0 or 1), or ranked
-    /// 2-10 / beyond 10 by Gaussian score.
+    /// Pairs whose peak is within 1 bin of the truth's, whose truth neighbourhood held
+    /// no vote, or whose truth bin ranked 2-10 / beyond 10 by the vote's score.
     pub truth_empty: usize,
     pub peak_at_truth: usize,
     pub truth_rank_2_10: usize,
@@ -666,7 +666,7 @@ impl DiagnosticSummary {
             match &d.truth {
                 Some(t) if t.peak_distance <= 1 => out.peak_at_truth += 1,
                 Some(t) if t.near_votes == 0 => out.truth_empty += 1,
-                Some(t) if t.gaussian_rank <= 10 => out.truth_rank_2_10 += 1,
+                Some(t) if t.score_rank <= 10 => out.truth_rank_2_10 += 1,
                 Some(_) => out.truth_rank_beyond_10 += 1,
                 None => out.truth_empty += 1,
             }

@@ -31,7 +31,7 @@ use crate::cloud::{Cloud, Normals, PreprocessStats, Preprocessor, normal_radius}
 use crate::config::Config;
 use crate::features::{FeatureSet, FeatureTimes, FpfhExtractor};
 use crate::geometry::{Pose, Twist, se3_exp, weighted_procrustes};
-use crate::hough::{Hough, HoughParams, HoughSummary, TruthBin};
+use crate::hough::{Hough, HoughParams, HoughSummary, LearnedScorer, RefineMode, TruthBin};
 use crate::icp::{Icp, IcpParams, IcpResult};
 use crate::map::VoxelMap;
 use crate::matching::{Correspondences, Matcher};
@@ -253,8 +253,14 @@ struct VoteModes {
 }
 
 impl VoteModes {
-    fn new(cfg: &Config) -> VoteModes {
+    /// The modes of `cfg`; reads the learned weights when `hough.refine = "learned"`.
+    fn new(cfg: &Config) -> Result<VoteModes> {
         let (h, v) = (&cfg.hough, cfg.preprocess.voxel_size);
+        let refine = h.refine_mode();
+        let learned = match refine {
+            RefineMode::Learned => crate::learned::load(h.refine_weights.as_deref())?,
+            _ => LearnedScorer::raw_votes(),
+        };
         let mode = |rot_bin: f64, trans_bin: f64, min_edge: f64, triplets: usize| HoughParams {
             rot_bin,
             trans_bin,
@@ -262,19 +268,27 @@ impl VoteModes {
             min_edge: (min_edge * v) as f32,
             triplets,
             seed: h.seed,
-            refine: h.refine_mode(),
+            refine,
+            learned,
             smooth_sigma: h.smooth_sigma,
             smooth_candidates: h.smooth_candidates,
             inlier_radius: h.inlier_radius as i32,
             second_peak_radius: h.second_peak_radius as i32,
         };
         let (g, p) = (&h.global, &h.prior);
-        VoteModes {
+        // The learned scorer is trained on global votes; around a prior, Gaussian.
+        let around_prior = |mut m: HoughParams| {
+            if m.refine == RefineMode::Learned {
+                m.refine = RefineMode::Gaussian;
+            }
+            m
+        };
+        Ok(VoteModes {
             global: mode(g.rot_bin, g.trans_bin, g.min_edge, g.triplets),
-            prior: mode(p.rot_bin, p.trans_bin, p.min_edge, p.triplets),
-            coarse_prior: mode(g.rot_bin, g.trans_bin, g.min_edge, p.coarse_triplets),
+            prior: around_prior(mode(p.rot_bin, p.trans_bin, p.min_edge, p.triplets)),
+            coarse_prior: around_prior(mode(g.rot_bin, g.trans_bin, g.min_edge, p.coarse_triplets)),
             coarse_beyond: p.coarse_beyond,
-        }
+        })
     }
 
     /// Fine bins only for a prior of small motion: keypoints of sweeps metres apart are
@@ -340,7 +354,7 @@ impl Registration {
         let pool = Pool::new(cfg.threads)?;
         Ok(Registration {
             pool,
-            ws: Workspace::new(cfg),
+            ws: Workspace::new(cfg)?,
             slots: None,
         })
     }
@@ -440,6 +454,18 @@ impl Registration {
         self.ws.hough.truth_bin(truth, self.ws.modes.select(prior))
     }
 
+    /// The learned scorer's training samples of the last vote, made with `prior` as given
+    /// to [`register`](Self::register): see [`Hough::samples`]. Appends to `out`.
+    pub fn samples(
+        &mut self,
+        truth: &Pose,
+        prior: Option<&Pose>,
+        out: &mut crate::learned::PairSamples,
+    ) -> usize {
+        let p = self.ws.modes.select(prior).clone();
+        self.ws.hough.samples(truth, &p, out)
+    }
+
     /// The internal slots filled by the last [`Registration::register_raw`] (source,
     /// target); `None` before its first call.
     pub fn last_prepared(&self) -> Option<(&Prepared, &Prepared)> {
@@ -448,15 +474,15 @@ impl Registration {
 }
 
 impl Workspace {
-    fn new(cfg: &Config) -> Workspace {
+    fn new(cfg: &Config) -> Result<Workspace> {
         let ip = IcpParams::pair(cfg);
         let matcher = Matcher::new(cfg);
-        Workspace {
+        Ok(Workspace {
             voxel: cfg.preprocess.voxel_size,
             refine: cfg.refine.clone(),
             mutual_triplets: cfg.hough.mutual_triplets,
             inlier_radius: cfg.hough.inlier_radius as i32,
-            modes: VoteModes::new(cfg),
+            modes: VoteModes::new(cfg)?,
             hough: Hough::new(
                 cfg.threads,
                 cfg.capacity.hough_bins,
@@ -478,7 +504,7 @@ impl Workspace {
             fpfh: FpfhExtractor::new(cfg),
             corr: matcher.new_correspondences(),
             matcher,
-        }
+        })
     }
 
     fn prepare(&mut self, raw: &[RawPoint], times: Option<&[f32]>, out: &mut Prepared) {

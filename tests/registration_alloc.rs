@@ -56,8 +56,18 @@ fn sweep(seed: u64, sensor: &Pose) -> Vec<[f32; 4]> {
 
 #[test]
 fn registering_a_pair_allocates_nothing_after_warm_up() {
-    let cfg = Config::default();
-    let mut reg = Registration::new(&cfg).unwrap();
+    // The default (Gaussian) and the learned refinement of the global vote.
+    let mut learned = Config::default();
+    learned
+        .hough
+        .set_refine(houghlo::hough::RefineMode::Learned);
+    for cfg in [Config::default(), learned] {
+        registering_allocates_nothing(&cfg);
+    }
+}
+
+fn registering_allocates_nothing(cfg: &Config) {
+    let mut reg = Registration::new(cfg).unwrap();
     let mut a = reg.new_prepared();
     let mut b = reg.new_prepared();
     let truth = pose_from(&Vector3::new(0.0, 0.0, 0.1), &Vector3::new(1.0, 0.3, 0.0));
@@ -97,7 +107,9 @@ fn registering_a_pair_allocates_nothing_after_warm_up() {
     let counted = houghlo::alloc::snapshot().since(&before);
     let n = counted.allocs;
     assert_eq!(
-        n, 0,
-        "{n} allocations during 13 registrations after warm-up"
+        n,
+        0,
+        "{n} allocations during 13 registrations after warm-up ({:?})",
+        cfg.hough.refine_mode()
     );
 }

@@ -11,6 +11,7 @@ pub mod register;
 pub mod replay;
 pub mod simulate;
 pub mod track;
+pub mod train_refine;
 
 use std::path::{Path, PathBuf};
 

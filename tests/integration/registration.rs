@@ -649,3 +649,40 @@ fn recall_refine_flag_and_diagnostics() {
     let (ok, _, err) = run(&["--refine", "blur"]);
     assert!(!ok && err.contains("--refine"), "{err}");
 }
+
+/// The shipped learned weights load, are trained (not the raw-vote start), and on hard
+/// pairs (KITTI 06, not trained on, the first 300 frames, every protocol pair >= 30 m
+/// apart, no prior) register more pairs than raw votes: measured 9 vs 2 of 11 before this
+/// test was written (BENCHMARKS.md, "Hard pairs"). Needs ../shared.
+#[cfg(feature = "sim")]
+#[test]
+fn learned_refinement_beats_raw_votes_on_hard_pairs() {
+    use houghlo::hough::{LearnedScorer, RefineMode};
+    let shipped = houghlo::learned::load(None).expect("shipped weights");
+    assert_ne!(shipped, LearnedScorer::raw_votes());
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let dir = data.join("kitti-trajectories");
+    let seqs = houghlo::recall::Sequence::from_dir(&dir, &["06".to_string()]).expect("seq 06");
+    let opts = houghlo::recall::Options {
+        frames: Some(300),
+        min_dist: 30.0,
+        ..Default::default()
+    };
+    let successes = |mode: RefineMode| {
+        let mut cfg = Config::default();
+        cfg.hough.set_refine(mode);
+        let r = houghlo::recall::run(&cfg, &seqs, &opts, |_| {}).expect("recall run");
+        let ok = r.records.iter().filter(|p| p.final_.success).count();
+        eprintln!("{mode:?}: {ok} of {}", r.pairs);
+        (ok, r.pairs)
+    };
+    let (none, n) = successes(RefineMode::None);
+    let (learned, _) = successes(RefineMode::Learned);
+    assert!(n >= 8, "{n} pairs");
+    assert!(
+        learned >= none + 3,
+        "learned {learned}, raw votes {none} of {n}"
+    );
+}
