@@ -651,9 +651,9 @@ fn recall_refine_flag_and_diagnostics() {
 }
 
 /// The shipped learned weights load, are trained (not the raw-vote start), and on hard
-/// pairs (KITTI 06, not trained on, the first 300 frames, every protocol pair >= 30 m
-/// apart, no prior) register more pairs than raw votes: measured 9 vs 2 of 11 before this
-/// test was written (BENCHMARKS.md, "Hard pairs"). Needs ../shared.
+/// pairs (KITTI 06, not trained on, 8 protocol pairs >= 30 m apart spread over the
+/// sequence, no prior) register more pairs than raw votes: 6 vs 2 of 8 in the runs of
+/// BENCHMARKS.md ("Hard pairs"). Needs ../shared.
 #[cfg(feature = "sim")]
 #[test]
 fn learned_refinement_beats_raw_votes_on_hard_pairs() {
@@ -666,7 +666,7 @@ fn learned_refinement_beats_raw_votes_on_hard_pairs() {
     let dir = data.join("kitti-trajectories");
     let seqs = houghlo::recall::Sequence::from_dir(&dir, &["06".to_string()]).expect("seq 06");
     let opts = houghlo::recall::Options {
-        frames: Some(300),
+        pairs_per_seq: Some(8),
         min_dist: 30.0,
         ..Default::default()
     };
