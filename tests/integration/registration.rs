@@ -25,6 +25,7 @@ fn params(triplets: usize) -> HoughParams {
         triplets,
         seed: 11,
         refine: houghlo::hough::RefineMode::Gaussian,
+        learned: houghlo::hough::LearnedScorer::raw_votes(),
         smooth_sigma: 1.0,
         smooth_candidates: 1024,
         inlier_radius: 2,
