@@ -853,7 +853,8 @@ impl Odometry {
         let cloud = &self.slots[self.cur].cloud;
         let (pts, nrm) = (&cloud.points, &cloud.normals);
         if self.polish_follows {
-            self.icp.align_loose(&self.map, pts, nrm, init, COARSE_FIRST_ICP)
+            self.icp
+                .align_loose(&self.map, pts, nrm, init, COARSE_FIRST_ICP)
         } else {
             self.icp.align(&self.map, pts, nrm, init)
         }

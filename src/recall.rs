@@ -152,6 +152,9 @@ impl PairError {
     }
 }
 
+/// Which records a row of the diagnostics table summarises.
+type RecordFilter = fn(&&PairRecord) -> bool;
+
 /// One registered pair.
 #[derive(Clone, Debug, Serialize)]
 pub struct PairRecord {
@@ -567,7 +570,7 @@ impl Report {
                 "truth beyond 10",
                 "truth empty"
             );
-            let rows: [(&str, fn(&&PairRecord) -> bool); 3] = [
+            let rows: [(&str, RecordFilter); 3] = [
                 ("all", |_| true),
                 ("successes", |r| r.final_.success),
                 ("failures", |r| !r.final_.success),
