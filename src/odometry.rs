@@ -596,7 +596,9 @@ impl Odometry {
     /// ICP, when the two velocities move the sweep's points apart by more than
     /// `deskew.refine_above` m. The prediction lags the sweep by a sweep (the motion
     /// model's velocity was measured over the previous interval): through a turn or
-    /// braking that lag is centimetres at range.
+    /// braking that lag is centimetres at range. The polish runs without the second deskew
+    /// too when the first ICP was coarse (`polish_follows`); an estimate that is not
+    /// measured keeps the first ICP's.
     fn redeskew(
         &mut self,
         p: &Prediction,
