@@ -8,6 +8,31 @@ use houghlo::SweepSource;
 use houghlo::rosbag::{GroundTruth, McapOptions, McapSource};
 use houghlo::source::{KittiSource, PcdOptions, PcdSource, Window};
 
+/// The recording flags `replay` and `publish` share: `--kitti DIR --seq XX`, `--pcd DIR
+/// [--times FILE]` or `--mcap FILE [--topic T]`.
+#[derive(clap::Args)]
+pub struct RecordingArgs {
+    /// KITTI odometry root (holds `sequences/XX/`, and `poses/XX.txt` for replay's ground
+    /// truth); with --seq.
+    #[arg(long)]
+    pub kitti: Option<PathBuf>,
+    /// Sequence name with --kitti, e.g. 00.
+    // `requires` alone is not checked when the required argument conflicts with a present
+    // one: clap drops such requirements, so the conflicts are stated too.
+    #[arg(long, requires = "kitti", conflicts_with_all = ["pcd", "mcap"])]
+    pub seq: Option<String>,
+    /// Directory of `*.pcd` sweeps (PCL ascii, binary or binary_compressed), ordered by the
+    /// number in their names; a `time` field gives the per-point times.
+    #[arg(long, value_name = "DIR")]
+    pub pcd: Option<PathBuf>,
+    /// With --pcd: sweep stamps, one line (s) a sweep in the directory's order (KITTI
+    /// `times.txt`); 10 Hz without it.
+    #[arg(long, requires = "pcd", conflicts_with_all = ["kitti", "mcap"], value_name = "FILE")]
+    pub times: Option<PathBuf>,
+    #[command(flatten)]
+    pub mcap: McapArgs,
+}
+
 /// `--mcap FILE [--topic T]`: a ROS 2 bag.
 #[derive(clap::Args)]
 pub struct McapArgs {
@@ -27,28 +52,32 @@ pub enum Input {
 }
 
 impl Input {
-    /// The input of `--kitti/--seq`, `--pcd` (with what the directory lacks) or `--mcap`
-    /// (with its ground truth); `None` when none is given.
+    /// The input of `--kitti/--seq`, `--pcd` (with `pcd`'s ground truth and calibration;
+    /// its times come from `--times`) or `--mcap` (with its ground truth); `None` when none
+    /// is given.
     pub fn from_args(
-        kitti: Option<&Path>,
-        seq: Option<&str>,
-        pcd: Option<(&Path, PcdOptions)>,
-        mcap: &McapArgs,
+        rec: &RecordingArgs,
+        pcd: PcdOptions,
         mcap_gt: GroundTruth,
     ) -> anyhow::Result<Option<Input>> {
-        if let Some(root) = kitti {
-            let seq = seq.context("--kitti needs --seq XX")?;
+        if let Some(root) = &rec.kitti {
+            let seq = rec.seq.as_deref().context("--kitti needs --seq XX")?;
             return Ok(Some(Input::Kitti {
-                root: root.to_path_buf(),
+                root: root.clone(),
                 seq: seq.to_string(),
             }));
         }
-        if let Some((dir, opts)) = pcd {
+        if let Some(dir) = &rec.pcd {
+            let opts = PcdOptions {
+                times: rec.times.clone(),
+                ..pcd
+            };
             return Ok(Some(Input::Pcd {
-                dir: dir.to_path_buf(),
+                dir: dir.clone(),
                 opts,
             }));
         }
+        let mcap = &rec.mcap;
         let Some(file) = &mcap.mcap else {
             return Ok(None);
         };

@@ -1,7 +1,6 @@
 //! `houghlo publish`: the LiDAR process. Streams a KITTI sequence, a PCD directory, a ROS 2
 //! bag or simulated sweeps into shared memory (iceoryx2) for `houghlo track`.
 
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use houghlo::Config;
@@ -12,7 +11,7 @@ use houghlo::sim::ScenePreset;
 use houghlo::source::{PcdOptions, SimSource, SweepSource};
 
 use super::args::{ConfigArg, DistortionArg, WindowArgs};
-use super::input::{Input, McapArgs};
+use super::input::{Input, RecordingArgs};
 
 #[derive(clap::Args)]
 #[command(
@@ -25,25 +24,10 @@ use super::input::{Input, McapArgs};
                time), each sent with its per-point times for the tracker's deskew"))
 )]
 pub struct Args {
-    /// KITTI odometry root (holds `sequences/XX/`); each `.bin` is read straight into the
-    /// shared-memory sample.
-    #[arg(long)]
-    pub kitti: Option<PathBuf>,
-    /// Sequence name with --kitti, e.g. 00.
-    // `requires` alone is not checked when the required argument conflicts with a present
-    // one (clap drops such requirements), so the conflicts are stated too.
-    #[arg(long, requires = "kitti", conflicts_with_all = ["pcd", "mcap"])]
-    pub seq: Option<String>,
-    /// Directory of `*.pcd` sweeps (PCL ascii, binary or binary_compressed), ordered by the
-    /// number in their names; a `time` field is sent as the per-point times.
-    #[arg(long, value_name = "DIR")]
-    pub pcd: Option<PathBuf>,
-    /// With --pcd: sweep stamps, one line (s) a sweep in the directory's order (KITTI
-    /// `times.txt`); 10 Hz without it.
-    #[arg(long, requires = "pcd", conflicts_with_all = ["kitti", "mcap"], value_name = "FILE")]
-    pub times: Option<PathBuf>,
+    /// The recording to publish (each KITTI `.bin` is read straight into the shared-memory
+    /// sample).
     #[command(flatten)]
-    pub mcap: McapArgs,
+    pub rec: RecordingArgs,
     /// Publish simulated sweeps (built-in route) instead of a recording.
     #[arg(long)]
     pub sim: bool,
@@ -120,18 +104,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     );
     let cfg = a.ipc.config()?;
     let window = a.window.window(None);
-    let pcd = a.pcd.as_deref().map(|dir| {
-        let opts = PcdOptions {
-            times: a.times.clone(),
-            ..PcdOptions::default()
-        };
-        (dir, opts)
-    });
     let input = Input::from_args(
-        a.kitti.as_deref(),
-        a.seq.as_deref(),
-        pcd,
-        &a.mcap,
+        &a.rec,
+        PcdOptions::default(),
         houghlo::rosbag::GroundTruth::None,
     )?;
     let mut source: Box<dyn SweepSource> = if let Some(input) = input {

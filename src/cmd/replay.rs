@@ -9,34 +9,21 @@ use houghlo::rosbag::GroundTruth;
 use houghlo::source::PcdOptions;
 
 use super::args::{ConfigArg, DeskewArg, JsonArg, SeedArg, WindowArgs};
-use super::input::{Input, McapArgs};
+use super::input::{Input, RecordingArgs};
 use super::offline::{self, Files};
 
 #[derive(clap::Args)]
-#[command(group(clap::ArgGroup::new("input").required(true).args(["kitti", "pcd", "mcap"])))]
+#[command(
+    group(clap::ArgGroup::new("input").required(true).args(["kitti", "pcd", "mcap"])),
+    mut_arg("kitti", |a| a.requires("seq")),
+)]
 pub struct Args {
-    /// KITTI odometry root (holds `sequences/XX/` and optionally `poses/XX.txt`); with --seq.
-    #[arg(long, requires = "seq")]
-    pub kitti: Option<PathBuf>,
-    /// Sequence name with --kitti, e.g. 00.
-    // `requires` alone is not checked when the required argument conflicts with a present
-    // one: clap drops such requirements, so the conflicts are stated too.
-    #[arg(long, requires = "kitti", conflicts_with_all = ["pcd", "mcap"])]
-    pub seq: Option<String>,
-    /// Directory of `*.pcd` sweeps (PCL ascii, binary or binary_compressed), ordered by the
-    /// number in their names; with --times, --gt, --calib.
-    #[arg(long, value_name = "DIR")]
-    pub pcd: Option<PathBuf>,
-    /// With --pcd: sweep stamps, one line (s) a sweep in the directory's order (KITTI
-    /// `times.txt`); 10 Hz without it.
-    #[arg(long, requires = "pcd", conflicts_with_all = ["kitti", "mcap"], value_name = "FILE")]
-    pub times: Option<PathBuf>,
+    #[command(flatten)]
+    pub rec: RecordingArgs,
     /// With --pcd: a KITTI calib.txt whose Tr maps the sensor to the ground truth's frame
     /// (cam0); without it Tr is the identity (poses in the sensor frame).
     #[arg(long, requires = "pcd", conflicts_with_all = ["kitti", "mcap"], value_name = "FILE")]
     pub calib: Option<PathBuf>,
-    #[command(flatten)]
-    pub mcap: McapArgs,
     /// Ground truth of --pcd or --mcap: a KITTI poses file, one line a sweep (sensor poses;
     /// with --pcd --calib, in the frame its Tr maps to).
     #[arg(long, conflicts_with = "kitti", value_name = "POSES")]
@@ -71,20 +58,17 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let cfg = a.deskew.apply(a.config.load()?);
-    let pcd = a.pcd.as_deref().map(|dir| {
-        let opts = PcdOptions {
-            times: a.times.clone(),
-            gt: a.gt.clone(),
-            calib: a.calib.clone(),
-        };
-        (dir, opts)
-    });
+    let pcd = PcdOptions {
+        gt: a.gt.clone(),
+        calib: a.calib.clone(),
+        ..PcdOptions::default()
+    };
     let mcap_gt = match (&a.gt_topic, &a.gt) {
         (Some(t), _) => GroundTruth::Topic(t.clone()),
         (None, Some(p)) => GroundTruth::Poses(p.clone()),
         (None, None) => GroundTruth::None,
     };
-    let input = Input::from_args(a.kitti.as_deref(), a.seq.as_deref(), pcd, &a.mcap, mcap_gt)?
+    let input = Input::from_args(&a.rec, pcd, mcap_gt)?
         .context("give --kitti DIR --seq XX, --pcd DIR or --mcap FILE")?;
     let mut src = input.open(a.window.window(None))?;
     if let Some(p) = &a.plot {
