@@ -627,17 +627,24 @@ fn ply_file() -> impl Strategy<Value = Lossy> {
                 h.push_str(&format!("property {t} {n}\n"));
             }
             h.push_str("end_header\n");
-            let mut b = h.into_bytes();
-            if format == "ascii" {
-                for row in nums.chunks(4) {
-                    b.extend_from_slice(row.join(" ").as_bytes());
-                    b.push(b'\n');
-                }
-            } else {
-                b.extend_from_slice(&raw);
-            }
-            Lossy(b)
+            with_body(h, (format == "ascii").then_some(4), &nums, &raw)
         })
+}
+
+/// A header followed by `nums` as text rows of `ascii` numbers each, or else by the `raw`
+/// bytes.
+fn with_body(header: String, ascii: Option<usize>, nums: &[String], raw: &[u8]) -> Lossy {
+    let mut b = header.into_bytes();
+    match ascii {
+        Some(per_row) => {
+            for row in nums.chunks(per_row) {
+                b.extend_from_slice(row.join(" ").as_bytes());
+                b.push(b'\n');
+            }
+        }
+        None => b.extend_from_slice(raw),
+    }
+    Lossy(b)
 }
 
 #[test]
@@ -727,16 +734,7 @@ fn pcd_file() -> impl Strategy<Value = Lossy> {
             h.push_str(&format!(
                 "WIDTH {count}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {count}\nDATA {data}\n"
             ));
-            let mut b = h.into_bytes();
-            if data == "ascii" {
-                for row in nums.chunks(3) {
-                    b.extend_from_slice(row.join(" ").as_bytes());
-                    b.push(b'\n');
-                }
-            } else {
-                b.extend_from_slice(&raw);
-            }
-            Lossy(b)
+            with_body(h, (data == "ascii").then_some(3), &nums, &raw)
         })
 }
 
