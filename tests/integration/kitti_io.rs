@@ -521,12 +521,7 @@ fn zero_frames_and_non_finite_distances_are_refused_by_name() {
             "must be a finite number",
         ),
     ] {
-        let o = std::process::Command::new(crate::common::houghlo_bin())
-            .args(args)
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success(), "{args:?}");
+        let err = crate::common::failed(&crate::common::houghlo(args));
         assert!(err.contains(flag) && err.contains(why), "{args:?}: {err}");
     }
 }
@@ -547,12 +542,7 @@ fn sequence_names_cannot_leave_their_directories() {
             "simulate", "--out", root_s, "--seq", "../x", "--frames", "2",
         ][..],
     ] {
-        let o = std::process::Command::new(crate::common::houghlo_bin())
-            .args(args)
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!o.status.success(), "{args:?}");
+        let err = crate::common::failed(&crate::common::houghlo(args));
         assert!(err.contains("sequence `../"), "{args:?}: {err}");
         assert!(err.contains("is not a plain name"), "{args:?}: {err}");
     }
