@@ -477,16 +477,18 @@ def publish_kitti(pub: HoughloPublisher, directory: str, rate_hz: float, pose_ti
             next_send = max(next_send + period, time.monotonic())
         seq = pub.send_loaned(sample, kept, stamp, flags)
         report["sent"] += 1
-        if period is None and pub.trackers() > 0:
-            if pub.wait_for_pose(seq, pose_timeout_s, got) is None:
+        # The queue is read before asking for trackers: a tracker that exits right after
+        # its last pose (`track --count`) leaves that pose waiting there.
+        if period is None:
+            if pub.wait_for_pose(seq, pose_timeout_s, got) is None and pub.trackers() > 0:
                 report["pose_timeouts"] += 1
                 print(f"no pose for sweep seq {seq} in time, sending the next anyway",
                       file=sys.stderr)
     if report["unreadable"] == len(scans):
         raise ValueError(f"{directory}: no sweep could be read")
     # The last sweeps' poses (rate > 0 does not wait per sweep).
-    if pub.seq > 0 and pub.trackers() > 0 and pub.last_pose_seq != pub.seq - 1:
-        if pub.wait_for_pose(pub.seq - 1, pose_timeout_s, got) is None:
+    if pub.seq > 0 and pub.last_pose_seq != pub.seq - 1:
+        if pub.wait_for_pose(pub.seq - 1, pose_timeout_s, got) is None and pub.trackers() > 0:
             report["pose_timeouts"] += 1
     return report
 
