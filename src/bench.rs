@@ -188,10 +188,17 @@ pub struct SubPercentiles {
     pub matching: Percentiles,
     pub voting: Percentiles,
     pub refit: Percentiles,
-    /// ICP runs, Gauss-Newton iterations and map correspondence searches per sweep.
+    /// ICP runs, Gauss-Newton iterations, accumulations that searched the map and the
+    /// source points searched (the rest reused their correspondence) per sweep.
     pub icp_runs: Percentiles,
     pub icp_iterations: Percentiles,
     pub icp_searches: Percentiles,
+    pub icp_searched_points: Percentiles,
+    /// Voxelised points, keypoints (described sweeps only) and correspondences (voted
+    /// sweeps only) per sweep.
+    pub voxel_count: Percentiles,
+    pub keypoint_count: Percentiles,
+    pub correspondence_count: Percentiles,
 }
 
 /// Everything one benchmark run measured. Its JSON form is the contract of
@@ -321,6 +328,11 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
         }
         None => None,
     };
+    // Counts that only some sweeps have (a tracked sweep has no keypoints).
+    let nonzero = |f: fn(&PoseEstimate) -> u32| {
+        let v: Vec<f64> = m.iter().map(f).filter(|&c| c > 0).map(f64::from).collect();
+        Percentiles::of(&v)
+    };
     let per = |x: u64| counting.then(|| x as f64 / measured as f64);
     let push_where = |voted: bool| {
         let v = m
@@ -359,6 +371,10 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
                 icp_runs: stage(|e| e.stages.icp_runs as f64),
                 icp_iterations: stage(|e| e.stages.icp_iterations as f64),
                 icp_searches: stage(|e| e.stages.icp_searches as f64),
+                icp_searched_points: stage(|e| e.stages.icp_searched_points as f64),
+                voxel_count: stage(|e| e.stages.voxels as f64),
+                keypoint_count: nonzero(|e| e.stages.keypoints),
+                correspondence_count: nonzero(|e| e.stages.correspondences),
             },
         },
         sweeps_per_s: measured as f64 / (total_ms / 1e3),
@@ -444,6 +460,13 @@ impl Report {
         row("  runs #", &sub.icp_runs);
         row("  iters #", &sub.icp_iterations);
         row("  searches #", &sub.icp_searches);
+        let k = |p: &Percentiles| Percentiles {
+            p50: p.p50 / 1e3,
+            p95: p.p95 / 1e3,
+            p99: p.p99 / 1e3,
+            max: p.max / 1e3,
+        };
+        row("  searched k#", &k(&sub.icp_searched_points));
         row("map", &st.map);
         row("push total", &self.latency_ms);
         let tracked = self.sweeps - self.voted_sweeps;
@@ -456,6 +479,9 @@ impl Report {
         if tracked > 0 {
             row(&format!("  tracked ({tracked})"), &self.latency_tracked_ms);
         }
+        row("voxels k#", &k(&sub.voxel_count));
+        row("keypoints k#", &k(&sub.keypoint_count));
+        row("matches k#", &k(&sub.correspondence_count));
         let _ = writeln!(
             s,
             "mean {:.2} ms, {:.1} sweeps/s, {:.1} % of sweeps over the {:.0} ms budget",

@@ -360,9 +360,9 @@ section! {
         /// Converged when an update is below both steps (rad, m).
         min_rot_step: f64 = 1e-4 => range(0, 1),
         min_trans_step: f64 = 1e-3 => range(0, 10),
-        /// An iteration after a step that moved every source point less than this (m)
-        /// keeps the previous correspondences instead of searching the map again.
-        reuse_within: f64 = 0.02 => range(0, 10),
+        /// A source point within this distance (m) of where its correspondence was
+        /// searched from (in this run) keeps it instead of searching the map again.
+        reuse_within: f64 = 0.01 => range(0, 10),
         pair: PairIcp = PairIcp::default() => section,
         map: MapIcp = MapIcp::default() => section,
     }

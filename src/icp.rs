@@ -40,8 +40,8 @@ pub struct IcpParams {
     pub weak_ratio: f64,
     /// The residual (`icp.map.cost`; a pair is always point-to-plane).
     pub cost: IcpCost,
-    /// After a step that moved every source point less than this (m), the next
-    /// accumulation keeps the correspondences (`icp.reuse_within`; 0 = always search).
+    /// A source point within this distance (m) of where its correspondence was searched
+    /// from in this run keeps it (`icp.reuse_within`; 0 = always search).
     pub reuse_within: f64,
 }
 
@@ -57,9 +57,11 @@ pub struct IcpResult {
     /// Source points used (after the stride).
     pub used: usize,
     pub iterations: usize,
-    /// Correspondence searches over the map (an iteration after a small step reuses the
-    /// previous ones; the final statistics count as one).
+    /// Accumulations that searched the map for at least one correspondence (the final
+    /// statistics count as one), and the points searched over all of them: a point
+    /// within `reuse_within` of where its correspondence was searched from reuses it.
     pub searches: usize,
+    pub searched_points: usize,
     pub converged: bool,
     /// Weighted Gauss-Newton information (J^T W J) of the last iteration: its eigenvalues
     /// show geometric degeneracy (rotation first, then translation).
@@ -125,6 +127,8 @@ struct Acc {
     b: Vector6<f64>,
     sq: f64,
     n: usize,
+    /// Points whose correspondence was searched in the map (the rest reused theirs).
+    searched: usize,
 }
 
 impl Acc {
@@ -134,6 +138,7 @@ impl Acc {
             b: Vector6::zeros(),
             sq: 0.0,
             n: 0,
+            searched: 0,
         }
     }
     fn add(mut self, o: Acc) -> Acc {
@@ -141,6 +146,7 @@ impl Acc {
         self.b += o.b;
         self.sq += o.sq;
         self.n += o.n;
+        self.searched += o.searched;
         self
     }
 }
@@ -154,19 +160,26 @@ struct Ctx<'a> {
     rot: Matrix3<f32>,
     tr: Vector3<f32>,
     max_d: f32,
+    /// A correspondence searched from within this distance (squared, m^2) of a point's
+    /// position is reused (`icp.reuse_within`).
+    reuse2: f32,
     k2: f64,
 }
 
-/// A source point's map correspondence: the nearest map point and its normal.
+/// A source point's map correspondence: the nearest map point and its normal to the map
+/// position `at` the search was made from (none found within the radius: `found` false).
 #[derive(Clone, Copy, Debug)]
 struct Match {
+    at: Point,
     q: Point,
     n: Normal,
     found: bool,
 }
 
 impl Match {
+    /// Not searched yet: no position is within reach of `at`.
     const NONE: Match = Match {
+        at: Point::new(f32::INFINITY, f32::INFINITY, f32::INFINITY),
         q: Point::new(0.0, 0.0, 0.0),
         n: Normal::new(0.0, 0.0, 0.0),
         found: false,
@@ -174,28 +187,30 @@ impl Match {
 }
 
 /// Accumulates the normal equations of the used source points `range`, whose
-/// correspondences `matches` (one per point of the range) are searched anew in the map
-/// when `search`, else reused.
-fn accumulate(
-    ctx: &Ctx,
-    range: std::ops::Range<usize>,
-    matches: &mut [Match],
-    search: bool,
-) -> Acc {
+/// correspondences `matches` (one per point of the range) are reused where the point is
+/// within `reuse_within` of where its correspondence was searched from, else searched
+/// anew in the map.
+fn accumulate(ctx: &Ctx, range: std::ops::Range<usize>, matches: &mut [Match]) -> Acc {
     let mut acc = Acc::zero();
     let max_d2 = ctx.max_d * ctx.max_d;
     for (i, m) in range.zip(matches.iter_mut()) {
         let p = &ctx.src[i * ctx.stride];
         let pp = Point::from(ctx.rot * p.coords + ctx.tr);
+        let search = (pp - m.at).norm_squared() >= ctx.reuse2;
         if search {
-            *m = ctx
-                .map
-                .nearest(&pp, ctx.max_d)
-                .map_or(Match::NONE, |nb| Match {
+            acc.searched += 1;
+            *m = ctx.map.nearest(&pp, ctx.max_d).map_or(
+                Match {
+                    at: pp,
+                    ..Match::NONE
+                },
+                |nb| Match {
+                    at: pp,
                     q: nb.point,
                     n: nb.normal,
                     found: true,
-                });
+                },
+            );
         }
         // A reused correspondence is held to the same radius as a searched one.
         if !m.found || (!search && (pp - m.q).norm_squared() > max_d2) {
@@ -275,17 +290,16 @@ fn accumulate_par(
     ctx: &Ctx,
     range: std::ops::Range<usize>,
     matches: &mut [Match],
-    search: bool,
     parts: usize,
 ) -> Acc {
     if parts <= 1 || range.len() < 512 {
-        return accumulate(ctx, range, matches, search);
+        return accumulate(ctx, range, matches);
     }
     let mid = range.start + range.len() * (parts / 2) / parts;
     let (lo, hi) = matches.split_at_mut(mid - range.start);
     let (a, b) = rayon::join(
-        || accumulate_par(ctx, range.start..mid, lo, search, parts / 2),
-        || accumulate_par(ctx, mid..range.end, hi, search, parts - parts / 2),
+        || accumulate_par(ctx, range.start..mid, lo, parts / 2),
+        || accumulate_par(ctx, mid..range.end, hi, parts - parts / 2),
     );
     a.add(b)
 }
@@ -340,12 +354,6 @@ impl Icp {
     }
 }
 
-/// How far (m) the step `(w, v)` applied at `pose` moves a source point at most, for source
-/// points within `reach` m of the source origin: `w x p' + v` with `p' = R p + t`.
-fn step_reach(pose: &Pose, w: &Vector3<f64>, v: &Vector3<f64>, reach: f64) -> f64 {
-    w.norm() * reach + (w.cross(&pose.translation.vector) + v).norm()
-}
-
 fn align(
     map: &VoxelMap,
     src: &[Point],
@@ -360,10 +368,12 @@ fn align(
     if used < 6 || map.is_empty() {
         return res;
     }
+    // Correspondences are reused within a run only: the next run's points (a second
+    // deskew moved them, or another sweep) and map may differ, and a polish that starts
+    // from reused correspondences would converge on them instead of refining.
     let matches = &mut matches[..used];
-    let reach = (0..used)
-        .map(|i| src[i * stride].coords.norm())
-        .fold(0.0f32, f32::max) as f64;
+    matches.fill(Match::NONE);
+    let reuse = p.reuse_within as f32;
     let base = Ctx {
         map,
         src,
@@ -375,6 +385,7 @@ fn align(
         rot: Matrix3::identity(),
         tr: Vector3::zeros(),
         max_d: (p.max_distance.min(map.voxel_size())) as f32,
+        reuse2: reuse * reuse,
         k2: p.kernel * p.kernel,
     };
     // A point's search costs what its neighbourhood holds (near the sensor the map's voxels
@@ -387,18 +398,14 @@ fn align(
         1
     };
     let mut pose = *init;
-    let mut search = true;
     for it in 0..p.max_iterations {
-        let acc = accumulate_par(&base.at(&pose), 0..used, matches, search, parts);
+        let acc = accumulate_par(&base.at(&pose), 0..used, matches, parts);
         res.iterations = it + 1;
-        res.searches += search as usize;
+        res.count_searches(&acc);
         res.information = acc.h;
         let Some((w, v)) = solve_step(&acc) else {
-            search = true;
             break;
         };
-        // Near convergence the nearest map points stay the same: no new search.
-        search = step_reach(&pose, &w, &v, reach) >= p.reuse_within;
         pose = apply_step(&pose, &w, &v);
         if w.norm() < p.min_rot_step && strong_part(&acc.h, &v, p.weak_ratio) < p.min_trans_step {
             res.converged = true;
@@ -407,8 +414,8 @@ fn align(
     }
     res.pose = pose;
     // The statistics describe the returned pose, not the last linearisation point.
-    let acc = accumulate_par(&base.at(&pose), 0..used, matches, search, parts);
-    res.searches += search as usize;
+    let acc = accumulate_par(&base.at(&pose), 0..used, matches, parts);
+    res.count_searches(&acc);
     res.inliers = acc.n;
     res.residual = if acc.n > 0 {
         (acc.sq / acc.n as f64).sqrt()
@@ -419,6 +426,11 @@ fn align(
 }
 
 impl IcpResult {
+    fn count_searches(&mut self, acc: &Acc) {
+        self.searches += (acc.searched > 0) as usize;
+        self.searched_points += acc.searched;
+    }
+
     /// The result of no iteration: `init` unchanged, nothing matched.
     fn unsolved(init: &Pose, used: usize) -> IcpResult {
         IcpResult {
@@ -428,6 +440,7 @@ impl IcpResult {
             used,
             iterations: 0,
             searches: 0,
+            searched_points: 0,
             converged: false,
             information: Matrix6::zeros(),
         }
@@ -556,7 +569,9 @@ mod tests {
             a.iterations + 1,
             "no reuse without reuse_within"
         );
+        assert_eq!(a.searched_points, a.used * a.searches);
         assert!(b.searches < a.searches, "{} vs {}", b.searches, a.searches);
+        assert!(b.searched_points < a.searched_points, "{b:?}");
         for r in [&a, &b] {
             let err = (r.pose.translation.vector - truth.translation.vector).norm();
             assert!(err < 1e-3, "{err}");

@@ -177,12 +177,18 @@ pub struct StageTimes {
     pub matching_ms: f64,
     pub voting_ms: f64,
     pub refit_ms: f64,
-    /// Scan-to-map and pairwise ICP runs, their Gauss-Newton iterations and their
-    /// correspondence searches over the map (an iteration near convergence reuses the
-    /// previous correspondences).
+    /// Scan-to-map and pairwise ICP runs, their Gauss-Newton iterations, the iterations
+    /// that searched the map and the source points searched (a point near where its
+    /// correspondence was found reuses it).
     pub icp_runs: u32,
     pub icp_iterations: u32,
     pub icp_searches: u32,
+    pub icp_searched_points: u32,
+    /// The sweep's size in work: voxelised points, keypoints (0 when not described: a
+    /// tracked sweep) and the most correspondences a vote of it matched.
+    pub voxels: u32,
+    pub keypoints: u32,
+    pub correspondences: u32,
 }
 
 impl StageTimes {
@@ -196,6 +202,7 @@ impl StageTimes {
         self.icp_runs += 1;
         self.icp_iterations += r.iterations as u32;
         self.icp_searches += r.searches as u32;
+        self.icp_searched_points += r.searched_points as u32;
     }
 }
 
@@ -574,7 +581,9 @@ impl Odometry {
         // one's target): describing it now spares that vote describing two sweeps.
         if self.cfg.vote == VoteWhen::Always || !self.prior_trusted {
             self.reg.describe(slot);
+            stages.keypoints = slot.features.index.len() as u32;
         }
+        stages.voxels = slot.cloud.len() as u32;
         // The deskew took the first `capacity.max_points` points: the rest still counts.
         slot.stats.truncated += sweep.points.len() - d.points.len();
         slot.stats.input = sweep.points.len();
@@ -874,6 +883,7 @@ impl Odometry {
             st.spfh_ms += t.spfh_ms;
             st.fpfh_ms += t.fpfh_ms;
         }
+        st.keypoints = self.slots[self.cur].features.index.len() as u32;
     }
 
     /// A Hough vote of the current sweep against the target, relative to `prior` when
@@ -882,6 +892,7 @@ impl Odometry {
         let (src, tgt) = (&self.slots[self.cur], &self.slots[1 - self.cur]);
         let report = timed(&mut st.vote_ms, || self.reg.register(src, tgt, prior));
         st.add_vote(&report.time_ms);
+        st.correspondences = st.correspondences.max(report.vote.correspondences as u32);
         let cfg = &self.cfg;
         let agrees =
             |t: &Pose| prior.is_none_or(|p| motion::difference(p, t).0 <= cfg.max_prior_deviation);
