@@ -251,7 +251,7 @@ impl Preprocessor {
 impl VoxelSums {
     fn new(max_voxels: usize) -> VoxelSums {
         VoxelSums {
-            voxels: FixedTable::new(max_voxels),
+            voxels: FixedTable::for_cells(max_voxels),
             keys: Vec::with_capacity(max_voxels),
             sums: Vec::with_capacity(max_voxels),
             counts: Vec::with_capacity(max_voxels),
@@ -721,7 +721,7 @@ impl NeighbourGrid {
     /// Storage for up to `max_points` points.
     pub fn new(max_points: usize) -> NeighbourGrid {
         NeighbourGrid {
-            cells: FixedTable::new(max_points),
+            cells: FixedTable::for_cells(max_points),
             cell_of: Vec::with_capacity(max_points),
             start: Vec::with_capacity(max_points + 1),
             fill: Vec::with_capacity(max_points + 1),

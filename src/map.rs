@@ -94,7 +94,7 @@ impl VoxelMap {
             per_voxel,
             min_spacing2: voxel * voxel / per_voxel as f32,
             capacity,
-            index: FixedTable::new(capacity),
+            index: FixedTable::for_cells(capacity),
             vox_key: Vec::with_capacity(capacity),
             vox_count: Vec::with_capacity(capacity),
             vox_stamp: Vec::with_capacity(capacity),

@@ -17,6 +17,22 @@ use nalgebra::Point3;
 /// The key no entry may have: it marks an empty slot.
 const EMPTY: u64 = u64::MAX;
 
+/// Slots of a cell block's run in a [`FixedTable::for_cells`] table: 2 x 2 x 2 cells.
+const BLOCK_BITS: u32 = 3;
+const BLOCK_SLOTS: usize = 1 << BLOCK_BITS;
+/// The bits of a [`VoxelKey`] that tell the cells of one block apart: the lowest of each
+/// coordinate field.
+const CELL_IN_BLOCK: u64 = (1 << (2 * FIELD_BITS)) | (1 << FIELD_BITS) | 1;
+
+/// Fibonacci hashing (Knuth): `k * 2^64 / phi`, whose top bits are the home. The key is
+/// first folded onto itself (`k ^ k >> 32`, a bijection) so that its high bits, which a
+/// product only carries upwards, also reach the low bits of the product and with them
+/// every bit of the home slot.
+#[inline]
+fn scatter(key: u64) -> u64 {
+    (key ^ (key >> 32)).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
 /// A new key was refused because the table holds `capacity()` entries.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct TableFull;
@@ -59,6 +75,8 @@ pub struct FixedTable {
     shift: u32,
     mask: usize,
     max_entries: usize,
+    /// Keys are [`VoxelKey`]s homed by cell blocks (see [`FixedTable::for_cells`]).
+    cells: bool,
 }
 
 impl FixedTable {
@@ -79,7 +97,22 @@ impl FixedTable {
             shift: 64 - size.trailing_zeros(),
             mask: size - 1,
             max_entries,
+            cells: false,
         }
+    }
+
+    /// A table of at most `max_entries` [`VoxelKey`] keys whose homes keep neighbours
+    /// together: the 2 x 2 x 2 cells of a block share a hashed run of 8 slots (one cache
+    /// line of keys), each cell at its own offset in it. A neighbour search looks up the
+    /// cells around a point, which then miss the cache once a block instead of once a
+    /// cell (scattered homes made the first key load of those lookups ICP's hot spot:
+    /// BENCHMARKS.md). Any u64 but the empty mark is still a valid key; others just get
+    /// no locality.
+    pub fn for_cells(max_entries: usize) -> FixedTable {
+        // At least two blocks of slots, so the block hash's shift stays below 64.
+        let mut t = FixedTable::new(max_entries.max(BLOCK_SLOTS));
+        t.cells = true;
+        t
     }
 
     /// Entries the table can hold (fixed at construction).
@@ -107,13 +140,18 @@ impl FixedTable {
         self.used.clear();
     }
 
-    /// Fibonacci hashing (Knuth): the top bits of `k * 2^64 / phi`. The key is first folded
-    /// onto itself (`k ^ k >> 32`, a bijection) so that its high bits, which a product
-    /// only carries upwards, also reach the low bits of the product and with them every
-    /// bit of the home slot.
+    /// The slot a key's probe starts at: [`scatter`]'s top bits, or for a cell table the
+    /// block's run and the cell's offset in it.
     #[inline]
     fn home(&self, key: u64) -> usize {
-        ((key ^ (key >> 32)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> self.shift) as usize
+        if !self.cells {
+            return (scatter(key) >> self.shift) as usize;
+        }
+        // The lowest bit of each coordinate field picks the slot within the block's run.
+        let block = key & !CELL_IN_BLOCK;
+        let local =
+            ((key >> (2 * FIELD_BITS - 2)) & 4) | ((key >> (FIELD_BITS - 1)) & 2) | (key & 1);
+        (((scatter(block) >> (self.shift + BLOCK_BITS)) << BLOCK_BITS) | local) as usize
     }
 
     /// `Ok(slot of key)` or `Err(first empty slot of its probe sequence)`. The table is at
@@ -408,24 +446,46 @@ mod tests {
     /// chosen to share one home slot.
     #[test]
     fn remove_keeps_every_other_key_findable() {
-        for (cap, pool, forced) in [(4usize, 12u64, false), (8, 40, false), (32, 100, false)]
+        let cases = [(4usize, 12u64, false), (8, 40, false), (32, 100, false)]
             .into_iter()
-            .chain([(8, 24, true), (32, 64, true)])
-        {
-            let mut t = FixedTable::new(cap);
-            let mut state = cap as u64 * 1000 + pool;
+            .chain([(8, 24, true), (32, 64, true)]);
+        // Both homings; a cell table's keys are cells of a small box, so blocks fill up
+        // and the runs of different blocks collide.
+        for ((cap, pool, forced), cells) in cases.flat_map(|c| [(c, false), (c, true)]) {
+            let mut t = if cells {
+                FixedTable::for_cells(cap)
+            } else {
+                FixedTable::new(cap)
+            };
+            let cap = t.capacity();
+            let mut state = cap as u64 * 1000 + pool + cells as u64;
+            let random_key = |state: &mut u64| {
+                if cells {
+                    // A wider box for the keys that share a home (few cells of a box do).
+                    let side = if forced { 32 } else { 8 };
+                    let c = |s: &mut u64| (next(s) % side) as i32 - side as i32 / 2;
+                    VoxelKey::from_cell([c(state), c(state), c(state)])
+                        .unwrap()
+                        .key()
+                } else {
+                    next(state) >> 1
+                }
+            };
             // The key pool: arbitrary keys, or keys whose home is slot 0 or 1 (one long
             // cluster that wraps around the end of the slot array).
             let keys: Vec<u64> = if forced {
                 let last = t.mask;
+                let mut seen = std::collections::HashSet::new();
                 (0u64..)
-                    .map(|_| next(&mut state) >> 1)
-                    .filter(|&k| [0, 1, last].contains(&t.home(k)))
+                    .take(1_000_000)
+                    .map(|_| random_key(&mut state))
+                    .filter(|&k| [0, 1, last].contains(&t.home(k)) && seen.insert(k))
                     .take(pool as usize)
                     .collect()
             } else {
-                (0..pool).map(|_| next(&mut state) >> 1).collect()
+                (0..pool).map(|_| random_key(&mut state)).collect()
             };
+            assert_eq!(keys.len(), pool as usize, "cap {cap} cells {cells}");
             let mut map: HashMap<u64, u32> = HashMap::new();
             let mut order: Vec<u64> = Vec::new();
             for step in 0..20_000 {
@@ -466,6 +526,33 @@ mod tests {
                 assert_eq!(e, want, "step {step}");
             }
         }
+    }
+
+    #[test]
+    fn a_cell_tables_blocks_share_a_run_of_slots() {
+        let t = FixedTable::for_cells(1000);
+        for base in [[0, 0, 0], [-6, 10, 2], [400, -12, -8]] {
+            let homes: Vec<usize> = (0..8)
+                .map(|i| {
+                    let c = [
+                        base[0] + (i >> 2),
+                        base[1] + ((i >> 1) & 1),
+                        base[2] + (i & 1),
+                    ];
+                    t.home(VoxelKey::from_cell(c).unwrap().key())
+                })
+                .collect();
+            let run = homes[0] / BLOCK_SLOTS;
+            assert!(homes.iter().all(|h| h / BLOCK_SLOTS == run), "{homes:?}");
+            let mut offsets: Vec<usize> = homes.iter().map(|h| h % BLOCK_SLOTS).collect();
+            offsets.sort();
+            assert_eq!(offsets, (0..BLOCK_SLOTS).collect::<Vec<_>>());
+        }
+        // The next block over starts another run (one of 256 runs: equal by chance only
+        // if the hash were broken for these keys).
+        let run = |c| t.home(VoxelKey::from_cell(c).unwrap().key()) / BLOCK_SLOTS;
+        assert_ne!(run([0, 0, 0]), run([2, 0, 0]));
+        assert_ne!(run([0, 0, 0]), run([0, 0, 2]));
     }
 
     #[test]
