@@ -159,10 +159,15 @@ impl Route {
         if source_index.is_empty() {
             return Err(Error::Input("no frames selected (--frames 0?)".into()));
         }
-        let poses: Vec<Isometry3<f64>> = source_index.iter().map(|&i| all[i]).collect();
         let first = source_index[0];
         let last = *source_index.last().unwrap();
         let path = scene_path(&all, first, last, margin);
+        // The built-in route's car sways on its suspension, as a real one does (a KITTI
+        // trajectory has its own); the scene along it does not depend on that.
+        if *src == TrajectorySource::Builtin {
+            all = with_body_motion(&all);
+        }
+        let poses: Vec<Isometry3<f64>> = source_index.iter().map(|&i| all[i]).collect();
         let velocity = source_index
             .iter()
             .map(|&i| central_velocity(&all, i))
@@ -309,6 +314,38 @@ fn scene_path(all: &[Isometry3<f64>], first: usize, last: usize, margin: f64) ->
     pts.iter().map(|v| [v.x, v.y, v.z]).collect()
 }
 
+/// Height (m) of the sensor above the centre the body sways about.
+const SWAY_LEVER_M: f64 = 1.5;
+
+/// The car body's sway on its suspension at time `t` (s): roll, pitch and a little yaw of
+/// a few milliradians at 1-3 Hz, and a centimetre of heave. A constant-velocity prediction
+/// misses such motion by milliradians a sweep, as it misses a real car's; without it the
+/// route flattered ICP, which converged in fewer iterations than on real raw sweeps
+/// (BENCHMARKS.md, "Simulated against real sweeps").
+///
+/// The body turns about a centre [`SWAY_LEVER_M`] below the roof-mounted sensor, which so
+/// moves too. The route's scene is built along the poses without it (see
+/// [`Route::load`]).
+fn body_motion(t: f64) -> Isometry3<f64> {
+    let wave = |amp: f64, hz: f64, phase: f64| amp * (std::f64::consts::TAU * hz * t + phase).sin();
+    let roll = wave(0.003, 1.3, 0.0) + wave(0.0015, 2.3, 1.0);
+    let pitch = wave(0.003, 1.7, 0.5) + wave(0.0015, 2.9, 2.0);
+    let yaw = wave(0.0015, 1.1, 1.5);
+    let heave = wave(0.01, 1.5, 0.3);
+    let body = UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+    let lever = Vector3::new(0.0, 0.0, SWAY_LEVER_M);
+    let shift = body * lever - lever + Vector3::new(0.0, 0.0, heave);
+    Isometry3::from_parts(Translation3::from(shift), body)
+}
+
+/// `poses` (10 Hz) with the body's sway of [`body_motion`] added to each.
+fn with_body_motion(poses: &[Isometry3<f64>]) -> Vec<Isometry3<f64>> {
+    let first = body_motion(0.0).inverse();
+    (poses.iter().enumerate())
+        .map(|(i, p)| p * first * body_motion(i as f64 * SOURCE_DT))
+        .collect()
+}
+
 /// The built-in route at 10 Hz: about 600 m of streets with left and right turns of
 /// different radii, an S-bend, speed changes and a hill (about +-4 m), in the velodyne
 /// convention (x forward, y left, z up), starting at the origin.
@@ -375,4 +412,34 @@ pub fn builtin_route() -> Vec<Isometry3<f64>> {
     }
     let first_inv = poses[0].inverse();
     poses.iter().map(|p| first_inv * p).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The built-in route's sway makes a constant-velocity prediction miss each sweep's
+    /// rotation by milliradians, as on real raw sweeps (2-6 mrad on kitti-raw-22); the path
+    /// the scene is built along is the one without it.
+    #[test]
+    fn the_builtin_car_sways_and_its_scene_path_does_not() {
+        let route = Route::load(&TrajectorySource::Builtin, 0, Some(200), 1, 30.0, false).unwrap();
+        let p = &route.poses;
+        let misses: Vec<f64> = (2..p.len())
+            .map(|k| {
+                let predicted = p[k - 1] * (p[k - 2].inverse() * p[k - 1]);
+                predicted.rotation.angle_to(&p[k].rotation)
+            })
+            .collect();
+        let mean = misses.iter().sum::<f64>() / misses.len() as f64;
+        assert!(
+            (1e-3..1e-2).contains(&mean),
+            "mean rotation miss {mean} rad"
+        );
+        let plain = builtin_route();
+        let last = route.source_index[route.source_index.len() - 1];
+        assert_eq!(route.path, scene_path(&plain, 0, last, 30.0));
+        // The first pose stays the origin: the world frame is the first sensor frame.
+        assert!(p[0].translation.vector.norm() < 1e-12 && p[0].rotation.angle() < 1e-12);
+    }
 }
