@@ -837,11 +837,20 @@ fn published_times_round_trip_exactly_and_poses_report_the_deskew() {
             p.deskewed()
         );
     }
-    assert!(
-        poses.iter().any(|p| p.deskewed() == Deskewed::Prior),
-        "{:?}",
-        poses.iter().map(|p| p.deskewed()).collect::<Vec<_>>()
-    );
+    // And each pose carries what the odometry decided: the same sweeps in process give
+    // the same deskew, sweep by sweep.
+    let mut odo = houghlo::Odometry::new(&cfg).unwrap();
+    let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
+    let mut source = SimSource::from_spec(&spec).unwrap();
+    let run = houghlo::pipeline::run(&mut odo, &mut source, &mut buf, &mut |_, _, _| Ok(()));
+    let local: Vec<Deskewed> = run
+        .unwrap()
+        .estimates
+        .iter()
+        .map(|e| e.health.deskew)
+        .collect();
+    let sent: Vec<Deskewed> = poses.iter().map(|p| p.deskewed()).collect();
+    assert_eq!(sent, local);
 }
 
 /// Crafted time blocks: outside the sample, over the points, of the wrong count. Each is
