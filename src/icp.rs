@@ -331,12 +331,21 @@ impl Icp {
         normals: &[Normal],
         init: &Pose,
     ) -> IcpResult {
-        align(map, src, normals, init, &self.params, &mut self.matches)
+        align(
+            map,
+            src,
+            normals,
+            init,
+            &self.params,
+            true,
+            &mut self.matches,
+        )
     }
 
-    /// [`align`](Self::align), converged at `scale` times the configured steps: a first
-    /// pass that a second run refines (after the second deskew), where iterating to a
-    /// millimetre would only be repeated. Allocates nothing.
+    /// [`align`](Self::align), converged at `scale` times the configured steps and without
+    /// checking the convergence on fresh correspondences: a first pass that a second run
+    /// refines (after the second deskew), where iterating to a millimetre would only be
+    /// repeated. Allocates nothing.
     pub fn align_loose(
         &mut self,
         map: &VoxelMap,
@@ -350,7 +359,7 @@ impl Icp {
             min_trans_step: self.params.min_trans_step * scale,
             ..self.params.clone()
         };
-        align(map, src, normals, init, &p, &mut self.matches)
+        align(map, src, normals, init, &p, false, &mut self.matches)
     }
 }
 
@@ -360,6 +369,7 @@ fn align(
     normals: &[Normal],
     init: &Pose,
     p: &IcpParams,
+    verify: bool,
     matches: &mut [Match],
 ) -> IcpResult {
     let stride = src.len().div_ceil(p.max_points.max(1)).max(1);
@@ -398,8 +408,19 @@ fn align(
         1
     };
     let mut pose = *init;
+    let mut fresh = false;
     for it in 0..p.max_iterations {
-        let acc = accumulate_par(&base.at(&pose), 0..used, matches, parts);
+        let ctx = base.at(&pose);
+        // A forced accumulation searches every point (no point is within -1 of its search).
+        let ctx = if fresh {
+            Ctx {
+                reuse2: -1.0,
+                ..ctx
+            }
+        } else {
+            ctx
+        };
+        let acc = accumulate_par(&ctx, 0..used, matches, parts);
         res.iterations = it + 1;
         res.count_searches(&acc);
         res.information = acc.h;
@@ -407,10 +428,17 @@ fn align(
             break;
         };
         pose = apply_step(&pose, &w, &v);
-        if w.norm() < p.min_rot_step && strong_part(&acc.h, &v, p.weak_ratio) < p.min_trans_step {
+        let small =
+            w.norm() < p.min_rot_step && strong_part(&acc.h, &v, p.weak_ratio) < p.min_trans_step;
+        // A small step solved mostly from reused correspondences re-solves the last
+        // problem: along a direction only a few features constrain (a tunnel's axis) each
+        // such step is small while fresh correspondences would keep the sweep sliding
+        // towards its true pose. Only a step from fresh ones shows convergence.
+        if small && (!verify || 2 * acc.searched >= used) {
             res.converged = true;
             break;
         }
+        fresh = small;
     }
     res.pose = pose;
     // The statistics describe the returned pose, not the last linearisation point.

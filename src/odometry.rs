@@ -370,18 +370,30 @@ impl Health {
 
 /// Whether candidate `b` (from the global vote) beats `a` (from the prior vote): a healthy
 /// ICP beats a failed one, a measured motion one that kept the prior along a weak
-/// direction, else the larger inlier fraction wins.
+/// direction, else the clearly larger inlier fraction wins, and between fractions within
+/// [`INLIER_TIE`] the smaller residual. In a scene that repeats itself (a tunnel's lamps
+/// and segments) a pose one period off fits almost as well: both fractions are near 1,
+/// and their difference is noise where the residual is not.
 fn better(a: &Candidate, b: &Candidate) -> bool {
     let rank = |c: &Candidate| match c.status {
         Status::Fallback => 0,
         _ if !c.measured() => 1,
         _ => 2,
     };
+    let (ha, hb) = (&a.health, &b.health);
     match rank(b).cmp(&rank(a)) {
-        std::cmp::Ordering::Equal => b.health.icp_inlier_ratio > a.health.icp_inlier_ratio,
+        std::cmp::Ordering::Equal
+            if (hb.icp_inlier_ratio - ha.icp_inlier_ratio).abs() <= INLIER_TIE =>
+        {
+            hb.icp_residual < ha.icp_residual
+        }
+        std::cmp::Ordering::Equal => hb.icp_inlier_ratio > ha.icp_inlier_ratio,
         o => o.is_gt(),
     }
 }
+
+/// Inlier fractions of two candidates this close are a tie (see [`better`]).
+const INLIER_TIE: f32 = 0.02;
 
 impl Candidate {
     /// The motion was measured (by ICP, and along weak directions by the vote): it may
@@ -1167,6 +1179,31 @@ fn weak_estimate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_global_candidate_needs_a_clearly_larger_inlier_fraction_or_a_better_fit() {
+        let c = |status, inliers: f32, residual: f32| Candidate {
+            pose: Isometry3::identity(),
+            status,
+            health: Health {
+                icp_inlier_ratio: inliers,
+                icp_residual: residual,
+                ..Health::default()
+            },
+        };
+        let prior = c(Status::Ok, 0.95, 0.06);
+        // Clearly more inliers wins, whatever the residual.
+        assert!(better(&prior, &c(Status::Ok, 0.99, 0.08)));
+        assert!(!better(&prior, &c(Status::Ok, 0.90, 0.01)));
+        // Within the tie, the better fit wins either way.
+        assert!(!better(&prior, &c(Status::Ok, 0.96, 0.061)));
+        assert!(better(&prior, &c(Status::Ok, 0.94, 0.059)));
+        // A measured motion beats a fallback, whatever the fit.
+        assert!(better(
+            &c(Status::Fallback, 0.99, 0.01),
+            &c(Status::Ok, 0.5, 0.2)
+        ));
+    }
 
     #[test]
     fn weak_direction_without_a_vote_keeps_the_prior() {

@@ -166,3 +166,23 @@ fn sparse_road_is_flagged_and_coasts_on_the_prior() {
         "max position error {err} m, prior alone {prior_err} m"
     );
 }
+
+#[test]
+fn tunnel_at_speed_does_not_slide() {
+    // KITTI 01 from frame 100 through the tunnel preset: 2.1-2.7 m a sweep between smooth
+    // walls, the axis fixed only by the tunnel's curve, lamps every 20-30 m and rare
+    // niches. ICP used to stop short along the axis a little every sweep (small steps on
+    // reused correspondences looked converged) and the shortfall went into the velocity:
+    // the estimate slid towards standing still (70 % over 300 sweeps), and a global vote
+    // one lamp spacing off then won a tie of inlier fractions.
+    let Some(d) = drive(ScenePreset::Tunnel, 100, 120) else {
+        return;
+    };
+    let est = track(&d, &Config::default(), true);
+    let len = path_length(&d.gt);
+    let err = max_position_error(&est, &d.gt);
+    eprintln!("tunnel 01 from 100: max position error {err:.3} m over {len:.1} m");
+    assert!(len > 280.0, "the stretch is at speed: {len} m");
+    // Without the check on fresh correspondences: 2.2 % (BENCHMARKS.md).
+    assert!(err < 0.015 * len, "max position error {err} m over {len} m");
+}
