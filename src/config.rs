@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::deskew::{DeskewMode, Spin};
 use crate::error::{Error, Result, one_line};
-pub use crate::hough::RefineMode;
+pub use crate::hough::{RefineMode, Sampler};
 
 /// Declares a config section: a struct whose every field is one key, written once as
 /// `name: Type = default => check,` under its doc comment. `check` is `range(lo, hi)`
@@ -141,6 +141,11 @@ section! {
         /// Bins of the sparse Hough table (per worker, a power of two). A vote for a new bin
         /// when the table is full is dropped and counted, never the table grown.
         hough_bins: usize = 1 << 16 => range(16, 64e6),
+        /// Neighbours the graph sampler's compatibility graph stores per vote (each edge
+        /// in both its rows; `crate::compat`). Rows that do not fit keep their
+        /// lowest-indexed neighbours; the rest are dropped and counted. Allocated only when
+        /// a vote mode uses `sampler = "graph"`.
+        graph_edges: usize = 4_000_000 => range(0, 1e9),
         /// Voxels of the odometry's local map; the oldest are evicted first.
         map_voxels: usize = 300_000 => range(16, 64e6),
         /// Heap budget (MB, 10^6 bytes) the capacities may take together
@@ -306,9 +311,16 @@ section! {
         /// Triangles with an edge shorter than this (x v) in either cloud are rejected
         /// (longer edges: stabler rotations).
         min_edge: f64 = 1.5 => range(0, 1000),
-        /// Triplets drawn (most fail the tuple test; only passing ones are stored, up to
-        /// `capacity.max_triplets`).
+        /// Triplets drawn by the uniform sampler (most fail the tuple test; only passing
+        /// ones are stored, up to `capacity.max_triplets`).
         triplets: usize = 1_000_000 => range(0, 1e9),
+        /// How triplets are drawn: `"uniform"` (`triplets` uniform triples, the tuple test
+        /// rejects most) or `"graph"` (`graph_triplets` triangles of the correspondences'
+        /// compatibility graph, which all pass it; the graph costs
+        /// `capacity.graph_edges`).
+        sampler: Sampler = Sampler::Uniform,
+        /// Triplets drawn by the graph sampler (a draw passes when its third edge does).
+        graph_triplets: usize = 200_000 => range(0, 1e9),
     }
 }
 

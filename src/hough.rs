@@ -34,6 +34,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::cloud::Point;
+use crate::compat::CompatGraph;
 use crate::geometry::{Pose, from_rotvec, rotvec, triplet_transform};
 use crate::table::FixedTable;
 
@@ -61,6 +62,8 @@ pub struct HoughParams {
     pub min_edge: f32,
     /// Triplets drawn per vote (at most the capacity given to [`Hough::new`]).
     pub triplets: usize,
+    /// How the triplets are drawn.
+    pub sampler: Sampler,
     pub seed: u64,
     /// How the bins are scored before the peak is taken.
     pub refine: RefineMode,
@@ -88,6 +91,19 @@ pub enum RefineMode {
     /// The learned scorer ([`LearnedScorer`]) on the global vote; a vote relative to a
     /// prior keeps the Gaussian smoothing.
     Learned,
+}
+
+/// How a vote draws its triplets (`hough.global.sampler`, `hough.prior.sampler`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Sampler {
+    /// Three correspondences uniformly at random, kept when they pass the tuple test.
+    Uniform,
+    /// A triangle of the compatibility graph ([`crate::compat`]): an edge uniformly among
+    /// the graph's, then a neighbour of its first end uniformly, kept when its edge to the
+    /// second end passes. Every triplet it votes passes the tuple test.
+    Graph,
 }
 
 /// Inputs per bin of the learned scorer: `ln(1 + S_ab)` for the votes `S_ab` of the 3^6
@@ -143,6 +159,10 @@ pub struct HoughSummary {
     pub out_of_range: u32,
     /// Occupied bins after merging.
     pub bins: u32,
+    /// With the graph sampler: neighbours stored in the compatibility graph (twice its
+    /// edges), and compatible neighbours dropped because the graph's buffer was full.
+    pub graph_edges: u32,
+    pub graph_dropped: u32,
 }
 
 /// Where the ground truth falls in a vote's table ([`Hough::truth_bin`]).
@@ -355,6 +375,8 @@ struct VoteInput<'a> {
     pairs: &'a [(u32, u32)],
     prior_inv: Option<Pose>,
     p: &'a HoughParams,
+    /// The compatibility graph of `pairs` (the graph sampler only).
+    graph: &'a CompatGraph,
 }
 
 /// The voting workspace: worker tables, per-triplet records, smoothing scratch. Sized once.
@@ -371,6 +393,8 @@ pub struct Hough {
     kernel_sigma: f64,
     peak_key: u64,
     prior: Option<Pose>,
+    /// The graph sampler's compatibility graph (no capacity unless [`Hough::with_graph`]).
+    graph: CompatGraph,
 }
 
 impl Hough {
@@ -398,7 +422,16 @@ impl Hough {
             kernel_sigma: f64::NAN,
             peak_key: NO_KEY,
             prior: None,
+            graph: CompatGraph::new(0, 0),
         }
+    }
+
+    /// Gives the graph sampler a compatibility graph of at most `max_nodes`
+    /// correspondences and `max_edges` stored neighbours ([`CompatGraph::new`]). Without
+    /// it the graph holds nothing and a graph-sampled vote casts no vote.
+    pub fn with_graph(mut self, max_nodes: usize, max_edges: usize) -> Hough {
+        self.graph = CompatGraph::new(max_nodes, max_edges);
+        self
     }
 
     fn build_kernel(&mut self, sigma: f64) {
@@ -431,14 +464,28 @@ impl Hough {
         if n_tri == 0 {
             return summary;
         }
+        if p.sampler == Sampler::Graph {
+            self.graph
+                .build(src, tgt, pairs, p.tuple_tol, p.min_edge);
+            summary.graph_edges = self.graph.edges().min(u32::MAX as usize) as u32;
+            summary.graph_dropped = self.graph.dropped().min(u32::MAX as u64) as u32;
+            if self.graph.edges() == 0 {
+                return summary;
+            }
+        }
         let input = VoteInput {
             src,
             tgt,
-            pairs,
+            // The graph covers its first `nodes()` correspondences only.
+            pairs: match p.sampler {
+                Sampler::Uniform => pairs,
+                Sampler::Graph => &pairs[..self.graph.nodes()],
+            },
             prior_inv: prior.map(|x| x.inverse()),
             p,
+            graph: &self.graph,
         };
-        self.run_chunks(n_tri, &input);
+        run_chunks(&mut self.workers, n_tri, &input);
         self.merge_workers(&mut summary);
         if self.workers[0].table.is_empty() {
             return summary;
@@ -454,14 +501,6 @@ impl Hough {
         for w in &mut self.workers {
             w.reset();
         }
-    }
-
-    /// Gives each worker a contiguous range of whole chunks and votes them.
-    fn run_chunks(&mut self, n_tri: usize, input: &VoteInput) {
-        let chunks = n_tri.div_ceil(CHUNK);
-        let nw = self.workers.len();
-        let bounds = |w: usize| ((w * chunks / nw) * CHUNK).min(n_tri);
-        run_workers(&mut self.workers, 0, &bounds, input);
     }
 
     /// Merges every worker into worker 0 in worker order (deterministic: a bin dropped
@@ -634,6 +673,14 @@ impl Hough {
     }
 }
 
+/// Gives each worker a contiguous range of whole chunks and votes them.
+fn run_chunks(workers: &mut [Worker], n_tri: usize, input: &VoteInput) {
+    let chunks = n_tri.div_ceil(CHUNK);
+    let nw = workers.len();
+    let bounds = |w: usize| ((w * chunks / nw) * CHUNK).min(n_tri);
+    run_workers(workers, 0, &bounds, input);
+}
+
 /// Splits workers and their triplet ranges in halves and runs them with `rayon::join`
 /// (no heap allocation, unlike `scope`/`spawn`).
 fn run_workers(
@@ -675,7 +722,11 @@ fn vote_range(w: &mut Worker, start: usize, end: usize, inp: &VoteInput) {
         if g % CHUNK == 0 && g > start {
             rng = chunk_rng(inp.p.seed, g / CHUNK);
         }
-        let Some((tri, ps, qs)) = draw_triplet(&mut rng, inp) else {
+        let drawn = match inp.p.sampler {
+            Sampler::Uniform => draw_triplet(&mut rng, inp),
+            Sampler::Graph => draw_graph_triplet(&mut rng, inp),
+        };
+        let Some((tri, ps, qs)) = drawn else {
             continue;
         };
         if w.rec.len() == w.rec.capacity() {
@@ -722,6 +773,36 @@ fn draw_triplet(rng: &mut Pcg64Mcg, inp: &VoteInput) -> Option<([u32; 3], [Point
         return None;
     }
     Some(([a as u32, b as u32, c as u32], ps, qs))
+}
+
+/// Draws one triangle of the compatibility graph: a stored edge `(a, b)` uniformly, a
+/// neighbour `c` of `a` uniformly, kept when `c` differs from `b` and the edge `(b, c)`
+/// passes the tuple test (the edges `(a, b)` and `(a, c)` passed it when the graph was
+/// built). Same return as [`draw_triplet`].
+#[inline]
+fn draw_graph_triplet(
+    rng: &mut Pcg64Mcg,
+    inp: &VoteInput,
+) -> Option<([u32; 3], [Point; 3], [Point; 3])> {
+    let g = inp.graph;
+    let (a, b) = g.edge(below(rng, g.edges()));
+    let row = g.row(a);
+    if row.len() < 2 {
+        return None;
+    }
+    let c = row[below(rng, row.len())];
+    if c == b {
+        return None;
+    }
+    let pt = |i: u32| {
+        let (s, t) = inp.pairs[i as usize];
+        (inp.src[s as usize], inp.tgt[t as usize])
+    };
+    let ((sa, ta), (sb, tb), (sc, tc)) = (pt(a as u32), pt(b), pt(c));
+    if !edge_ok(&sb, &sc, &tb, &tc, inp.p.tuple_tol, inp.p.min_edge) {
+        return None;
+    }
+    Some(([a as u32, b, c], [sa, sb, sc], [ta, tb, tc]))
 }
 
 /// The 6-D bin of a triplet's transform `t`: relative to the prior when there is one.

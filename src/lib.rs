@@ -28,7 +28,7 @@
 //! sweep sources ([`SweepSource`], [`KittiSource`], [`PcdSource`]; `SimSource` with
 //! `sim`), the offline loop ([`pipeline::run`]), KITTI I/O ([`kitti`]), PCD I/O ([`pcd`]),
 //! the devkit metric ([`eval`]), the thread [`Pool`], and the trajectory [`pose_writer`]. The stage modules (`cloud`, `features`,
-//! `matching`, `hough`, `icp`, `map`, `table`) and the harnesses of the binary (`bench`,
+//! `matching`, `hough`, `compat`, `icp`, `map`, `table`) and the harnesses of the binary (`bench`,
 //! `recall`, `alloc`, `ply`) are public for the `houghlo` binary, the tests and the
 //! benches, hidden from the documentation, and carry no stability promise.
 //!
@@ -68,6 +68,8 @@ pub mod alloc;
 pub mod bench;
 #[doc(hidden)]
 pub mod cloud;
+#[doc(hidden)]
+pub mod compat;
 #[doc(hidden)]
 pub mod features;
 #[doc(hidden)]

@@ -201,6 +201,8 @@ pub struct PairDiagnostics {
     pub mutual_inlier_ratio: f64,
     /// Triplets that passed the tuple test (votes cast).
     pub triplets_passed: u32,
+    /// Neighbours in the compatibility graph (`sampler = "graph"`; 0 otherwise).
+    pub graph_edges: u32,
     /// Where the truth fell in the table (`None`: outside the key range, or no vote).
     pub truth: Option<TruthBin>,
 }
@@ -449,6 +451,7 @@ fn diagnose(
         mutual_inliers,
         mutual_inlier_ratio: ratio(mutual_inliers, mutual),
         triplets_passed: r.vote.triplets_passed,
+        graph_edges: r.vote.graph_edges,
         truth: reg.truth_bin(truth, None),
     }
 }

@@ -31,7 +31,9 @@ use crate::cloud::{Cloud, Normals, PreprocessStats, Preprocessor, normal_radius}
 use crate::config::Config;
 use crate::features::{FeatureSet, FeatureTimes, FpfhExtractor};
 use crate::geometry::{Pose, Twist, se3_exp, weighted_procrustes};
-use crate::hough::{Hough, HoughParams, HoughSummary, LearnedScorer, RefineMode, TruthBin};
+use crate::hough::{
+    Hough, HoughParams, HoughSummary, LearnedScorer, RefineMode, Sampler, TruthBin,
+};
 use crate::icp::{Icp, IcpParams, IcpResult};
 use crate::map::VoxelMap;
 use crate::matching::{Correspondences, Matcher};
@@ -201,6 +203,10 @@ pub struct VoteStats {
     /// full.
     pub unrecorded_votes: u32,
     pub bins: u32,
+    /// With `sampler = "graph"`: neighbours stored in the compatibility graph (twice its
+    /// edges), and compatible neighbours dropped because `capacity.graph_edges` was full.
+    pub graph_edges: u32,
+    pub graph_dropped: u32,
 }
 
 /// What the ICP polish of a pair did.
@@ -280,6 +286,7 @@ impl VoteModes {
             tuple_tol: (h.tuple_tolerance * v) as f32,
             min_edge: (min_edge * v) as f32,
             triplets,
+            sampler: Sampler::Uniform,
             seed: h.seed,
             refine,
             learned,
@@ -296,12 +303,26 @@ impl VoteModes {
             }
             m
         };
+        let global = match g.sampler {
+            Sampler::Uniform => mode(g.rot_bin, g.trans_bin, g.min_edge, g.triplets),
+            Sampler::Graph => HoughParams {
+                sampler: Sampler::Graph,
+                ..mode(g.rot_bin, g.trans_bin, g.min_edge, g.graph_triplets)
+            },
+        };
         Ok(VoteModes {
-            global: mode(g.rot_bin, g.trans_bin, g.min_edge, g.triplets),
+            global,
             prior: around_prior(mode(p.rot_bin, p.trans_bin, p.min_edge, p.triplets)),
             coarse_prior: around_prior(mode(g.rot_bin, g.trans_bin, g.min_edge, p.coarse_triplets)),
             coarse_beyond: p.coarse_beyond,
         })
+    }
+
+    /// Whether a mode draws from the compatibility graph (which then needs its buffers).
+    fn uses_graph(&self) -> bool {
+        [&self.global, &self.prior, &self.coarse_prior]
+            .iter()
+            .any(|m| m.sampler == Sampler::Graph)
     }
 
     /// Fine bins only for a prior of small motion: keypoints of sweeps metres apart are
@@ -507,18 +528,25 @@ impl Workspace {
     fn new(cfg: &Config) -> Result<Workspace> {
         let ip = IcpParams::pair(cfg);
         let matcher = Matcher::new(cfg);
+        let modes = VoteModes::new(cfg)?;
+        let c = &cfg.capacity;
+        let hough = Hough::new(
+            cfg.threads,
+            c.hough_bins,
+            c.max_triplets,
+            cfg.hough.smooth_candidates,
+        );
+        let hough = match modes.uses_graph() {
+            true => hough.with_graph(c.max_correspondences, c.graph_edges),
+            false => hough,
+        };
         Ok(Workspace {
             voxel: cfg.preprocess.voxel_size,
             refine: cfg.refine.clone(),
             mutual_triplets: cfg.hough.mutual_triplets,
             inlier_radius: cfg.hough.inlier_radius as i32,
-            modes: VoteModes::new(cfg)?,
-            hough: Hough::new(
-                cfg.threads,
-                cfg.capacity.hough_bins,
-                cfg.capacity.max_triplets,
-                cfg.hough.smooth_candidates,
-            ),
+            modes,
+            hough,
             weights: vec![0; cfg.capacity.max_correspondences],
             // Voxels of twice the association radius: a query visits at most 8 of them.
             map: VoxelMap::new(
@@ -816,5 +844,7 @@ fn vote_stats(hs: &HoughSummary, correspondences: usize, dropped: usize) -> Vote
         out_of_range_votes: hs.out_of_range,
         unrecorded_votes: hs.unrecorded,
         bins: hs.bins,
+        graph_edges: hs.graph_edges,
+        graph_dropped: hs.graph_dropped,
     }
 }

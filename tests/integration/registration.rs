@@ -23,6 +23,7 @@ fn params(triplets: usize) -> HoughParams {
         tuple_tol: 0.9,
         min_edge: 0.45,
         triplets,
+        sampler: houghlo::hough::Sampler::Uniform,
         seed: 11,
         refine: houghlo::hough::RefineMode::Gaussian,
         learned: houghlo::hough::LearnedScorer::raw_votes(),
