@@ -536,7 +536,7 @@ pub struct MemoryReport {
 /// A `capacity.*` key: its name, how to read it and how to set it.
 type CapacityKey = (&'static str, fn(&Config) -> usize, fn(&mut Config, usize));
 
-const CAPACITY_KEYS: [CapacityKey; 6] = [
+const CAPACITY_KEYS: [CapacityKey; 7] = [
     (
         "max_points",
         |c| c.capacity.max_points,
@@ -566,6 +566,11 @@ const CAPACITY_KEYS: [CapacityKey; 6] = [
         "map_voxels",
         |c| c.capacity.map_voxels,
         |c, v| c.capacity.map_voxels = v,
+    ),
+    (
+        "graph_edges",
+        |c| c.capacity.graph_edges,
+        |c, v| c.capacity.graph_edges = v,
     ),
 ];
 

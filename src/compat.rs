@@ -420,26 +420,3 @@ mod tests {
         }
     }
 }
-
-#[cfg(test)]
-mod tmp_timing {
-    use super::*;
-    #[test]
-    fn tmp_time_build() {
-        let mut s = 7u64;
-        let mut uni = move || { s ^= s << 13; s ^= s >> 7; s ^= s << 17; (s >> 40) as f32 / (1u64 << 24) as f32 };
-        let n = 3400;
-        let src: Vec<Point> = (0..n).map(|_| Point::new(uni()*80.0-40.0, uni()*80.0-40.0, uni()*4.0)).collect();
-        let tgt: Vec<Point> = (0..n).map(|_| Point::new(uni()*80.0-40.0, uni()*80.0-40.0, uni()*4.0)).collect();
-        let pairs: Vec<(u32,u32)> = (0..n as u32).map(|i| (i,i)).collect();
-        let mut g = CompatGraph::new(n, 4_000_000);
-        for threads in [1, 2] {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            for _ in 0..3 {
-                let t = std::time::Instant::now();
-                pool.install(|| g.build(&src, &tgt, &pairs, 0.9, 0.45));
-                eprintln!("threads {threads}: {:.2} ms, edges {}", t.elapsed().as_secs_f64()*1e3, g.edges());
-            }
-        }
-    }
-}

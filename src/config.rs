@@ -145,7 +145,7 @@ section! {
         /// in both its rows; `crate::compat`). Rows that do not fit keep their
         /// lowest-indexed neighbours; the rest are dropped and counted. Allocated only when
         /// a vote mode uses `sampler = "graph"`.
-        graph_edges: usize = 4_000_000 => range(0, 1e9),
+        graph_edges: usize = 2_000_000 => range(16, 1e9),
         /// Voxels of the odometry's local map; the oldest are evicted first.
         map_voxels: usize = 300_000 => range(16, 64e6),
         /// Heap budget (MB, 10^6 bytes) the capacities may take together
@@ -318,9 +318,9 @@ section! {
         /// rejects most) or `"graph"` (`graph_triplets` triangles of the correspondences'
         /// compatibility graph, which all pass it; the graph costs
         /// `capacity.graph_edges`).
-        sampler: Sampler = Sampler::Uniform,
+        sampler: Sampler = Sampler::Graph,
         /// Triplets drawn by the graph sampler (a draw passes when its third edge does).
-        graph_triplets: usize = 200_000 => range(0, 1e9),
+        graph_triplets: usize = 50_000 => range(0, 1e9),
     }
 }
 
@@ -582,6 +582,12 @@ impl Hough {
         self.refine.or(legacy).unwrap_or(RefineMode::Gaussian)
     }
 
+    /// Whether a vote mode draws its triplets from the compatibility graph (which then
+    /// needs its buffers, `capacity.graph_edges`).
+    pub fn uses_graph(&self) -> bool {
+        self.global.sampler == Sampler::Graph
+    }
+
     /// Selects `mode` (and forgets the older `smooth`, which could contradict it).
     pub fn set_refine(&mut self, mode: RefineMode) {
         self.refine = Some(mode);
@@ -704,6 +710,8 @@ impl Config {
         let threads = self.threads as f64;
         // The voxel grid's table and sums per part of a sweep gridded in parallel.
         let grid_parts = crate::cloud::grid_parts(self.threads) as f64;
+        // The compatibility graph's buffers exist only when a vote samples from it.
+        let graph = if self.hough.uses_graph() { 1.0 } else { 0.0 };
         let (pair_ppv, map_ppv) = (
             self.icp.pair.points_per_voxel as f64,
             self.odometry.map.points_per_voxel as f64,
@@ -720,8 +728,10 @@ impl Config {
             ),
             (
                 "capacity.max_correspondences",
-                c.max_correspondences as f64 * 12.0,
+                c.max_correspondences as f64 * (12.0 + graph * 44.0),
             ),
+            // The upper rows (half) and the symmetric rows of the compatibility graph.
+            ("capacity.graph_edges", graph * c.graph_edges as f64 * 6.0),
             ("capacity.max_triplets", c.max_triplets as f64 * 24.0),
             (
                 "capacity.hough_bins",

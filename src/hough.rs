@@ -844,6 +844,119 @@ fn edge_ok(p1: &Point, p2: &Point, q1: &Point, q2: &Point, tol: f32, min_edge: f
 mod tests {
     use super::*;
 
+    /// Points in a 60 m box; `inliers` of the `n` correspondences map by `truth` (noise
+    /// 1 cm), the rest pair random points.
+    fn correspondences(
+        n: usize,
+        inliers: usize,
+        truth: &Pose,
+        seed: u64,
+    ) -> (Vec<Point>, Vec<Point>, Vec<(u32, u32)>) {
+        let mut rng = Pcg64Mcg::seed_from_u64(seed);
+        let mut uni = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut box_point = || {
+            nalgebra::Point3::new(uni() * 60.0 - 30.0, uni() * 60.0 - 30.0, uni() * 6.0 - 2.0)
+        };
+        let src: Vec<Point> = (0..n).map(|_| box_point().cast()).collect();
+        let tgt: Vec<Point> = (0..n)
+            .map(|i| match i < inliers {
+                true => (truth * src[i].cast::<f64>() + Vector3::repeat(0.01)).cast(),
+                false => box_point().cast(),
+            })
+            .collect();
+        ((src), tgt, (0..n as u32).map(|i| (i, i)).collect())
+    }
+
+    fn global_params(sampler: Sampler, triplets: usize) -> HoughParams {
+        HoughParams {
+            rot_bin: 0.05,
+            trans_bin: 0.5,
+            tuple_tol: 0.9,
+            min_edge: 0.45,
+            triplets,
+            sampler,
+            seed: 3,
+            refine: RefineMode::Gaussian,
+            learned: LearnedScorer::raw_votes(),
+            smooth_sigma: 1.0,
+            smooth_candidates: 1024,
+            inlier_radius: 2,
+            second_peak_radius: 5,
+        }
+    }
+
+    fn in_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(f)
+    }
+
+    #[test]
+    fn graph_triplets_pass_the_tuple_test_and_ignore_the_thread_count() {
+        let truth = Pose::from_parts(
+            Translation3::new(4.0, -2.0, 0.1),
+            from_rotvec(&Vector3::new(0.0, 0.02, 0.5)),
+        );
+        let (src, tgt, pairs) = correspondences(1500, 60, &truth, 5);
+        let p = global_params(Sampler::Graph, 30_000);
+        let run = |threads: usize| {
+            let mut h = Hough::new(threads, 1 << 16, 40_000, 1024).with_graph(1500, 1 << 20);
+            let s = in_pool(threads, || h.vote(&src, &tgt, &pairs, None, &p));
+            let rec: Vec<(u64, [u32; 3])> =
+                h.workers.iter().flat_map(|w| w.rec.iter().copied()).collect();
+            (s, rec)
+        };
+        let (s1, rec1) = run(1);
+        assert!(s1.graph_edges > 0 && s1.graph_dropped == 0, "{s1:?}");
+        assert_eq!((s1.unrecorded, s1.dropped), (0, 0), "{s1:?}");
+        assert_eq!(rec1.len(), s1.passed as usize);
+        for (_, tri) in &rec1 {
+            let [a, b, c] = tri.map(|i| pairs[i as usize]);
+            let (s, t) = (|i: u32| src[i as usize], |i: u32| tgt[i as usize]);
+            for (x, y) in [(a, b), (b, c), (a, c)] {
+                assert!(
+                    edge_ok(&s(x.0), &s(y.0), &t(x.1), &t(y.1), p.tuple_tol, p.min_edge),
+                    "{tri:?}"
+                );
+            }
+            assert!(tri[0] != tri[1] && tri[1] != tri[2] && tri[0] != tri[2], "{tri:?}");
+        }
+        // The same triplets in the same order, the same peak, at any thread count.
+        for threads in [2, 3] {
+            let (s, rec) = run(threads);
+            assert_eq!(rec, rec1, "{threads} threads");
+            assert_eq!(s.peak_votes, s1.peak_votes);
+            assert_eq!(s.peak.map(|x| x.to_homogeneous()), s1.peak.map(|x| x.to_homogeneous()));
+        }
+    }
+
+    #[test]
+    fn graph_sampler_finds_a_transform_at_2_percent_inliers_where_uniform_votes_little() {
+        let truth = Pose::from_parts(
+            Translation3::new(-6.0, 3.0, 0.2),
+            from_rotvec(&Vector3::new(0.01, 0.0, -0.8)),
+        );
+        // 2 % inliers: 60 of 3000.
+        let (src, tgt, pairs) = correspondences(3000, 60, &truth, 9);
+        let budget = 100_000;
+        let vote = |sampler: Sampler| {
+            let p = global_params(sampler, budget);
+            let mut h = Hough::new(2, 1 << 16, budget, 1024).with_graph(3000, 1 << 22);
+            let s = in_pool(2, || h.vote(&src, &tgt, &pairs, None, &p));
+            (s, h.truth_bin(&truth, &p))
+        };
+        let (gs, gt) = vote(Sampler::Graph);
+        let (us, ut) = vote(Sampler::Uniform);
+        let (gt, near_uniform) = (gt.expect("graph: a peak"), ut.map_or(0, |t| t.near_votes));
+        // Every graph draw that passes is a vote; the uniform draws mostly fail the test.
+        assert!(gs.passed > us.passed, "graph {gs:?}\nuniform {us:?}");
+        assert!(gt.near_votes > near_uniform, "graph {gt:?}, uniform {near_uniform}");
+        // The graph's peak is the truth's bin or its neighbour.
+        assert!(gt.peak_distance <= 1, "{gt:?}");
+    }
+
     #[test]
     fn pack_round_trip_and_neighbour_offsets() {
         let idx = [-5i64, 0, 1000, -510, 3, 509];

@@ -56,12 +56,19 @@ fn sweep(seed: u64, sensor: &Pose) -> Vec<[f32; 4]> {
 
 #[test]
 fn registering_a_pair_allocates_nothing_after_warm_up() {
-    // The default (Gaussian) and the learned refinement of the global vote.
+    // The default (Gaussian, graph sampler), the learned refinement, and the uniform
+    // sampler of the global vote.
     let mut learned = Config::default();
     learned
         .hough
         .set_refine(houghlo::hough::RefineMode::Learned);
-    for cfg in [Config::default(), learned] {
+    let mut uniform = Config::default();
+    uniform.hough.global.sampler = houghlo::hough::Sampler::Uniform;
+    assert_eq!(
+        Config::default().hough.global.sampler,
+        houghlo::hough::Sampler::Graph
+    );
+    for cfg in [Config::default(), learned, uniform] {
         registering_allocates_nothing(&cfg);
     }
 }
@@ -109,7 +116,8 @@ fn registering_allocates_nothing(cfg: &Config) {
     assert_eq!(
         n,
         0,
-        "{n} allocations during 13 registrations after warm-up ({:?})",
-        cfg.hough.refine_mode()
+        "{n} allocations during 13 registrations after warm-up ({:?}, {:?})",
+        cfg.hough.refine_mode(),
+        cfg.hough.global.sampler
     );
 }

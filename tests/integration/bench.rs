@@ -125,7 +125,7 @@ fn capacity_memory_is_documented_and_measured() {
             .unwrap_or_else(|| panic!("`{key}`: cannot read a number in `{block}`"))
     };
     let keys = v["keys"].as_array().unwrap();
-    assert_eq!(keys.len(), 6, "{v}");
+    assert_eq!(keys.len(), 7, "{v}");
     for k in keys {
         let key = k["key"].as_str().unwrap();
         let measured = k["bytes_per_unit"].as_f64().unwrap();
