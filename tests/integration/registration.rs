@@ -655,7 +655,9 @@ fn recall_refine_flag_and_diagnostics() {
 /// The shipped learned weights load, are trained (not the raw-vote start), and on hard
 /// pairs (KITTI 06, not trained on, 8 protocol pairs >= 30 m apart spread over the
 /// sequence, no prior) register more pairs than raw votes: 6 vs 2 of 8 in the runs of
-/// BENCHMARKS.md ("Hard pairs"). Needs ../shared.
+/// BENCHMARKS.md ("Hard pairs"). With the uniform sampler the weights were trained on:
+/// the graph sampler leaves so many votes near the truth that raw votes register 6 of the
+/// 8 too, and the test would no longer tell trained weights from others. Needs ../shared.
 #[cfg(feature = "sim")]
 #[test]
 fn learned_refinement_beats_raw_votes_on_hard_pairs() {
@@ -675,6 +677,7 @@ fn learned_refinement_beats_raw_votes_on_hard_pairs() {
     let successes = |mode: RefineMode| {
         let mut cfg = Config::default();
         cfg.hough.set_refine(mode);
+        cfg.hough.global.sampler = houghlo::hough::Sampler::Uniform;
         let r = houghlo::recall::run(&cfg, &seqs, &opts, |_| {}).expect("recall run");
         let ok = r.records.iter().filter(|p| p.final_.success).count();
         eprintln!("{mode:?}: {ok} of {}", r.pairs);
