@@ -361,7 +361,14 @@ mod tests {
             .collect()
     }
 
-    fn brute(src: &[Point], tgt: &[Point], pairs: &[(u32, u32)], i: usize, tol: f32, me: f32) -> Vec<u32> {
+    fn brute(
+        src: &[Point],
+        tgt: &[Point],
+        pairs: &[(u32, u32)],
+        i: usize,
+        tol: f32,
+        me: f32,
+    ) -> Vec<u32> {
         (0..pairs.len())
             .filter(|&j| {
                 let (a, b) = (pairs[i], pairs[j]);
@@ -382,7 +389,11 @@ mod tests {
         g.build(&src, &tgt, &pairs, tol, me);
         assert_eq!(g.dropped(), 0);
         for i in 0..300 {
-            assert_eq!(g.row(i), &brute(&src, &tgt, &pairs, i, tol, me)[..], "row {i}");
+            assert_eq!(
+                g.row(i),
+                &brute(&src, &tgt, &pairs, i, tol, me)[..],
+                "row {i}"
+            );
         }
         // Drawing every stored neighbour index visits every row's neighbours once.
         let mut seen = 0;
@@ -404,7 +415,12 @@ mod tests {
             (rows, g.dropped(), g.edges())
         };
         let one = build(1);
-        assert!(one.1 > 0 && one.2 <= 2000, "dropped {} stored {}", one.1, one.2);
+        assert!(
+            one.1 > 0 && one.2 <= 2000,
+            "dropped {} stored {}",
+            one.1,
+            one.2
+        );
         assert_eq!(one, build(3));
         for (i, row) in one.0.iter().enumerate() {
             // Symmetric, and the higher neighbours kept are the lowest of the row's.

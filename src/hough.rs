@@ -1,6 +1,9 @@
 //! Sparse 6-D Hough voting (DHVR): seeded random triplets of correspondences, the tuple
 //! test, a closed-form transform per triplet, one vote into a bounded sparse table keyed by
 //! `floor(r / b_r), floor(t / b_t)`, optional Gaussian smoothing, peak and second peak.
+//! Triplets are drawn uniformly ([`Sampler::Uniform`], the tuple test rejects most) or as
+//! triangles of the correspondences' compatibility graph ([`Sampler::Graph`],
+//! [`crate::compat`]), which all pass it.
 //!
 //! Bounded by construction:
 //! - the table of each worker ([`FixedTable`]) holds at most `capacity.hough_bins` bins. A
@@ -93,7 +96,7 @@ pub enum RefineMode {
     Learned,
 }
 
-/// How a vote draws its triplets (`hough.global.sampler`, `hough.prior.sampler`).
+/// How a vote draws its triplets (`hough.global.sampler`; the prior votes: uniform).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
@@ -465,8 +468,7 @@ impl Hough {
             return summary;
         }
         if p.sampler == Sampler::Graph {
-            self.graph
-                .build(src, tgt, pairs, p.tuple_tol, p.min_edge);
+            self.graph.build(src, tgt, pairs, p.tuple_tol, p.min_edge);
             summary.graph_edges = self.graph.edges().min(u32::MAX as usize) as u32;
             summary.graph_dropped = self.graph.dropped().min(u32::MAX as u64) as u32;
             if self.graph.edges() == 0 {
@@ -854,9 +856,8 @@ mod tests {
     ) -> (Vec<Point>, Vec<Point>, Vec<(u32, u32)>) {
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
         let mut uni = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-        let mut box_point = || {
-            nalgebra::Point3::new(uni() * 60.0 - 30.0, uni() * 60.0 - 30.0, uni() * 6.0 - 2.0)
-        };
+        let mut box_point =
+            || nalgebra::Point3::new(uni() * 60.0 - 30.0, uni() * 60.0 - 30.0, uni() * 6.0 - 2.0);
         let src: Vec<Point> = (0..n).map(|_| box_point().cast()).collect();
         let tgt: Vec<Point> = (0..n)
             .map(|i| match i < inliers {
@@ -904,8 +905,11 @@ mod tests {
         let run = |threads: usize| {
             let mut h = Hough::new(threads, 1 << 16, 40_000, 1024).with_graph(1500, 1 << 20);
             let s = in_pool(threads, || h.vote(&src, &tgt, &pairs, None, &p));
-            let rec: Vec<(u64, [u32; 3])> =
-                h.workers.iter().flat_map(|w| w.rec.iter().copied()).collect();
+            let rec: Vec<(u64, [u32; 3])> = h
+                .workers
+                .iter()
+                .flat_map(|w| w.rec.iter().copied())
+                .collect();
             (s, rec)
         };
         let (s1, rec1) = run(1);
@@ -921,14 +925,20 @@ mod tests {
                     "{tri:?}"
                 );
             }
-            assert!(tri[0] != tri[1] && tri[1] != tri[2] && tri[0] != tri[2], "{tri:?}");
+            assert!(
+                tri[0] != tri[1] && tri[1] != tri[2] && tri[0] != tri[2],
+                "{tri:?}"
+            );
         }
         // The same triplets in the same order, the same peak, at any thread count.
         for threads in [2, 3] {
             let (s, rec) = run(threads);
             assert_eq!(rec, rec1, "{threads} threads");
             assert_eq!(s.peak_votes, s1.peak_votes);
-            assert_eq!(s.peak.map(|x| x.to_homogeneous()), s1.peak.map(|x| x.to_homogeneous()));
+            assert_eq!(
+                s.peak.map(|x| x.to_homogeneous()),
+                s1.peak.map(|x| x.to_homogeneous())
+            );
         }
     }
 
@@ -952,7 +962,10 @@ mod tests {
         let (gt, near_uniform) = (gt.expect("graph: a peak"), ut.map_or(0, |t| t.near_votes));
         // Every graph draw that passes is a vote; the uniform draws mostly fail the test.
         assert!(gs.passed > us.passed, "graph {gs:?}\nuniform {us:?}");
-        assert!(gt.near_votes > near_uniform, "graph {gt:?}, uniform {near_uniform}");
+        assert!(
+            gt.near_votes > near_uniform,
+            "graph {gt:?}, uniform {near_uniform}"
+        );
         // The graph's peak is the truth's bin or its neighbour.
         assert!(gt.peak_distance <= 1, "{gt:?}");
     }
