@@ -1,6 +1,9 @@
 //! Sparse 6-D Hough voting (DHVR): seeded random triplets of correspondences, the tuple
 //! test, a closed-form transform per triplet, one vote into a bounded sparse table keyed by
 //! `floor(r / b_r), floor(t / b_t)`, optional Gaussian smoothing, peak and second peak.
+//! Triplets are drawn uniformly ([`Sampler::Uniform`], the tuple test rejects most) or as
+//! triangles of the correspondences' compatibility graph ([`Sampler::Graph`],
+//! [`crate::compat`]), which all pass it.
 //!
 //! Bounded by construction:
 //! - the table of each worker ([`FixedTable`]) holds at most `capacity.hough_bins` bins. A
@@ -34,6 +37,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::cloud::Point;
+use crate::compat::CompatGraph;
 use crate::geometry::{Pose, from_rotvec, rotvec, triplet_transform};
 use crate::table::FixedTable;
 
@@ -61,6 +65,8 @@ pub struct HoughParams {
     pub min_edge: f32,
     /// Triplets drawn per vote (at most the capacity given to [`Hough::new`]).
     pub triplets: usize,
+    /// How the triplets are drawn.
+    pub sampler: Sampler,
     pub seed: u64,
     /// How the bins are scored before the peak is taken.
     pub refine: RefineMode,
@@ -88,6 +94,19 @@ pub enum RefineMode {
     /// The learned scorer ([`LearnedScorer`]) on the global vote; a vote relative to a
     /// prior keeps the Gaussian smoothing.
     Learned,
+}
+
+/// How a vote draws its triplets (`hough.global.sampler`; the prior votes: uniform).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Sampler {
+    /// Three correspondences uniformly at random, kept when they pass the tuple test.
+    Uniform,
+    /// A triangle of the compatibility graph ([`crate::compat`]): an edge uniformly among
+    /// the graph's, then a neighbour of its first end uniformly, kept when its edge to the
+    /// second end passes. Every triplet it votes passes the tuple test.
+    Graph,
 }
 
 /// Inputs per bin of the learned scorer: `ln(1 + S_ab)` for the votes `S_ab` of the 3^6
@@ -143,6 +162,10 @@ pub struct HoughSummary {
     pub out_of_range: u32,
     /// Occupied bins after merging.
     pub bins: u32,
+    /// With the graph sampler: neighbours stored in the compatibility graph (twice its
+    /// edges), and compatible neighbours dropped because the graph's buffer was full.
+    pub graph_edges: u32,
+    pub graph_dropped: u32,
 }
 
 /// Where the ground truth falls in a vote's table ([`Hough::truth_bin`]).
@@ -355,6 +378,8 @@ struct VoteInput<'a> {
     pairs: &'a [(u32, u32)],
     prior_inv: Option<Pose>,
     p: &'a HoughParams,
+    /// The compatibility graph of `pairs` (the graph sampler only).
+    graph: &'a CompatGraph,
 }
 
 /// The voting workspace: worker tables, per-triplet records, smoothing scratch. Sized once.
@@ -371,6 +396,8 @@ pub struct Hough {
     kernel_sigma: f64,
     peak_key: u64,
     prior: Option<Pose>,
+    /// The graph sampler's compatibility graph (no capacity unless [`Hough::with_graph`]).
+    graph: CompatGraph,
 }
 
 impl Hough {
@@ -398,7 +425,16 @@ impl Hough {
             kernel_sigma: f64::NAN,
             peak_key: NO_KEY,
             prior: None,
+            graph: CompatGraph::new(0, 0),
         }
+    }
+
+    /// Gives the graph sampler a compatibility graph of at most `max_nodes`
+    /// correspondences and `max_edges` stored neighbours ([`CompatGraph::new`]). Without
+    /// it the graph holds nothing and a graph-sampled vote casts no vote.
+    pub fn with_graph(mut self, max_nodes: usize, max_edges: usize) -> Hough {
+        self.graph = CompatGraph::new(max_nodes, max_edges);
+        self
     }
 
     fn build_kernel(&mut self, sigma: f64) {
@@ -431,14 +467,27 @@ impl Hough {
         if n_tri == 0 {
             return summary;
         }
+        if p.sampler == Sampler::Graph {
+            self.graph.build(src, tgt, pairs, p.tuple_tol, p.min_edge);
+            summary.graph_edges = self.graph.edges().min(u32::MAX as usize) as u32;
+            summary.graph_dropped = self.graph.dropped().min(u32::MAX as u64) as u32;
+            if self.graph.edges() == 0 {
+                return summary;
+            }
+        }
         let input = VoteInput {
             src,
             tgt,
-            pairs,
+            // The graph covers its first `nodes()` correspondences only.
+            pairs: match p.sampler {
+                Sampler::Uniform => pairs,
+                Sampler::Graph => &pairs[..self.graph.nodes()],
+            },
             prior_inv: prior.map(|x| x.inverse()),
             p,
+            graph: &self.graph,
         };
-        self.run_chunks(n_tri, &input);
+        run_chunks(&mut self.workers, n_tri, &input);
         self.merge_workers(&mut summary);
         if self.workers[0].table.is_empty() {
             return summary;
@@ -454,14 +503,6 @@ impl Hough {
         for w in &mut self.workers {
             w.reset();
         }
-    }
-
-    /// Gives each worker a contiguous range of whole chunks and votes them.
-    fn run_chunks(&mut self, n_tri: usize, input: &VoteInput) {
-        let chunks = n_tri.div_ceil(CHUNK);
-        let nw = self.workers.len();
-        let bounds = |w: usize| ((w * chunks / nw) * CHUNK).min(n_tri);
-        run_workers(&mut self.workers, 0, &bounds, input);
     }
 
     /// Merges every worker into worker 0 in worker order (deterministic: a bin dropped
@@ -634,6 +675,14 @@ impl Hough {
     }
 }
 
+/// Gives each worker a contiguous range of whole chunks and votes them.
+fn run_chunks(workers: &mut [Worker], n_tri: usize, input: &VoteInput) {
+    let chunks = n_tri.div_ceil(CHUNK);
+    let nw = workers.len();
+    let bounds = |w: usize| ((w * chunks / nw) * CHUNK).min(n_tri);
+    run_workers(workers, 0, &bounds, input);
+}
+
 /// Splits workers and their triplet ranges in halves and runs them with `rayon::join`
 /// (no heap allocation, unlike `scope`/`spawn`).
 fn run_workers(
@@ -675,7 +724,11 @@ fn vote_range(w: &mut Worker, start: usize, end: usize, inp: &VoteInput) {
         if g % CHUNK == 0 && g > start {
             rng = chunk_rng(inp.p.seed, g / CHUNK);
         }
-        let Some((tri, ps, qs)) = draw_triplet(&mut rng, inp) else {
+        let drawn = match inp.p.sampler {
+            Sampler::Uniform => draw_triplet(&mut rng, inp),
+            Sampler::Graph => draw_graph_triplet(&mut rng, inp),
+        };
+        let Some((tri, ps, qs)) = drawn else {
             continue;
         };
         if w.rec.len() == w.rec.capacity() {
@@ -724,6 +777,36 @@ fn draw_triplet(rng: &mut Pcg64Mcg, inp: &VoteInput) -> Option<([u32; 3], [Point
     Some(([a as u32, b as u32, c as u32], ps, qs))
 }
 
+/// Draws one triangle of the compatibility graph: a stored edge `(a, b)` uniformly, a
+/// neighbour `c` of `a` uniformly, kept when `c` differs from `b` and the edge `(b, c)`
+/// passes the tuple test (the edges `(a, b)` and `(a, c)` passed it when the graph was
+/// built). Same return as [`draw_triplet`].
+#[inline]
+fn draw_graph_triplet(
+    rng: &mut Pcg64Mcg,
+    inp: &VoteInput,
+) -> Option<([u32; 3], [Point; 3], [Point; 3])> {
+    let g = inp.graph;
+    let (a, b) = g.edge(below(rng, g.edges()));
+    let row = g.row(a);
+    if row.len() < 2 {
+        return None;
+    }
+    let c = row[below(rng, row.len())];
+    if c == b {
+        return None;
+    }
+    let pt = |i: u32| {
+        let (s, t) = inp.pairs[i as usize];
+        (inp.src[s as usize], inp.tgt[t as usize])
+    };
+    let ((sa, ta), (sb, tb), (sc, tc)) = (pt(a as u32), pt(b), pt(c));
+    if !edge_ok(&sb, &sc, &tb, &tc, inp.p.tuple_tol, inp.p.min_edge) {
+        return None;
+    }
+    Some(([a as u32, b, c], [sa, sb, sc], [ta, tb, tc]))
+}
+
 /// The 6-D bin of a triplet's transform `t`: relative to the prior when there is one.
 #[inline]
 fn bin_index(t: &Pose, inp: &VoteInput) -> [i64; 6] {
@@ -762,6 +845,130 @@ fn edge_ok(p1: &Point, p2: &Point, q1: &Point, q2: &Point, tol: f32, min_edge: f
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Points in a 60 m box; `inliers` of the `n` correspondences map by `truth` (noise
+    /// 1 cm), the rest pair random points.
+    fn correspondences(
+        n: usize,
+        inliers: usize,
+        truth: &Pose,
+        seed: u64,
+    ) -> (Vec<Point>, Vec<Point>, Vec<(u32, u32)>) {
+        let mut rng = Pcg64Mcg::seed_from_u64(seed);
+        let mut uni = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let mut box_point =
+            || nalgebra::Point3::new(uni() * 60.0 - 30.0, uni() * 60.0 - 30.0, uni() * 6.0 - 2.0);
+        let src: Vec<Point> = (0..n).map(|_| box_point().cast()).collect();
+        let tgt: Vec<Point> = (0..n)
+            .map(|i| match i < inliers {
+                true => (truth * src[i].cast::<f64>() + Vector3::repeat(0.01)).cast(),
+                false => box_point().cast(),
+            })
+            .collect();
+        ((src), tgt, (0..n as u32).map(|i| (i, i)).collect())
+    }
+
+    fn global_params(sampler: Sampler, triplets: usize) -> HoughParams {
+        HoughParams {
+            rot_bin: 0.05,
+            trans_bin: 0.5,
+            tuple_tol: 0.9,
+            min_edge: 0.45,
+            triplets,
+            sampler,
+            seed: 3,
+            refine: RefineMode::Gaussian,
+            learned: LearnedScorer::raw_votes(),
+            smooth_sigma: 1.0,
+            smooth_candidates: 1024,
+            inlier_radius: 2,
+            second_peak_radius: 5,
+        }
+    }
+
+    fn in_pool<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(f)
+    }
+
+    #[test]
+    fn graph_triplets_pass_the_tuple_test_and_ignore_the_thread_count() {
+        let truth = Pose::from_parts(
+            Translation3::new(4.0, -2.0, 0.1),
+            from_rotvec(&Vector3::new(0.0, 0.02, 0.5)),
+        );
+        let (src, tgt, pairs) = correspondences(1500, 60, &truth, 5);
+        let p = global_params(Sampler::Graph, 30_000);
+        let run = |threads: usize| {
+            let mut h = Hough::new(threads, 1 << 16, 40_000, 1024).with_graph(1500, 1 << 20);
+            let s = in_pool(threads, || h.vote(&src, &tgt, &pairs, None, &p));
+            let rec: Vec<(u64, [u32; 3])> = h
+                .workers
+                .iter()
+                .flat_map(|w| w.rec.iter().copied())
+                .collect();
+            (s, rec)
+        };
+        let (s1, rec1) = run(1);
+        assert!(s1.graph_edges > 0 && s1.graph_dropped == 0, "{s1:?}");
+        assert_eq!((s1.unrecorded, s1.dropped), (0, 0), "{s1:?}");
+        assert_eq!(rec1.len(), s1.passed as usize);
+        for (_, tri) in &rec1 {
+            let [a, b, c] = tri.map(|i| pairs[i as usize]);
+            let (s, t) = (|i: u32| src[i as usize], |i: u32| tgt[i as usize]);
+            for (x, y) in [(a, b), (b, c), (a, c)] {
+                assert!(
+                    edge_ok(&s(x.0), &s(y.0), &t(x.1), &t(y.1), p.tuple_tol, p.min_edge),
+                    "{tri:?}"
+                );
+            }
+            assert!(
+                tri[0] != tri[1] && tri[1] != tri[2] && tri[0] != tri[2],
+                "{tri:?}"
+            );
+        }
+        // The same triplets in the same order, the same peak, at any thread count.
+        for threads in [2, 3] {
+            let (s, rec) = run(threads);
+            assert_eq!(rec, rec1, "{threads} threads");
+            assert_eq!(s.peak_votes, s1.peak_votes);
+            assert_eq!(
+                s.peak.map(|x| x.to_homogeneous()),
+                s1.peak.map(|x| x.to_homogeneous())
+            );
+        }
+    }
+
+    #[test]
+    fn graph_sampler_finds_a_transform_at_2_percent_inliers_where_uniform_votes_little() {
+        let truth = Pose::from_parts(
+            Translation3::new(-6.0, 3.0, 0.2),
+            from_rotvec(&Vector3::new(0.01, 0.0, -0.8)),
+        );
+        // 2 % inliers: 60 of 3000.
+        let (src, tgt, pairs) = correspondences(3000, 60, &truth, 9);
+        let budget = 100_000;
+        let vote = |sampler: Sampler| {
+            let p = global_params(sampler, budget);
+            let mut h = Hough::new(2, 1 << 16, budget, 1024).with_graph(3000, 1 << 22);
+            let s = in_pool(2, || h.vote(&src, &tgt, &pairs, None, &p));
+            (s, h.truth_bin(&truth, &p))
+        };
+        let (gs, gt) = vote(Sampler::Graph);
+        let (us, ut) = vote(Sampler::Uniform);
+        let (gt, near_uniform) = (gt.expect("graph: a peak"), ut.map_or(0, |t| t.near_votes));
+        // Every graph draw that passes is a vote; the uniform draws mostly fail the test.
+        assert!(gs.passed > us.passed, "graph {gs:?}\nuniform {us:?}");
+        assert!(
+            gt.near_votes > near_uniform,
+            "graph {gt:?}, uniform {near_uniform}"
+        );
+        // The graph's peak is the truth's bin or its neighbour.
+        assert!(gt.peak_distance <= 1, "{gt:?}");
+    }
 
     #[test]
     fn pack_round_trip_and_neighbour_offsets() {
