@@ -5,9 +5,11 @@
 //! normal `n`: `r = n . (p' - q)`. With the left perturbation `T <- exp(w, v) T`,
 //! `dr/dw = p' x n`, `dr/dv = n`. Matches with an unknown (zero) normal use the 3-D
 //! point-to-point residual instead. Each iteration re-associates (nearest within
-//! `max_distance`), weights by `k^4 / (k^2 + r^2)^2` (Geman-McClure IRLS weight, scale `k`),
-//! accumulates the 6x6 normal equations over the source points (split over the rayon pool
-//! with `join`, no allocation) and solves by Cholesky.
+//! `max_distance`) the points that moved more than `reuse_within` since their last search,
+//! weights by `k^4 / (k^2 + r^2)^2` (Geman-McClure IRLS weight, scale `k`), accumulates the
+//! 6x6 normal equations over the source points (split over the rayon pool with `join`, no
+//! allocation) and solves by Cholesky. A run converges on a small step solved from mostly
+//! fresh correspondences.
 
 use nalgebra::{Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 

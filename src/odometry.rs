@@ -153,7 +153,7 @@ impl WeakSource {
     }
 }
 
-/// Time per stage of one `push` (ms).
+/// Time per stage of one `push` (ms), with the counts of its work.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct StageTimes {
     /// Deskew (0 when the sweep is not deskewed).
