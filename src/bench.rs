@@ -372,7 +372,7 @@ pub fn run(cfg: &Config, data: &Sweeps, opts: &Options) -> Result<Report> {
                 icp_iterations: stage(|e| e.stages.icp_iterations as f64),
                 icp_searches: stage(|e| e.stages.icp_searches as f64),
                 icp_searched_points: stage(|e| e.stages.icp_searched_points as f64),
-                voxel_count: stage(|e| e.stages.voxels as f64),
+                voxel_count: stage(|e| e.health.points as f64),
                 keypoint_count: nonzero(|e| e.stages.keypoints),
                 correspondence_count: nonzero(|e| e.stages.correspondences),
             },

@@ -948,7 +948,6 @@ mod tests {
             Translation3::new(-6.0, 3.0, 0.2),
             from_rotvec(&Vector3::new(0.01, 0.0, -0.8)),
         );
-        // 2 % inliers: 60 of 3000.
         let (src, tgt, pairs) = correspondences(3000, 60, &truth, 9);
         let budget = 100_000;
         let vote = |sampler: Sampler| {

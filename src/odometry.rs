@@ -184,9 +184,9 @@ pub struct StageTimes {
     pub icp_iterations: u32,
     pub icp_searches: u32,
     pub icp_searched_points: u32,
-    /// The sweep's size in work: voxelised points, keypoints (0 when not described: a
-    /// tracked sweep) and the most correspondences a vote of it matched.
-    pub voxels: u32,
+    /// The sweep's size in work (its voxelised points are [`Health::points`]): keypoints
+    /// (0 when not described: a tracked sweep) and the most correspondences a vote of it
+    /// matched.
     pub keypoints: u32,
     pub correspondences: u32,
 }
@@ -595,7 +595,6 @@ impl Odometry {
             self.reg.describe(slot);
             stages.keypoints = slot.features.index.len() as u32;
         }
-        stages.voxels = slot.cloud.len() as u32;
         // The deskew took the first `capacity.max_points` points: the rest still counts.
         slot.stats.truncated += sweep.points.len() - d.points.len();
         slot.stats.input = sweep.points.len();

@@ -42,6 +42,13 @@ impl Proc {
         Proc::spawn_program(name, &common::houghlo_bin(), args)
     }
 
+    /// `houghlo track --prefix prefix --out out`, then `extra` (count, calib, config, ...).
+    fn track(prefix: &str, out: &Path, extra: &[&str]) -> Proc {
+        let mut args = vec!["track", "--prefix", prefix, "--out", out.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        Proc::spawn("track", &args)
+    }
+
     /// Any program (the Python publisher), collected as `houghlo` commands are.
     fn spawn_program(name: &str, program: &Path, args: &[&str]) -> Proc {
         let mut child = Command::new(program)
@@ -245,18 +252,7 @@ fn publish_track(pre: &str, root: &Path, out: &Path, n: usize) -> (Proc, Proc) {
     let ns = n.to_string();
     let mut poses = Proc::spawn("poses", &["poses", "--prefix", pre, "--count", &ns]);
     poses.wait_ready();
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            pre,
-            "--count",
-            &ns,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    let mut track = Proc::track(pre, out, &["--count", &ns]);
     track.wait_ready();
     let root_s = root.to_str().unwrap();
     let mut publ = Proc::spawn(
@@ -352,20 +348,7 @@ fn latest_pose_output_makes_the_whole_path_allocation_free() {
     let ns = n.to_string();
     let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre, "--config", cfg_s]);
     poses.wait_ready();
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--config",
-            cfg_s,
-            "--count",
-            &ns,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    let mut track = Proc::track(&pre, &out, &["--config", cfg_s, "--count", &ns]);
     track.wait_ready();
     let mut publ = Proc::spawn(
         "publish",
@@ -426,10 +409,7 @@ fn killed_publisher_is_reported_and_a_restart_begins_a_new_segment() {
     let pre = prefix("restart");
     let out = tmp.path().join("track");
     let root_s = root.to_str().unwrap();
-    let mut track = Proc::spawn(
-        "track",
-        &["track", "--prefix", &pre, "--out", out.to_str().unwrap()],
-    );
+    let mut track = Proc::track(&pre, &out, &[]);
     track.wait_ready();
     let mut first = Proc::spawn(
         "publish A",
@@ -485,18 +465,7 @@ fn slow_odometry_skips_sweeps_and_never_blocks_the_publisher() {
     let (tmp, root) = dataset(n);
     let pre = prefix("slow");
     let out = tmp.path().join("track");
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--delay-ms",
-            "150",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    let mut track = Proc::track(&pre, &out, &["--delay-ms", "150"]);
     track.wait_ready();
     let t0 = Instant::now();
     let mut publ = Proc::spawn(
@@ -1063,10 +1032,7 @@ fn killed_tracker_leaves_every_published_pose_on_disk() {
     let out = tmp.path().join("track");
     let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre]);
     poses.wait_ready();
-    let mut track = Proc::spawn(
-        "track",
-        &["track", "--prefix", &pre, "--out", out.to_str().unwrap()],
-    );
+    let mut track = Proc::track(&pre, &out, &[]);
     track.wait_ready();
     // Created before the first sweep.
     assert!(out.join("poses.txt").is_file());
@@ -1312,18 +1278,7 @@ fn python_publisher_feeds_the_tracker_as_houghlo_publish_does() {
     let pre = prefix("python");
     let out = tmp.path().join("track");
     let ns = n.to_string();
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--count",
-            &ns,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    let mut track = Proc::track(&pre, &out, &["--count", &ns]);
     track.wait_ready();
     let mut py = python_publisher(&python, &pre, &root);
     py.assert_success();
@@ -1397,18 +1352,7 @@ fn python_publisher_started_first_creates_services_the_tracker_opens() {
         e.contains("waiting for a subscriber")
     });
     let ns = n.to_string();
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--count",
-            &ns,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    let mut track = Proc::track(&pre, &out, &["--count", &ns]);
     py.assert_success();
     track.assert_success();
     let seqs: Vec<String> = py.stdout().iter().map(|l| field(l, "seq")).collect();
@@ -1456,20 +1400,7 @@ fn python_send_carries_per_point_times_to_the_tracker() {
     let pre = prefix("python_times");
     let out = tmp.path().join("track");
     let ns = n.to_string();
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--count",
-            &ns,
-            "--deskew",
-            "timestamps",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    let mut track = Proc::track(&pre, &out, &["--count", &ns, "--deskew", "timestamps"]);
     track.wait_ready();
     let script = format!(
         r#"
@@ -1593,18 +1524,7 @@ fn default_rate_with_skipped_sweeps_allocates_nothing_after_warm_up() {
     let tmp = tempfile::tempdir().unwrap();
     let pre = prefix("rate10");
     let out = tmp.path().join("track");
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--delay-ms",
-            "150",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    let mut track = Proc::track(&pre, &out, &["--delay-ms", "150"]);
     track.wait_ready();
     let mut publ = Proc::spawn(
         "publish",
@@ -1915,19 +1835,10 @@ fn publish_mcap_tracks_as_replay_mcap() {
     kitti::write_calib(&calib, &nalgebra::Matrix4::identity()).unwrap();
     let pre = prefix("mcap");
     let out = tmp.path().join("track");
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--count",
-            &ns,
-            "--calib",
-            calib.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
+    let mut track = Proc::track(
+        &pre,
+        &out,
+        &["--count", &ns, "--calib", calib.to_str().unwrap()],
     );
     track.wait_ready();
     let mut publ = Proc::spawn(
@@ -1991,19 +1902,10 @@ fn publish_pcd_tracks_as_replay_pcd() {
     let out = tmp.path().join("track");
     let mut poses = Proc::spawn("poses", &["poses", "--prefix", &pre, "--count", &ns]);
     poses.wait_ready();
-    let mut track = Proc::spawn(
-        "track",
-        &[
-            "track",
-            "--prefix",
-            &pre,
-            "--count",
-            &ns,
-            "--calib",
-            calib.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ],
+    let mut track = Proc::track(
+        &pre,
+        &out,
+        &["--count", &ns, "--calib", calib.to_str().unwrap()],
     );
     track.wait_ready();
     let mut publ = Proc::spawn(
