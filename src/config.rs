@@ -362,6 +362,11 @@ section! {
         refit_threshold: f64 = 2.0 => range(0.01, 100),
         /// Point-to-plane ICP polish of a pair (`[icp.pair]`) after the re-fit.
         icp: bool = true,
+        /// A global vote (no prior) re-fits and polishes its best this many distinct peaks
+        /// (each farther than `hough.second_peak_radius` from every better one) and keeps
+        /// the polish whose fit is best determined: the most inliers per squared residual.
+        /// 1 takes the peak; needs `icp`.
+        hypotheses: usize = 4 => range(1, 64),
     }
 }
 

@@ -394,7 +394,13 @@ pub struct Hough {
     /// The [`shell`] of each kernel offset (the learned scorer's factorised kernel).
     shells: Vec<u8>,
     kernel_sigma: f64,
+    /// The bin whose triplets [`Hough::for_each_peak_triplet`] visits: the peak, or the
+    /// distinct peak last selected.
     peak_key: u64,
+    /// Distinct peaks of the last vote, best first, as (score, key, raw votes): each
+    /// farther than `second_peak_radius` from every better one. Capacity fixed by
+    /// [`Hough::with_peaks`].
+    peaks: Vec<(f64, u64, u32)>,
     prior: Option<Pose>,
     /// The graph sampler's compatibility graph (no capacity unless [`Hough::with_graph`]).
     graph: CompatGraph,
@@ -424,6 +430,7 @@ impl Hough {
             shells: (0..729).map(|c| shell(c) as u8).collect(),
             kernel_sigma: f64::NAN,
             peak_key: NO_KEY,
+            peaks: Vec::with_capacity(1),
             prior: None,
             graph: CompatGraph::new(0, 0),
         }
@@ -434,6 +441,12 @@ impl Hough {
     /// it the graph holds nothing and a graph-sampled vote casts no vote.
     pub fn with_graph(mut self, max_nodes: usize, max_edges: usize) -> Hough {
         self.graph = CompatGraph::new(max_nodes, max_edges);
+        self
+    }
+
+    /// Keeps up to `k` distinct peaks per vote ([`Hough::distinct_peaks`]); 1 without it.
+    pub fn with_peaks(mut self, k: usize) -> Hough {
+        self.peaks = Vec::with_capacity(k.max(1));
         self
     }
 
@@ -499,6 +512,7 @@ impl Hough {
     /// Forgets the last vote's peak and empties every worker.
     fn reset(&mut self, prior: Option<&Pose>) {
         self.peak_key = NO_KEY;
+        self.peaks.clear();
         self.prior = prior.copied();
         for w in &mut self.workers {
             w.reset();
@@ -527,6 +541,7 @@ impl Hough {
         self.select_candidates(p);
         let best = self.score_candidates(p);
         let second = self.second_peak(p, best.1);
+        self.fill_peaks(p, best);
         self.peak_key = best.1;
         summary.peak_score = best.0;
         summary.peak_votes = best.2;
@@ -568,6 +583,45 @@ impl Hough {
             }
         }
         best
+    }
+
+    /// The distinct peaks, best first, up to the capacity: each the best candidate farther
+    /// than `second_peak_radius` from every peak before it (the second is
+    /// [`Hough::second_peak`]'s bin).
+    fn fill_peaks(&mut self, p: &HoughParams, best: (f64, u64, u32)) {
+        self.peaks.push(best);
+        while self.peaks.len() < self.peaks.capacity() {
+            let mut next = (0.0f64, NO_KEY, 0u32);
+            for (&(raw, key), &s) in self.cand.iter().zip(&self.scores) {
+                let idx = unpack(key);
+                let apart =
+                    |q: &(f64, u64, u32)| chebyshev(&unpack(q.1), &idx) > p.second_peak_radius;
+                if better(s, key, &next) && self.peaks.iter().all(apart) {
+                    next = (s, key, raw);
+                }
+            }
+            if next.1 == NO_KEY {
+                break;
+            }
+            self.peaks.push(next);
+        }
+    }
+
+    /// The distinct peaks of the last vote (best first) as (score, raw votes); at most the
+    /// capacity of [`Hough::with_peaks`], empty without a peak.
+    pub fn distinct_peaks(&self) -> impl ExactSizeIterator<Item = (f64, u32)> + '_ {
+        self.peaks.iter().map(|&(s, _, raw)| (s, raw))
+    }
+
+    /// Makes distinct peak `i` the one [`Hough::for_each_peak_triplet`] visits and returns
+    /// its bin centre (source -> target), with the triplets voting within `inlier_radius`
+    /// of it; `None` when there is no such peak.
+    pub fn select_peak(&mut self, i: usize, p: &HoughParams) -> Option<(Pose, u32)> {
+        let key = self.peaks.get(i)?.1;
+        self.peak_key = key;
+        let mut near = 0u32;
+        self.for_each_peak_triplet(p.inlier_radius, |_| near += 1);
+        Some((self.bin_centre(key, p), near))
     }
 
     /// The best candidate farther than `second_peak_radius` from the peak, as
@@ -940,6 +994,47 @@ mod tests {
                 s1.peak.map(|x| x.to_homogeneous())
             );
         }
+    }
+
+    /// Two consistent groups of correspondences (two transforms 20 m apart): the distinct
+    /// peaks are the two, the larger group first, farther apart than the second-peak
+    /// radius; selecting one moves the peak triplets to it. Without `with_peaks`, one.
+    #[test]
+    fn distinct_peaks_are_the_separate_transforms_best_first() {
+        let a = Pose::from_parts(
+            Translation3::new(4.0, -2.0, 0.1),
+            from_rotvec(&Vector3::z()),
+        );
+        let b = Pose::from_parts(
+            Translation3::new(24.0, 1.0, 0.0),
+            from_rotvec(&Vector3::zeros()),
+        );
+        let (src, mut tgt, pairs) = correspondences(600, 80, &a, 9);
+        for i in 80..130 {
+            tgt[i] = (b * src[i].cast::<f64>()).cast();
+        }
+        let p = global_params(Sampler::Uniform, 200_000);
+        let mut h = Hough::new(2, 1 << 16, 40_000, 1024).with_peaks(3);
+        let s = in_pool(2, || h.vote(&src, &tgt, &pairs, None, &p));
+        let peaks: Vec<(f64, u32)> = h.distinct_peaks().collect();
+        assert!(peaks.len() >= 2, "{peaks:?}");
+        assert!(peaks.windows(2).all(|w| w[0].0 >= w[1].0), "{peaks:?}");
+        assert_eq!(peaks[0].0, s.peak_score);
+        let keys: Vec<[i32; 6]> = h.peaks.iter().map(|q| unpack(q.1)).collect();
+        assert!(
+            chebyshev(&keys[0], &keys[1]) > p.second_peak_radius,
+            "{keys:?}"
+        );
+        let err = |x: &Pose, t: &Pose| (x.inverse() * t).translation.vector.norm();
+        let (c0, near0) = h.select_peak(0, &p).unwrap();
+        let (c1, near1) = h.select_peak(1, &p).unwrap();
+        assert!(err(&c0, &a) < 1.0 && err(&c1, &b) < 1.0, "{c0:?} {c1:?}");
+        assert!(near0 > near1 && near1 > 0, "{near0} {near1}");
+        assert_eq!(near0, s.neighbourhood_votes);
+        assert!(h.select_peak(3, &p).is_none());
+        let mut one = Hough::new(2, 1 << 16, 40_000, 1024);
+        in_pool(2, || one.vote(&src, &tgt, &pairs, None, &p));
+        assert_eq!(one.distinct_peaks().len(), 1);
     }
 
     #[test]

@@ -77,13 +77,21 @@ impl IcpResult {
     ///
     /// [`information`]: IcpResult::information
     pub fn translation_observability(&self) -> f64 {
-        let h = self.information.fixed_view::<3, 3>(3, 3).into_owned();
-        let eig = h.symmetric_eigen().eigenvalues;
-        let max = eig.max();
+        let (min, max) = self.translation_information();
         if max.is_nan() || max <= 0.0 {
             return 0.0;
         }
-        (eig.min() / max).max(0.0)
+        (min / max).max(0.0)
+    }
+
+    /// Smallest and largest eigenvalue of the translation block of [`information`]: the
+    /// kernel-weighted matches along the least and the best observed direction.
+    ///
+    /// [`information`]: IcpResult::information
+    pub fn translation_information(&self) -> (f64, f64) {
+        let h = self.information.fixed_view::<3, 3>(3, 3).into_owned();
+        let eig = h.symmetric_eigen().eigenvalues;
+        (eig.min(), eig.max())
     }
 }
 

@@ -111,6 +111,8 @@ pub struct Options {
     /// Only the first this many frames of each trajectory (all when `None`).
     pub frames: Option<usize>,
     pub preset: ScenePreset,
+    /// Moving cars in the simulated traffic lane.
+    pub dynamic: usize,
     pub seed: u64,
     /// Threads of the registration pool (sets `threads`; verified).
     pub threads: usize,
@@ -126,6 +128,7 @@ impl Default for Options {
             pairs_per_seq: None,
             frames: None,
             preset: ScenePreset::Urban,
+            dynamic: 0,
             seed: 0,
             threads: 2,
             diagnose: false,
@@ -182,6 +185,10 @@ pub struct PairRecord {
     pub voting_ms: f64,
     pub refit_ms: f64,
     pub icp_ms: f64,
+    /// Re-fit and polish of the other distinct peaks (`refine.hypotheses`), and which
+    /// distinct peak won (0: the top one).
+    pub verify_ms: f64,
+    pub hypothesis: u32,
     /// With [`Options::diagnose`]: why a pair is hard (absent from the JSON otherwise).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub diagnostics: Option<PairDiagnostics>,
@@ -261,6 +268,7 @@ pub struct StageMedians {
     pub voting: f64,
     pub refit: f64,
     pub icp: f64,
+    pub verify: f64,
 }
 
 /// Everything one run measured; its JSON form is the contract of `houghlo recall --json`.
@@ -270,6 +278,9 @@ pub struct Report {
     pub threads: usize,
     pub min_dist_m: f64,
     pub preset: String,
+    /// Moving cars in the simulated traffic lane, and the simulator seed.
+    pub dynamic: usize,
+    pub seed: u64,
     pub thresholds: Thresholds,
     /// Recall of the final estimate, and mean RTE / RRE of its successes.
     pub recall: f64,
@@ -314,6 +325,7 @@ pub fn run(
         let mut spec = SimSpec::kitti(&s.poses, s.calib.clone());
         spec.config = SimConfig::preset(opts.preset);
         spec.seed = opts.seed;
+        spec.dynamic = opts.dynamic;
         spec.frames = opts.frames;
         let mut sim = Simulator::new(&spec)?;
         let positions: Vec<Vector3<f64>> = (0..sim.len())
@@ -372,6 +384,8 @@ pub fn run(
         threads: opts.threads,
         min_dist_m: opts.min_dist,
         preset: format!("{:?}", opts.preset).to_lowercase(),
+        dynamic: opts.dynamic,
+        seed: opts.seed,
         thresholds: Thresholds {
             rte_m: MAX_RTE_M,
             rre_deg: MAX_RRE_DEG,
@@ -391,6 +405,7 @@ pub fn run(
             voting: median(|r| r.voting_ms),
             refit: median(|r| r.refit_ms),
             icp: median(|r| r.icp_ms),
+            verify: median(|r| r.verify_ms),
         },
         ablation: vec![
             StageRow::of("bin_centre", records.iter().map(|r| r.bin_centre), n),
@@ -491,6 +506,8 @@ fn record(
         voting_ms: r.time_ms.voting,
         refit_ms: r.time_ms.refit,
         icp_ms: r.time_ms.icp,
+        verify_ms: r.time_ms.verify,
+        hypothesis: r.vote.hypothesis,
         diagnostics: None,
     }
 }
@@ -506,9 +523,15 @@ impl Report {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "{} KITTI-protocol pairs (>= {} m apart, simulated {} along real trajectories), \
-             no prior, {} threads (verified), {:.0} points/sweep",
-            self.pairs, self.min_dist_m, self.preset, self.threads, self.mean_points
+            "{} KITTI-protocol pairs (>= {} m apart, simulated {} along real trajectories, \
+             seed {}, {} moving cars), no prior, {} threads (verified), {:.0} points/sweep",
+            self.pairs,
+            self.min_dist_m,
+            self.preset,
+            self.seed,
+            self.dynamic,
+            self.threads,
+            self.mean_points
         );
         let _ = writeln!(
             s,
@@ -541,8 +564,8 @@ impl Report {
         let _ = writeln!(
             s,
             "stage medians (ms): prepare (both) {:.1}  matching {:.1}  voting {:.1}  \
-             refit {:.1}  icp {:.1}",
-            m.prepare, m.matching, m.voting, m.refit, m.icp
+             refit {:.1}  icp {:.1}  verify {:.1}",
+            m.prepare, m.matching, m.voting, m.refit, m.icp, m.verify
         );
         let _ = writeln!(
             s,

@@ -1,5 +1,6 @@
 //! Pairwise registration: prepare each sweep once (crop, voxel grid, normals, FPFH), then
-//! correspondences -> Hough vote -> re-fit on the peak's inliers -> ICP polish.
+//! correspondences -> Hough vote -> re-fit on the peak's inliers -> ICP polish; a global
+//! vote then verifies its other distinct peaks the same way.
 //!
 //! ```text
 //! prepare(raw, slot)            cloud::Preprocessor + features::FpfhExtractor
@@ -9,6 +10,8 @@
 //!   voting     hough::Hough::vote (relative to the prior when given), peak
 //!   refit      weighted Procrustes on the peak triplets' correspondences, then consensus
 //!   polish     icp::Icp::align of the source cloud against the target's VoxelMap
+//!   verify     global only: refit + polish of the next distinct peaks; the best
+//!              determined polish (weakest translation information) wins
 //! ```
 //!
 //! Every buffer lives in [`Registration`] or a [`Prepared`] slot and is sized once from the
@@ -155,6 +158,8 @@ pub struct StageTimes {
     pub voting: f64,
     pub refit: f64,
     pub icp: f64,
+    /// Re-fit and polish of a global vote's other distinct peaks (`refine.hypotheses`).
+    pub verify: f64,
     pub total: f64,
 }
 
@@ -185,8 +190,8 @@ pub struct VoteStats {
     /// Raw votes in the peak bin, and of the second peak.
     pub votes: u32,
     pub second_votes: u32,
-    /// Smoothed scores of the peak and the second peak, and their ratio (>= 1; infinite
-    /// when there is no second peak).
+    /// Smoothed scores of the peak and the second peak, and their ratio (>= 1, infinite
+    /// when there is no second peak, below 1 when verification chose a lower peak).
     pub peak_score: f64,
     pub second_score: f64,
     pub peak_ratio: f64,
@@ -207,6 +212,11 @@ pub struct VoteStats {
     /// edges), and compatible neighbours dropped because `capacity.graph_edges` was full.
     pub graph_edges: u32,
     pub graph_dropped: u32,
+    /// Distinct peaks of a global vote verified (`refine.hypotheses`; 0 with a prior),
+    /// and which won (0: the peak). When another won, the peak fields above describe it
+    /// and the second ones the top peak, so `peak_ratio` is below 1.
+    pub hypotheses: u32,
+    pub hypothesis: u32,
 }
 
 /// What the ICP polish of a pair did.
@@ -220,6 +230,9 @@ pub struct PolishStats {
     /// [`crate::icp::IcpResult::translation_observability`] at the polished pose: near 0
     /// when the geometry leaves a direction of translation free.
     pub observability: f64,
+    /// [`crate::icp::IcpResult::translation_information`]'s smallest eigenvalue: the
+    /// kernel-weighted matches along the least observed direction of translation.
+    pub weakest_information: f64,
 }
 
 /// A registered pair.
@@ -540,6 +553,10 @@ impl Workspace {
             true => hough.with_graph(c.max_correspondences, c.graph_edges),
             false => hough,
         };
+        let hough = hough.with_peaks(match cfg.refine.icp {
+            true => cfg.refine.hypotheses,
+            false => 1,
+        });
         Ok(Workspace {
             voxel: cfg.preprocess.voxel_size,
             refine: cfg.refine.clone(),
@@ -677,15 +694,78 @@ impl Workspace {
         let centre = timed(&mut t.voting, || self.vote(src, tgt, prior, vote))?;
         let (refit, inliers, translation_cov) =
             timed(&mut t.refit, || self.refit(src, tgt, &centre));
-        let (transform, polish) = timed(&mut t.icp, || self.polish_if_on(src, tgt, &refit));
-        Ok(Registered {
+        let (transform, polish) = timed(&mut t.icp, || self.polish_if_on(src, tgt, &refit, true));
+        let peak = Registered {
             transform,
             bin_centre: centre,
             refit,
             inliers,
             translation_cov,
             polish,
+        };
+        Ok(match prior {
+            None => timed(&mut t.verify, || self.verify(src, tgt, peak, vote)),
+            Some(_) => peak,
         })
+    }
+
+    /// A global vote's other distinct peaks, each re-fitted and polished: the best
+    /// determined polish ([`determination`]) wins, and `vote` then describes its peak.
+    fn verify(
+        &mut self,
+        src: &Prepared,
+        tgt: &Prepared,
+        peak: Registered,
+        vote: &mut VoteStats,
+    ) -> Registered {
+        let n = self.hough.distinct_peaks().len();
+        vote.hypotheses = n as u32;
+        if n < 2 || !self.refine.icp {
+            return peak;
+        }
+        let (mut best, mut chosen) = (peak, 0);
+        for i in 1..n {
+            let Some((centre, _)) = self.hough.select_peak(i, &self.modes.global) else {
+                break;
+            };
+            let (refit, inliers, translation_cov) = self.refit(src, tgt, &centre);
+            let (transform, polish) = self.polish_if_on(src, tgt, &refit, false);
+            if determination(&polish) > determination(&best.polish)
+                && !same_solution(&transform, &best.transform, self.voxel)
+            {
+                best = Registered {
+                    transform,
+                    bin_centre: centre,
+                    refit,
+                    inliers,
+                    translation_cov,
+                    polish,
+                };
+                chosen = i;
+            }
+        }
+        // The chosen peak is the one the diagnostics and the re-fit weights read.
+        let near = self
+            .hough
+            .select_peak(chosen, &self.modes.global)
+            .map_or(0, |(_, near)| near);
+        if chosen > 0 {
+            let mut peaks = self.hough.distinct_peaks();
+            let (top_score, top_votes) = peaks.next().unwrap_or_default();
+            let (score, votes) = peaks.nth(chosen - 1).unwrap_or_default();
+            vote.votes = votes;
+            vote.peak_score = score;
+            vote.peak_triplets = near;
+            vote.second_votes = top_votes;
+            vote.second_score = top_score;
+            vote.peak_ratio = if top_score > 0.0 {
+                score / top_score
+            } else {
+                0.0
+            };
+        }
+        vote.hypothesis = chosen as u32;
+        best
     }
 
     /// Feature correspondences, gated around the prior when there is one.
@@ -790,17 +870,22 @@ impl Workspace {
     }
 
     /// The ICP polish when `refine.icp` is on; a polish that matched too little or left
-    /// the finite range keeps the re-fit.
+    /// the finite range keeps the re-fit. `load` puts the target cloud into the map first
+    /// (the other hypotheses of a pair reuse it).
     fn polish_if_on(
         &mut self,
         src: &Prepared,
         tgt: &Prepared,
         refit: &Pose,
+        load: bool,
     ) -> (Pose, Option<PolishStats>) {
         if !self.refine.icp {
             return (*refit, None);
         }
-        let ir = self.polish(src, tgt, refit);
+        if load {
+            self.load_target(tgt);
+        }
+        let ir = self.icp.align(&self.map, &src.cloud.points, &[], refit);
         let usable = ir.inliers >= 6 && ir.pose.translation.vector.iter().all(|v| v.is_finite());
         let stats = PolishStats {
             residual: ir.residual,
@@ -808,17 +893,44 @@ impl Workspace {
             iterations: ir.iterations,
             converged: ir.converged,
             observability: ir.translation_observability(),
+            weakest_information: ir.translation_information().0,
         };
         (if usable { ir.pose } else { *refit }, Some(stats))
     }
 
-    /// Point-to-plane ICP of `src` against `tgt` from `init` (`[icp.pair]` parameters).
-    fn polish(&mut self, src: &Prepared, tgt: &Prepared, init: &Pose) -> IcpResult {
+    /// Puts the target cloud into the pair polish's map.
+    fn load_target(&mut self, tgt: &Prepared) {
         self.map.clear();
         self.map
             .insert(&tgt.cloud.points, &tgt.cloud.normals, &Pose::identity());
+    }
+
+    /// Point-to-plane ICP of `src` against `tgt` from `init` (`[icp.pair]` parameters).
+    fn polish(&mut self, src: &Prepared, tgt: &Prepared, init: &Pose) -> IcpResult {
+        self.load_target(tgt);
         self.icp.align(&self.map, &src.cloud.points, &[], init)
     }
+}
+
+/// How well a polish determines its transform: the kernel-weighted matches along its
+/// least observed direction of translation. Along a street of like facades a hypothesis
+/// at the wrong place along it matches the planes as well as the truth but not the poles
+/// and gaps that fix the street's axis; one that fits the ground alone fixes no horizontal
+/// direction. 0 without a usable polish.
+fn determination(p: &Option<PolishStats>) -> f64 {
+    match p {
+        Some(p) if p.inliers >= 6 && p.weakest_information.is_finite() => {
+            p.weakest_information.max(0.0)
+        }
+        _ => 0.0,
+    }
+}
+
+/// Polished transforms this close (a voxel, a degree) are one solution reached from two
+/// peaks: the better-ranked peak keeps it.
+fn same_solution(a: &Pose, b: &Pose, voxel: f64) -> bool {
+    let d = a.inverse() * b;
+    d.translation.vector.norm() < voxel && d.rotation.angle() < 1f64.to_radians()
 }
 
 /// The vote's statistics from the Hough summary and the correspondence counts.
@@ -846,5 +958,7 @@ fn vote_stats(hs: &HoughSummary, correspondences: usize, dropped: usize) -> Vote
         bins: hs.bins,
         graph_edges: hs.graph_edges,
         graph_dropped: hs.graph_dropped,
+        hypotheses: 0,
+        hypothesis: 0,
     }
 }

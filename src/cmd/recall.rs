@@ -33,6 +33,9 @@ pub struct Args {
     /// Scene around the route.
     #[arg(long, value_enum, default_value_t = ScenePreset::Urban)]
     pub preset: ScenePreset,
+    /// Moving cars in the simulated traffic lane (as `simulate --dynamic`).
+    #[arg(long, default_value_t = 0)]
+    pub dynamic: usize,
     /// Simulator seed (scene and noise).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -66,6 +69,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         pairs_per_seq: a.pairs_per_seq,
         frames: a.frames,
         preset: a.preset,
+        dynamic: a.dynamic,
         seed: a.seed,
         threads: a.threads,
         diagnose: a.diagnose,

@@ -654,7 +654,7 @@ fn recall_refine_flag_and_diagnostics() {
 
 /// The shipped learned weights load, are trained (not the raw-vote start), and on hard
 /// pairs (KITTI 06, not trained on, 8 protocol pairs >= 30 m apart spread over the
-/// sequence, no prior) register more pairs than raw votes: 6 vs 2 of 8 in the runs of
+/// sequence, no prior, the top peak only) register more pairs than raw votes: 6 vs 2 of 8 in the runs of
 /// BENCHMARKS.md ("Hard pairs"). With the uniform sampler the weights were trained on:
 /// the graph sampler leaves so many votes near the truth that raw votes register 6 of the
 /// 8 too, and the test would no longer tell trained weights from others. Needs ../shared.
@@ -678,6 +678,8 @@ fn learned_refinement_beats_raw_votes_on_hard_pairs() {
         let mut cfg = Config::default();
         cfg.hough.set_refine(mode);
         cfg.hough.global.sampler = houghlo::hough::Sampler::Uniform;
+        // The scorer alone picks the pair's transform: no verification of other peaks.
+        cfg.refine.hypotheses = 1;
         let r = houghlo::recall::run(&cfg, &seqs, &opts, |_| {}).expect("recall run");
         let ok = r.records.iter().filter(|p| p.final_.success).count();
         eprintln!("{mode:?}: {ok} of {}", r.pairs);
@@ -690,4 +692,56 @@ fn learned_refinement_beats_raw_votes_on_hard_pairs() {
         learned >= none + 3,
         "learned {learned}, raw votes {none} of {n}"
     );
+}
+
+/// Pairs ~30 m apart along streets of like facades (simulated urban sweeps along KITTI
+/// 06, seed 0, no prior) whose top Hough peak lies at the wrong place along the street
+/// (the bin centre ~30 m from the truth, the rotation right): verifying the best 4
+/// distinct peaks (`refine.hypotheses`, the default) registers at least 3 of the 4, the
+/// top peak alone at most 1. Needs ../shared.
+#[cfg(feature = "sim")]
+#[test]
+fn verifying_distinct_peaks_rescues_pairs_the_top_peak_puts_along_the_street() {
+    use houghlo::sim::{SimSpec, Simulator};
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let dir = data.join("kitti-trajectories");
+    let seqs = houghlo::recall::Sequence::from_dir(&dir, &["06".to_string()]).expect("seq 06");
+    let mut spec = SimSpec::kitti(&seqs[0].poses, seqs[0].calib.clone());
+    spec.config = houghlo::sim::SimConfig::preset(houghlo::sim::ScenePreset::Urban);
+    let mut sim = Simulator::new(&spec).expect("simulator");
+    let pairs = [(27, 52), (263, 353), (492, 514), (583, 605)];
+    let successes = |hypotheses: usize, sim: &mut Simulator| {
+        let mut cfg = Config::default();
+        cfg.refine.hypotheses = hypotheses;
+        let mut reg = Registration::new(&cfg).unwrap();
+        let (mut ps, mut pt) = (reg.new_prepared(), reg.new_prepared());
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        let mut ok = 0;
+        for &(i, j) in &pairs {
+            sim.sweep_into(i, &mut a);
+            sim.sweep_into(j, &mut b);
+            let truth = sim.pose_velo(j).inverse() * sim.pose_velo(i);
+            assert!(truth.translation.vector.norm() > 29.0, "{i}-{j}");
+            let r = reg.pool().install(|| {
+                reg.prepare(&a, &mut ps);
+                reg.prepare(&b, &mut pt);
+                reg.register(&ps, &pt, None)
+            });
+            let got = r.registered().expect("a transform").transform;
+            let (e_t, e_r) = (rte(&got, &truth), rre_deg(&got, &truth));
+            eprintln!(
+                "hypotheses {hypotheses}: {i}-{j} rte {e_t:.2} m rre {e_r:.2} deg, won {}",
+                r.vote.hypothesis
+            );
+            assert!(r.vote.hypotheses as usize <= hypotheses, "{:?}", r.vote);
+            ok += (e_t < 0.6 && e_r < 5.0) as usize;
+        }
+        ok
+    };
+    let top_only = successes(1, &mut sim);
+    let verified = successes(4, &mut sim);
+    assert!(top_only <= 1, "top peak alone: {top_only} of 4");
+    assert!(verified >= 3, "4 distinct peaks verified: {verified} of 4");
 }
