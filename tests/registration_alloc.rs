@@ -89,6 +89,8 @@ fn registering_allocates_nothing(cfg: &Config) {
         reg.prepare(&sweeps[k + 1], &mut b);
         let r = reg.register(&b, &a, None);
         assert!(r.registered().is_some(), "{r:?}");
+        // The global vote verifies other distinct peaks too (`refine.hypotheses`).
+        assert!(r.vote.hypotheses >= 2, "{:?}", r.vote);
         reg.register(&b, &a, Some(&truth));
         reg.register_raw(&sweeps[k + 1], &sweeps[k], None);
     }

@@ -653,44 +653,67 @@ fn recall_refine_flag_and_diagnostics() {
 }
 
 /// The shipped learned weights load, are trained (not the raw-vote start), and on hard
-/// pairs (KITTI 06, not trained on, 8 protocol pairs >= 30 m apart spread over the
-/// sequence, no prior, the top peak only) register more pairs than raw votes: 6 vs 2 of 8 in the runs of
-/// BENCHMARKS.md ("Hard pairs"). With the uniform sampler the weights were trained on:
-/// the graph sampler leaves so many votes near the truth that raw votes register 6 of the
-/// 8 too, and the test would no longer tell trained weights from others. Needs ../shared.
+/// pairs they were not trained on (simulated urban sweeps along KITTI 06 and 07, 20
+/// protocol pairs >= 30 m apart spread over each, seed 0, the default graph-sampled
+/// global vote, the top peak alone: no verification of other peaks) they rank a bin at
+/// the truth first in clearly more of the pairs whose candidates hold it than raw votes
+/// do, and their peak's bin centre (the refiner's own output, before re-fit and ICP)
+/// registers clearly more pairs. Needs ../shared.
 #[cfg(feature = "sim")]
 #[test]
 fn learned_refinement_beats_raw_votes_on_hard_pairs() {
     use houghlo::hough::{LearnedScorer, RefineMode};
+    use houghlo::learned::{TrainOptions, collect, top1};
     let shipped = houghlo::learned::load(None).expect("shipped weights");
     assert_ne!(shipped, LearnedScorer::raw_votes());
     let Some(data) = common::shared_data() else {
         return;
     };
     let dir = data.join("kitti-trajectories");
-    let seqs = houghlo::recall::Sequence::from_dir(&dir, &["06".to_string()]).expect("seq 06");
-    let opts = houghlo::recall::Options {
-        pairs_per_seq: Some(8),
+    let names = ["06".to_string(), "07".to_string()];
+    let seqs = houghlo::recall::Sequence::from_dir(&dir, &names).expect("seqs 06, 07");
+    let mut cfg = Config::default();
+    cfg.refine.hypotheses = 1;
+    let opts = TrainOptions {
+        seqs: seqs.clone(),
+        min_dists: vec![30.0],
+        pairs_per_seq: 20,
+        presets: vec![houghlo::sim::ScenePreset::Urban],
+        dynamic: 0,
+        sim_seed: 0,
+    };
+    let pairs = collect(&cfg, &opts, |_| {}).expect("votes");
+    let raw = LearnedScorer::raw_votes();
+    let (t_raw, t_learned) = (
+        top1(&pairs, |x| raw.logit(x)),
+        top1(&pairs, |x| shipped.logit(x)),
+    );
+    eprintln!("top-1 at the truth: raw votes {t_raw:.3}, learned {t_learned:.3}");
+    let recall = houghlo::recall::Options {
+        pairs_per_seq: Some(20),
         min_dist: 30.0,
         ..Default::default()
     };
-    let successes = |mode: RefineMode| {
-        let mut cfg = Config::default();
+    let peaks_at_truth = |mode: RefineMode| {
+        let mut cfg = cfg.clone();
         cfg.hough.set_refine(mode);
-        cfg.hough.global.sampler = houghlo::hough::Sampler::Uniform;
-        // The scorer alone picks the pair's transform: no verification of other peaks.
-        cfg.refine.hypotheses = 1;
-        let r = houghlo::recall::run(&cfg, &seqs, &opts, |_| {}).expect("recall run");
-        let ok = r.records.iter().filter(|p| p.final_.success).count();
-        eprintln!("{mode:?}: {ok} of {}", r.pairs);
-        (ok, r.pairs)
+        let r = houghlo::recall::run(&cfg, &seqs, &recall, |_| {}).expect("recall run");
+        let ok = r.records.iter().filter(|p| p.bin_centre.success).count();
+        let fin = r.records.iter().filter(|p| p.final_.success).count();
+        eprintln!("{mode:?}: bin centre {ok}, final {fin} of {}", r.pairs);
+        ok
     };
-    let (none, n) = successes(RefineMode::None);
-    let (learned, _) = successes(RefineMode::Learned);
-    assert!(n >= 8, "{n} pairs");
+    let (none, learned) = (
+        peaks_at_truth(RefineMode::None),
+        peaks_at_truth(RefineMode::Learned),
+    );
+    assert!(
+        t_learned >= t_raw + 0.1,
+        "top-1: learned {t_learned}, raw votes {t_raw}"
+    );
     assert!(
         learned >= none + 3,
-        "learned {learned}, raw votes {none} of {n}"
+        "bin centre: learned {learned}, raw votes {none}"
     );
 }
 
