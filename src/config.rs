@@ -364,8 +364,8 @@ section! {
         icp: bool = true,
         /// A global vote (no prior) re-fits and polishes its best this many distinct peaks
         /// (each farther than `hough.second_peak_radius` from every better one) and keeps
-        /// the polish whose fit is best determined: the most inliers per squared residual.
-        /// 1 takes the peak; needs `icp`.
+        /// the polish whose fit is best determined: the most kernel-weighted matches along
+        /// its least observed direction of translation. 1 takes the peak; needs `icp`.
         hypotheses: usize = 4 => range(1, 64),
     }
 }

@@ -587,10 +587,11 @@ impl Hough {
 
     /// The distinct peaks, best first, up to the capacity: each the best candidate farther
     /// than `second_peak_radius` from every peak before it (the second is
-    /// [`Hough::second_peak`]'s bin).
+    /// [`Hough::second_peak`]'s bin). A vote around a prior keeps its peak only: nothing
+    /// verifies the others.
     fn fill_peaks(&mut self, p: &HoughParams, best: (f64, u64, u32)) {
         self.peaks.push(best);
-        while self.peaks.len() < self.peaks.capacity() {
+        while self.prior.is_none() && self.peaks.len() < self.peaks.capacity() {
             let mut next = (0.0f64, NO_KEY, 0u32);
             for (&(raw, key), &s) in self.cand.iter().zip(&self.scores) {
                 let idx = unpack(key);
@@ -608,7 +609,8 @@ impl Hough {
     }
 
     /// The distinct peaks of the last vote (best first) as (score, raw votes); at most the
-    /// capacity of [`Hough::with_peaks`], empty without a peak.
+    /// capacity of [`Hough::with_peaks`], the peak alone around a prior, empty without a
+    /// peak.
     pub fn distinct_peaks(&self) -> impl ExactSizeIterator<Item = (f64, u32)> + '_ {
         self.peaks.iter().map(|&(s, _, raw)| (s, raw))
     }
