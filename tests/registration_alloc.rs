@@ -56,19 +56,23 @@ fn sweep(seed: u64, sensor: &Pose) -> Vec<[f32; 4]> {
 
 #[test]
 fn registering_a_pair_allocates_nothing_after_warm_up() {
-    // The default (Gaussian, graph sampler), the learned refinement, and the uniform
+    // The default (learned refinement, graph sampler), the Gaussian, and the uniform
     // sampler of the global vote.
-    let mut learned = Config::default();
-    learned
+    let mut gaussian = Config::default();
+    gaussian
         .hough
-        .set_refine(houghlo::hough::RefineMode::Learned);
+        .set_refine(houghlo::hough::RefineMode::Gaussian);
     let mut uniform = Config::default();
     uniform.hough.global.sampler = houghlo::hough::Sampler::Uniform;
     assert_eq!(
         Config::default().hough.global.sampler,
         houghlo::hough::Sampler::Graph
     );
-    for cfg in [Config::default(), learned, uniform] {
+    assert_eq!(
+        Config::default().hough.refine_mode(),
+        houghlo::hough::RefineMode::Learned
+    );
+    for cfg in [Config::default(), gaussian, uniform] {
         registering_allocates_nothing(&cfg);
     }
 }
