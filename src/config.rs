@@ -270,8 +270,8 @@ section! {
         /// What scores the bins before the peak is taken: `"none"` (raw votes),
         /// `"gaussian"` (Gaussian smoothing over the 3^6 neighbourhood, the paper's
         /// non-learned refinement), `"learned"` (the trained scorer of `houghlo::learned`
-        /// on the global vote; votes around a prior keep the Gaussian). Unset: `smooth`'s
-        /// choice, else `"learned"` (see [`Hough::refine_mode`]).
+        /// on the global vote; votes around a prior keep the Gaussian). Unset: `smooth`'s choice, else `"gaussian"` (see
+        /// [`Hough::refine_mode`]).
         refine: Option<RefineMode> = None,
         /// Older name of `refine`: `true` = `"gaussian"`, `false` = `"none"` (a file may
         /// give one of the two, or both agreeing).
@@ -578,15 +578,13 @@ section! {
 }
 
 impl Hough {
-    /// The refinement in effect: `refine`, else the one `smooth` names, else learned (it
-    /// registers at least as many pairs as the Gaussian on every measured set and more of
-    /// the hard ones: BENCHMARKS.md, "Verifying distinct peaks").
+    /// The refinement in effect: `refine`, else the one `smooth` names, else Gaussian.
     pub fn refine_mode(&self) -> RefineMode {
         let legacy = self.smooth.map(|on| match on {
             true => RefineMode::Gaussian,
             false => RefineMode::None,
         });
-        self.refine.or(legacy).unwrap_or(RefineMode::Learned)
+        self.refine.or(legacy).unwrap_or(RefineMode::Gaussian)
     }
 
     /// Whether a vote mode draws its triplets from the compatibility graph (which then
@@ -971,7 +969,7 @@ mod tests {
         let mode = |text: &str| {
             Config::from_toml(text, Path::new("h.toml")).map(|c| c.hough.refine_mode())
         };
-        assert_eq!(mode("").unwrap(), RefineMode::Learned);
+        assert_eq!(mode("").unwrap(), RefineMode::Gaussian);
         assert_eq!(mode("[hough]\nsmooth = false\n").unwrap(), RefineMode::None);
         assert_eq!(
             mode("[hough]\nsmooth = true\n").unwrap(),

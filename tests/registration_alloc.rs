@@ -56,23 +56,19 @@ fn sweep(seed: u64, sensor: &Pose) -> Vec<[f32; 4]> {
 
 #[test]
 fn registering_a_pair_allocates_nothing_after_warm_up() {
-    // The default (learned refinement, graph sampler), the Gaussian, and the uniform
+    // The default (Gaussian, graph sampler), the learned refinement, and the uniform
     // sampler of the global vote.
-    let mut gaussian = Config::default();
-    gaussian
+    let mut learned = Config::default();
+    learned
         .hough
-        .set_refine(houghlo::hough::RefineMode::Gaussian);
+        .set_refine(houghlo::hough::RefineMode::Learned);
     let mut uniform = Config::default();
     uniform.hough.global.sampler = houghlo::hough::Sampler::Uniform;
     assert_eq!(
         Config::default().hough.global.sampler,
         houghlo::hough::Sampler::Graph
     );
-    assert_eq!(
-        Config::default().hough.refine_mode(),
-        houghlo::hough::RefineMode::Learned
-    );
-    for cfg in [Config::default(), gaussian, uniform] {
+    for cfg in [Config::default(), learned, uniform] {
         registering_allocates_nothing(&cfg);
     }
 }
