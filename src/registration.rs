@@ -692,21 +692,35 @@ impl Workspace {
             self.match_features(src, tgt, prior, vote)
         });
         let centre = timed(&mut t.voting, || self.vote(src, tgt, prior, vote))?;
-        let (refit, inliers, translation_cov) =
-            timed(&mut t.refit, || self.refit(src, tgt, &centre));
-        let (transform, polish) = timed(&mut t.icp, || self.polish_if_on(src, tgt, &refit, true));
-        let peak = Registered {
+        let peak = self.fit_peak(src, tgt, centre, true, [&mut t.refit, &mut t.icp]);
+        Ok(match prior {
+            None => timed(&mut t.verify, || self.verify(src, tgt, peak, vote)),
+            Some(_) => peak,
+        })
+    }
+
+    /// The re-fit and the polish of the peak whose bin centre is `centre` (the selected
+    /// one), timed into `ms` = [re-fit, polish]; `load` puts the target into the polish's
+    /// map first.
+    fn fit_peak(
+        &mut self,
+        src: &Prepared,
+        tgt: &Prepared,
+        centre: Pose,
+        load: bool,
+        ms: [&mut f64; 2],
+    ) -> Registered {
+        let [refit_ms, icp_ms] = ms;
+        let (refit, inliers, translation_cov) = timed(refit_ms, || self.refit(src, tgt, &centre));
+        let (transform, polish) = timed(icp_ms, || self.polish_if_on(src, tgt, &refit, load));
+        Registered {
             transform,
             bin_centre: centre,
             refit,
             inliers,
             translation_cov,
             polish,
-        };
-        Ok(match prior {
-            None => timed(&mut t.verify, || self.verify(src, tgt, peak, vote)),
-            Some(_) => peak,
-        })
+        }
     }
 
     /// A global vote's other distinct peaks, each re-fitted and polished: the best
@@ -728,20 +742,12 @@ impl Workspace {
             let Some((centre, _)) = self.hough.select_peak(i, &self.modes.global) else {
                 break;
             };
-            let (refit, inliers, translation_cov) = self.refit(src, tgt, &centre);
-            let (transform, polish) = self.polish_if_on(src, tgt, &refit, false);
-            if determination(&polish) > determination(&best.polish)
-                && !same_solution(&transform, &best.transform, self.voxel)
+            let (mut refit_ms, mut icp_ms) = (0.0, 0.0);
+            let h = self.fit_peak(src, tgt, centre, false, [&mut refit_ms, &mut icp_ms]);
+            if determination(&h.polish) > determination(&best.polish)
+                && !same_solution(&h.transform, &best.transform, self.voxel)
             {
-                best = Registered {
-                    transform,
-                    bin_centre: centre,
-                    refit,
-                    inliers,
-                    translation_cov,
-                    polish,
-                };
-                chosen = i;
+                (best, chosen) = (h, i);
             }
         }
         // The chosen peak is the one the diagnostics and the re-fit weights read.
