@@ -540,17 +540,15 @@ impl Hough {
         }
         self.select_candidates(p);
         let best = self.score_candidates(p);
-        let second = self.second_peak(p, best.1);
-        self.fill_peaks(p, best);
+        let second = self.best_apart(p, &[best]);
+        self.fill_peaks(p, best, second);
         self.peak_key = best.1;
         summary.peak_score = best.0;
         summary.peak_votes = best.2;
         summary.second_score = second.0;
         summary.second_votes = second.2;
         summary.peak = Some(self.bin_centre(best.1, p));
-        let mut near = 0u32;
-        self.for_each_peak_triplet(p.inlier_radius, |_| near += 1);
-        summary.neighbourhood_votes = near;
+        summary.neighbourhood_votes = self.peak_triplets(p.inlier_radius);
     }
 
     /// Keeps in `cand` the `smooth_candidates` bins with the most raw votes (ties by key,
@@ -585,26 +583,15 @@ impl Hough {
         best
     }
 
-    /// The distinct peaks, best first, up to the capacity: each the best candidate farther
-    /// than `second_peak_radius` from every peak before it (the second is
-    /// [`Hough::second_peak`]'s bin). A vote around a prior keeps its peak only: nothing
-    /// verifies the others.
-    fn fill_peaks(&mut self, p: &HoughParams, best: (f64, u64, u32)) {
+    /// The distinct peaks, best first, up to the capacity: the peak, the second peak, then
+    /// each the best candidate farther than `second_peak_radius` from every peak before
+    /// it. A vote around a prior keeps its peak only: nothing verifies the others.
+    fn fill_peaks(&mut self, p: &HoughParams, best: (f64, u64, u32), second: (f64, u64, u32)) {
         self.peaks.push(best);
-        while self.prior.is_none() && self.peaks.len() < self.peaks.capacity() {
-            let mut next = (0.0f64, NO_KEY, 0u32);
-            for (&(raw, key), &s) in self.cand.iter().zip(&self.scores) {
-                let idx = unpack(key);
-                let apart =
-                    |q: &(f64, u64, u32)| chebyshev(&unpack(q.1), &idx) > p.second_peak_radius;
-                if better(s, key, &next) && self.peaks.iter().all(apart) {
-                    next = (s, key, raw);
-                }
-            }
-            if next.1 == NO_KEY {
-                break;
-            }
+        let mut next = second;
+        while self.prior.is_none() && self.peaks.len() < self.peaks.capacity() && next.1 != NO_KEY {
             self.peaks.push(next);
+            next = self.best_apart(p, &self.peaks);
         }
     }
 
@@ -615,29 +602,35 @@ impl Hough {
         self.peaks.iter().map(|&(s, _, raw)| (s, raw))
     }
 
-    /// Makes distinct peak `i` the one [`Hough::for_each_peak_triplet`] visits and returns
-    /// its bin centre (source -> target), with the triplets voting within `inlier_radius`
-    /// of it; `None` when there is no such peak.
-    pub fn select_peak(&mut self, i: usize, p: &HoughParams) -> Option<(Pose, u32)> {
+    /// Makes distinct peak `i` the one [`Hough::for_each_peak_triplet`] and
+    /// [`Hough::peak_triplets`] read and returns its bin centre (source -> target); `None`
+    /// when there is no such peak.
+    pub fn select_peak(&mut self, i: usize, p: &HoughParams) -> Option<Pose> {
         let key = self.peaks.get(i)?.1;
         self.peak_key = key;
-        let mut near = 0u32;
-        self.for_each_peak_triplet(p.inlier_radius, |_| near += 1);
-        Some((self.bin_centre(key, p), near))
+        Some(self.bin_centre(key, p))
     }
 
-    /// The best candidate farther than `second_peak_radius` from the peak, as
-    /// (score, key, raw votes); zero score when there is none.
-    fn second_peak(&self, p: &HoughParams, peak_key: u64) -> (f64, u64, u32) {
-        let peak_idx = unpack(peak_key);
-        let mut second = (0.0f64, NO_KEY, 0u32);
+    /// Triplets of the last vote voting within `radius` bins (Chebyshev) of the peak (or
+    /// of the distinct peak selected).
+    pub fn peak_triplets(&self, radius: i32) -> u32 {
+        let mut near = 0u32;
+        self.for_each_peak_triplet(radius, |_| near += 1);
+        near
+    }
+
+    /// The best candidate farther than `second_peak_radius` from every bin of `chosen`, as
+    /// (score, key, raw votes); zero score and no key when there is none.
+    fn best_apart(&self, p: &HoughParams, chosen: &[(f64, u64, u32)]) -> (f64, u64, u32) {
+        let mut best = (0.0f64, NO_KEY, 0u32);
         for (&(raw, key), &s) in self.cand.iter().zip(&self.scores) {
-            if chebyshev(&unpack(key), &peak_idx) > p.second_peak_radius && better(s, key, &second)
-            {
-                second = (s, key, raw);
+            let idx = unpack(key);
+            let apart = |q: &(f64, u64, u32)| chebyshev(&unpack(q.1), &idx) > p.second_peak_radius;
+            if better(s, key, &best) && chosen.iter().all(apart) {
+                best = (s, key, raw);
             }
         }
-        second
+        best
     }
 
     fn bin_centre(&self, key: u64, p: &HoughParams) -> Pose {
@@ -1028,8 +1021,14 @@ mod tests {
             "{keys:?}"
         );
         let err = |x: &Pose, t: &Pose| (x.inverse() * t).translation.vector.norm();
-        let (c0, near0) = h.select_peak(0, &p).unwrap();
-        let (c1, near1) = h.select_peak(1, &p).unwrap();
+        let (c0, near0) = (
+            h.select_peak(0, &p).unwrap(),
+            h.peak_triplets(p.inlier_radius),
+        );
+        let (c1, near1) = (
+            h.select_peak(1, &p).unwrap(),
+            h.peak_triplets(p.inlier_radius),
+        );
         assert!(err(&c0, &a) < 1.0 && err(&c1, &b) < 1.0, "{c0:?} {c1:?}");
         assert!(near0 > near1 && near1 > 0, "{near0} {near1}");
         assert_eq!(near0, s.neighbourhood_votes);

@@ -78,10 +78,7 @@ impl IcpResult {
     /// [`information`]: IcpResult::information
     pub fn translation_observability(&self) -> f64 {
         let (min, max) = self.translation_information();
-        if max.is_nan() || max <= 0.0 {
-            return 0.0;
-        }
-        (min / max).max(0.0)
+        observability(min, max)
     }
 
     /// Smallest and largest eigenvalue of the translation block of [`information`]: the
@@ -93,6 +90,15 @@ impl IcpResult {
         let eig = h.symmetric_eigen().eigenvalues;
         (eig.min(), eig.max())
     }
+}
+
+/// [`IcpResult::translation_observability`] from the eigenvalues of
+/// [`IcpResult::translation_information`].
+pub fn observability(min: f64, max: f64) -> f64 {
+    if max.is_nan() || max <= 0.0 {
+        return 0.0;
+    }
+    (min / max).max(0.0)
 }
 
 impl IcpParams {

@@ -739,7 +739,7 @@ impl Workspace {
         }
         let (mut best, mut chosen) = (peak, 0);
         for i in 1..n {
-            let Some((centre, _)) = self.hough.select_peak(i, &self.modes.global) else {
+            let Some(centre) = self.hough.select_peak(i, &self.modes.global) else {
                 break;
             };
             let (mut refit_ms, mut icp_ms) = (0.0, 0.0);
@@ -750,18 +750,15 @@ impl Workspace {
                 (best, chosen) = (h, i);
             }
         }
-        // The chosen peak is the one the diagnostics and the re-fit weights read.
-        let near = self
-            .hough
-            .select_peak(chosen, &self.modes.global)
-            .map_or(0, |(_, near)| near);
+        // The chosen peak is the one the diagnostics (`truth_bin`, `samples`) read.
+        self.hough.select_peak(chosen, &self.modes.global);
         if chosen > 0 {
             let mut peaks = self.hough.distinct_peaks();
             let (top_score, top_votes) = peaks.next().unwrap_or_default();
             let (score, votes) = peaks.nth(chosen - 1).unwrap_or_default();
             vote.votes = votes;
             vote.peak_score = score;
-            vote.peak_triplets = near;
+            vote.peak_triplets = self.hough.peak_triplets(self.inlier_radius);
             vote.second_votes = top_votes;
             vote.second_score = top_score;
             vote.peak_ratio = if top_score > 0.0 {
@@ -893,13 +890,14 @@ impl Workspace {
         }
         let ir = self.icp.align(&self.map, &src.cloud.points, &[], refit);
         let usable = ir.inliers >= 6 && ir.pose.translation.vector.iter().all(|v| v.is_finite());
+        let (weakest, strongest) = ir.translation_information();
         let stats = PolishStats {
             residual: ir.residual,
             inliers: ir.inliers,
             iterations: ir.iterations,
             converged: ir.converged,
-            observability: ir.translation_observability(),
-            weakest_information: ir.translation_information().0,
+            observability: crate::icp::observability(weakest, strongest),
+            weakest_information: weakest,
         };
         (if usable { ir.pose } else { *refit }, Some(stats))
     }
