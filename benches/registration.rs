@@ -10,6 +10,7 @@ use std::path::PathBuf;
 
 use criterion::Criterion;
 use houghlo::geometry::{Pose, kabsch_svd, pose_from, rre_deg, rte, triplet_transform};
+use houghlo::hough::RefineMode;
 use houghlo::registration::{Registered, Registration, RegistrationReport};
 use houghlo::{Config, RawPoint};
 use nalgebra::{Matrix3, Point3, Vector3};
@@ -81,6 +82,7 @@ fn kitti_report() {
         runs.push(reg.register(&src, &tgt, None));
     }
     stage_table("global 1->0", &runs, &prep);
+    refine_report(&frames);
     let mut total: Vec<f64> = runs
         .iter()
         .zip(&prep)
@@ -148,6 +150,39 @@ fn kitti_report() {
             })
             .collect();
         println!("  {label:<10} | {}", row.join(" | "));
+    }
+}
+
+/// Time of the global vote 1 -> 0 per refinement mode, the modes interleaved (21 rounds):
+/// the vote's draws are the same in every mode, so the difference from `none` is the
+/// scoring of the candidates.
+fn refine_report(frames: &[Vec<RawPoint>]) {
+    const MODES: [RefineMode; 3] = [RefineMode::None, RefineMode::Gaussian, RefineMode::Learned];
+    let mut regs: Vec<Registration> = MODES
+        .iter()
+        .map(|&mode| {
+            let mut cfg = Config::default();
+            cfg.hough.set_refine(mode);
+            Registration::new(&cfg).unwrap()
+        })
+        .collect();
+    let (mut src, mut tgt) = (regs[0].new_prepared(), regs[0].new_prepared());
+    regs[0].prepare(&frames[1], &mut src);
+    regs[0].prepare(&frames[0], &mut tgt);
+    let mut voting = vec![Vec::new(); MODES.len()];
+    for _ in 0..21 {
+        for (reg, v) in regs.iter_mut().zip(&mut voting) {
+            v.push(reg.register(&src, &tgt, None).time_ms.voting);
+        }
+    }
+    let none = median(&mut voting[0]);
+    println!("global vote 1->0 per refinement, median of 21 interleaved runs (ms):");
+    for (mode, v) in MODES.iter().zip(&mut voting) {
+        let m = median(v);
+        println!(
+            "  {mode:<8?} | voting {m:.2} | scoring (voting - none) {:.2}",
+            m - none
+        );
     }
 }
 

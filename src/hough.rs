@@ -568,14 +568,23 @@ impl Hough {
         }
     }
 
-    /// Scores every candidate into `scores` and returns the best as (score, key, raw votes).
+    /// Scores every candidate into `scores` (split over the workers' threads: each score
+    /// reads the merged table only, so the split does not change a score) and returns the
+    /// best as (score, key, raw votes).
     fn score_candidates(&mut self, p: &HoughParams) -> (f64, u64, u32) {
         let table = &self.workers[0].table;
+        // Within capacity: `cand` is truncated to at most the capacity of `scores`.
         self.scores.clear();
+        self.scores.resize(self.cand.len(), 0.0);
+        let scoring = Scoring {
+            table,
+            kernel: &self.kernel,
+            shells: &self.shells,
+            p,
+        };
+        scoring.run(&self.cand, &mut self.scores, self.workers.len());
         let mut best = (f64::MIN, NO_KEY, 0u32);
-        for &(raw, key) in &self.cand {
-            let s = score(table, &self.kernel, &self.shells, key, raw, p);
-            self.scores.push(s);
+        for (&(raw, key), &s) in self.cand.iter().zip(&self.scores) {
             if better(s, key, &best) {
                 best = (s, key, raw);
             }
@@ -721,6 +730,36 @@ impl Hough {
                 }
             }
         }
+    }
+}
+
+/// What scoring a candidate reads: the merged table, the kernel and the params.
+struct Scoring<'a> {
+    table: &'a FixedTable,
+    kernel: &'a [(i64, f64)],
+    shells: &'a [u8],
+    p: &'a HoughParams,
+}
+
+/// Below this many candidates a part is scored on its thread: a `rayon::join` costs more
+/// than the ~700 lookups a candidate takes.
+const MIN_SCORING_PART: usize = 64;
+
+impl Scoring<'_> {
+    /// Scores `cand` into `out` (same length) in `parts` contiguous parts, halved with
+    /// `rayon::join` (no heap allocation).
+    fn run(&self, cand: &[(u32, u64)], out: &mut [f64], parts: usize) {
+        if parts <= 1 || cand.len() < 2 * MIN_SCORING_PART {
+            for (&(raw, key), o) in cand.iter().zip(out.iter_mut()) {
+                *o = score(self.table, self.kernel, self.shells, key, raw, self.p);
+            }
+            return;
+        }
+        let half = parts / 2;
+        let mid = cand.len() * half / parts;
+        let (ca, cb) = cand.split_at(mid);
+        let (oa, ob) = out.split_at_mut(mid);
+        rayon::join(|| self.run(ca, oa, half), || self.run(cb, ob, parts - half));
     }
 }
 
@@ -944,7 +983,7 @@ mod tests {
     }
 
     #[test]
-    fn graph_triplets_pass_the_tuple_test_and_ignore_the_thread_count() {
+    fn graph_triplets_pass_the_tuple_test_and_their_scores_ignore_the_thread_count() {
         let truth = Pose::from_parts(
             Translation3::new(4.0, -2.0, 0.1),
             from_rotvec(&Vector3::new(0.0, 0.02, 0.5)),
@@ -959,9 +998,11 @@ mod tests {
                 .iter()
                 .flat_map(|w| w.rec.iter().copied())
                 .collect();
-            (s, rec)
+            (s, rec, h.cand.clone(), h.scores.clone())
         };
-        let (s1, rec1) = run(1);
+        let (s1, rec1, cand1, scores1) = run(1);
+        // Enough candidates that 2 and 3 threads split their scoring.
+        assert!(cand1.len() >= 3 * 2 * MIN_SCORING_PART, "{}", cand1.len());
         assert!(s1.graph_edges > 0 && s1.graph_dropped == 0, "{s1:?}");
         assert_eq!((s1.unrecorded, s1.dropped), (0, 0), "{s1:?}");
         assert_eq!(rec1.len(), s1.passed as usize);
@@ -979,10 +1020,16 @@ mod tests {
                 "{tri:?}"
             );
         }
-        // The same triplets in the same order, the same peak, at any thread count.
+        // The same triplets in the same order, the same candidates and scores (scored in
+        // parts, one a thread), the same peak, at any thread count.
         for threads in [2, 3] {
-            let (s, rec) = run(threads);
+            let (s, rec, cand, scores) = run(threads);
             assert_eq!(rec, rec1, "{threads} threads");
+            assert_eq!(
+                (cand, scores),
+                (cand1.clone(), scores1.clone()),
+                "{threads} threads"
+            );
             assert_eq!(s.peak_votes, s1.peak_votes);
             assert_eq!(
                 s.peak.map(|x| x.to_homogeneous()),
