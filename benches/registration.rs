@@ -1,7 +1,8 @@
 //! Registration benchmarks, 2 rayon threads (`threads`): closed-form triplet
 //! transform vs SVD Kabsch, and on the real kitti-mini frames a per-stage table (median of
 //! repeated runs) for the global pair and the odometry step (prior, target prepared by the
-//! previous step), plus the ablation rows (bin centre / + re-fit / + ICP) against the ICP
+//! previous step), the global vote's time per refinement mode (the scoring of its
+//! candidates), plus the ablation rows (bin centre / + re-fit / + ICP) against the ICP
 //! references of DESIGN.md. `cargo bench --bench registration`. The KITTI part is skipped
 //! when the shared data is absent.
 

@@ -741,8 +741,8 @@ struct Scoring<'a> {
     p: &'a HoughParams,
 }
 
-/// Below this many candidates a part is scored on its thread: a `rayon::join` costs more
-/// than the ~700 lookups a candidate takes.
+/// A part of fewer than twice this many candidates is scored on one thread: waking a
+/// second thread for it would cost about what the split saves.
 const MIN_SCORING_PART: usize = 64;
 
 impl Scoring<'_> {
