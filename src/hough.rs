@@ -91,7 +91,7 @@ pub enum RefineMode {
     None,
     /// Gaussian-weighted votes of the 3^6 neighbourhood (`smooth_sigma`).
     Gaussian,
-    /// The learned scorer ([`LearnedScorer`]) on the global vote; a vote relative to a
+    /// The learned scorer (`LearnedScorer`) on the global vote; a vote relative to a
     /// prior keeps the Gaussian smoothing.
     Learned,
 }

@@ -90,7 +90,22 @@ fn parse() -> Cli {
             false => a,
         })
     });
-    Cli::from_arg_matches(&cmd.get_matches()).unwrap_or_else(|e| e.exit())
+    let args = std::env::args_os().map(positional_negative);
+    Cli::from_arg_matches(&cmd.get_matches_from(args)).unwrap_or_else(|e| e.exit())
+}
+
+/// A negative number in exponent form with a signed exponent (`-9.7e-5`, as JSON writers
+/// print small numbers: a transform copied from `--json` into `--prior`) in positional
+/// notation, the same `f64` (`Display` prints the shortest digits that read back exactly):
+/// clap's number test allows no sign after the `e` and would take it for flags.
+fn positional_negative(arg: std::ffi::OsString) -> std::ffi::OsString {
+    match arg.to_str() {
+        Some(s) if s.starts_with('-') && s.contains(['e', 'E']) => match s.parse::<f64>() {
+            Ok(v) if v.is_finite() => v.to_string().into(),
+            _ => arg,
+        },
+        _ => arg,
+    }
 }
 
 fn init_logging(verbose: u8) {

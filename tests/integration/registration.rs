@@ -499,6 +499,23 @@ fn register_success_needs_evidence_and_truncation_is_reported() {
     } else {
         assert!(!o.status.success());
     }
+    // The transform as a prior, every entry in exponent form (as JSON writers print small
+    // numbers, `-9.7e-5`): read as numbers, not flags, it registers to the same transform.
+    let exp: Vec<String> = (0..16)
+        .map(|k| format!("{:e}", t[k].as_f64().unwrap()))
+        .collect();
+    assert!(
+        exp.iter().any(|v| v.starts_with('-') && v.contains("e-")),
+        "{exp:?}"
+    );
+    let mut args: Vec<&std::ffi::OsStr> = vec![a.as_os_str(), b.as_os_str(), "--json".as_ref()];
+    args.push("--prior".as_ref());
+    args.extend(exp.iter().map(|v| std::ffi::OsStr::new(v.as_str())));
+    let o = run(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let je: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let dx = je["transform"][3].as_f64().unwrap() - t[3].as_f64().unwrap();
+    assert!(je["success"] == true && dx.abs() < 0.05, "{je}");
     // Random bytes: no registration, a non-zero exit naming why.
     let dir = tempfile::tempdir().unwrap();
     let junk = dir.path().join("junk.bin");
