@@ -94,10 +94,10 @@ fn parse() -> Cli {
     Cli::from_arg_matches(&cmd.get_matches_from(args)).unwrap_or_else(|e| e.exit())
 }
 
-/// A negative number in exponent form with a signed exponent (`-9.7e-5`, as JSON writers
-/// print small numbers: a transform copied from `--json` into `--prior`) in positional
-/// notation, the same `f64` (`Display` prints the shortest digits that read back exactly):
-/// clap's number test allows no sign after the `e` and would take it for flags.
+/// A negative number in exponent form with a signed exponent (`-3e-6`, as `--json` prints
+/// values below 1e-5: a transform copied into `--prior`) in positional notation, the same
+/// `f64` (`Display` prints the shortest digits that read back exactly): clap's number test
+/// allows no sign after the `e` and would take it for flags.
 fn positional_negative(arg: std::ffi::OsString) -> std::ffi::OsString {
     match arg.to_str() {
         Some(s) if s.starts_with('-') && s.contains(['e', 'E']) => match s.parse::<f64>() {

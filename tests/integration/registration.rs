@@ -499,8 +499,8 @@ fn register_success_needs_evidence_and_truncation_is_reported() {
     } else {
         assert!(!o.status.success());
     }
-    // The transform as a prior, every entry in exponent form (as JSON writers print small
-    // numbers, `-9.7e-5`): read as numbers, not flags, it registers to the same transform.
+    // The transform as a prior, every entry in exponent form (as `--json` prints values
+    // below 1e-5, `-3e-6`): read as numbers, not flags, it registers to the same transform.
     let exp: Vec<String> = (0..16)
         .map(|k| format!("{:e}", t[k].as_f64().unwrap()))
         .collect();
