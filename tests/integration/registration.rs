@@ -368,6 +368,53 @@ fn kitti_mini_matches_icp_references() {
     }
 }
 
+/// The KITTI protocol on real sweeps: every pair of kitti-raw-22 at least 10 m apart (45
+/// pairs, 10-17 m; raw, not motion-compensated, registered as recorded) registers with no
+/// prior within the protocol's 0.6 m / 5 deg of the ICP reference, and the median pair
+/// within 15 cm / 0.3 deg (the reference is chained ICP, not ground truth; BENCHMARKS.md
+/// has all 231 pairs). Needs ../shared.
+#[test]
+fn real_raw_sweeps_10_to_17_m_apart_register_without_prior() {
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let root = data.join("kitti-raw-22");
+    let poses = houghlo::kitti::read_poses(&root.join("poses_icp_reference/00.txt")).unwrap();
+    let pose = |k: usize| houghlo::geometry::pose_from_matrix(&poses[k]).unwrap();
+    let load = |i: usize| {
+        let path = root.join(format!("sequences/00/velodyne/{i:06}.bin"));
+        houghlo::kitti::read_bin(&path).unwrap().0
+    };
+    let scans: Vec<_> = (0..poses.len()).map(load).collect();
+    let mut reg = registration(&Config::default());
+    let (mut e_t, mut e_r) = (Vec::new(), Vec::new());
+    for t in 0..scans.len() {
+        for s in t + 1..scans.len() {
+            // Source s -> target t.
+            let truth = pose(t).inverse() * pose(s);
+            if truth.translation.vector.norm() < 10.0 {
+                continue;
+            }
+            let r = reg.register_raw(&scans[s], &scans[t], None);
+            let g = r.registered().unwrap_or_else(|| panic!("{s}->{t}: {r:?}"));
+            let (er, et) = (rre_deg(&g.transform, &truth), rte(&g.transform, &truth));
+            assert!(er < 5.0 && et < 0.6, "{s}->{t}: RRE {er} deg RTE {et} m");
+            (e_r.push(er), e_t.push(et));
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (mt, mr) = (median(&mut e_t), median(&mut e_r));
+    eprintln!(
+        "kitti-raw-22, {} pairs >= 10 m: median RTE {mt:.3} m RRE {mr:.3} deg",
+        e_t.len()
+    );
+    assert_eq!(e_t.len(), 45);
+    assert!(mt < 0.15 && mr < 0.3, "median RTE {mt} m RRE {mr} deg");
+}
+
 /// KITTI-protocol pairs (>= 10 m apart, the benchmark of FCGF / DHVR) simulated along the
 /// first 500 frames of the real KITTI 00 trajectory register with no prior: every pair
 /// within the benchmark's 0.6 m / 5 deg, and after ICP within 5 cm / 0.2 deg. The full
