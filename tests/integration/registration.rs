@@ -399,7 +399,8 @@ fn real_raw_sweeps_10_to_17_m_apart_register_without_prior() {
             let g = r.registered().unwrap_or_else(|| panic!("{s}->{t}: {r:?}"));
             let (er, et) = (rre_deg(&g.transform, &truth), rte(&g.transform, &truth));
             assert!(er < 5.0 && et < 0.6, "{s}->{t}: RRE {er} deg RTE {et} m");
-            (e_r.push(er), e_t.push(et));
+            e_r.push(er);
+            e_t.push(et);
         }
     }
     let median = |v: &mut Vec<f64>| {
