@@ -367,6 +367,10 @@ section! {
         /// the polish whose fit is best determined: the most kernel-weighted matches along
         /// its least observed direction of translation. 1 takes the peak; needs `icp`.
         hypotheses: usize = 4 => range(1, 64),
+        /// Source points of the polish that ranks those peaks (a screen: the winner, when
+        /// not the top peak, is then polished on `icp.pair.max_points`). A quarter of the
+        /// pair polish's points ranks them as the full polish did and costs a third.
+        screen_points: usize = 1250 => range(6, 1e9),
     }
 }
 

@@ -358,6 +358,9 @@ struct Workspace {
     inlier_radius: i32,
     modes: VoteModes,
     icp: Icp,
+    /// The pair polish on `refine.screen_points` points: ranks a global vote's distinct
+    /// peaks (`refine.hypotheses`).
+    screen: Icp,
     pre: Preprocessor,
     /// Points of a prepared cloud (`capacity.max_voxels`) and the PCA normal radius (m).
     capacity: usize,
@@ -571,6 +574,10 @@ impl Workspace {
                 2.0 * ip.max_distance,
                 cfg.icp.pair.points_per_voxel,
             ),
+            screen: Icp::new(IcpParams {
+                max_points: cfg.refine.screen_points,
+                ..ip.clone()
+            }),
             icp: Icp::new(ip),
             // Each prepared cloud keeps its own normals.
             pre: Preprocessor::with_normals(cfg, 0),
@@ -692,27 +699,25 @@ impl Workspace {
             self.match_features(src, tgt, prior, vote)
         });
         let centre = timed(&mut t.voting, || self.vote(src, tgt, prior, vote))?;
-        let peak = self.fit_peak(src, tgt, centre, true, [&mut t.refit, &mut t.icp]);
+        let peak = self.fit_peak(src, tgt, centre, [&mut t.refit, &mut t.icp]);
         Ok(match prior {
             None => timed(&mut t.verify, || self.verify(src, tgt, peak, vote)),
             Some(_) => peak,
         })
     }
 
-    /// The re-fit and the polish of the peak whose bin centre is `centre` (the selected
-    /// one), timed into `ms` = [re-fit, polish]; `load` puts the target into the polish's
-    /// map first.
+    /// The re-fit and the polish of the peak whose bin centre is `centre`, timed into `ms` =
+    /// [re-fit, polish]; the polish's map is loaded with the target first.
     fn fit_peak(
         &mut self,
         src: &Prepared,
         tgt: &Prepared,
         centre: Pose,
-        load: bool,
         ms: [&mut f64; 2],
     ) -> Registered {
         let [refit_ms, icp_ms] = ms;
         let (refit, inliers, translation_cov) = timed(refit_ms, || self.refit(src, tgt, &centre));
-        let (transform, polish) = timed(icp_ms, || self.polish_if_on(src, tgt, &refit, load));
+        let (transform, polish) = timed(icp_ms, || self.polish_if_on(src, tgt, &refit, true));
         Registered {
             transform,
             bin_centre: centre,
@@ -723,8 +728,9 @@ impl Workspace {
         }
     }
 
-    /// A global vote's other distinct peaks, each re-fitted and polished: the best
-    /// determined polish ([`determination`]) wins, and `vote` then describes its peak.
+    /// A global vote's distinct peaks, each re-fitted (the top one already is) and screened:
+    /// the best determined screen ([`determination`]) wins, and `vote` then describes its
+    /// peak.
     fn verify(
         &mut self,
         src: &Prepared,
@@ -737,19 +743,60 @@ impl Workspace {
         if n < 2 || !self.refine.icp {
             return peak;
         }
-        let (mut best, mut chosen) = (peak, 0);
+        // Every peak, the top one included, is polished on `refine.screen_points` points
+        // (screened); the best determined screen wins and only it, when not the top, is
+        // polished in full, from where its screen ended.
+        let (top_pose, top_det) = self.screen_polish(src, &peak.refit);
+        let (mut chosen, mut best_pose, mut best_det) = (0, top_pose, top_det);
+        let mut fit = None;
         for i in 1..n {
             let Some(centre) = self.hough.select_peak(i, &self.modes.global) else {
                 break;
             };
-            let (mut refit_ms, mut icp_ms) = (0.0, 0.0);
-            let h = self.fit_peak(src, tgt, centre, false, [&mut refit_ms, &mut icp_ms]);
-            if determination(&h.polish) > determination(&best.polish)
-                && !same_solution(&h.transform, &best.transform, self.voxel)
-            {
-                (best, chosen) = (h, i);
+            let (refit, inliers, cov) = self.refit(src, tgt, &centre);
+            let (pose, det) = self.screen_polish(src, &refit);
+            if det > best_det && !same_solution(&pose, &best_pose, self.voxel) {
+                (chosen, best_pose, best_det) = (i, pose, det);
+                fit = Some((centre, refit, inliers, cov));
             }
         }
+        let best = match fit {
+            None => peak,
+            Some((bin_centre, refit, inliers, translation_cov)) => {
+                let (transform, polish) = self.polish_if_on(src, tgt, &best_pose, false);
+                Registered {
+                    transform,
+                    bin_centre,
+                    refit,
+                    inliers,
+                    translation_cov,
+                    polish,
+                }
+            }
+        };
+        self.describe_chosen(best, chosen, vote)
+    }
+
+    /// The screen of [`verify`](Self::verify): the polish on `refine.screen_points` points
+    /// from `init`, its pose and [`determination`] (0 when it failed).
+    fn screen_polish(&mut self, src: &Prepared, init: &Pose) -> (Pose, f64) {
+        let ir = self.screen.align(&self.map, &src.cloud.points, &[], init);
+        let weakest = ir.translation_information().0;
+        let finite =
+            weakest.is_finite() && ir.pose.translation.vector.iter().all(|v| v.is_finite());
+        match finite && ir.inliers >= 6 {
+            true => (ir.pose, determination(ir.inliers, weakest)),
+            false => (*init, 0.0),
+        }
+    }
+
+    /// Makes distinct peak `chosen` the vote's peak in `vote` and the diagnostics.
+    fn describe_chosen(
+        &mut self,
+        best: Registered,
+        chosen: usize,
+        vote: &mut VoteStats,
+    ) -> Registered {
         // The chosen peak is the one the diagnostics (`truth_bin`, `samples`) read.
         self.hough.select_peak(chosen, &self.modes.global);
         if chosen > 0 {
@@ -920,13 +967,12 @@ impl Workspace {
 /// least observed direction of translation. Along a street of like facades a hypothesis
 /// at the wrong place along it matches the planes as well as the truth but not the poles
 /// and gaps that fix the street's axis; one that fits the ground alone fixes no horizontal
-/// direction. 0 without a usable polish.
-fn determination(p: &Option<PolishStats>) -> f64 {
-    match p {
-        Some(p) if p.inliers >= 6 && p.weakest_information.is_finite() => {
-            p.weakest_information.max(0.0)
-        }
-        _ => 0.0,
+/// direction. From a polish's matched points and smallest eigenvalue of its translation
+/// information; 0 without a usable polish.
+fn determination(inliers: usize, weakest_information: f64) -> f64 {
+    match inliers >= 6 && weakest_information.is_finite() {
+        true => weakest_information.max(0.0),
+        false => 0.0,
     }
 }
 
