@@ -362,10 +362,11 @@ section! {
         refit_threshold: f64 = 2.0 => range(0.01, 100),
         /// Point-to-plane ICP polish of a pair (`[icp.pair]`) after the re-fit.
         icp: bool = true,
-        /// A global vote (no prior) re-fits and polishes its best this many distinct peaks
-        /// (each farther than `hough.second_peak_radius` from every better one) and keeps
-        /// the polish whose fit is best determined: the most kernel-weighted matches along
-        /// its least observed direction of translation. 1 takes the peak; needs `icp`.
+        /// A global vote (no prior) re-fits and screens (`screen_points`) its best this many
+        /// distinct peaks (each farther than `hough.second_peak_radius` from every better
+        /// one) and keeps the peak whose fit is best determined: the most kernel-weighted
+        /// matches along its least observed direction of translation. 1 takes the peak;
+        /// needs `icp`.
         hypotheses: usize = 4 => range(1, 64),
         /// Source points of the polish that ranks those peaks (a screen: the winner, when
         /// not the top peak, is then polished on `icp.pair.max_points`). A quarter of the
