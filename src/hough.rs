@@ -236,63 +236,6 @@ fn chebyshev(a: &[i32; 6], b: &[i32; 6]) -> i32 {
     (0..6).map(|d| (a[d] - b[d]).abs()).max().unwrap_or(0)
 }
 
-/// Score of a bin: its raw votes, or with smoothing the kernel-weighted votes of its 3^6
-/// neighbourhood (exact lookups).
-#[inline]
-fn score(
-    table: &FixedTable,
-    kernel: &[(i64, f64)],
-    shells: &[u8],
-    key: u64,
-    raw: u32,
-    p: &HoughParams,
-) -> f64 {
-    match p.refine {
-        RefineMode::None => return raw as f64,
-        RefineMode::Learned => {
-            let x = learned_features(table, kernel, shells, key, p);
-            return p.learned.logit(&x).min(700.0).exp();
-        }
-        RefineMode::Gaussian => {}
-    }
-    let mut s = 0.0;
-    for &(off, w) in kernel {
-        let nk = (key as i64 + off) as u64;
-        if let Some(c) = table.get(nk) {
-            s += w * c as f64;
-        }
-    }
-    s
-}
-
-/// The learned scorer's inputs of bin `key` ([`LEARNED_FEATURES`]); `kernel` holds the
-/// 729 offsets in [`neighbour_offsets`] order (its weights are not read), `shells` their
-/// [`shell`]s.
-#[inline]
-fn learned_features(
-    table: &FixedTable,
-    kernel: &[(i64, f64)],
-    shells: &[u8],
-    key: u64,
-    p: &HoughParams,
-) -> [f64; LEARNED_FEATURES] {
-    let mut s = [0.0f64; 16];
-    for (&(off, _), &sh) in kernel.iter().zip(shells) {
-        if let Some(c) = table.get((key as i64 + off) as u64) {
-            s[sh as usize] += c as f64;
-        }
-    }
-    let mut x = [0.0; LEARNED_FEATURES];
-    for (xi, si) in x.iter_mut().zip(&s) {
-        *xi = si.ln_1p();
-    }
-    let i = unpack(key);
-    let centre = |v: i32, bin: f64| ((v as f64 + 0.5) * bin).abs();
-    x[16] = centre(i[0], p.rot_bin) + centre(i[1], p.rot_bin);
-    x[17] = centre(i[5], p.trans_bin);
-    x
-}
-
 /// The shell `4 a + b` of neighbour `code` (base-3 digits, rotation first): `a` non-zero
 /// rotation offsets, `b` non-zero translation offsets.
 #[inline]
@@ -572,17 +515,14 @@ impl Hough {
     /// reads the merged table only, so the split does not change a score) and returns the
     /// best as (score, key, raw votes).
     fn score_candidates(&mut self, p: &HoughParams) -> (f64, u64, u32) {
-        let table = &self.workers[0].table;
-        // Within capacity: `cand` is truncated to at most the capacity of `scores`.
-        self.scores.clear();
-        self.scores.resize(self.cand.len(), 0.0);
-        let scoring = Scoring {
-            table,
-            kernel: &self.kernel,
-            shells: &self.shells,
-            p,
-        };
-        scoring.run(&self.cand, &mut self.scores, self.workers.len());
+        // Taken out while the table is read, then put back: its capacity stays (an empty
+        // `Vec` in its place allocates nothing), and `cand` is truncated to at most it.
+        let mut scores = std::mem::take(&mut self.scores);
+        scores.clear();
+        scores.resize(self.cand.len(), 0.0);
+        self.scoring(p)
+            .run(&self.cand, &mut scores, self.workers.len());
+        self.scores = scores;
         let mut best = (f64::MIN, NO_KEY, 0u32);
         for (&(raw, key), &s) in self.cand.iter().zip(&self.scores) {
             if better(s, key, &best) {
@@ -590,6 +530,16 @@ impl Hough {
             }
         }
         best
+    }
+
+    /// What scoring a bin of the last vote made with `p` reads.
+    fn scoring<'a>(&'a self, p: &'a HoughParams) -> Scoring<'a> {
+        Scoring {
+            table: &self.workers[0].table,
+            kernel: &self.kernel,
+            shells: &self.shells,
+            p,
+        }
     }
 
     /// The distinct peaks, best first, up to the capacity: the peak, the second peak, then
@@ -675,7 +625,7 @@ impl Hough {
                 near_best = near_best.max(c);
             }
         }
-        let truth_score = score(table, &self.kernel, &self.shells, key, votes, p);
+        let truth_score = self.scoring(p).score(key, votes);
         let more = |v: u32| table.entries().filter(|&(_, c)| c > v).count() as u32;
         let peak_score = self.scores.iter().copied().fold(f64::MIN, f64::max);
         Some(TruthBin {
@@ -708,10 +658,9 @@ impl Hough {
             None => *truth,
         };
         let t = bin_of(&d, p).map(|v| v as i32);
-        let table = &self.workers[0].table;
+        let scoring = self.scoring(p);
         for &(_, key) in &self.cand {
-            let x = learned_features(table, &self.kernel, &self.shells, key, p);
-            out.push((x, chebyshev(&unpack(key), &t) <= 1));
+            out.push((scoring.features(key), chebyshev(&unpack(key), &t) <= 1));
         }
         self.cand.len()
     }
@@ -733,7 +682,8 @@ impl Hough {
     }
 }
 
-/// What scoring a candidate reads: the merged table, the kernel and the params.
+/// What scoring a bin reads: the merged table, the kernel (729 offsets in
+/// [`neighbour_offsets`] order and their Gaussian weights), their [`shell`]s and the params.
 struct Scoring<'a> {
     table: &'a FixedTable,
     kernel: &'a [(i64, f64)],
@@ -746,12 +696,55 @@ struct Scoring<'a> {
 const MIN_SCORING_PART: usize = 64;
 
 impl Scoring<'_> {
+    /// Score of bin `key` with `raw` votes: its raw votes, or with smoothing the
+    /// kernel-weighted votes of its 3^6 neighbourhood (exact lookups), or the learned score.
+    #[inline]
+    fn score(&self, key: u64, raw: u32) -> f64 {
+        match self.p.refine {
+            RefineMode::None => return raw as f64,
+            RefineMode::Learned => {
+                let x = self.features(key);
+                return self.p.learned.logit(&x).min(700.0).exp();
+            }
+            RefineMode::Gaussian => {}
+        }
+        let mut s = 0.0;
+        for &(off, w) in self.kernel {
+            let nk = (key as i64 + off) as u64;
+            if let Some(c) = self.table.get(nk) {
+                s += w * c as f64;
+            }
+        }
+        s
+    }
+
+    /// The learned scorer's inputs of bin `key` ([`LEARNED_FEATURES`]; the kernel's weights
+    /// are not read).
+    #[inline]
+    fn features(&self, key: u64) -> [f64; LEARNED_FEATURES] {
+        let mut s = [0.0f64; 16];
+        for (&(off, _), &sh) in self.kernel.iter().zip(self.shells) {
+            if let Some(c) = self.table.get((key as i64 + off) as u64) {
+                s[sh as usize] += c as f64;
+            }
+        }
+        let mut x = [0.0; LEARNED_FEATURES];
+        for (xi, si) in x.iter_mut().zip(&s) {
+            *xi = si.ln_1p();
+        }
+        let i = unpack(key);
+        let centre = |v: i32, bin: f64| ((v as f64 + 0.5) * bin).abs();
+        x[16] = centre(i[0], self.p.rot_bin) + centre(i[1], self.p.rot_bin);
+        x[17] = centre(i[5], self.p.trans_bin);
+        x
+    }
+
     /// Scores `cand` into `out` (same length) in `parts` contiguous parts, halved with
     /// `rayon::join` (no heap allocation).
     fn run(&self, cand: &[(u32, u64)], out: &mut [f64], parts: usize) {
         if parts <= 1 || cand.len() < 2 * MIN_SCORING_PART {
             for (&(raw, key), o) in cand.iter().zip(out.iter_mut()) {
-                *o = score(self.table, self.kernel, self.shells, key, raw, self.p);
+                *o = self.score(key, raw);
             }
             return;
         }

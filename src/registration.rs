@@ -782,10 +782,8 @@ impl Workspace {
     fn screen_polish(&mut self, src: &Prepared, init: &Pose) -> (Pose, f64) {
         let ir = self.screen.align(&self.map, &src.cloud.points, &[], init);
         let weakest = ir.translation_information().0;
-        let finite =
-            weakest.is_finite() && ir.pose.translation.vector.iter().all(|v| v.is_finite());
-        match finite && ir.inliers >= 6 {
-            true => (ir.pose, determination(ir.inliers, weakest)),
+        match usable(&ir) && weakest.is_finite() {
+            true => (ir.pose, determination(weakest)),
             false => (*init, 0.0),
         }
     }
@@ -936,7 +934,7 @@ impl Workspace {
             self.load_target(tgt);
         }
         let ir = self.icp.align(&self.map, &src.cloud.points, &[], refit);
-        let usable = ir.inliers >= 6 && ir.pose.translation.vector.iter().all(|v| v.is_finite());
+        let usable = usable(&ir);
         let (weakest, strongest) = ir.translation_information();
         let stats = PolishStats {
             residual: ir.residual,
@@ -967,13 +965,15 @@ impl Workspace {
 /// least observed direction of translation. Along a street of like facades a hypothesis
 /// at the wrong place along it matches the planes as well as the truth but not the poles
 /// and gaps that fix the street's axis; one that fits the ground alone fixes no horizontal
-/// direction. From a polish's matched points and smallest eigenvalue of its translation
-/// information; 0 without a usable polish.
-fn determination(inliers: usize, weakest_information: f64) -> f64 {
-    match inliers >= 6 && weakest_information.is_finite() {
-        true => weakest_information.max(0.0),
-        false => 0.0,
-    }
+/// direction: the smallest eigenvalue of the polish's translation information, of a
+/// [`usable`] polish.
+fn determination(weakest_information: f64) -> f64 {
+    weakest_information.max(0.0)
+}
+
+/// An ICP pose to use: enough matches, a finite translation.
+fn usable(ir: &IcpResult) -> bool {
+    ir.inliers >= 6 && ir.pose.translation.vector.iter().all(|v| v.is_finite())
 }
 
 /// Polished transforms this close (a voxel, a degree) are one solution reached from two

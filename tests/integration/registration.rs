@@ -403,11 +403,8 @@ fn real_raw_sweeps_10_to_17_m_apart_register_without_prior() {
             e_t.push(et);
         }
     }
-    let median = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let (mt, mr) = (median(&mut e_t), median(&mut e_r));
+    let median = |v: &[f64]| houghlo::odometry::record::Percentiles::of(v).p50;
+    let (mt, mr) = (median(&e_t), median(&e_r));
     eprintln!(
         "kitti-raw-22, {} pairs >= 10 m: median RTE {mt:.3} m RRE {mr:.3} deg",
         e_t.len()
