@@ -5,7 +5,7 @@
 //! its valid range sit on one line, and the macro derives the struct, its `Default` and its
 //! range checks from that line. A file only needs the keys it changes. Unknown keys and
 //! out-of-range values are errors that name the file and the dotted key. Sections follow
-//! the pipeline: `threads`, `[capacity]`, `[deskew]`, `[preprocess]`, `[features]`, `[matching]`,
+//! the pipeline: `threads`, `[capacity]`, `[intrinsics]`, `[deskew]`, `[preprocess]`, `[features]`, `[matching]`,
 //! `[hough]` (`[hough.global]`, `[hough.prior]`), `[refine]`, `[icp]` (`[icp.pair]`,
 //! `[icp.map]`), `[odometry]` (`[odometry.map]`), `[ipc]`.
 //!
@@ -111,6 +111,7 @@ section! {
         /// parallel stage (normals, FPFH, matching, voting, ICP) runs on it.
         threads: usize = 2 => range(1, 256),
         capacity: Capacity = Capacity::default() => section,
+        intrinsics: Intrinsics = Intrinsics::default() => section,
         deskew: Deskew = Deskew::default() => section,
         preprocess: Preprocess = Preprocess::default() => section,
         features: Features = Features::default() => section,
@@ -152,6 +153,17 @@ section! {
         /// ([`Config::heap_estimate`]); a config over it is refused before anything is
         /// allocated. 0: half of the machine's memory.
         max_heap_mb: usize = 0 => range(0, 1e9),
+    }
+}
+
+section! {
+    /// The sensor's intrinsic correction (`odometry::intrinsics`), applied to every raw
+    /// point before the deskew.
+    pub struct Intrinsics {
+        /// Degrees added to every return's elevation angle (positive raises the beams); 0
+        /// (a simulated or well-calibrated sensor) skips the pass. `houghlo calibrate`
+        /// estimates it from a drive; the real KITTI HDL-64E's is in `configs/kitti-real.toml`.
+        elevation_offset: f64 = 0.0 => range(-2, 2),
     }
 }
 

@@ -25,6 +25,7 @@ use nalgebra::Isometry3;
 
 use crate::cloud::{Cloud, Normal, Point};
 use crate::geometry::{Twist, se3_exp};
+use crate::odometry::intrinsics::ElevationCorrection;
 use crate::{RawPoint, Sweep};
 
 /// Which per-point times a sweep is deskewed with (`deskew.mode`).
@@ -231,6 +232,8 @@ pub struct Deskewer {
     out: Vec<RawPoint>,
     /// Each deskewed point's time (the given one, or its azimuth's).
     times: Vec<f32>,
+    /// The sensor's intrinsic correction, applied to every point before its motion.
+    intrinsics: Option<ElevationCorrection>,
 }
 
 /// A sweep after [`Deskewer::sweep`].
@@ -252,7 +255,15 @@ impl Deskewer {
             inv_step: 0.0,
             out: vec![[0.0; 4]; max_points],
             times: vec![0.0; max_points],
+            intrinsics: None,
         }
+    }
+
+    /// The same stage correcting every point with the sensor's intrinsics first (a sweep
+    /// then always goes through the stage's buffer, deskewed or not).
+    pub fn with_intrinsics(mut self, cfg: &crate::config::Intrinsics) -> Deskewer {
+        self.intrinsics = ElevationCorrection::new(cfg.elevation_offset);
+        self
     }
 
     /// The sweep's points in the frame of its stamp: its first `max_points` points moved
@@ -273,9 +284,17 @@ impl Deskewer {
             .map(|t| &t[..n]);
         let c = &self.cfg;
         let chosen = PointTimes::choose(c.mode, times, n, c.spin, c.period as f32);
+        // Corrected points are read from the stage's buffer from here on.
+        let corrected = self.intrinsics.map(|c| {
+            c.apply_all(&sweep.points[..n], &mut self.out[..n]);
+        });
         let Some(times) = chosen else {
             return DeskewedSweep {
-                points: sweep.points,
+                points: if corrected.is_some() {
+                    &self.out[..n]
+                } else {
+                    sweep.points
+                },
                 times: None,
                 deskewed: Deskewed::No,
             };
@@ -291,7 +310,11 @@ impl Deskewer {
                 }
             };
             return DeskewedSweep {
-                points: &sweep.points[..n],
+                points: if corrected.is_some() {
+                    &self.out[..n]
+                } else {
+                    &sweep.points[..n]
+                },
                 times: Some(t),
                 deskewed: Deskewed::No,
             };
@@ -300,13 +323,12 @@ impl Deskewer {
             std::mem::take(&mut self.out),
             std::mem::take(&mut self.times),
         );
-        self.apply_timed(
-            velocity,
-            times,
-            &sweep.points[..n],
-            &mut out[..n],
-            &mut t[..n],
-        );
+        let raw = if corrected.is_some() {
+            None // in place: the corrected points are already in `out`
+        } else {
+            Some(&sweep.points[..n])
+        };
+        self.apply_timed(velocity, times, raw, &mut out[..n], &mut t[..n]);
         (self.out, self.times) = (out, t);
         DeskewedSweep {
             points: &self.out[..n],
@@ -381,43 +403,42 @@ impl Deskewer {
         if t.len() < raw.len() {
             t.resize(raw.len(), 0.0); // only for a caller's sweep above `max_points`
         }
-        self.apply_timed(velocity, times, raw, out, &mut t[..raw.len()]);
+        self.apply_timed(velocity, times, Some(raw), out, &mut t[..raw.len()]);
         self.times = t;
     }
 
-    /// [`apply`](Self::apply), writing each point's time to `tout`.
+    /// [`apply`](Self::apply), writing each point's time to `tout`; `raw` `None` moves the
+    /// points of `out` in place.
     fn apply_timed(
         &mut self,
         velocity: &Twist,
         times: PointTimes,
-        raw: &[RawPoint],
+        raw: Option<&[RawPoint]>,
         out: &mut [RawPoint],
         tout: &mut [f32],
     ) {
-        assert_eq!(
-            raw.len(),
-            out.len(),
-            "deskew needs an output point per input"
-        );
+        if let Some(raw) = raw {
+            assert_eq!(
+                raw.len(),
+                out.len(),
+                "deskew needs an output point per input"
+            );
+        }
         self.sample(velocity, times.span());
         let this = &*self;
         out.par_chunks_mut(CHUNK)
             .zip(tout.par_chunks_mut(CHUNK))
-            .zip(raw.par_chunks(CHUNK))
             .enumerate()
-            .for_each(|(c, ((o, to), r))| match times {
-                PointTimes::Given(t) => {
-                    let t = &t[c * CHUNK..c * CHUNK + r.len()];
-                    to.copy_from_slice(t);
-                    for ((o, p), &t) in o.iter_mut().zip(r).zip(t) {
-                        *o = this.moved(p, t);
-                    }
+            .for_each(|(c, (o, to))| {
+                if let Some(raw) = raw {
+                    o.copy_from_slice(&raw[c * CHUNK..c * CHUNK + o.len()]);
                 }
-                PointTimes::Azimuth { spin, period } => {
-                    azimuth_times(spin, period, r, to);
-                    for ((o, &t), p) in o.iter_mut().zip(to.iter()).zip(r) {
-                        *o = this.moved(p, t);
-                    }
+                match times {
+                    PointTimes::Given(t) => to.copy_from_slice(&t[c * CHUNK..c * CHUNK + o.len()]),
+                    PointTimes::Azimuth { spin, period } => azimuth_times(spin, period, o, to),
+                }
+                for (o, &t) in o.iter_mut().zip(to.iter()) {
+                    *o = this.moved(o, t);
                 }
             });
     }

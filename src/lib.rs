@@ -37,6 +37,7 @@
 //! the iceoryx2 transport, `mcap` ROS 2 bags ([`rosbag`], `source::McapSource`), `plot` the trajectory PNGs, `cli` (default) all of them and the
 //! `houghlo` binary.
 
+pub mod calibrate;
 pub mod config;
 pub mod deskew;
 pub mod error;

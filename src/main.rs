@@ -35,6 +35,9 @@ enum Command {
     /// Stream a KITTI sequence or a ROS 2 bag through the odometry; write poses, stats and
     /// the metric.
     Replay(cmd::replay::Args),
+    /// Estimate the sensor's elevation offset (`intrinsics.elevation_offset`) from a drive,
+    /// without ground truth.
+    Calibrate(cmd::calibrate::Args),
     /// Simulate a drive in process and run the odometry on it (no download needed).
     Demo(cmd::demo::Args),
     /// LiDAR process: publish sweeps (KITTI, a ROS 2 bag or simulated) over iceoryx2 shared
@@ -60,6 +63,7 @@ fn main() -> std::process::ExitCode {
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Register(a) => cmd::register::run(a),
         Command::Replay(a) => cmd::replay::run(a),
+        Command::Calibrate(a) => cmd::calibrate::run(a),
         Command::Demo(a) => cmd::demo::run(a),
         Command::Publish(a) => cmd::publish::run(a),
         Command::Track(a) => cmd::track::run(a),

@@ -36,6 +36,7 @@
 //! # Ok::<(), houghlo::Error>(())
 //! ```
 
+pub mod intrinsics;
 pub mod motion;
 pub mod record;
 
@@ -432,7 +433,8 @@ impl Odometry {
         }
         Ok(Odometry {
             cfg: o.clone(),
-            deskewer: Deskewer::new(&cfg.deskew, cfg.capacity.max_points),
+            deskewer: Deskewer::new(&cfg.deskew, cfg.capacity.max_points)
+                .with_intrinsics(&cfg.intrinsics),
             deskewed_with: None,
             reg,
             slots,

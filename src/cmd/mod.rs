@@ -1,5 +1,6 @@
 pub mod args;
 pub mod bench;
+pub mod calibrate;
 pub mod demo;
 pub mod eval;
 pub mod input;

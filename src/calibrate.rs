@@ -1,0 +1,223 @@
+//! `houghlo calibrate`: the sensor's elevation offset (`intrinsics.elevation_offset`) estimated
+//! from a drive, with no ground truth, by making the ground consistent.
+//!
+//! A beam elevation error raises (or lowers) every return by `range x offset`, so a patch
+//! of road seen from 25 m and later from 5 m lands at two heights in the map, and the
+//! odometry, which aligns the two, pitches instead. For each candidate offset the drive is
+//! run through the odometry with that correction; the ground points of every `every`-th
+//! sweep (the lowest return of each `cell` x `cell` m column of the world frame, 4-30 m from
+//! the sensor) are laid into the world with the estimated poses, and the offset whose
+//! ground columns agree best across sweeps (median over the columns of the spread of their
+//! heights) wins. A parabola through the best candidate and its neighbours refines it.
+//!
+//! The criterion uses the odometry's own poses, so it is as good as the odometry is over a
+//! few tens of metres; a drive with long straight stretches of open road, seen from both
+//! ends, constrains it best. The cost is one odometry run per candidate.
+
+use std::collections::HashMap;
+
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::odometry::Odometry;
+use crate::odometry::intrinsics::ElevationCorrection;
+use crate::source::SweepSource;
+use crate::{Error, RawPoint, Result, pipeline};
+
+/// What `calibrate` searches and how it measures.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Candidate offsets (deg), in increasing order, at least three.
+    pub candidates: Vec<f64>,
+    /// The ground of every `every`-th sweep is measured (all sweeps are registered).
+    pub every: usize,
+    /// Column edge (m) of the ground consistency.
+    pub cell: f64,
+    /// Ground returns come from this horizontal range band (m) around the sensor.
+    pub min_range: f64,
+    pub max_range: f64,
+    /// A column counts once at least this many sweeps saw its ground.
+    pub min_sweeps: usize,
+}
+
+impl Default for Options {
+    fn default() -> Options {
+        Options {
+            candidates: (-4..=4).map(|k| k as f64 * 0.1).collect(),
+            every: 2,
+            cell: 0.5,
+            min_range: 4.0,
+            max_range: 30.0,
+            min_sweeps: 4,
+        }
+    }
+}
+
+/// One candidate offset and how consistent the ground was with it.
+#[derive(Clone, Debug, Serialize)]
+pub struct Candidate {
+    pub offset_deg: f64,
+    /// Median over the columns of the standard deviation of their ground heights (m).
+    pub ground_spread_m: f64,
+    /// Columns measured.
+    pub columns: usize,
+}
+
+/// The estimate (`calibrate --json`).
+#[derive(Clone, Debug, Serialize)]
+pub struct Calibration {
+    /// The estimated `intrinsics.elevation_offset` (deg).
+    pub elevation_offset_deg: f64,
+    /// Every candidate, in search order.
+    pub candidates: Vec<Candidate>,
+    /// Sweeps registered per candidate.
+    pub sweeps: usize,
+}
+
+/// Estimates the elevation offset of `src`'s sensor with `cfg` (its own
+/// `intrinsics.elevation_offset` is replaced by each candidate in turn).
+pub fn calibrate(cfg: &Config, src: &mut dyn SweepSource, opts: &Options) -> Result<Calibration> {
+    if opts.candidates.len() < 3 || opts.candidates.windows(2).any(|w| w[1] <= w[0]) {
+        return Err(Error::Input(
+            "calibrate needs at least three increasing candidate offsets".into(),
+        ));
+    }
+    let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
+    let mut candidates = Vec::with_capacity(opts.candidates.len());
+    for &offset in &opts.candidates {
+        let mut c = cfg.clone();
+        c.intrinsics.elevation_offset = offset;
+        let mut odo = Odometry::new(&c)?;
+        let run = pipeline::run(&mut odo, src, &mut buf, &mut |_, _, _| Ok(()))?;
+        let poses: Vec<_> = run.estimates.iter().map(|e| e.pose).collect();
+        let (spread, columns) = ground_spread(src, &poses, offset, opts, &mut buf)?;
+        tracing::info!(offset, spread, columns, "calibrate candidate");
+        candidates.push(Candidate {
+            offset_deg: offset,
+            ground_spread_m: spread,
+            columns,
+        });
+    }
+    let best = (0..candidates.len())
+        .min_by(|&a, &b| {
+            candidates[a]
+                .ground_spread_m
+                .total_cmp(&candidates[b].ground_spread_m)
+        })
+        .unwrap_or(0);
+    Ok(Calibration {
+        elevation_offset_deg: refine(&candidates, best),
+        candidates,
+        sweeps: src.len(),
+    })
+}
+
+/// The vertex of the parabola through the best candidate and its two neighbours (the best
+/// itself at either end of the search, or when the three are not convex).
+fn refine(c: &[Candidate], best: usize) -> f64 {
+    if best == 0 || best + 1 >= c.len() {
+        return c[best].offset_deg;
+    }
+    let (x0, x1, x2) = (
+        c[best - 1].offset_deg,
+        c[best].offset_deg,
+        c[best + 1].offset_deg,
+    );
+    let (y0, y1, y2) = (
+        c[best - 1].ground_spread_m,
+        c[best].ground_spread_m,
+        c[best + 1].ground_spread_m,
+    );
+    let den = (x0 - x1) * (x0 - x2) * (x1 - x2);
+    let a = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den;
+    let b = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den;
+    if a <= 0.0 || !a.is_finite() {
+        return x1;
+    }
+    (-b / (2.0 * a)).clamp(x0, x2)
+}
+
+/// The ground consistency of a run: median spread (m) of the columns' ground heights and
+/// the number of columns.
+fn ground_spread(
+    src: &mut dyn SweepSource,
+    poses: &[nalgebra::Isometry3<f64>],
+    offset: f64,
+    opts: &Options,
+    buf: &mut [RawPoint],
+) -> Result<(f64, usize)> {
+    let correction = ElevationCorrection::new(offset);
+    let mut columns: HashMap<(i64, i64), Vec<f64>> = HashMap::new();
+    let mut lowest: HashMap<(i64, i64), f64> = HashMap::new();
+    let (r_lo, r_hi) = (opts.min_range.powi(2), opts.max_range.powi(2));
+    for (i, pose) in poses.iter().enumerate().step_by(opts.every.max(1)) {
+        let Ok(filled) = src.fill(i, buf) else {
+            continue; // an unreadable sweep was pushed empty: it has no ground either
+        };
+        lowest.clear();
+        for p in &buf[..filled.kept] {
+            let p = correction.map_or(*p, |c| c.apply(p));
+            let r2 = (p[0] * p[0] + p[1] * p[1]) as f64;
+            if r2 < r_lo || r2 > r_hi {
+                continue;
+            }
+            let w = pose * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            let key = (
+                (w.x / opts.cell).floor() as i64,
+                (w.y / opts.cell).floor() as i64,
+            );
+            let z = lowest.entry(key).or_insert(f64::INFINITY);
+            *z = z.min(w.z);
+        }
+        for (k, z) in &lowest {
+            columns.entry(*k).or_default().push(*z);
+        }
+    }
+    let mut spreads: Vec<f64> = columns
+        .values()
+        .filter(|v| v.len() >= opts.min_sweeps)
+        .map(|v| {
+            let n = v.len() as f64;
+            let mean = v.iter().sum::<f64>() / n;
+            (v.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / n).sqrt()
+        })
+        .collect();
+    if spreads.is_empty() {
+        return Err(Error::Input(format!(
+            "{}: no ground column was seen by {} sweeps: the drive is too short or never \
+             passes the same ground twice",
+            src.describe(),
+            opts.min_sweeps
+        )));
+    }
+    let mid = spreads.len() / 2;
+    let (_, m, _) = spreads.select_nth_unstable_by(mid, f64::total_cmp);
+    Ok((*m, spreads.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cand(offset_deg: f64, ground_spread_m: f64) -> Candidate {
+        Candidate {
+            offset_deg,
+            ground_spread_m,
+            columns: 1,
+        }
+    }
+
+    #[test]
+    fn the_parabola_finds_the_vertex_between_candidates() {
+        // spread = (x - 0.13)^2 + 0.02 sampled at 0, 0.1, 0.2.
+        let f = |x: f64| (x - 0.13).powi(2) + 0.02;
+        let c = [cand(0.0, f(0.0)), cand(0.1, f(0.1)), cand(0.2, f(0.2))];
+        assert!((refine(&c, 1) - 0.13).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_best_at_an_end_of_the_search_is_kept() {
+        let c = [cand(0.0, 0.01), cand(0.1, 0.02), cand(0.2, 0.03)];
+        assert_eq!(refine(&c, 0), 0.0);
+    }
+}

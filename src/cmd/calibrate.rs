@@ -1,0 +1,84 @@
+//! `houghlo calibrate`: estimates the sensor's elevation offset (`intrinsics.elevation_offset`)
+//! from a drive, without ground truth ([`houghlo::calibrate`]), and prints it as a config
+//! line.
+
+use anyhow::Context;
+use houghlo::calibrate::{self, Options};
+use houghlo::rosbag::GroundTruth;
+use houghlo::source::PcdOptions;
+
+use super::args::{ConfigArg, DeskewArg, JsonArg, WindowArgs, finite_f64};
+use super::input::{Input, RecordingArgs};
+
+#[derive(clap::Args)]
+#[command(
+    group(clap::ArgGroup::new("input").required(true).args(["kitti", "pcd", "mcap"])),
+    mut_arg("kitti", |a| a.requires("seq")),
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub rec: RecordingArgs,
+    #[command(flatten)]
+    pub window: WindowArgs,
+    #[command(flatten)]
+    pub config: ConfigArg,
+    #[command(flatten)]
+    pub deskew: DeskewArg,
+    /// Smallest candidate offset (deg).
+    #[arg(long, default_value_t = -0.4, value_parser = finite_f64, allow_negative_numbers = true)]
+    pub from: f64,
+    /// Largest candidate offset (deg).
+    #[arg(long, default_value_t = 0.4, value_parser = finite_f64, allow_negative_numbers = true)]
+    pub to: f64,
+    /// Spacing of the candidates (deg); one odometry run each.
+    #[arg(long, default_value_t = 0.1, value_parser = finite_f64)]
+    pub by: f64,
+    /// Measure the ground of every K-th sweep (every sweep is registered).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..))]
+    pub every: u64,
+    #[command(flatten)]
+    pub json: JsonArg,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = a.deskew.apply(a.config.load()?);
+    if !(a.by > 0.0 && a.to > a.from) {
+        anyhow::bail!("--from must be below --to and --by positive");
+    }
+    let n = ((a.to - a.from) / a.by + 1e-9).floor() as usize + 1;
+    if !(3..=41).contains(&n) {
+        anyhow::bail!("--from/--to/--by give {n} candidates: use 3 to 41");
+    }
+    let opts = Options {
+        candidates: (0..n).map(|k| a.from + k as f64 * a.by).collect(),
+        every: a.every as usize,
+        ..Options::default()
+    };
+    let input = Input::from_args(&a.rec, PcdOptions::default(), GroundTruth::None)?
+        .context("give --kitti DIR --seq XX, --pcd DIR or --mcap FILE")?;
+    let mut src = input.open(a.window.window(None))?;
+    eprintln!(
+        "calibrate: {n} candidate offsets, one odometry run of {} sweeps each (-v logs each)",
+        src.len()
+    );
+    let c = calibrate::calibrate(&cfg, src.as_mut(), &opts)?;
+    if a.json.json {
+        println!("{}", serde_json::to_string(&c)?);
+    } else {
+        println!(
+            "{:>12} {:>18} {:>9}",
+            "offset deg", "ground spread m", "columns"
+        );
+        for k in &c.candidates {
+            println!(
+                "{:>12.3} {:>18.5} {:>9}",
+                k.offset_deg, k.ground_spread_m, k.columns
+            );
+        }
+        println!(
+            "estimate over {} sweeps; put this in the sensor's config:\n\n[intrinsics]\nelevation_offset = {:.3}",
+            c.sweeps, c.elevation_offset_deg
+        );
+    }
+    Ok(())
+}
