@@ -11,6 +11,9 @@
 //! - **ATE**: RMSE of positions after the least-squares rigid (SE(3), no scale) alignment of
 //!   the estimated positions onto the ground-truth positions (Kabsch/Umeyama).
 //! - **RPE**: mean error of the relative pose between consecutive frames.
+//! - **Drift per axis** ([`Drift`]): the signed error of the consecutive relative poses,
+//!   split into pitch, yaw, roll (deg/100 m), scale (%) and the growth of the height error
+//!   (m/100 m), so a drifting estimate shows which way it drifts.
 //!
 //! Poses are camera-frame (KITTI) 4x4 matrices; like the devkit, nothing is assumed
 //! orthonormal and inverses are full inverses.
@@ -22,7 +25,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use nalgebra::{Matrix3, Matrix4, Vector3};
+use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
@@ -102,9 +105,120 @@ pub struct Rpe {
     pub r_deg: Option<f64>,
 }
 
+/// Signed drift per axis from the consecutive relative poses (JSON object `drift`).
+///
+/// Per frame pair k, k+1: `dG = inv(GT_k) GT_k+1`, `dE = inv(EST_k) EST_k+1` and the error
+/// `E = inv(dG) dE` (the estimated motion seen from the true pose k+1). The rotation vector
+/// of `E` is split along the camera axes (x right, y down, z forward), summed with its sign
+/// and divided by the ground-truth path length. A drift that is not 0 is a bias of the
+/// odometry: noise averages out, a consistent error grows with the distance. Signs:
+///
+/// - `pitch_deg_per_100m` (about x, the lateral axis): > 0 the estimate's nose turns up
+///   relative to the truth, its trajectory bends upwards; < 0 nose down.
+/// - `yaw_deg_per_100m` (about y, which points down): > 0 the estimate turns right
+///   (clockwise seen from above) relative to the truth; < 0 it turns left.
+/// - `roll_deg_per_100m` (about z, forward): > 0 the estimate banks right side down;
+///   < 0 left side down.
+/// - `scale_pct`: `(sum |t(dE)| - sum |t(dG)|) / sum |t(dG)|` in %: > 0 the estimate
+///   travels farther than the truth (too long), < 0 too short.
+/// - `vertical_m_per_100m`: the least-squares slope (through the origin) of the height
+///   error `h_k` against the ground-truth distance travelled `d_k`, times 100. Heights are
+///   `-y` (camera y points down) of each trajectory's positions in its own first frame, so
+///   `h_0 = 0`. > 0 the estimate climbs above the truth, < 0 it sinks below it.
+///
+/// Every field is `None` (JSON `null`) with fewer than 2 frames or a ground-truth path of
+/// length 0. Pooled over sequences: sums over all frame pairs, the slope as
+/// `sum(h d) / sum(d d)` over all frames.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Drift {
+    pub pitch_deg_per_100m: Option<f64>,
+    pub yaw_deg_per_100m: Option<f64>,
+    pub roll_deg_per_100m: Option<f64>,
+    pub scale_pct: Option<f64>,
+    pub vertical_m_per_100m: Option<f64>,
+}
+
+/// The sums behind [`Drift`]: add these across sequences to pool them.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DriftSums {
+    /// Sum of the rotation vectors of `E` (camera axes x, y, z), rad.
+    pub rot_sum: Vector3<f64>,
+    /// Ground-truth path length, sum of `|t(dG)|`, m.
+    pub gt_len: f64,
+    /// Estimated path length, sum of `|t(dE)|`, m.
+    pub est_len: f64,
+    /// Sum of height error times ground-truth distance, m^2.
+    pub hd_sum: f64,
+    /// Sum of squared ground-truth distances, m^2.
+    pub dd_sum: f64,
+    /// Frame pairs added.
+    pub pairs: usize,
+}
+
+impl std::ops::AddAssign for DriftSums {
+    fn add_assign(&mut self, o: Self) {
+        self.rot_sum += o.rot_sum;
+        self.gt_len += o.gt_len;
+        self.est_len += o.est_len;
+        self.hd_sum += o.hd_sum;
+        self.dd_sum += o.dd_sum;
+        self.pairs += o.pairs;
+    }
+}
+
+impl DriftSums {
+    /// The sums of one sequence; `dist` is the ground truth's [`trajectory_distances`].
+    fn of(
+        gt: &[Matrix4<f64>],
+        est: &[Matrix4<f64>],
+        gt_inv: &[Matrix4<f64>],
+        est_inv: &[Matrix4<f64>],
+        dist: &[f64],
+    ) -> Self {
+        let mut s = Self::default();
+        for k in 1..gt.len() {
+            let d_gt = gt_inv[k - 1] * gt[k];
+            let d_est = est_inv[k - 1] * est[k];
+            // inv(dG) = inv(GT_k) GT_k-1 (full inverses, as the devkit).
+            let e = (gt_inv[k] * gt[k - 1]) * d_est;
+            s.rot_sum += rotation_vector(&e);
+            s.gt_len += translation_norm(&d_gt);
+            s.est_len += translation_norm(&d_est);
+            s.pairs += 1;
+        }
+        // Heights in each trajectory's own first frame: -y of inv(P_0) P_k.
+        let height = |inv0: &Matrix4<f64>, p: &Matrix4<f64>| -(inv0 * p)[(1, 3)];
+        for k in 1..gt.len() {
+            let h = height(&est_inv[0], &est[k]) - height(&gt_inv[0], &gt[k]);
+            s.hd_sum += h * dist[k];
+            s.dd_sum += dist[k] * dist[k];
+        }
+        s
+    }
+
+    fn sum(&self) -> f64 {
+        self.rot_sum.sum() + self.gt_len + self.est_len + self.hd_sum + self.dd_sum
+    }
+
+    pub fn drift(&self) -> Drift {
+        let len = (self.pairs > 0 && self.gt_len > 0.0).then_some(self.gt_len);
+        let per_100m = |rad: f64| len.map(|l| rad.to_degrees() / l * 100.0);
+        Drift {
+            pitch_deg_per_100m: per_100m(self.rot_sum.x),
+            yaw_deg_per_100m: per_100m(self.rot_sum.y),
+            roll_deg_per_100m: per_100m(self.rot_sum.z),
+            scale_pct: len.map(|l| (self.est_len - l) / l * 100.0),
+            vertical_m_per_100m: (len.is_some() && self.dd_sum > 0.0)
+                .then(|| self.hd_sum / self.dd_sum * 100.0),
+        }
+    }
+}
+
 /// Everything `houghlo eval` reports; its JSON form is the contract later tools parse:
 /// `{"frames", "kitti": {"t_err_pct", "r_err_deg_per_100m", "segments"},
-///   "kitti_short": {..., "note"}, "ate_rmse_m", "rpe": {"t_m", "r_deg"}}`.
+///   "kitti_short": {..., "note"}, "ate_rmse_m", "rpe": {"t_m", "r_deg"},
+///   "drift": {"pitch_deg_per_100m", "yaw_deg_per_100m", "roll_deg_per_100m", "scale_pct",
+///   "vertical_m_per_100m"}}`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     /// Frames evaluated (summed over sequences when pooled).
@@ -117,6 +231,9 @@ pub struct Metrics {
     /// aligned on its own).
     pub ate_rmse_m: f64,
     pub rpe: Rpe,
+    /// Signed drift per axis (absent in JSON written before it existed: all `null`).
+    #[serde(default)]
+    pub drift: Drift,
 }
 
 /// Pools the metrics of several sequences: segment errors and squared ATE residuals are
@@ -132,6 +249,7 @@ pub struct Accumulator {
     /// Sum of per-pair rotation errors, rad.
     pub rpe_r_sum: f64,
     pub rpe_pairs: usize,
+    pub drift: DriftSums,
 }
 
 impl Accumulator {
@@ -158,6 +276,7 @@ impl Accumulator {
             next.rpe_r_sum += rotation_angle(&e);
             next.rpe_pairs += 1;
         }
+        next.drift += DriftSums::of(gt, est, &gt_inv, &est_inv, &dist);
         next.check_finite()?;
         *self = next;
         Ok(())
@@ -172,6 +291,7 @@ impl Accumulator {
             ("ATE (squared position residuals)", self.ate_sq_sum),
             ("RPE translation errors", self.rpe_t_sum),
             ("RPE rotation errors", self.rpe_r_sum),
+            ("drift sums", self.drift.sum()),
         ];
         match sums.iter().find(|(_, v)| !v.is_finite()) {
             Some((what, _)) => Err(Error::Input(format!(
@@ -196,6 +316,7 @@ impl Accumulator {
                 t_m: pairs.map(|n| self.rpe_t_sum / n),
                 r_deg: pairs.map(|n| (self.rpe_r_sum / n).to_degrees()),
             },
+            drift: self.drift.drift(),
         }
     }
 }
@@ -348,6 +469,18 @@ fn rotation_angle(e: &Matrix4<f64>) -> f64 {
     sin.atan2(cos)
 }
 
+/// Rotation vector (axis times angle, rad) of the 3x3 block, taken as the nearest rotation
+/// (KITTI rotations are not exactly orthonormal). Exact for tiny angles: the quaternion's
+/// angle is an `atan2`, unlike `Rotation3::scaled_axis`.
+fn rotation_vector(e: &Matrix4<f64>) -> Vector3<f64> {
+    let m: Matrix3<f64> = e.fixed_view::<3, 3>(0, 0).into_owned();
+    if !m.iter().all(|v| v.is_finite()) {
+        return Vector3::repeat(f64::NAN); // caught by `check_finite`
+    }
+    let r = Rotation3::from_matrix_eps(&m, f64::EPSILON, 100, Rotation3::identity());
+    UnitQuaternion::from_rotation_matrix(&r).scaled_axis()
+}
+
 /// Least-squares rigid transform (R, t) minimising `sum |dst_i - (R src_i + t)|^2`
 /// (Kabsch / Umeyama without scale). Points are centred first, so large coordinates keep
 /// their precision. With fewer than 3 non-collinear points the rotation is one of the
@@ -425,6 +558,63 @@ fn fmt_opt(v: Option<f64>, prec: usize) -> String {
     v.map_or_else(|| "n/a".to_string(), |v| format!("{v:.prec$}"))
 }
 
+impl Drift {
+    /// The (positive, negative) direction words, in table order: pitch, yaw, roll, scale,
+    /// vertical.
+    const WORDS: [(&str, &str); 5] = [
+        ("nose up", "nose down"),
+        ("turns right", "turns left"),
+        ("right side down", "left side down"),
+        ("estimate longer", "estimate shorter"),
+        ("estimate climbs", "estimate sinks"),
+    ];
+
+    /// The direction of a value in words (see [`Drift`] for the conventions): `field` is
+    /// one of the JSON names; `None` for a missing value, exactly 0 or an unknown field.
+    pub fn direction(&self, field: &str) -> Option<&'static str> {
+        let (i, v) = self
+            .fields()
+            .into_iter()
+            .enumerate()
+            .find(|(_, (n, _, _))| *n == field)?;
+        let (pos, neg) = Self::WORDS[i];
+        match v.1 {
+            Some(x) if x > 0.0 => Some(pos),
+            Some(x) if x < 0.0 => Some(neg),
+            _ => None,
+        }
+    }
+
+    /// (JSON name, value, unit) in table order.
+    fn fields(&self) -> [(&'static str, Option<f64>, &'static str); 5] {
+        [
+            ("pitch_deg_per_100m", self.pitch_deg_per_100m, "deg/100m"),
+            ("yaw_deg_per_100m", self.yaw_deg_per_100m, "deg/100m"),
+            ("roll_deg_per_100m", self.roll_deg_per_100m, "deg/100m"),
+            ("scale_pct", self.scale_pct, "%"),
+            ("vertical_m_per_100m", self.vertical_m_per_100m, "m/100m"),
+        ]
+    }
+
+    /// The table block: one line an axis, signed, with the direction in words (none for a
+    /// value that rounds to 0).
+    pub fn table(&self) -> String {
+        let mut s = String::from("drift per axis (relative poses, signed)\n");
+        let labels = ["pitch", "yaw", "roll", "scale", "vertical"];
+        for (label, (name, v, unit)) in labels.into_iter().zip(self.fields()) {
+            let value = v.map_or_else(|| "n/a".to_string(), |v| format!("{v:+.3}"));
+            // No direction for a value that prints as 0.
+            let word = match (v, self.direction(name)) {
+                (Some(v), Some(w)) if v.abs() >= 0.0005 => format!("({w})"),
+                _ => String::new(),
+            };
+            let line = format!("  {label:<9}{value:>8} {unit:<9} {word}");
+            let _ = writeln!(s, "{}", line.trim_end());
+        }
+        s
+    }
+}
+
 impl Metrics {
     /// Human-readable table (what `houghlo eval` prints without `--json`).
     pub fn table(&self) -> String {
@@ -466,6 +656,7 @@ impl Metrics {
                  the short variant is {SHORT_NOTE}"
             );
         }
+        s.push_str(&self.drift.table());
         s
     }
 

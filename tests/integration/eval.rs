@@ -341,6 +341,34 @@ fn json_has_the_contract_fields() {
     assert!(v["ate_rmse_m"].as_f64().unwrap() > 0.0);
     assert!(v["rpe"]["t_m"].as_f64().unwrap() > 0.0);
     assert!(v["rpe"]["r_deg"].as_f64().unwrap() > 0.0);
+    for k in [
+        "pitch_deg_per_100m",
+        "yaw_deg_per_100m",
+        "roll_deg_per_100m",
+        "scale_pct",
+        "vertical_m_per_100m",
+    ] {
+        assert!(v["drift"][k].as_f64().unwrap().is_finite(), "{k}");
+    }
+    let mut keys: Vec<_> = v.as_object().unwrap().keys().cloned().collect();
+    keys.sort();
+    assert_eq!(
+        keys,
+        [
+            "ate_rmse_m",
+            "drift",
+            "frames",
+            "kitti",
+            "kitti_short",
+            "rpe"
+        ],
+        "the old keys stay, drift is added"
+    );
+    // JSON written before `drift` existed still parses (drift all null).
+    let mut old = v.clone();
+    old.as_object_mut().unwrap().remove("drift");
+    let parsed: eval::Metrics = serde_json::from_value(old).unwrap();
+    assert_eq!(parsed.drift, eval::Drift::default());
     let back: eval::Metrics = serde_json::from_value(v).unwrap();
     assert_eq!(back, m);
 }
@@ -487,4 +515,235 @@ fn huge_translations_never_give_non_finite_metrics() {
     assert!(acc.add(&gt, &far).is_err());
     assert_eq!(acc.frames, gt.len());
     assert_eq!(acc.metrics(), eval::evaluate(&gt, &gt).unwrap());
+}
+
+/// The estimate of `gt` whose every step carries the same error `err` in its own frame:
+/// `EST_k+1 = EST_k dG_k err`, so `E = inv(dG) dE = err` exactly for every frame pair.
+fn with_step_error(gt: &[Matrix4<f64>], err: Matrix4<f64>) -> Vec<Matrix4<f64>> {
+    let mut est = vec![gt[0]];
+    for k in 1..gt.len() {
+        let d = gt[k - 1].try_inverse().unwrap() * gt[k];
+        est.push(est[k - 1] * d * err);
+    }
+    est
+}
+
+fn assert_rel(got: Option<f64>, expect: f64, what: &str) {
+    let got = got.unwrap_or_else(|| panic!("{what}: null"));
+    assert!(
+        (got - expect).abs() <= 1e-6 * expect.abs(),
+        "{what}: {got} vs {expect}"
+    );
+}
+
+fn assert_zero(got: Option<f64>, what: &str) {
+    let got = got.unwrap_or_else(|| panic!("{what}: null"));
+    assert!(got.abs() < 1e-9, "{what}: {got} should be 0");
+}
+
+/// 0.01 deg of error rotation about one camera axis a 1 m step: 1 deg/100 m on that axis,
+/// 0 on the others.
+const STEP_DEG: f64 = 0.01;
+
+fn rotated_step(axis: usize, sign: f64) -> Matrix4<f64> {
+    let mut v = [0.0; 3];
+    v[axis] = sign * STEP_DEG.to_radians();
+    iso([0.0; 3], v)
+}
+
+#[test]
+fn drift_pitch_up_is_positive_and_climbs() {
+    let gt = line(501, 1.0);
+    for sign in [1.0, -1.0] {
+        let est = with_step_error(&gt, rotated_step(0, sign));
+        let d = eval::evaluate(&gt, &est).unwrap().drift;
+        assert_rel(d.pitch_deg_per_100m, sign * STEP_DEG * 100.0, "pitch");
+        assert_zero(d.yaw_deg_per_100m, "yaw");
+        assert_zero(d.roll_deg_per_100m, "roll");
+        // The words describe the geometry: turned about camera x by a positive angle, the
+        // nose (z) tilts towards -y, which is up; the estimate then climbs above the truth.
+        let height = -est.last().unwrap()[(1, 3)];
+        let nose_y = est.last().unwrap()[(1, 2)];
+        if sign > 0.0 {
+            assert!(height > 1.0 && nose_y < 0.0, "{height} {nose_y}");
+            assert_eq!(d.direction("pitch_deg_per_100m"), Some("nose up"));
+            assert!(d.vertical_m_per_100m.unwrap() > 0.0);
+            assert_eq!(d.direction("vertical_m_per_100m"), Some("estimate climbs"));
+            let table = d.table();
+            assert!(
+                table.contains("  pitch      +1.000 deg/100m  (nose up)\n"),
+                "{table}"
+            );
+        } else {
+            assert!(height < -1.0 && nose_y > 0.0, "{height} {nose_y}");
+            assert_eq!(d.direction("pitch_deg_per_100m"), Some("nose down"));
+            assert_eq!(d.direction("vertical_m_per_100m"), Some("estimate sinks"));
+        }
+    }
+}
+
+#[test]
+fn drift_yaw_positive_turns_right() {
+    let gt = line(501, 1.0);
+    for sign in [1.0, -1.0] {
+        let est = with_step_error(&gt, rotated_step(1, sign));
+        let d = eval::evaluate(&gt, &est).unwrap().drift;
+        assert_rel(d.yaw_deg_per_100m, sign * STEP_DEG * 100.0, "yaw");
+        assert_zero(d.pitch_deg_per_100m, "pitch");
+        assert_zero(d.roll_deg_per_100m, "roll");
+        assert_zero(d.vertical_m_per_100m, "vertical");
+        // Camera x points right: a positive yaw bends the estimate to +x, to the right.
+        let x = est.last().unwrap()[(0, 3)];
+        if sign > 0.0 {
+            assert!(x > 1.0, "{x}");
+            assert_eq!(d.direction("yaw_deg_per_100m"), Some("turns right"));
+            assert!(d.table().contains("(turns right)"), "{}", d.table());
+        } else {
+            assert!(x < -1.0, "{x}");
+            assert_eq!(d.direction("yaw_deg_per_100m"), Some("turns left"));
+        }
+    }
+}
+
+#[test]
+fn drift_roll_positive_is_right_side_down() {
+    let gt = line(501, 1.0);
+    for sign in [1.0, -1.0] {
+        let est = with_step_error(&gt, rotated_step(2, sign));
+        let d = eval::evaluate(&gt, &est).unwrap().drift;
+        assert_rel(d.roll_deg_per_100m, sign * STEP_DEG * 100.0, "roll");
+        assert_zero(d.pitch_deg_per_100m, "pitch");
+        assert_zero(d.yaw_deg_per_100m, "yaw");
+        // The estimate's right axis (x, column 0) gains a y component: down when > 0.
+        let right_y = est.last().unwrap()[(1, 0)];
+        if sign > 0.0 {
+            assert!(right_y > 0.01, "{right_y}");
+            assert_eq!(d.direction("roll_deg_per_100m"), Some("right side down"));
+        } else {
+            assert!(right_y < -0.01, "{right_y}");
+            assert_eq!(d.direction("roll_deg_per_100m"), Some("left side down"));
+        }
+    }
+}
+
+#[test]
+fn drift_scale_of_a_longer_estimate_is_positive() {
+    let gt = line(501, 1.0);
+    for (step, expect, word) in [
+        (1.01, 1.0, "estimate longer"),
+        (0.98, -2.0, "estimate shorter"),
+    ] {
+        let d = eval::evaluate(&gt, &line(501, step)).unwrap().drift;
+        assert_rel(d.scale_pct, expect, "scale");
+        assert_eq!(d.direction("scale_pct"), Some(word));
+        for v in [
+            d.pitch_deg_per_100m,
+            d.yaw_deg_per_100m,
+            d.roll_deg_per_100m,
+            d.vertical_m_per_100m,
+        ] {
+            assert_zero(v, "rotation / vertical");
+        }
+    }
+}
+
+#[test]
+fn drift_vertical_is_the_slope_of_the_height_error() {
+    // Same orientations, the estimate rises a m per m of the truth's path (height is -y).
+    let (n, a) = (301, 0.02);
+    let gt = line(n, 1.0);
+    let climbing: Vec<_> = (0..n)
+        .map(|i| iso([0.0, -a * i as f64, i as f64], [0.0; 3]))
+        .collect();
+    let d = eval::evaluate(&gt, &climbing).unwrap().drift;
+    assert_rel(d.vertical_m_per_100m, a * 100.0, "vertical");
+    assert_eq!(d.direction("vertical_m_per_100m"), Some("estimate climbs"));
+    assert_rel(d.scale_pct, ((1.0 + a * a).sqrt() - 1.0) * 100.0, "scale");
+    assert_zero(d.pitch_deg_per_100m, "pitch");
+    let table = d.table();
+    assert!(
+        table.contains("  vertical   +2.000 m/100m    (estimate climbs)\n"),
+        "{table}"
+    );
+    // An estimate that starts elsewhere (rigidly moved) has the same drift: heights are
+    // taken in each trajectory's own first frame.
+    let a_rigid = a_rigid();
+    let moved: Vec<_> = climbing.iter().map(|p| a_rigid * p).collect();
+    let m = eval::evaluate(&gt, &moved).unwrap().drift;
+    assert_rel(m.vertical_m_per_100m, a * 100.0, "vertical, moved");
+}
+
+#[test]
+fn drift_of_a_rigidly_moved_estimate_is_zero() {
+    let gt = winding(1500);
+    let a = a_rigid();
+    let est: Vec<_> = gt.iter().map(|p| a * p).collect();
+    let d = eval::evaluate(&gt, &est).unwrap().drift;
+    for (v, what) in [
+        (d.pitch_deg_per_100m, "pitch"),
+        (d.yaw_deg_per_100m, "yaw"),
+        (d.roll_deg_per_100m, "roll"),
+        (d.scale_pct, "scale"),
+        (d.vertical_m_per_100m, "vertical"),
+    ] {
+        let v = v.unwrap();
+        assert!(v.abs() < 1e-6, "{what}: {v}");
+    }
+}
+
+#[test]
+fn drift_without_motion_is_null() {
+    let d = eval::evaluate(&line(1, 1.0), &line(1, 1.0)).unwrap().drift;
+    assert_eq!(d, eval::Drift::default());
+    // Two frames that do not move: no path length, null rather than NaN.
+    let still = line(5, 0.0);
+    let m = eval::evaluate(&still, &line(5, 0.5)).unwrap();
+    assert_eq!(m.drift, eval::Drift::default());
+    let v = serde_json::to_value(&m).unwrap();
+    for k in [
+        "pitch_deg_per_100m",
+        "yaw_deg_per_100m",
+        "roll_deg_per_100m",
+        "scale_pct",
+        "vertical_m_per_100m",
+    ] {
+        assert!(v["drift"][k].is_null(), "{k}: {v}");
+    }
+    let table = m.table();
+    assert!(
+        table.contains("drift per axis") && table.contains("  pitch         n/a deg/100m\n"),
+        "{table}"
+    );
+}
+
+#[test]
+fn drift_pools_sums_over_sequences() {
+    // Pitch error on 300 m, none on 2 x 200 m: the pooled pitch is the sum over the path.
+    let (g1, g2) = (line(301, 1.0), line(201, 2.0));
+    let e1 = with_step_error(&g1, rotated_step(0, 1.0));
+    let climbing: Vec<_> = (0..201)
+        .map(|i| iso([0.0, -0.04 * i as f64, 2.0 * i as f64], [0.0; 3]))
+        .collect();
+    let mut acc = Accumulator::new();
+    acc.add(&g1, &e1).unwrap();
+    acc.add(&g2, &climbing).unwrap();
+    let d = acc.metrics().drift;
+    assert_rel(
+        d.pitch_deg_per_100m,
+        300.0 * STEP_DEG / 700.0 * 100.0,
+        "pitch",
+    );
+    // Vertical: sum(h d) / sum(d d) over all frames of both sequences.
+    let (mut hd, mut dd) = (0.0, 0.0);
+    let e1_h: Vec<f64> = e1.iter().map(|p| -p[(1, 3)]).collect();
+    for (k, h) in e1_h.iter().enumerate() {
+        hd += h * k as f64;
+        dd += (k * k) as f64;
+    }
+    for k in 0..201 {
+        let dk = 2.0 * k as f64;
+        hd += 0.04 * k as f64 * dk;
+        dd += dk * dk;
+    }
+    assert_rel(d.vertical_m_per_100m, hd / dd * 100.0, "vertical");
 }
