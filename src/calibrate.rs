@@ -11,8 +11,12 @@
 //! heights) wins. A parabola through the best candidate and its neighbours refines it.
 //!
 //! The criterion uses the odometry's own poses, so it is as good as the odometry is over a
-//! few tens of metres; a drive with long straight stretches of open road, seen from both
-//! ends, constrains it best. The cost is one odometry run per candidate.
+//! few tens of metres; on real KITTI it lands below the offset that removes the pitch drift
+//! (BENCHMARKS.md, "Real KITTI"): the ground near the car is seen by other beams than the
+//! far structure that pitches the odometry. A drive with ground truth (a survey drive)
+//! calibrates better: [`Criterion::Pitch`] takes the offset at which the odometry's pitch
+//! drift against the ground truth crosses zero (it is close to linear in the offset),
+//! interpolated between the candidates. The cost is one odometry run per candidate.
 
 use std::collections::HashMap;
 
@@ -24,9 +28,20 @@ use crate::odometry::intrinsics::ElevationCorrection;
 use crate::source::SweepSource;
 use crate::{Error, RawPoint, Result, pipeline};
 
+/// What makes an offset right.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Criterion {
+    /// The ground's columns agree across sweeps (no ground truth needed).
+    Ground,
+    /// The pitch drift against the source's ground truth is zero.
+    Pitch,
+}
+
 /// What `calibrate` searches and how it measures.
 #[derive(Clone, Debug)]
 pub struct Options {
+    pub criterion: Criterion,
     /// Candidate offsets (deg), in increasing order, at least three.
     pub candidates: Vec<f64>,
     /// The ground of every `every`-th sweep is measured (all sweeps are registered).
@@ -43,6 +58,7 @@ pub struct Options {
 impl Default for Options {
     fn default() -> Options {
         Options {
+            criterion: Criterion::Ground,
             candidates: (-4..=4).map(|k| k as f64 * 0.1).collect(),
             every: 2,
             cell: 0.5,
@@ -61,6 +77,11 @@ pub struct Candidate {
     pub ground_spread_m: f64,
     /// Columns measured.
     pub columns: usize,
+    /// The KITTI devkit errors and the pitch drift against the ground truth, when the source
+    /// has one (`null` otherwise).
+    pub t_err_pct: Option<f64>,
+    pub r_err_deg_per_100m: Option<f64>,
+    pub pitch_deg_per_100m: Option<f64>,
 }
 
 /// The estimate (`calibrate --json`).
@@ -68,6 +89,7 @@ pub struct Candidate {
 pub struct Calibration {
     /// The estimated `intrinsics.elevation_offset` (deg).
     pub elevation_offset_deg: f64,
+    pub criterion: Criterion,
     /// Every candidate, in search order.
     pub candidates: Vec<Candidate>,
     /// Sweeps registered per candidate.
@@ -91,25 +113,74 @@ pub fn calibrate(cfg: &Config, src: &mut dyn SweepSource, opts: &Options) -> Res
         let run = pipeline::run(&mut odo, src, &mut buf, &mut |_, _, _| Ok(()))?;
         let poses: Vec<_> = run.estimates.iter().map(|e| e.pose).collect();
         let (spread, columns) = ground_spread(src, &poses, offset, opts, &mut buf)?;
-        tracing::info!(offset, spread, columns, "calibrate candidate");
-        candidates.push(Candidate {
+        let metrics = match &run.gt_cam {
+            Some(gt) => Some(crate::eval::evaluate(gt, &run.est_cam())?),
+            None if opts.criterion == Criterion::Pitch => {
+                return Err(Error::Input(format!(
+                    "{}: the pitch criterion needs ground truth for every sweep",
+                    src.describe()
+                )));
+            }
+            None => None,
+        };
+        let c = Candidate {
             offset_deg: offset,
             ground_spread_m: spread,
             columns,
-        });
+            t_err_pct: metrics.as_ref().and_then(|m| m.kitti.t_err_pct),
+            r_err_deg_per_100m: metrics.as_ref().and_then(|m| m.kitti.r_err_deg_per_100m),
+            pitch_deg_per_100m: metrics.as_ref().and_then(|m| m.drift.pitch_deg_per_100m),
+        };
+        tracing::info!(?c, "calibrate candidate");
+        candidates.push(c);
     }
-    let best = (0..candidates.len())
-        .min_by(|&a, &b| {
-            candidates[a]
-                .ground_spread_m
-                .total_cmp(&candidates[b].ground_spread_m)
-        })
-        .unwrap_or(0);
+    let elevation_offset_deg = match opts.criterion {
+        Criterion::Ground => {
+            let best = (0..candidates.len())
+                .min_by(|&a, &b| {
+                    candidates[a]
+                        .ground_spread_m
+                        .total_cmp(&candidates[b].ground_spread_m)
+                })
+                .unwrap_or(0);
+            refine(&candidates, best)
+        }
+        Criterion::Pitch => zero_pitch(&candidates).ok_or_else(|| {
+            Error::Input(format!(
+                "{}: the pitch drift is not finite (a path shorter than a segment?)",
+                src.describe()
+            ))
+        })?,
+    };
     Ok(Calibration {
-        elevation_offset_deg: refine(&candidates, best),
+        elevation_offset_deg,
+        criterion: opts.criterion,
         candidates,
         sweeps: src.len(),
     })
+}
+
+/// The offset where the pitch drift crosses zero, interpolated linearly between the first
+/// two neighbouring candidates of opposite sign; without a crossing, the candidate with the
+/// smallest drift.
+fn zero_pitch(c: &[Candidate]) -> Option<f64> {
+    let p: Vec<(f64, f64)> = c
+        .iter()
+        .filter_map(|k| Some((k.offset_deg, k.pitch_deg_per_100m?)))
+        .filter(|(_, y)| y.is_finite())
+        .collect();
+    for w in p.windows(2) {
+        let ((x0, y0), (x1, y1)) = (w[0], w[1]);
+        if y0 == 0.0 {
+            return Some(x0);
+        }
+        if y0.signum() != y1.signum() {
+            return Some(x0 + (x1 - x0) * y0 / (y0 - y1));
+        }
+    }
+    p.iter()
+        .min_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+        .map(|k| k.0)
 }
 
 /// The vertex of the parabola through the best candidate and its two neighbours (the best
@@ -204,7 +275,32 @@ mod tests {
             offset_deg,
             ground_spread_m,
             columns: 1,
+            t_err_pct: None,
+            r_err_deg_per_100m: None,
+            pitch_deg_per_100m: None,
         }
+    }
+
+    fn pitch(offset_deg: f64, p: f64) -> Candidate {
+        Candidate {
+            pitch_deg_per_100m: Some(p),
+            ..cand(offset_deg, 0.0)
+        }
+    }
+
+    #[test]
+    fn the_pitch_crossing_is_interpolated() {
+        // The real KITTI drive: -0.648 at 0, +0.093 at 0.205 deg.
+        let c = [pitch(0.0, -0.648), pitch(0.205, 0.093), pitch(0.3, 0.426)];
+        let x = zero_pitch(&c).unwrap();
+        assert!((x - 0.205 * 0.648 / 0.741).abs() < 1e-12, "{x}");
+    }
+
+    #[test]
+    fn without_a_crossing_the_smallest_pitch_wins() {
+        let c = [pitch(0.0, -0.9), pitch(0.1, -0.5), pitch(0.2, -0.2)];
+        assert_eq!(zero_pitch(&c), Some(0.2));
+        assert_eq!(zero_pitch(&[cand(0.0, 1.0)]), None);
     }
 
     #[test]
