@@ -16,6 +16,7 @@
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
+use crate::config::grid_parts;
 use crate::table::{FixedTable, VoxelKey};
 use crate::{Config, RawPoint};
 
@@ -97,22 +98,13 @@ pub struct Preprocessor {
     inv_voxel: f32,
     max_points: usize,
     /// The voxel grid of each part of a sweep (one per pool thread, at most
-    /// `MAX_GRID_PARTS`), merged into the first in point order.
+    /// `config::MAX_GRID_PARTS`), merged into the first in point order.
     parts: Vec<VoxelSums>,
     normals: Normals,
 }
 
 /// Points below which a sweep is gridded in one part (the split costs more than it saves).
 const MIN_POINTS_PER_PART: usize = 16_384;
-
-/// Most parts a sweep's voxel grid is split into (each holds a table of
-/// `capacity.max_voxels`).
-const MAX_GRID_PARTS: usize = 4;
-
-/// Parts a sweep's voxel grid is split into with `threads` threads.
-pub(crate) fn grid_parts(threads: usize) -> usize {
-    threads.clamp(1, MAX_GRID_PARTS)
-}
 
 /// The voxel grid of a run of points: voxel key -> index into the sums, in order of each
 /// voxel's first point. Full: a new voxel is refused and its points counted in

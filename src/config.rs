@@ -16,9 +16,85 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-pub use crate::deskew::{DeskewMode, Spin};
 use crate::error::{Error, Result, one_line};
-pub use crate::hough::{RefineMode, Sampler};
+
+/// Which per-point times a sweep is deskewed with (`deskew.mode`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeskewMode {
+    /// No deskew: the sweep is already motion-compensated (KITTI odometry `.bin`).
+    Off,
+    /// Time from each point's azimuth and the sensor's spin (raw sweeps without per-point
+    /// time, e.g. KITTI raw stored as `.bin`).
+    Azimuth,
+    /// The sweep's per-point times; a sweep without them is not deskewed.
+    Timestamps,
+    /// Per-point times when the sweep has them, else off.
+    Auto,
+}
+
+impl DeskewMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DeskewMode::Off => "off",
+            DeskewMode::Azimuth => "azimuth",
+            DeskewMode::Timestamps => "timestamps",
+            DeskewMode::Auto => "auto",
+        }
+    }
+}
+
+impl std::str::FromStr for DeskewMode {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "off" => Ok(DeskewMode::Off),
+            "azimuth" => Ok(DeskewMode::Azimuth),
+            "timestamps" => Ok(DeskewMode::Timestamps),
+            "auto" => Ok(DeskewMode::Auto),
+            _ => Err(format!(
+                "unknown deskew mode {s:?} (off, azimuth, timestamps, auto)"
+            )),
+        }
+    }
+}
+
+/// Spin direction of the sensor seen from above (`deskew.spin`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Spin {
+    /// Azimuth decreasing over time (Velodyne HDL-64E, VLP-16, HDL-32E).
+    Clockwise,
+    /// Azimuth increasing over time.
+    Counterclockwise,
+}
+
+/// How the bins of a vote are scored before the peak is taken (`hough.refine`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum RefineMode {
+    /// Raw votes.
+    None,
+    /// Gaussian-weighted votes of the 3^6 neighbourhood (`smooth_sigma`).
+    Gaussian,
+    /// The learned scorer (`LearnedScorer`) on the global vote; a vote relative to a
+    /// prior keeps the Gaussian smoothing.
+    Learned,
+}
+
+/// How a vote draws its triplets (`hough.global.sampler`; the prior votes: uniform).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Sampler {
+    /// Three correspondences uniformly at random, kept when they pass the tuple test.
+    Uniform,
+    /// A triangle of the compatibility graph ([`crate::registration::compat`]): an edge uniformly among
+    /// the graph's, then a neighbour of its first end uniformly, kept when its edge to the
+    /// second end passes. Every triplet it votes passes the tuple test.
+    Graph,
+}
 
 /// Declares a config section: a struct whose every field is one key, written once as
 /// `name: Type = default => check,` under its doc comment. `check` is `range(lo, hi)`
@@ -142,7 +218,7 @@ section! {
         /// when the table is full is dropped and counted, never the table grown.
         hough_bins: usize = 1 << 16 => range(16, 64e6),
         /// Neighbours the graph sampler's compatibility graph stores per vote (each edge
-        /// in both its rows; `crate::compat`). Rows that do not fit keep their
+        /// in both its rows; `crate::registration::compat`). Rows that do not fit keep their
         /// lowest-indexed neighbours; the rest are dropped and counted. Allocated only when
         /// a vote mode uses `sampler = "graph"`.
         graph_edges: usize = 2_000_000 => range(16, 1e9),
@@ -609,7 +685,7 @@ impl Config {
     /// Loads and validates a TOML file. Missing keys take the defaults of `configs/kitti.toml`.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Config> {
         let path = path.as_ref();
-        let text = crate::files::read_text(path)?;
+        let text = crate::io::files::read_text(path)?;
         Self::from_toml(&text, path)
     }
 
@@ -700,6 +776,15 @@ impl Config {
     }
 }
 
+/// Most parts a sweep's voxel grid is split into (each holds a table of
+/// `capacity.max_voxels`).
+const MAX_GRID_PARTS: usize = 4;
+
+/// Parts a sweep's voxel grid is split into with `threads` threads.
+pub(crate) fn grid_parts(threads: usize) -> usize {
+    threads.clamp(1, MAX_GRID_PARTS)
+}
+
 /// Heap a config costs, by the key that sizes it (see [`Config::heap_estimate`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct HeapEstimate {
@@ -719,7 +804,7 @@ impl Config {
         let c = &self.capacity;
         let threads = self.threads as f64;
         // The voxel grid's table and sums per part of a sweep gridded in parallel.
-        let grid_parts = crate::cloud::grid_parts(self.threads) as f64;
+        let grid_parts = grid_parts(self.threads) as f64;
         // The compatibility graph's buffers exist only when a vote samples from it.
         let graph = if self.hough.uses_graph() { 1.0 } else { 0.0 };
         let (pair_ppv, map_ppv) = (

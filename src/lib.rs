@@ -32,61 +32,75 @@
 //! `recall`, `alloc`, `ply`) are public for the `houghlo` binary, the tests and the
 //! benches, hidden from the documentation, and carry no stability promise.
 //!
+//! The modules are grouped by concept: [`registration`] (a pair: features, matching, the
+//! Hough vote, ICP and its voxel map, the learned scorer), [`odometry`] (the stream: motion
+//! model, deskew, run records), [`io`] (files, bags and sweep sources) and [`eval`] (the
+//! metric, and above the core the benchmark, the allocation counter, the recall and the
+//! trainer). The paths of the flat layout (`houghlo::kitti`, `houghlo::hough`, ...) are
+//! re-exports of these.
+//!
 //! Cargo features (see `Cargo.toml`): without any, the crate is the embeddable odometry
 //! core; `sim` adds the simulator, `source::SimSource` and the `recall` benchmark, `ipc`
 //! the iceoryx2 transport, `mcap` ROS 2 bags ([`rosbag`], `source::McapSource`), `plot` the trajectory PNGs, `cli` (default) all of them and the
 //! `houghlo` binary.
 
 pub mod config;
-pub mod deskew;
 pub mod error;
 pub mod eval;
-pub mod files;
 pub mod geometry;
+pub mod io;
 #[cfg(feature = "ipc")]
 pub mod ipc;
-pub mod kitti;
-pub mod learned;
 pub mod odometry;
-pub mod pcd;
 pub mod pipeline;
 #[cfg(feature = "plot")]
 pub mod plot;
 pub mod pool;
-pub mod pose_writer;
 pub mod registration;
-#[cfg(feature = "mcap")]
-pub mod rosbag;
 #[cfg(feature = "sim")]
 pub mod sim;
-pub mod source;
+pub mod sweep;
 
-// The stages of the pipeline and the binary's harnesses (see the crate documentation).
-#[doc(hidden)]
-pub mod alloc;
-#[doc(hidden)]
-pub mod bench;
+// Preprocessing and the crate's fixed-capacity table (see the crate documentation).
 #[doc(hidden)]
 pub mod cloud;
 #[doc(hidden)]
-pub mod compat;
-#[doc(hidden)]
-pub mod features;
-#[doc(hidden)]
-pub mod hough;
-#[doc(hidden)]
-pub mod icp;
-#[doc(hidden)]
-pub mod map;
-#[doc(hidden)]
-pub mod matching;
-#[doc(hidden)]
-pub mod ply;
+pub mod table;
+
+// The module paths of the flat layout, kept for the binary, the tests, the benches and
+// callers of the library.
+#[cfg(feature = "mcap")]
+pub use io::rosbag;
+pub use io::{files, kitti, pcd, pose_writer};
+pub use odometry::deskew;
+
+/// Where sweeps come from: the sources of [`io::source`], `McapSource` (feature `mcap`) of
+/// the ROS 2 bags and `SimSource` (feature `sim`) of the simulator.
+pub mod source {
+    #[cfg(feature = "mcap")]
+    pub use crate::io::rosbag::McapSource;
+    pub use crate::io::source::*;
+    #[cfg(feature = "sim")]
+    pub use crate::sim::SimSource;
+}
+
+/// The learned Hough refinement: its weights file and scorer ([`registration::learned`])
+/// and its trainer ([`eval::train`]).
+pub mod learned {
+    pub use crate::eval::train::*;
+    pub use crate::registration::learned::*;
+}
+
+// The stages of the pipeline and the binary's harnesses (see the crate documentation).
 #[cfg(feature = "sim")]
 #[doc(hidden)]
-pub mod recall;
+pub use eval::recall;
 #[doc(hidden)]
-pub mod table;
+pub use eval::{alloc, bench};
+#[doc(hidden)]
+pub use io::ply;
+#[doc(hidden)]
+pub use registration::{compat, features, hough, icp, map, matching};
 
 pub use config::Config;
 pub use error::{Error, Result};
@@ -94,43 +108,4 @@ pub use odometry::{Health, Odometry, PoseEstimate, Status, WeakSource};
 pub use pool::Pool;
 pub use registration::{Failure, Registered, Registration, RegistrationReport};
 pub use source::{KittiSource, PcdSource, SweepSource, Window};
-
-/// One LiDAR return: x, y, z in metres (sensor frame), reflectance. Same layout as a KITTI
-/// `.bin` record and as the iceoryx2 sweep payload, so a sweep can be used where it lies.
-pub type RawPoint = [f32; 4];
-
-/// A sweep as the odometry sees it: borrowed points (a file buffer, a simulator buffer or a
-/// shared-memory sample) plus its identity, and per-point times when the source has them.
-#[derive(Clone, Copy, Debug)]
-pub struct Sweep<'a> {
-    /// The source's sweep counter.
-    pub seq: u64,
-    /// Acquisition time (ns): the moment the sensor faces forward (+x), mid-sweep. The
-    /// constant-velocity model scales its prediction by the gap between stamps.
-    pub stamp_ns: u64,
-    pub points: &'a [RawPoint],
-    /// Per-point time (s) as an offset from `stamp_ns` (negative for the first half of the
-    /// turn), one per point; `None` for motion-compensated or untimed sweeps. Times of the
-    /// wrong length are ignored (see [`deskew`]).
-    pub times: Option<&'a [f32]>,
-}
-
-impl<'a> Sweep<'a> {
-    /// A sweep without per-point times.
-    pub fn new(seq: u64, stamp_ns: u64, points: &'a [RawPoint]) -> Sweep<'a> {
-        Sweep {
-            seq,
-            stamp_ns,
-            points,
-            times: None,
-        }
-    }
-
-    /// This sweep with per-point times (offsets from the stamp, s).
-    pub fn with_times(self, times: &'a [f32]) -> Sweep<'a> {
-        Sweep {
-            times: Some(times),
-            ..self
-        }
-    }
-}
+pub use sweep::{RawPoint, Sweep};

@@ -7,10 +7,11 @@
 
 use nalgebra::Matrix4;
 
+use crate::io::kitti;
+use crate::io::source::SweepSource;
 use crate::odometry::record::Report;
 use crate::odometry::{Odometry, PoseEstimate};
-use crate::source::SweepSource;
-use crate::{Error, RawPoint, Result, Sweep, kitti};
+use crate::{Error, RawPoint, Result, Sweep};
 
 /// What an offline run produced, frame by frame.
 #[derive(Clone, Debug)]

@@ -56,7 +56,7 @@ pub fn check_writable(path: &Path) -> Result<()> {
 
 /// Draws ground truth (`gt`) and estimate (`est`) seen from above into a PNG at `path`.
 /// `title` may hold several lines (`\n`); put the metric there (see
-/// [`crate::eval::Metrics::headline`]). Either trajectory may be empty, not both.
+/// [`crate::eval::metric::Metrics::headline`]). Either trajectory may be empty, not both.
 pub fn trajectory_png(
     path: &Path,
     gt: &[Matrix4<f64>],

@@ -13,7 +13,7 @@
 //!
 //! Poses arriving meanwhile give the end-to-end latency (sweep sent -> pose received).
 //!
-//! Sweeps come from any [`SweepSource`] (`crate::source`: a KITTI sequence, the
+//! Sweeps come from any [`SweepSource`] (`crate::io::source`: a KITTI sequence, the
 //! simulator); each is filled straight into its loaned sample, and so are its per-point
 //! times when the source has them (raw sweeps: `SweepSource::fill_times`), into the time
 //! block behind the points (layout: [`super::messages`]).
@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use super::channel::Endpoints;
 use super::ipc_err;
 use super::messages::*;
-use crate::source::SweepSource;
+use crate::io::source::SweepSource;
 use crate::{RawPoint, Result};
 
 #[derive(Clone, Debug)]
@@ -220,7 +220,7 @@ pub fn publish(
                     );
                     report.unreadable += 1;
                     flags |= SWEEP_UNREADABLE;
-                    (0, crate::source::Filled::default(), None)
+                    (0, crate::io::source::Filled::default(), None)
                 }
             };
             let timed = match times {

@@ -43,7 +43,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use nalgebra::{Isometry3, Matrix4};
 
 use crate::RawPoint;
-use crate::deskew::Deskewed;
+use crate::odometry::deskew::Deskewed;
 use crate::odometry::{PoseEstimate, Status, WeakSource};
 
 /// `SweepHeader::flags`: the source had more points than `capacity.max_points`; the first

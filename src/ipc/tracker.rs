@@ -23,7 +23,7 @@
 //!
 //! Allocations per sweep: run the loop inside [`Tracker::in_pool`] (the ports are made on
 //! the odometry's pool thread, so `push` hands no job across threads). After
-//! `TrackOptions::warmup` sweeps every sweep is counted with the [`crate::alloc`] counters
+//! `TrackOptions::warmup` sweeps every sweep is counted with the [`crate::eval::alloc`] counters
 //! (`houghlo track` writes them to `track.json`): receive -> push -> release allocates
 //! nothing (a test asserts 0); publishing the pose on the stream costs the one 48-byte box
 //! that iceoryx2 0.10 makes in every `loan` (`ChunkMutSharedState`) and frees in `send`,
@@ -38,9 +38,9 @@ use iceoryx2::prelude::*;
 use super::channel::Endpoints;
 use super::ipc_err;
 use super::messages::*;
-use crate::deskew::Deskewed;
+use crate::io::pose_writer::PoseRecord;
 use crate::odometry::Odometry;
-use crate::pose_writer::PoseRecord;
+use crate::odometry::deskew::Deskewed;
 use crate::{Config, RawPoint, Result, Sweep};
 
 /// What the tracker tells its user (the CLI prints these).
@@ -384,7 +384,7 @@ impl Tracker {
     /// pose any listener saw is on disk); its error ends the run, that pose unpublished.
     /// It runs on the service thread: an allocating `poses` shows in `allocs_publish`.
     ///
-    /// [`Trajectory::push`]: crate::pose_writer::Trajectory::push
+    /// [`Trajectory::push`]: crate::io::pose_writer::Trajectory::push
     pub fn run(
         &mut self,
         ep: &Endpoints,
@@ -392,7 +392,7 @@ impl Tracker {
         events: &mut dyn FnMut(TrackEvent),
         poses: &mut dyn FnMut(PoseRecord) -> Result<()>,
     ) -> Result<()> {
-        let counting = crate::alloc::is_installed();
+        let counting = crate::eval::alloc::is_installed();
         if counting {
             self.counts.allocs_receive_push = Some(0);
             self.counts.allocs_publish = Some(0);
@@ -455,7 +455,7 @@ impl Tracker {
                     return CallbackProgression::Stop;
                 }
                 loop {
-                    let a0 = crate::alloc::snapshot();
+                    let a0 = crate::eval::alloc::snapshot();
                     let sample = match subscriber.receive() {
                         Ok(Some(s)) => s,
                         Ok(None) => break,
@@ -485,7 +485,7 @@ impl Tracker {
                     );
                     // Release the shared-memory sample before answering.
                     drop(sample);
-                    let a1 = crate::alloc::snapshot();
+                    let a1 = crate::eval::alloc::snapshot();
                     if let Err(e) = poses(self.last_record()) {
                         failure = Some(e);
                         return CallbackProgression::Stop;
@@ -503,7 +503,7 @@ impl Tracker {
                         return CallbackProgression::Stop;
                     }
                     if counting && self.counts.poses > opts.warmup {
-                        let a2 = crate::alloc::snapshot();
+                        let a2 = crate::eval::alloc::snapshot();
                         let ours = a1.since(&a0).allocs;
                         let c = &mut self.counts;
                         c.allocs_receive_push = c.allocs_receive_push.map(|t| t + ours);

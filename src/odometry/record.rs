@@ -8,7 +8,7 @@ use nalgebra::Matrix4;
 
 use super::{PoseEstimate, Status};
 use crate::error::{Error, Result};
-use crate::eval::{self, Metrics};
+use crate::eval::metric::{self as eval, Metrics};
 
 /// Latency percentiles (ms), nearest-rank.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]

@@ -23,6 +23,7 @@ pub mod route;
 pub mod scene;
 pub mod sensor;
 pub mod shapes;
+mod source;
 mod write;
 
 use std::path::{Path, PathBuf};
@@ -35,13 +36,15 @@ use serde::{Deserialize, Serialize};
 use crate::RawPoint;
 use crate::config::{self, Validator};
 use crate::error::{Error, Result, one_line};
-use crate::{geometry, kitti};
+use crate::geometry;
+use crate::io::kitti;
 
 pub use route::TrajectorySource;
 pub use scene::{FamilyCounts, SceneDensity};
 pub use scene::{SceneParams, ScenePreset};
 pub use sensor::SensorConfig;
 pub use shapes::{Material, Prim};
+pub use source::SimSource;
 #[cfg(feature = "mcap")]
 pub use write::write_mcap_inspect;
 pub use write::{WriteStats, write_pcd_sequence, write_sequence, write_sequence_inspect};
@@ -78,7 +81,7 @@ impl SimConfig {
     /// `scene.preset`, else urban; the file's other keys override the preset's values.
     /// Errors name the file and the dotted key.
     pub fn from_file(path: &Path, preset: Option<ScenePreset>) -> Result<SimConfig> {
-        let text = crate::files::read_text(path)?;
+        let text = crate::io::files::read_text(path)?;
         Self::from_toml(&text, path, preset)
     }
 

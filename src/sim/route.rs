@@ -11,7 +11,7 @@ use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuatern
 
 use crate::error::{Error, Result};
 use crate::geometry::{Twist, se3_exp, se3_log};
-use crate::kitti;
+use crate::io::kitti;
 
 /// Where the sensor poses come from.
 #[derive(Clone, Debug, PartialEq)]

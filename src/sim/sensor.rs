@@ -7,8 +7,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::config::Spin;
 use crate::config::Validator;
-use crate::deskew::Spin;
 use crate::error::Result;
 
 /// `beams` elevations spread evenly from `top_deg` down to `bottom_deg` (inclusive).

@@ -5,7 +5,7 @@ use std::path::Path;
 use super::Simulator;
 use crate::RawPoint;
 use crate::error::{Error, Result};
-use crate::kitti;
+use crate::io::kitti;
 
 /// What [`write_sequence`] produced.
 #[derive(Clone, Copy, Debug, Default)]
@@ -56,7 +56,7 @@ pub fn write_sequence_inspect(
     seq: &str,
     inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
 ) -> Result<WriteStats> {
-    let seq = crate::files::plain_name("sequence", seq)?;
+    let seq = crate::io::files::plain_name("sequence", seq)?;
     let seq_dir = root.join("sequences").join(seq);
     let velo = seq_dir.join("velodyne");
     std::fs::create_dir_all(&velo).map_err(|e| Error::io(&velo, e))?;
@@ -92,7 +92,7 @@ pub fn write_sequence_inspect(
 pub fn write_pcd_sequence(
     sim: &mut Simulator,
     dir: &Path,
-    format: crate::pcd::Format,
+    format: crate::io::pcd::Format,
     inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
 ) -> Result<WriteStats> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -106,7 +106,7 @@ pub fn write_pcd_sequence(
         |i, sim, buf| {
             let point_times = sim.motion_distortion().then(|| sim.times());
             let path = dir.join(format!("{i:06}.pcd"));
-            crate::pcd::write_pcd_timed(&path, buf, point_times, format)?;
+            crate::io::pcd::write_pcd_timed(&path, buf, point_times, format)?;
             poses.push(kitti::cam_to_velo(&sim.pose_cam(i), &tr));
             times.push(sim.stamp_ns(i) as f64 * 1e-9);
             Ok(())
@@ -119,7 +119,7 @@ pub fn write_pcd_sequence(
     Ok(stats)
 }
 
-/// Writes the sequence as a ROS 2 bag at `path` ([`crate::rosbag::SweepWriter`]): each sweep
+/// Writes the sequence as a ROS 2 bag at `path` ([`crate::io::rosbag::SweepWriter`]): each sweep
 /// on `/points` (frame `velodyne`, with its per-point `time` when the sweeps are raw) and its
 /// ground-truth sensor pose relative to the first sweep on `/ground_truth`, both at the
 /// sweep's stamp. `inspect` as in [`write_sequence_inspect`].
@@ -129,7 +129,7 @@ pub fn write_mcap_inspect(
     path: &Path,
     inspect: impl FnMut(usize, &Simulator, &[RawPoint]),
 ) -> Result<WriteStats> {
-    let mut w = crate::rosbag::SweepWriter::create(path, "velodyne")?;
+    let mut w = crate::io::rosbag::SweepWriter::create(path, "velodyne")?;
     let t0 = std::time::Instant::now();
     let mut stats = for_each_sweep(
         sim,

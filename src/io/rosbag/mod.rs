@@ -42,7 +42,7 @@ pub(crate) struct Bag {
 
 impl Bag {
     pub fn open(path: &Path) -> Result<Bag> {
-        let (mut file, size) = crate::files::open_regular(path, u64::MAX)?;
+        let (mut file, size) = crate::io::files::open_regular(path, u64::MAX)?;
         let fmt = |m: String| Error::format(path, None, m);
         let mut reader =
             SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));

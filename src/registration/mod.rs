@@ -25,6 +25,21 @@
 //! of [`RegistrationReport`] — never a panic or a NaN. Over-capacity input is truncated by
 //! the documented rules of each stage (`capacity.*` in the config) and reported.
 
+// The stages of a pair's registration (hidden from the documentation, see the crate's).
+#[doc(hidden)]
+pub mod compat;
+#[doc(hidden)]
+pub mod features;
+#[doc(hidden)]
+pub mod hough;
+#[doc(hidden)]
+pub mod icp;
+pub mod learned;
+#[doc(hidden)]
+pub mod map;
+#[doc(hidden)]
+pub mod matching;
+
 use std::time::Instant;
 
 use nalgebra::Matrix3;
@@ -32,15 +47,15 @@ use serde::Serialize;
 
 use crate::cloud::{Cloud, Normals, PreprocessStats, Preprocessor, normal_radius};
 use crate::config::Config;
-use crate::features::{FeatureSet, FeatureTimes, FpfhExtractor};
 use crate::geometry::{Pose, Twist, se3_exp, weighted_procrustes};
-use crate::hough::{
+use crate::pool::Pool;
+use crate::registration::features::{FeatureSet, FeatureTimes, FpfhExtractor};
+use crate::registration::hough::{
     Hough, HoughParams, HoughSummary, LearnedScorer, RefineMode, Sampler, TruthBin,
 };
-use crate::icp::{Icp, IcpParams, IcpResult};
-use crate::map::VoxelMap;
-use crate::matching::{Correspondences, Matcher};
-use crate::pool::Pool;
+use crate::registration::icp::{Icp, IcpParams, IcpResult};
+use crate::registration::map::VoxelMap;
+use crate::registration::matching::{Correspondences, Matcher};
 use crate::{RawPoint, Result};
 
 /// Fewest voxelised points a cloud needs to be registered.
@@ -110,7 +125,7 @@ impl Prepared {
     }
 
     /// Records that the cloud's points (with their times, `cloud.times`) were moved by
-    /// [`crate::deskew::Deskewer::correct`] from the velocity `before` to `after`; the
+    /// [`crate::odometry::deskew::Deskewer::correct`] from the velocity `before` to `after`; the
     /// normals it turned were the ones computed then.
     pub fn corrected(&mut self, before: &Twist, after: &Twist) {
         self.turn = Some((*before, *after));
@@ -227,10 +242,10 @@ pub struct PolishStats {
     pub inliers: usize,
     pub iterations: usize,
     pub converged: bool,
-    /// [`crate::icp::IcpResult::translation_observability`] at the polished pose: near 0
+    /// [`crate::registration::icp::IcpResult::translation_observability`] at the polished pose: near 0
     /// when the geometry leaves a direction of translation free.
     pub observability: f64,
-    /// [`crate::icp::IcpResult::translation_information`]'s smallest eigenvalue: the
+    /// [`crate::registration::icp::IcpResult::translation_information`]'s smallest eigenvalue: the
     /// kernel-weighted matches along the least observed direction of translation.
     pub weakest_information: f64,
 }
@@ -290,7 +305,7 @@ impl VoteModes {
         let (h, v) = (&cfg.hough, cfg.preprocess.voxel_size);
         let refine = h.refine_mode();
         let learned = match refine {
-            RefineMode::Learned => crate::learned::load(h.refine_weights.as_deref())?,
+            RefineMode::Learned => crate::registration::learned::load(h.refine_weights.as_deref())?,
             _ => LearnedScorer::raw_votes(),
         };
         let mode = |rot_bin: f64, trans_bin: f64, min_edge: f64, triplets: usize| HoughParams {
@@ -527,7 +542,7 @@ impl Registration {
         &mut self,
         truth: &Pose,
         prior: Option<&Pose>,
-        out: &mut crate::learned::PairSamples,
+        out: &mut crate::registration::learned::PairSamples,
     ) -> usize {
         let p = self.ws.modes.select(prior).clone();
         self.ws.hough.samples(truth, &p, out)
@@ -941,7 +956,7 @@ impl Workspace {
             inliers: ir.inliers,
             iterations: ir.iterations,
             converged: ir.converged,
-            observability: crate::icp::observability(weakest, strongest),
+            observability: crate::registration::icp::observability(weakest, strongest),
             weakest_information: weakest,
         };
         (if usable { ir.pose } else { *refit }, Some(stats))

@@ -3,7 +3,7 @@
 //! Per sweep, [`Odometry::push`] runs five named steps:
 //! 1. **predict** the motion with a constant-velocity model ([`motion::ConstantVelocity`]);
 //! 2. **prepare** the sweep once: deskew it with the predicted velocity when it is raw
-//!    ([`crate::deskew`]), then crop and voxel grid into a registration slot (normals and
+//!    ([`crate::odometry::deskew`]), then crop and voxel grid into a registration slot (normals and
 //!    FPFH when a vote needs them: on every sweep with `odometry.vote = "always"`);
 //! 3. **estimate** its pose by the registration strategies, in order:
 //!    *tracking* (`odometry.vote = "on_doubt"`, the default: scan-to-map ICP from a trusted
@@ -36,6 +36,7 @@
 //! # Ok::<(), houghlo::Error>(())
 //! ```
 
+pub mod deskew;
 pub mod motion;
 pub mod record;
 
@@ -45,11 +46,11 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 
 use crate::cloud::Normal;
 use crate::config::{LocalMap, MapNormals, VoteWhen};
-use crate::deskew::{Deskewed, Deskewer};
 use crate::geometry::{Pose, Twist, se3_log};
-use crate::icp::{self, Icp, IcpParams, IcpResult};
-use crate::map::VoxelMap;
+use crate::odometry::deskew::{Deskewed, Deskewer};
 use crate::pool::Pool;
+use crate::registration::icp::{self, Icp, IcpParams, IcpResult};
+use crate::registration::map::VoxelMap;
 use crate::registration::{Prepared, Registration, RegistrationReport};
 use crate::{Config, Result, Sweep};
 

@@ -24,8 +24,8 @@ use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::geometry::{Pose, rre_deg, rte};
-use crate::hough::TruthBin;
 use crate::odometry::record::Percentiles;
+use crate::registration::hough::TruthBin;
 use crate::registration::{Failure, Prepared, Registration, RegistrationReport};
 use crate::sim::{ScenePreset, SimConfig, SimSpec, Simulator};
 use crate::{Config, RawPoint};

@@ -31,10 +31,10 @@ pub fn bin_len(path: &Path) -> Result<usize> {
     Ok(open_bin(path)?.1)
 }
 
-/// Opens a `.bin` (a regular file: see [`crate::files::open_regular`]); returns it and its
+/// Opens a `.bin` (a regular file: see [`crate::io::files::open_regular`]); returns it and its
 /// number of records.
 fn open_bin(path: &Path) -> Result<(std::fs::File, usize)> {
-    let (f, len) = crate::files::open_regular(path, u64::MAX)?;
+    let (f, len) = crate::io::files::open_regular(path, u64::MAX)?;
     let len = len as usize;
     if !len.is_multiple_of(RECORD_BYTES) {
         return Err(Error::format(
@@ -143,7 +143,7 @@ pub fn mat34(vals: &[f64]) -> Matrix4<f64> {
 }
 
 fn open_lines(path: &Path) -> Result<impl Iterator<Item = (usize, Result<String>)> + '_> {
-    let (f, _) = crate::files::open_regular(path, crate::files::MAX_TEXT_BYTES)?;
+    let (f, _) = crate::io::files::open_regular(path, crate::io::files::MAX_TEXT_BYTES)?;
     Ok(BufReader::new(f)
         .lines()
         .enumerate()
@@ -387,7 +387,7 @@ pub struct Dataset {
 impl Dataset {
     pub fn open(root: impl AsRef<Path>, seq: &str) -> Result<Dataset> {
         let root = root.as_ref().to_path_buf();
-        let seq = crate::files::plain_name("sequence", seq)?;
+        let seq = crate::io::files::plain_name("sequence", seq)?;
         let seq_dir = root.join("sequences").join(seq);
         let velo = seq_dir.join("velodyne");
         let rd = std::fs::read_dir(&velo).map_err(|e| Error::io(&velo, e))?;

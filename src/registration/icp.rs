@@ -16,7 +16,7 @@ use nalgebra::{Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, 
 use crate::cloud::{Normal, Point};
 use crate::config::IcpCost;
 use crate::geometry::Pose;
-use crate::map::VoxelMap;
+use crate::registration::map::VoxelMap;
 
 /// ICP settings: one solver configured in `[icp]`, used for a pair ([`IcpParams::pair`])
 /// and scan-to-map ([`IcpParams::map`]).

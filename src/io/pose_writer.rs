@@ -21,7 +21,7 @@ use heapless::spsc;
 use nalgebra::{Isometry3, Matrix4};
 
 use crate::error::{Error, Result};
-use crate::kitti;
+use crate::io::kitti;
 
 /// Poses the queue holds: at 10 Hz, 25 s of sweeps before the producer has to wait.
 pub const QUEUE: usize = 256;

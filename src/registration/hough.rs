@@ -3,7 +3,7 @@
 //! `floor(r / b_r), floor(t / b_t)`, optional Gaussian smoothing, peak and second peak.
 //! Triplets are drawn uniformly ([`Sampler::Uniform`], the tuple test rejects most) or as
 //! triangles of the correspondences' compatibility graph ([`Sampler::Graph`],
-//! [`crate::compat`]), which all pass it.
+//! [`crate::registration::compat`]), which all pass it.
 //!
 //! Bounded by construction:
 //! - the table of each worker ([`FixedTable`]) holds at most `capacity.hough_bins` bins. A
@@ -37,9 +37,11 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::cloud::Point;
-use crate::compat::CompatGraph;
 use crate::geometry::{Pose, from_rotvec, rotvec, triplet_transform};
+use crate::registration::compat::CompatGraph;
 use crate::table::FixedTable;
+
+pub use crate::config::{RefineMode, Sampler};
 
 /// Triplets per RNG chunk (the unit of work distribution).
 pub const CHUNK: usize = 1024;
@@ -80,33 +82,6 @@ pub struct HoughParams {
     pub inlier_radius: i32,
     /// The second peak is the best bin farther than this (bins, Chebyshev) from the peak.
     pub second_peak_radius: i32,
-}
-
-/// How the bins of a vote are scored before the peak is taken (`hough.refine`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
-#[serde(rename_all = "lowercase")]
-pub enum RefineMode {
-    /// Raw votes.
-    None,
-    /// Gaussian-weighted votes of the 3^6 neighbourhood (`smooth_sigma`).
-    Gaussian,
-    /// The learned scorer (`LearnedScorer`) on the global vote; a vote relative to a
-    /// prior keeps the Gaussian smoothing.
-    Learned,
-}
-
-/// How a vote draws its triplets (`hough.global.sampler`; the prior votes: uniform).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
-#[serde(rename_all = "lowercase")]
-pub enum Sampler {
-    /// Three correspondences uniformly at random, kept when they pass the tuple test.
-    Uniform,
-    /// A triangle of the compatibility graph ([`crate::compat`]): an edge uniformly among
-    /// the graph's, then a neighbour of its first end uniformly, kept when its edge to the
-    /// second end passes. Every triplet it votes passes the tuple test.
-    Graph,
 }
 
 /// Inputs per bin of the learned scorer: `ln(1 + S_ab)` for the votes `S_ab` of the 3^6

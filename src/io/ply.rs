@@ -64,7 +64,7 @@ pub const MAX_PLY_BYTES: u64 = 1 << 30;
 
 /// Reads the points of a PLY file (see the module documentation).
 pub fn read_ply(path: &Path) -> Result<Vec<RawPoint>> {
-    let (mut f, len) = crate::files::open_regular(path, MAX_PLY_BYTES)?;
+    let (mut f, len) = crate::io::files::open_regular(path, MAX_PLY_BYTES)?;
     let mut bytes = Vec::with_capacity(len as usize);
     f.read_to_end(&mut bytes).map_err(|e| Error::io(path, e))?;
     let bad = |line: Option<usize>, msg: String| Error::format(path, line, msg);

@@ -25,7 +25,7 @@ use rayon::prelude::*;
 
 use crate::Config;
 use crate::cloud::{NeighbourGrid, Point};
-use crate::features::{Descriptor, FPFH_BINS, FeatureSet};
+use crate::registration::features::{Descriptor, FPFH_BINS, FeatureSet};
 
 /// A fixed-capacity correspondence list (`capacity.max_correspondences`).
 ///

@@ -24,14 +24,14 @@
 //! the most LZF can expand it; ascii: two characters a value at least). A bad header is an
 //! error naming the file and the line; a bad body names the file and the reason (ascii: the
 //! line). Points with a non-finite coordinate are dropped and counted, as
-//! [`crate::kitti::read_bin_into`] does.
+//! [`crate::io::kitti::read_bin_into`] does.
 
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::path::Path;
 
 use crate::RawPoint;
 use crate::error::{Error, Result};
-use crate::kitti::BinStats;
+use crate::io::kitti::BinStats;
 
 /// The `DATA` kind of a PCD file.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -247,7 +247,7 @@ impl PcdReader {
     pub fn open(&mut self, path: &Path) -> Result<&Header> {
         self.file = None;
         self.timed = None;
-        let (mut f, len) = crate::files::open_regular(path, u64::MAX)?;
+        let (mut f, len) = crate::io::files::open_regular(path, u64::MAX)?;
         let len = usize::try_from(len)
             .map_err(|_| Error::format(path, None, format!("{len} bytes: too large")))?;
         let head = len.min(MAX_HEADER_BYTES);

@@ -217,8 +217,8 @@ pub fn evaluate_files(gt_path: &Path, est_path: &Path) -> Result<Metrics> {
 /// Reads ground truth and estimate, checking that the counts match and that every pose is
 /// invertible (errors name the file and, for a singular pose, its line).
 pub fn read_pair(gt_path: &Path, est_path: &Path) -> Result<(Trajectory, Trajectory)> {
-    let gt = crate::kitti::read_poses(gt_path)?;
-    let est = crate::kitti::read_poses(est_path)?;
+    let gt = crate::io::kitti::read_poses(gt_path)?;
+    let est = crate::io::kitti::read_poses(est_path)?;
     check_counts(
         gt.len(),
         est.len(),

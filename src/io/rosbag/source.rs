@@ -8,8 +8,9 @@ use nalgebra::{Isometry3, Matrix4};
 
 use super::Bag;
 use super::msg::{self, Cloud, TimeField};
-use crate::source::{Filled, SweepSource, Window};
-use crate::{Error, RawPoint, Result, kitti};
+use crate::io::kitti;
+use crate::io::source::{Filled, SweepSource, Window};
+use crate::{Error, RawPoint, Result};
 
 /// Where ground truth comes from.
 #[derive(Clone, Debug, PartialEq, Eq)]

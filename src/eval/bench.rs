@@ -8,8 +8,8 @@
 //!   `threads` threads: [`run`] sets that from [`Options::threads`] and then counts
 //!   the pool's threads in `/proc/self/task` (names `houghlo-reg-*`), failing when the count
 //!   differs;
-//! - allocations are counted around each `push` only (the [`crate::alloc`] counters, when
-//!   the binary installs [`crate::alloc::CountingAlloc`]), after `warmup` sweeps;
+//! - allocations are counted around each `push` only (the [`crate::eval::alloc`] counters, when
+//!   the binary installs [`crate::eval::alloc::CountingAlloc`]), after `warmup` sweeps;
 //! - RSS (`VmRSS`, `VmHWM` from `/proc/self/status`) is sampled every
 //!   [`Options::rss_every`] sweeps, outside the timed and counted windows.
 
@@ -18,13 +18,14 @@ use std::time::Instant;
 
 use nalgebra::Matrix4;
 
-use crate::alloc;
 use crate::error::{Error, Result};
-use crate::eval::{self, Metrics};
+use crate::eval::alloc;
+use crate::eval::metric::{self as eval, Metrics};
+use crate::io::kitti;
+use crate::io::source::SweepSource;
 use crate::odometry::record::{Percentiles, StatusCounts};
 use crate::odometry::{Odometry, PoseEstimate};
-use crate::source::SweepSource;
-use crate::{Config, RawPoint, Sweep, kitti};
+use crate::{Config, RawPoint, Sweep};
 
 /// Latency budget of a 10 Hz sensor (ms).
 pub const BUDGET_MS: f64 = 100.0;

@@ -19,7 +19,7 @@
 //! affine product, not an exponential.
 
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use nalgebra::Isometry3;
 
@@ -27,56 +27,7 @@ use crate::cloud::{Cloud, Normal, Point};
 use crate::geometry::{Twist, se3_exp};
 use crate::{RawPoint, Sweep};
 
-/// Which per-point times a sweep is deskewed with (`deskew.mode`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum DeskewMode {
-    /// No deskew: the sweep is already motion-compensated (KITTI odometry `.bin`).
-    Off,
-    /// Time from each point's azimuth and the sensor's spin (raw sweeps without per-point
-    /// time, e.g. KITTI raw stored as `.bin`).
-    Azimuth,
-    /// The sweep's per-point times; a sweep without them is not deskewed.
-    Timestamps,
-    /// Per-point times when the sweep has them, else off.
-    Auto,
-}
-
-impl DeskewMode {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            DeskewMode::Off => "off",
-            DeskewMode::Azimuth => "azimuth",
-            DeskewMode::Timestamps => "timestamps",
-            DeskewMode::Auto => "auto",
-        }
-    }
-}
-
-impl std::str::FromStr for DeskewMode {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "off" => Ok(DeskewMode::Off),
-            "azimuth" => Ok(DeskewMode::Azimuth),
-            "timestamps" => Ok(DeskewMode::Timestamps),
-            "auto" => Ok(DeskewMode::Auto),
-            _ => Err(format!(
-                "unknown deskew mode {s:?} (off, azimuth, timestamps, auto)"
-            )),
-        }
-    }
-}
-
-/// Spin direction of the sensor seen from above (`deskew.spin`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Spin {
-    /// Azimuth decreasing over time (Velodyne HDL-64E, VLP-16, HDL-32E).
-    Clockwise,
-    /// Azimuth increasing over time.
-    Counterclockwise,
-}
+pub use crate::config::{DeskewMode, Spin};
 
 impl Spin {
     /// Time offset (s) from the stamp of a point at `(x, y)`, for a sensor turning once per

@@ -1,0 +1,14 @@
+//! Input and output: KITTI odometry files ([`kitti`]), PCD ([`pcd`]) and PLY (`ply`)
+//! sweeps, ROS 2 bags (`rosbag`, feature `mcap`), the sweep sources ([`source`]), the
+//! trajectory files ([`pose_writer`]) and the bounded opening of the files a user names
+//! ([`files`]).
+
+pub mod files;
+pub mod kitti;
+pub mod pcd;
+#[doc(hidden)]
+pub mod ply;
+pub mod pose_writer;
+#[cfg(feature = "mcap")]
+pub mod rosbag;
+pub mod source;
