@@ -23,10 +23,11 @@ use std::collections::HashMap;
 use serde::Serialize;
 
 use crate::config::Config;
+use crate::io::source::SweepSource;
 use crate::odometry::Odometry;
 use crate::odometry::intrinsics::ElevationCorrection;
-use crate::source::SweepSource;
-use crate::{Error, RawPoint, Result, pipeline};
+use crate::sweep::RawPoint;
+use crate::{Error, Result, pipeline};
 
 /// What makes an offset right.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]

@@ -12,7 +12,7 @@
 //! `p x z`), as KISS-ICP's KITTI loader does: range and azimuth are kept, only the elevation
 //! changes, so the azimuth deskew that follows reads the same times.
 
-use crate::RawPoint;
+use crate::sweep::RawPoint;
 
 /// A fixed elevation offset, applied point by point (no allocation, no state).
 #[derive(Clone, Copy, Debug, PartialEq)]
