@@ -5,8 +5,8 @@
 //! of road seen from 25 m and later from 5 m lands at two heights in the map, and the
 //! odometry, which aligns the two, pitches instead. For each candidate offset the drive is
 //! run through the odometry with that correction; the ground points of every `every`-th
-//! sweep (the lowest return of each `cell` x `cell` m column of the world frame, 4-30 m from
-//! the sensor) are laid into the world with the estimated poses, and the offset whose
+//! sweep (the returns within 15 cm of the lowest in each `cell` x `cell` m column of the world
+//! frame, 4-30 m from the sensor) are laid into the world with the estimated poses, and the offset whose
 //! ground columns agree best across sweeps (median over the columns of the spread of their
 //! heights) wins. A parabola through the best candidate and its neighbours refines it.
 //!
@@ -28,6 +28,9 @@ use crate::odometry::Odometry;
 use crate::odometry::intrinsics::ElevationCorrection;
 use crate::sweep::RawPoint;
 use crate::{Error, Result, pipeline};
+
+/// Returns of a column within this height (m) of its lowest are its ground.
+const GROUND_BAND: f64 = 0.15;
 
 /// What makes an offset right.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -91,6 +94,9 @@ pub struct Calibration {
     /// The estimated `intrinsics.elevation_offset` (deg).
     pub elevation_offset_deg: f64,
     pub criterion: Criterion,
+    /// Each criterion's estimate (deg); the pitch one only with ground truth.
+    pub ground_offset_deg: f64,
+    pub pitch_offset_deg: Option<f64>,
     /// Every candidate, in search order.
     pub candidates: Vec<Candidate>,
     /// Sweeps registered per candidate.
@@ -135,18 +141,18 @@ pub fn calibrate(cfg: &Config, src: &mut dyn SweepSource, opts: &Options) -> Res
         tracing::info!(?c, "calibrate candidate");
         candidates.push(c);
     }
+    let best = (0..candidates.len())
+        .min_by(|&a, &b| {
+            candidates[a]
+                .ground_spread_m
+                .total_cmp(&candidates[b].ground_spread_m)
+        })
+        .unwrap_or(0);
+    let ground_offset_deg = refine(&candidates, best);
+    let pitch_offset_deg = zero_pitch(&candidates);
     let elevation_offset_deg = match opts.criterion {
-        Criterion::Ground => {
-            let best = (0..candidates.len())
-                .min_by(|&a, &b| {
-                    candidates[a]
-                        .ground_spread_m
-                        .total_cmp(&candidates[b].ground_spread_m)
-                })
-                .unwrap_or(0);
-            refine(&candidates, best)
-        }
-        Criterion::Pitch => zero_pitch(&candidates).ok_or_else(|| {
+        Criterion::Ground => ground_offset_deg,
+        Criterion::Pitch => pitch_offset_deg.ok_or_else(|| {
             Error::Input(format!(
                 "{}: the pitch drift is not finite (a path shorter than a segment?)",
                 src.describe()
@@ -156,6 +162,8 @@ pub fn calibrate(cfg: &Config, src: &mut dyn SweepSource, opts: &Options) -> Res
     Ok(Calibration {
         elevation_offset_deg,
         criterion: opts.criterion,
+        ground_offset_deg,
+        pitch_offset_deg,
         candidates,
         sweeps: src.len(),
     })
@@ -220,29 +228,45 @@ fn ground_spread(
 ) -> Result<(f64, usize)> {
     let correction = ElevationCorrection::new(offset);
     let mut columns: HashMap<(i64, i64), Vec<f64>> = HashMap::new();
-    let mut lowest: HashMap<(i64, i64), f64> = HashMap::new();
+    // Per column of one sweep: its lowest return, then the sum and count of the returns
+    // within GROUND_BAND of it. The lowest return alone is biased by the point density
+    // (near columns hold more returns, so their lowest reaches deeper into the range
+    // noise): a simulated sensor with a known error lands 1/3 low with it.
+    let mut lowest: HashMap<(i64, i64), (f64, f64, u32)> = HashMap::new();
     let (r_lo, r_hi) = (opts.min_range.powi(2), opts.max_range.powi(2));
+    let cell = opts.cell;
+    let world = |pose: &nalgebra::Isometry3<f64>, p: &RawPoint| {
+        let p = correction.map_or(*p, |c| c.apply(p));
+        let r2 = (p[0] * p[0] + p[1] * p[1]) as f64;
+        if r2 < r_lo || r2 > r_hi {
+            return None;
+        }
+        let w = pose * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        Some((
+            ((w.x / cell).floor() as i64, (w.y / cell).floor() as i64),
+            w.z,
+        ))
+    };
     for (i, pose) in poses.iter().enumerate().step_by(opts.every.max(1)) {
         let Ok(filled) = src.fill(i, buf) else {
             continue; // an unreadable sweep was pushed empty: it has no ground either
         };
         lowest.clear();
-        for p in &buf[..filled.kept] {
-            let p = correction.map_or(*p, |c| c.apply(p));
-            let r2 = (p[0] * p[0] + p[1] * p[1]) as f64;
-            if r2 < r_lo || r2 > r_hi {
-                continue;
-            }
-            let w = pose * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            let key = (
-                (w.x / opts.cell).floor() as i64,
-                (w.y / opts.cell).floor() as i64,
-            );
-            let z = lowest.entry(key).or_insert(f64::INFINITY);
-            *z = z.min(w.z);
+        let pts = &buf[..filled.kept];
+        for (key, z) in pts.iter().filter_map(|p| world(pose, p)) {
+            let e = lowest.entry(key).or_insert((f64::INFINITY, 0.0, 0));
+            e.0 = e.0.min(z);
         }
-        for (k, z) in &lowest {
-            columns.entry(*k).or_default().push(*z);
+        for (key, z) in pts.iter().filter_map(|p| world(pose, p)) {
+            if let Some(e) = lowest.get_mut(&key)
+                && z <= e.0 + GROUND_BAND
+            {
+                e.1 += z;
+                e.2 += 1;
+            }
+        }
+        for (k, (_, sum, n)) in &lowest {
+            columns.entry(*k).or_default().push(sum / *n as f64);
         }
     }
     let mut spreads: Vec<f64> = columns

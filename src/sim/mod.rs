@@ -389,7 +389,11 @@ impl Simulator {
             let k = m.incidence_weight();
             let refl = m.albedo() * ((1.0 - k) + k * r.cos[p]) * (1.0 - 0.2 * t / max_r)
                 + s.reflectance_noise as f32 * gauss.next(&mut rng);
-            out.push([d[0] * tn, d[1] * tn, d[2] * tn, refl.clamp(0.0, 1.0)]);
+            let point = [d[0] * tn, d[1] * tn, d[2] * tn, refl.clamp(0.0, 1.0)];
+            out.push(match &r.img.reported[p / cols] {
+                Some(error) => error.apply(&point),
+                None => point,
+            });
             if self.motion_distortion {
                 self.times.push(self.column_times[p % cols] as f32);
             }
@@ -443,12 +447,12 @@ impl Simulator {
 
 /// Box-Muller normal deviates, two per pair of uniforms.
 #[derive(Default)]
-struct Gauss {
+pub(crate) struct Gauss {
     spare: Option<f32>,
 }
 
 impl Gauss {
-    fn next(&mut self, rng: &mut Pcg64Mcg) -> f32 {
+    pub(crate) fn next(&mut self, rng: &mut Pcg64Mcg) -> f32 {
         if let Some(v) = self.spare.take() {
             return v;
         }

@@ -7,9 +7,13 @@
 
 use serde::{Deserialize, Serialize};
 
+use rand::SeedableRng;
+use rand_pcg::Pcg64Mcg;
+
 use crate::config::Spin;
 use crate::config::Validator;
 use crate::error::Result;
+use crate::odometry::intrinsics::ElevationCorrection;
 
 /// `beams` elevations spread evenly from `top_deg` down to `bottom_deg` (inclusive).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -46,6 +50,15 @@ pub struct SensorConfig {
     /// Time of one turn (s). A motion-distorted sweep (`SimSpec::motion_distortion`) is
     /// cast over this span, facing +x at its stamp.
     pub period: f64,
+    /// Beam calibration error (deg) common to every beam: each return is reported this far
+    /// below the elevation it was measured at, as the real KITTI HDL-64E's are (about 0.2;
+    /// `intrinsics.elevation_offset` of the odometry corrects it). 0: an ideal sensor.
+    pub elevation_error_deg: f64,
+    /// Per-beam calibration error on top of it: Gaussian, this sigma (deg), one draw per
+    /// beam from `unit_seed` (one physical unit). 0: none.
+    pub beam_elevation_sigma_deg: f64,
+    /// Seed of the per-beam errors: the same seed is the same sensor unit.
+    pub unit_seed: u64,
 }
 
 impl Default for SensorConfig {
@@ -73,6 +86,9 @@ impl Default for SensorConfig {
             mount_height: 1.73,
             spin: Spin::Clockwise,
             period: 0.1,
+            elevation_error_deg: 0.0,
+            beam_elevation_sigma_deg: 0.0,
+            unit_seed: 0,
         }
     }
 }
@@ -115,6 +131,18 @@ impl SensorConfig {
         v.range("sensor.reflectance_noise", self.reflectance_noise, 0.0, 1.0)?;
         v.range("sensor.mount_height", self.mount_height, 0.1, 10.0)?;
         v.range("sensor.period", self.period, 0.005, 1.0)?;
+        v.range(
+            "sensor.elevation_error_deg",
+            self.elevation_error_deg,
+            -2.0,
+            2.0,
+        )?;
+        v.range(
+            "sensor.beam_elevation_sigma_deg",
+            self.beam_elevation_sigma_deg,
+            0.0,
+            1.0,
+        )?;
         Ok(())
     }
 
@@ -157,6 +185,9 @@ pub struct RangeImage {
     pub elev: Vec<f32>,
     /// Unit direction per pixel `beam * cols + col`.
     pub dirs: Vec<[f32; 3]>,
+    /// Per beam, what the sensor's calibration error does to a return before it is
+    /// reported (`None`: an exact beam).
+    pub reported: Vec<Option<ElevationCorrection>>,
 }
 
 impl RangeImage {
@@ -167,6 +198,7 @@ impl RangeImage {
             cols: 0,
             elev: Vec::new(),
             dirs: Vec::new(),
+            reported: Vec::new(),
         }
     }
 
@@ -186,11 +218,26 @@ impl RangeImage {
                 dirs.push([(ce * ca) as f32, (ce * sa) as f32, se as f32]);
             }
         }
+        let mut rng = Pcg64Mcg::seed_from_u64(cfg.unit_seed ^ 0x0B3A_4E11);
+        let mut gauss = crate::sim::Gauss::default();
+        let reported = elev
+            .iter()
+            .map(|_| {
+                let jitter = if cfg.beam_elevation_sigma_deg > 0.0 {
+                    cfg.beam_elevation_sigma_deg * gauss.next(&mut rng) as f64
+                } else {
+                    0.0
+                };
+                // A beam that reads low by e is reported e below where it measured.
+                ElevationCorrection::new(-(cfg.elevation_error_deg + jitter))
+            })
+            .collect();
         RangeImage {
             beams: elev.len(),
             cols,
             elev,
             dirs,
+            reported,
         }
     }
 

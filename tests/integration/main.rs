@@ -11,6 +11,7 @@ mod deskew;
 mod eval;
 mod frontend;
 mod highway;
+mod intrinsics;
 mod kitti_io;
 mod mcap;
 mod messages;
