@@ -44,8 +44,10 @@ fn register_font() {
     });
 }
 
-/// Checks that a plot can be written at `path` by creating it (empty until the plot is
-/// drawn), so a run that ends in a plot fails at its start, not after its work.
+/// Checks that a plot can be written at `path` without touching it: not a directory, and
+/// its directory takes a new file (the partial file beside it is created and removed), so
+/// a run that ends in a plot fails at its start, not after its work, and an existing plot
+/// stays as it is until the new one is complete.
 pub fn check_writable(path: &Path) -> Result<()> {
     if path.is_dir() {
         return Err(Error::Input(format!(
@@ -53,14 +55,17 @@ pub fn check_writable(path: &Path) -> Result<()> {
             path.display()
         )));
     }
-    std::fs::File::create(path).map(drop).map_err(|e| {
+    let tmp = crate::io::atomic::partial_path(path);
+    std::fs::File::create(&tmp).map(drop).map_err(|e| {
         let why = format!("plot not written: {e}");
         Error::io(path, std::io::Error::other(why))
-    })
+    })?;
+    let _ = std::fs::remove_file(&tmp);
+    Ok(())
 }
 
 /// Draws ground truth (`gt`) and estimate (`est`) seen from above and from the side into a
-/// PNG at `path`.
+/// PNG at `path`, whole or not at all ([`crate::io::atomic`]).
 /// `title` may hold several lines (`\n`); put the metric there (see
 /// [`crate::eval::metric::Metrics::headline`]). Either trajectory may be empty, not both.
 pub fn trajectory_png(
@@ -77,10 +82,19 @@ pub fn trajectory_png(
     }
     check_writable(path)?;
     register_font();
-    draw(path, gt, est, title).map_err(|e| {
+    // Drawn into the partial file (same directory, same extension for the encoder) and
+    // renamed into place when complete: a failure leaves no half PNG at `path` and an old
+    // plot there as it was.
+    let tmp = crate::io::atomic::partial_path(path);
+    let drawn = draw(&tmp, gt, est, title).map_err(|e| {
         let why = format!("plot not written: {}", describe(&e));
         Error::io(path, std::io::Error::other(why))
-    })
+    });
+    let done = drawn.and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
+    if done.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    done
 }
 
 /// The reason inside a plotters error, in words: plotters prints its backend errors as

@@ -10,6 +10,7 @@ use houghlo::source::SimSource;
 
 use super::args::{ConfigArg, DeskewArg, DistortionArg, JsonArg, SeedArg, WindowArgs};
 use super::offline::{self, Files};
+use super::paths::Paths;
 
 // `--frames` has a default here (the shared group's is "all"): a demo needs no options.
 #[derive(clap::Args)]
@@ -51,9 +52,22 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    let mut paths = Paths::new();
+    paths
+        .input("--trajectory", a.trajectory.as_deref())
+        .input("--calib", a.calib.as_deref())
+        .input("--config", a.config.config.as_deref());
     if a.ipc {
+        paths.dir(
+            "--out",
+            &a.out.join("ipc"),
+            &["poses.txt", "track.json", "demo_gt.txt"],
+        )?;
         return run_ipc(&a);
     }
+    let files = Files::new(&a.out, "demo", true);
+    files.check(&mut paths)?;
+    paths.file("--out", &a.out.join("demo.png"))?;
     let cfg = a.deskew.apply(a.config.load()?);
     let window = a.window.window(None);
     let spec = super::sim_spec(
@@ -65,7 +79,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.distortion.motion_distortion,
     );
     let mut src = SimSource::from_spec(&spec)?;
-    let files = Files::new(&a.out, "demo", true);
     let run = offline::run(&cfg, &mut src, a.seed_motion.seed_motion, &files)?;
     let written = offline::write(&run, &files)?;
     let png_path = a.out.join("demo.png");

@@ -17,13 +17,18 @@ pub struct Args {
     pub est: PathBuf,
     #[command(flatten)]
     pub json: JsonArg,
-    /// Also draw a top-down (x-z) plot of both trajectories into this PNG.
+    /// Also draw a top-down (x-z) plot of both trajectories into this PNG (written whole
+    /// when the metric is computed: a failed run leaves an existing PNG as it was).
     #[arg(long, value_name = "PNG")]
     pub plot: Option<PathBuf>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(png) = &args.plot {
+        super::paths::Paths::new()
+            .input("--gt", Some(&args.gt))
+            .input("--est", Some(&args.est))
+            .file("--plot", png)?;
         plot::check_writable(png)?;
     }
     let (gt, est) = eval::read_pair(&args.gt, &args.est)?;

@@ -33,6 +33,17 @@ pub struct RecordingArgs {
     pub mcap: McapArgs,
 }
 
+impl RecordingArgs {
+    /// Records the recording's files and directories as inputs (no output goes there).
+    pub fn inputs(&self, paths: &mut super::paths::Paths) {
+        paths
+            .input("--kitti", self.kitti.as_deref())
+            .input("--pcd", self.pcd.as_deref())
+            .input("--times", self.times.as_deref())
+            .input("--mcap", self.mcap.mcap.as_deref());
+    }
+}
+
 /// `--mcap FILE [--topic T]`: a ROS 2 bag.
 #[derive(clap::Args)]
 pub struct McapArgs {

@@ -5,6 +5,7 @@ pub mod demo;
 pub mod eval;
 pub mod input;
 pub mod offline;
+pub mod paths;
 pub mod poses;
 pub mod publish;
 pub mod recall;

@@ -89,6 +89,24 @@ impl Files {
     }
 }
 
+impl Files {
+    /// Records the outputs with `paths` (`--out` and the files in it, `--mcap-out`): an
+    /// output that is an input, or lies in an input directory, is refused.
+    pub fn check(&self, paths: &mut super::paths::Paths) -> anyhow::Result<()> {
+        let mut names = vec![&self.poses, &self.stats];
+        names.extend(&self.gt);
+        let names: Vec<&Path> = names
+            .into_iter()
+            .filter_map(|p| p.file_name().map(Path::new))
+            .collect();
+        paths.dir("--out", &self.dir, &names)?;
+        if let Some(p) = &self.mcap {
+            paths.file("--mcap-out", p)?;
+        }
+        Ok(())
+    }
+}
+
 /// Creates an output directory (and its parents); an existing file at `dir` is refused
 /// with a message that says so, rather than the OS's "File exists".
 pub fn create_dir(dir: &Path) -> anyhow::Result<()> {
@@ -132,7 +150,9 @@ impl Outputs {
         Ok(out)
     }
 
-    /// Appends one sweep's pose (cam0), stats row and bag messages, and flushes them.
+    /// Appends one sweep's pose (cam0), stats row and bag messages, and flushes them. Each
+    /// line is formatted first and written with one `write_all`, then flushed: the files
+    /// only ever receive whole lines, so a failure leaves no torn last line.
     fn push(
         &mut self,
         frame: usize,
@@ -141,12 +161,17 @@ impl Outputs {
         tr: &Matrix4<f64>,
     ) -> houghlo::Result<()> {
         let cam = kitti::velo_to_cam(&e.pose.to_homogeneous(), tr);
+        let mut line = kitti::format_pose(&cam);
+        line.push('\n');
         let (w, p) = &mut self.poses;
-        writeln!(w, "{}", kitti::format_pose(&cam))
+        w.write_all(line.as_bytes())
             .and_then(|_| w.flush())
             .map_err(|err| houghlo::Error::io(p.as_path(), err))?;
+        let mut row = Vec::with_capacity(400);
+        record::write_stats_row(&mut row, frame, e, rejected.then_some("rejected"))
+            .map_err(|err| houghlo::Error::io(self.stats.1.as_path(), err))?;
         let (w, p) = &mut self.stats;
-        record::write_stats_row(w, frame, e, rejected.then_some("rejected"))
+        w.write_all(&row)
             .and_then(|_| w.flush())
             .map_err(|err| houghlo::Error::io(p.as_path(), err))?;
         match &mut self.mcap {

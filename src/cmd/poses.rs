@@ -16,7 +16,8 @@ pub struct Args {
     #[command(flatten)]
     pub ipc: IpcArgs,
     /// Write the received poses here (KITTI format, cam0) instead of printing them, a line
-    /// per pose as it arrives (the file is created before listening).
+    /// per pose as it arrives, each written whole and flushed (the file is created before
+    /// listening).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// calib.txt whose Tr converts to cam0 for --out (default: KITTI seq 00-02).
@@ -68,6 +69,12 @@ pub fn format_line(p: &PoseMsg, now_ns: u64) -> String {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    if let Some(out) = &a.out {
+        super::paths::Paths::new()
+            .input("--config", a.ipc.config.config.as_deref())
+            .input("--calib", a.calib.as_deref())
+            .file("--out", out)?;
+    }
     let cfg = a.ipc.config()?;
     let tr = match &a.calib {
         Some(p) => kitti::read_calib_tr(p)?,
@@ -103,8 +110,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             let stop = source.drain(&ep, |p| {
                 match out.as_mut() {
                     Some((w, path)) => {
-                        let line = kitti::format_pose(&kitti::velo_to_cam(&p.matrix(), &tr));
-                        written = writeln!(w, "{line}")
+                        // One write of the whole line, then the flush: a failure
+                        // leaves no torn last line.
+                        let mut line = kitti::format_pose(&kitti::velo_to_cam(&p.matrix(), &tr));
+                        line.push('\n');
+                        written = w
+                            .write_all(line.as_bytes())
                             .and_then(|_| w.flush())
                             .map_err(|e| houghlo::Error::io(path.as_path(), e));
                         if written.is_err() {

@@ -59,6 +59,13 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    if let Some(csv) = &a.csv {
+        super::paths::Paths::new()
+            .input("--trajectories", Some(&a.trajectories))
+            .input("--config", a.config.config.as_deref())
+            .file("--csv", csv)?;
+        houghlo::atomic::check_writable(csv)?;
+    }
     let mut cfg = a.config.load()?;
     if let Some(m) = a.refine {
         cfg.hough.set_refine(m);
@@ -97,8 +104,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn write_csv(path: &std::path::Path, report: &recall::Report) -> std::io::Result<()> {
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+/// Writes the CSV whole or not at all (an old file stays as it was on a failure).
+fn write_csv(path: &std::path::Path, report: &recall::Report) -> anyhow::Result<()> {
+    let mut file = houghlo::atomic::AtomicFile::create(path)?;
+    let mut w = std::io::BufWriter::new(file.file());
     writeln!(
         w,
         "seq,source,target,distance_m,success,rte_m,rre_deg,refit_rte_m,refit_rre_deg,\
@@ -132,5 +141,7 @@ fn write_csv(path: &std::path::Path, report: &recall::Report) -> std::io::Result
             r.icp_ms
         )?;
     }
-    w.flush()
+    w.flush()?;
+    drop(w);
+    Ok(file.commit()?)
 }

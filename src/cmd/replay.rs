@@ -11,6 +11,7 @@ use houghlo::source::PcdOptions;
 use super::args::{ConfigArg, DeskewArg, JsonArg, SeedArg, WindowArgs};
 use super::input::{Input, RecordingArgs};
 use super::offline::{self, Files};
+use super::paths::{self, Paths};
 
 #[derive(clap::Args)]
 #[command(
@@ -57,7 +58,6 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = a.deskew.apply(a.config.load()?);
     let pcd = PcdOptions {
         gt: a.gt.clone(),
         calib: a.calib.clone(),
@@ -70,13 +70,29 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let input = Input::from_args(&a.rec, pcd, mcap_gt)?
         .context("give --kitti DIR --seq XX, --pcd DIR or --mcap FILE")?;
-    let mut src = input.open(a.window.window(None))?;
-    if let Some(p) = &a.plot {
-        houghlo::plot::check_writable(p)?;
-    }
     let stem = input.stem();
     let mut files = Files::new(&a.out, &stem, false);
     files.mcap = a.mcap_out.clone();
+    let mut paths = Paths::new();
+    a.rec.inputs(&mut paths);
+    paths
+        .input("--calib", a.calib.as_deref())
+        .input("--gt", a.gt.as_deref())
+        .input("--config", a.config.config.as_deref());
+    files.check(&mut paths)?;
+    if let Some(p) = &a.plot {
+        paths.file("--plot", p)?;
+    }
+    let cfg = a.deskew.apply(a.config.load()?);
+    let mut src = input.open(a.window.window(None))?;
+    if let Some(p) = &a.plot {
+        // A plot inside the --out directory a first run creates: its directory exists once
+        // --out does.
+        if paths::created_with(&a.out, p) {
+            offline::create_dir(&a.out)?;
+        }
+        houghlo::plot::check_writable(p)?;
+    }
     let run = offline::run(&cfg, src.as_mut(), a.seed_motion.seed_motion, &files)?;
     let written = offline::write(&run, &files)?;
     if let Some(p) = &a.plot {

@@ -1,12 +1,13 @@
 //! `houghlo simulate`: synthetic sweeps along a trajectory, written in KITTI layout or as a
 //! PCD directory or a ROS 2 bag.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use houghlo::sim::{ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource};
 
 use super::args::{DistortionArg, JsonArg, WindowArgs};
+use super::paths::Paths;
 
 /// How `simulate` writes a sequence.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -114,6 +115,30 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.pcd_data.is_none() || a.format == Layout::Pcd,
         "--pcd-data is the DATA kind of --format pcd files: add --format pcd"
     );
+    let mut paths = Paths::new();
+    paths
+        .input("--config", a.config.as_deref())
+        .input("--trajectory", a.trajectory.as_deref())
+        .input("--calib", a.calib.as_deref());
+    if let (Some(out), false) = (&a.out, a.bench) {
+        match a.format {
+            Layout::Kitti => {
+                let seq = Path::new("sequences").join(&a.seq);
+                let names = [
+                    Path::new("poses").join(format!("{}.txt", a.seq)),
+                    seq.join("calib.txt"),
+                    seq.join("times.txt"),
+                ];
+                paths.dir("--out", out, &names)?;
+            }
+            Layout::Pcd => {
+                paths.dir("--out", out, &["times.txt", "poses.txt"])?;
+            }
+            Layout::Mcap => {
+                paths.file("--out", out)?;
+            }
+        }
+    }
     let config = match &a.config {
         Some(p) => SimConfig::from_file(p, a.scene)?,
         None => SimConfig::preset(a.scene.unwrap_or(ScenePreset::Urban)),
@@ -172,6 +197,23 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let out = a.out.as_ref().context("--out is required")?;
+    // The sweep files, now that their number is known.
+    let sweeps: Vec<PathBuf> = match a.format {
+        Layout::Kitti => (0..sim.len())
+            .map(|i| {
+                Path::new("sequences")
+                    .join(&a.seq)
+                    .join(format!("velodyne/{i:06}.bin"))
+            })
+            .collect(),
+        Layout::Pcd => (0..sim.len())
+            .map(|i| PathBuf::from(format!("{i:06}.pcd")))
+            .collect(),
+        Layout::Mcap => Vec::new(),
+    };
+    if !sweeps.is_empty() {
+        paths.dir("--out", out, &sweeps)?;
+    }
     let mut above = 0usize;
     let inspect = |i, sim: &Simulator, pts: &[houghlo::RawPoint]| {
         if a.json.json {

@@ -1,7 +1,6 @@
 //! `houghlo track`: the odometry process. Receives sweeps over iceoryx2, runs the odometry
 //! on each sample in shared memory and publishes one pose per sweep.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -40,6 +39,12 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    if let Some(out) = &a.out {
+        super::paths::Paths::new()
+            .input("--config", a.ipc.config.config.as_deref())
+            .input("--calib", a.calib.as_deref())
+            .dir("--out", out, &["poses.txt", "track.json"])?;
+    }
     let cfg = a.deskew.apply(a.ipc.config()?);
     let tr = match &a.calib {
         Some(p) => kitti::read_calib_tr(p)?,
@@ -48,13 +53,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     // The outputs are created before the first sweep (a path that cannot be written fails
     // now, not after the work), and each pose is written and flushed before it is
     // published: a kill or a later error leaves every pose computed so far on disk.
+    // `track.json` is written whole on exit (an old one stays as it was until then).
     let mut outputs = match &a.out {
         Some(out) => {
             super::offline::create_dir(out)?;
             let json = out.join("track.json");
-            let f = std::fs::File::create(&json)
-                .with_context(|| format!("creating {}", json.display()))?;
-            Some((Trajectory::create(out, &tr)?, f, json))
+            houghlo::atomic::check_writable(&json)?;
+            Some((Trajectory::create(out, &tr)?, json))
         }
         None => None,
     };
@@ -65,7 +70,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         reap_interval: Duration::from_millis(a.reap_ms.max(10)),
         ..TrackOptions::default()
     };
-    let mut trajectory = outputs.as_mut().map(|(t, _, _)| t);
+    let mut trajectory = outputs.as_mut().map(|(t, _)| t);
     // The whole service loop runs on the odometry's pool thread, ports included: then a
     // sweep's receive -> push allocates nothing (`track.json` counts it, and the one
     // allocation iceoryx2 0.10 makes per pose publish separately). One flushed line per
@@ -83,9 +88,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             },
         )
     });
-    if let Some((_, mut f, json)) = outputs {
+    if let Some((_, json)) = outputs {
         let text = serde_json::to_string_pretty(&tracker.counts)?;
-        f.write_all(text.as_bytes())
+        houghlo::atomic::write(&json, text.as_bytes())
             .with_context(|| format!("writing {}", json.display()))?;
     }
     result?;

@@ -57,6 +57,11 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
+    super::paths::Paths::new()
+        .input("--trajectories", Some(&a.trajectories))
+        .input("--config", a.config.config.as_deref())
+        .file("--out", &a.out)?;
+    houghlo::atomic::check_writable(&a.out)?;
     anyhow::ensure!(a.threads >= 1, "--threads must be at least 1");
     anyhow::ensure!(
         a.min_dists.iter().all(|d| d.is_finite() && *d > 0.0),
@@ -110,7 +115,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         weights: w.weights.to_vec(),
         training: record,
     };
-    std::fs::write(&a.out, file.to_toml()?)
+    // Whole or not at all: a failed write leaves an existing weights file as it was.
+    houghlo::atomic::write(&a.out, file.to_toml()?.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
     let t = &file.training;
     println!(

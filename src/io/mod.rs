@@ -1,8 +1,9 @@
 //! Input and output: KITTI odometry files ([`kitti`]), PCD ([`pcd`]) and PLY (`ply`)
 //! sweeps, ROS 2 bags (`rosbag`, feature `mcap`), the sweep sources ([`source`]), the
-//! trajectory files ([`pose_writer`]) and the bounded opening of the files a user names
+//! trajectory files ([`pose_writer`]), files written whole or not at all ([`atomic`]) and the bounded opening of the files a user names
 //! ([`files`]).
 
+pub mod atomic;
 pub mod files;
 pub mod kitti;
 pub mod pcd;

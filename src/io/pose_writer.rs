@@ -23,6 +23,10 @@ use nalgebra::{Isometry3, Matrix4};
 use crate::error::{Error, Result};
 use crate::io::kitti;
 
+/// Bytes of one KITTI line at most: 12 values of at most 24 characters (`{:e}` of an
+/// f64), 11 spaces and the newline take 300.
+const LINE: usize = 384;
+
 /// Poses the queue holds: at 10 Hz, 25 s of sweeps before the producer has to wait.
 pub const QUEUE: usize = 256;
 
@@ -155,8 +159,8 @@ fn drain(
 
 /// The trajectory files of a run in one directory: segment 0 in `poses.txt`, segment
 /// `N > 0` in `poses_segN.txt`, one KITTI line (cam0, via `Tr`) per pose, in order.
-/// Appending a pose allocates nothing (the line is formatted straight into the file's
-/// buffer): the process's allocation counters, which `houghlo track` reads around each
+/// Appending a pose allocates nothing (the line is formatted on the stack and written
+/// whole, one write per line, so a failure never leaves a torn last line): the process's allocation counters, which `houghlo track` reads around each
 /// sweep, see nothing from it between segment changes.
 pub struct Trajectory {
     dir: PathBuf,
@@ -203,15 +207,18 @@ impl Trajectory {
         };
         let (path, n, w) = &mut self.open[k];
         let cam = kitti::velo_to_cam(&rec.pose.to_homogeneous(), &self.tr);
-        let mut line = IoFmt { w, err: None };
-        let ok = kitti::write_pose_fields(&mut line, &cam)
-            .and_then(|()| std::fmt::Write::write_char(&mut line, '\n'));
-        if ok.is_err() {
-            let e = line
-                .err
-                .unwrap_or_else(|| std::io::Error::other("formatting failed"));
-            return Err(Error::io(path.as_path(), e));
-        }
+        // The whole line is formatted on the stack, then handed over in one write: the
+        // buffer takes it whole or flushes what it holds first, so the file only ever
+        // receives complete lines and a failure leaves no torn last line.
+        let mut line = heapless::String::<LINE>::new();
+        kitti::write_pose_fields(&mut line, &cam)
+            .and_then(|()| std::fmt::Write::write_char(&mut line, '\n'))
+            .map_err(|_| {
+                let e = std::io::Error::other("a pose line longer than expected");
+                Error::io(path.as_path(), e)
+            })?;
+        w.write_all(line.as_bytes())
+            .map_err(|e| Error::io(path.as_path(), e))?;
         *n += 1;
         Ok(k)
     }
@@ -243,22 +250,6 @@ impl Trajectory {
         };
         self.current = Some((segment, k));
         Ok(k)
-    }
-}
-
-/// `fmt::Write` over an `io::Write` (formatting without an intermediate `String`); keeps
-/// the I/O error that `fmt::Error` cannot carry.
-struct IoFmt<'a, W: Write> {
-    w: &'a mut W,
-    err: Option<std::io::Error>,
-}
-
-impl<W: Write> std::fmt::Write for IoFmt<'_, W> {
-    fn write_str(&mut self, s: &str) -> std::fmt::Result {
-        self.w.write_all(s.as_bytes()).map_err(|e| {
-            self.err = Some(e);
-            std::fmt::Error
-        })
     }
 }
 

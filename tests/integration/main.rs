@@ -15,6 +15,7 @@ mod kitti_io;
 mod mcap;
 mod messages;
 mod odometry;
+mod outputs;
 mod pcd;
 mod registration;
 mod sensors;

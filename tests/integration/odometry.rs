@@ -337,7 +337,9 @@ fn replay_goes_on_past_a_corrupt_sweep_and_checks_its_outputs_first() {
         return;
     };
     let root = tempfile::tempdir().unwrap();
-    let seq = root.path().join("sequences/00");
+    // The dataset in a directory of its own: outputs never go inside an input directory.
+    let kitti = root.path().join("kitti");
+    let seq = kitti.join("sequences/00");
     std::fs::create_dir_all(seq.join("velodyne")).unwrap();
     let mini = data.join("kitti-mini/sequences/00");
     for f in ["calib.txt", "times.txt"] {
@@ -353,7 +355,7 @@ fn replay_goes_on_past_a_corrupt_sweep_and_checks_its_outputs_first() {
         std::process::Command::new(common::houghlo_bin())
             .arg("replay")
             .arg("--kitti")
-            .arg(root.path())
+            .arg(&kitti)
             .args(["--seq", "00", "--out"])
             .arg(out)
             .output()

@@ -10,11 +10,16 @@ use mcap::records::MessageHeader;
 use nalgebra::Isometry3;
 
 use super::msg::{self, Datatype};
+use crate::io::atomic::AtomicFile;
 use crate::{Error, RawPoint, Result};
 
-/// A chunked (zstd) MCAP file being written, with its channels by topic.
+/// A chunked (zstd) MCAP file being written, with its channels by topic. It is written at
+/// its partial path (`<stem>.partial.mcap`, [`crate::io::atomic`]) and renamed onto its path
+/// by [`Out::finish`]: a failed or killed run leaves no half bag at the path (and an old bag
+/// there as it was); what it wrote stays readable in the partial file.
 struct Out {
     path: PathBuf,
+    file: AtomicFile,
     w: mcap::Writer<BufWriter<File>>,
     buf: Vec<u8>,
     seq: u32,
@@ -22,13 +27,16 @@ struct Out {
 
 impl Out {
     fn create(path: &Path) -> Result<Out> {
-        let f = File::create(path).map_err(|e| Error::io(path, e))?;
+        let mut file = AtomicFile::create(path)?;
+        file.keep_partial();
+        let f = file.take_file();
         let w = mcap::WriteOptions::new()
             .profile("ros2")
             .create(BufWriter::new(f))
             .map_err(|e| Error::format(path, None, e.to_string()))?;
         Ok(Out {
             path: path.to_path_buf(),
+            file,
             w,
             buf: Vec::new(),
             seq: 0,
@@ -67,8 +75,15 @@ impl Out {
         self.w.flush().map_err(|e| self.err(e))
     }
 
-    fn finish(&mut self) -> Result<()> {
-        self.w.finish().map(|_| ()).map_err(|e| self.err(e))
+    /// Writes the summary, flushes and renames the file onto its path.
+    fn finish(mut self) -> Result<()> {
+        self.w.finish().map_err(|e| self.err(e))?;
+        let f = self
+            .w
+            .into_inner()
+            .into_inner()
+            .map_err(|e| Error::io(&self.path, e.into_error()))?;
+        self.file.commit_file(f)
     }
 }
 
@@ -87,7 +102,8 @@ pub const TF_TOPIC: &str = "/tf";
 pub const ODOM_FRAME: &str = "odom";
 
 impl OdometryWriter {
-    /// Creates `path`; `child` is the sensor frame (the clouds' `frame_id`).
+    /// Starts the bag of `path` (written at its partial path until [`finish`](Self::finish)
+    /// renames it there); `child` is the sensor frame (the clouds' `frame_id`).
     pub fn create(path: &Path, child: &str) -> Result<OdometryWriter> {
         let mut out = Out::create(path)?;
         let odom = out.channel(ODOMETRY_TOPIC, msg::ODOMETRY)?;
@@ -131,8 +147,8 @@ impl OdometryWriter {
         self.out.flush()
     }
 
-    /// Writes the summary and closes the file.
-    pub fn finish(mut self) -> Result<()> {
+    /// Writes the summary, closes the file and renames it onto its path.
+    pub fn finish(self) -> Result<()> {
         self.out.finish()
     }
 }
@@ -150,7 +166,7 @@ pub struct SweepWriter {
 }
 
 impl SweepWriter {
-    /// Creates `path`; clouds get `frame_id`, poses `<frame_id>_0` (the first sweep's
+    /// Starts the bag of `path` (at its partial path until `finish`); clouds get `frame_id`, poses `<frame_id>_0` (the first sweep's
     /// sensor frame).
     pub fn create(path: &Path, frame_id: &str) -> Result<SweepWriter> {
         let mut out = Out::create(path)?;
@@ -209,7 +225,7 @@ impl SweepWriter {
         o.write(self.gt, stamp_ns)
     }
 
-    pub fn finish(mut self) -> Result<()> {
+    pub fn finish(self) -> Result<()> {
         self.out.finish()
     }
 }
