@@ -188,8 +188,10 @@ impl Outputs {
 
 /// The estimate as a ROS 2 bag ([`houghlo::rosbag::OdometryWriter`]), written as the run
 /// goes: each sweep's pose (sensor frame of the first sweep) at its stamp, with the
-/// velocity of its last motion, in a chunk of its own, so a killed run leaves a bag that
-/// a reader streams up to its last pose (an error or the end of the run completes it).
+/// velocity of its last motion, in a chunk of its own. It is written at its partial path
+/// (`<stem>.partial.mcap`) and renamed onto its path at the end of the run, so a failed or
+/// killed run leaves no half bag there; the partial file of a killed run streams up to its
+/// last pose (an error completes it).
 struct OdometryBag {
     w: houghlo::rosbag::OdometryWriter,
     prev: Option<u64>,

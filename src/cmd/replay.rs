@@ -35,7 +35,7 @@ pub struct Args {
     pub gt_topic: Option<String>,
     /// Also write the estimate as a ROS 2 bag: nav_msgs/msg/Odometry on /houghlo/odometry
     /// and tf2_msgs/msg/TFMessage on /tf (odom -> the sensor frame), each sweep's as it is
-    /// computed.
+    /// computed, into FILE's `.partial.mcap` beside it, renamed to FILE at the end.
     #[arg(long, value_name = "FILE")]
     pub mcap_out: Option<PathBuf>,
     #[command(flatten)]

@@ -1,7 +1,7 @@
 //! Input and output: KITTI odometry files ([`kitti`]), PCD ([`pcd`]) and PLY (`ply`)
 //! sweeps, ROS 2 bags (`rosbag`, feature `mcap`), the sweep sources ([`source`]), the
-//! trajectory files ([`pose_writer`]), files written whole or not at all ([`atomic`]) and the bounded opening of the files a user names
-//! ([`files`]).
+//! trajectory files ([`pose_writer`]), files written whole or not at all ([`atomic`]) and
+//! the bounded opening of the files a user names ([`files`]).
 
 pub mod atomic;
 pub mod files;

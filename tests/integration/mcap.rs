@@ -592,7 +592,8 @@ fn odometry_bag_reads_back() {
 
 /// `replay --mcap-out` writes each sweep's messages as its pose is computed: a replay
 /// killed mid-run leaves a bag that streams every pose it had written to the poses file
-/// (the last one may be cut between the two files), equal to those poses.
+/// (the last one may be cut between the two files), equal to those poses, in the partial
+/// file beside the bag's path (the path itself only ever gets a complete bag).
 #[cfg(feature = "cli")]
 #[test]
 fn killed_replay_leaves_its_poses_in_the_bag() {
@@ -639,7 +640,8 @@ fn killed_replay_leaves_its_poses_in_the_bag() {
     child.wait().unwrap();
     let est = houghlo::kitti::read_poses(&poses).unwrap();
     assert!(est.len() >= 5 && est.len() < frames, "{} poses", est.len());
-    let bytes = std::fs::read(&odo).unwrap();
+    assert!(!odo.exists(), "a killed replay left a half bag at its path");
+    let bytes = std::fs::read(dir.path().join("odo.partial.mcap")).unwrap();
     let opts = ::mcap::read::Options::IgnoreEndMagic.into();
     let mut odoms = Vec::new();
     for m in ::mcap::MessageStream::new_with_options(&bytes, opts).unwrap() {

@@ -141,8 +141,8 @@ impl OdometryWriter {
     }
 
     /// Closes the current chunk and flushes the file: what was pushed so far reads back
-    /// even if the process dies before [`finish`](Self::finish) (a reader streaming the
-    /// file meets its end after the last complete chunk).
+    /// from the partial file even if the process dies before [`finish`](Self::finish) (a
+    /// reader streaming it meets its end after the last complete chunk).
     pub fn flush(&mut self) -> Result<()> {
         self.out.flush()
     }
