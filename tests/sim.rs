@@ -456,6 +456,13 @@ fn sim_config_errors_name_file_and_key_and_sensor_files_load() {
         SimConfig::default(),
         "hdl64e.toml must equal the defaults"
     );
+    // The real KITTI unit: the ideal HDL-64E plus its beam error, nothing else.
+    let kitti = SimConfig::from_file(&dir.join("hdl64e-kitti.toml"), None).unwrap();
+    assert_eq!(kitti.sensor.elevation_error_deg, 0.18);
+    let mut ideal = kitti.clone();
+    ideal.sensor.elevation_error_deg = 0.0;
+    ideal.sensor.name = "hdl64e".into();
+    assert_eq!(ideal, SimConfig::default());
     for (name, beams) in [
         ("hdl32e.toml", 32),
         ("vls128.toml", 128),
