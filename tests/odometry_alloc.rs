@@ -18,18 +18,22 @@ fn steady_state_push_allocates_nothing() {
     // Compensated sweeps, and raw ones with per-point times (both deskew passes run); a vote
     // on every sweep, and votes only when in doubt (with a jolt in the window, so a tracked
     // sweep's target gets its descriptors late and the votes run).
+    // The sensor's intrinsic correction (its own pass over the raw points) on the
+    // on-doubt runs.
     for vote in [VoteWhen::Always, VoteWhen::OnDoubt] {
         for raw in [false, true] {
-            let n = steady_state_allocations(raw, vote);
+            let offset = if vote == VoteWhen::OnDoubt { 0.2 } else { 0.0 };
+            let n = steady_state_allocations(raw, vote, offset);
             assert_eq!(
                 n, 0,
-                "{n} allocations in steady state (raw sweeps: {raw}, vote: {vote:?})"
+                "{n} allocations in steady state (raw sweeps: {raw}, vote: {vote:?}, \
+                 elevation offset {offset})"
             );
         }
     }
 }
 
-fn steady_state_allocations(raw: bool, vote: VoteWhen) -> u64 {
+fn steady_state_allocations(raw: bool, vote: VoteWhen, offset: f64) -> u64 {
     let spec = SimSpec {
         frames: Some(40),
         ..SimSpec::preset(ScenePreset::Urban)
@@ -46,6 +50,7 @@ fn steady_state_allocations(raw: bool, vote: VoteWhen) -> u64 {
     let stamps: Vec<u64> = (0..sim.len()).map(|i| sim.stamp_ns(i)).collect();
     let mut cfg = Config::default();
     cfg.odometry.vote = vote;
+    cfg.intrinsics.elevation_offset = offset;
     let mut odo = Odometry::new(&cfg).unwrap();
     // The rayon pool starts its threads (and allocates) on first use: warm it up too.
     let warm = 6;
