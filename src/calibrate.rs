@@ -1,22 +1,25 @@
-//! `houghlo calibrate`: the sensor's elevation offset (`intrinsics.elevation_offset`) estimated
-//! from a drive, with no ground truth, by making the ground consistent.
+//! `houghlo calibrate`: the sensor's elevation offset (`intrinsics.elevation_offset`)
+//! estimated from a drive.
 //!
 //! A beam elevation error raises (or lowers) every return by `range x offset`, so a patch
 //! of road seen from 25 m and later from 5 m lands at two heights in the map, and the
 //! odometry, which aligns the two, pitches instead. For each candidate offset the drive is
-//! run through the odometry with that correction; the ground points of every `every`-th
-//! sweep (the returns within 15 cm of the lowest in each `cell` x `cell` m column of the world
-//! frame, 4-30 m from the sensor) are laid into the world with the estimated poses, and the offset whose
-//! ground columns agree best across sweeps (median over the columns of the spread of their
-//! heights) wins. A parabola through the best candidate and its neighbours refines it.
+//! run through the odometry with that correction, and one of two criteria picks the offset:
 //!
-//! The criterion uses the odometry's own poses, so it is as good as the odometry is over a
-//! few tens of metres; on real KITTI it lands below the offset that removes the pitch drift
-//! (BENCHMARKS.md, "Real KITTI"): the ground near the car is seen by other beams than the
-//! far structure that pitches the odometry. A drive with ground truth (a survey drive)
-//! calibrates better: [`Criterion::Pitch`] takes the offset at which the odometry's pitch
-//! drift against the ground truth crosses zero (it is close to linear in the offset),
-//! interpolated between the candidates. The cost is one odometry run per candidate.
+//! - [`Criterion::Ground`], no ground truth needed: the ground of every `every`-th sweep
+//!   (the returns within 15 cm of the lowest in each `cell` x `cell` m column of the world
+//!   frame, 4-30 m from the sensor) is laid into the world with the estimated poses; the
+//!   offset whose ground columns agree best across sweeps (median over the columns of the
+//!   spread of their heights) wins, refined by a parabola through the best candidate and
+//!   its neighbours. It finds a simulated 0.2 deg error to 0.01 deg; on real KITTI it lands
+//!   at 0.13, below the 0.18 that removes the pitch drift (BENCHMARKS.md, "Real KITTI"): the
+//!   real unit's beams do not share one error, and the near ground is seen by other beams
+//!   than the far structure that pitches the odometry.
+//! - [`Criterion::Pitch`], for a drive with ground truth (a survey drive): the offset at
+//!   which the odometry's pitch drift against the ground truth crosses zero (close to
+//!   linear in the offset), interpolated between the candidates.
+//!
+//! Both are computed from the same runs; the cost is one odometry run per candidate.
 
 use std::collections::HashMap;
 
@@ -111,6 +114,18 @@ pub fn calibrate(cfg: &Config, src: &mut dyn SweepSource, opts: &Options) -> Res
             "calibrate needs at least three increasing candidate offsets".into(),
         ));
     }
+    if let Some(x) = opts.candidates.iter().find(|x| !(-2.0..=2.0).contains(*x)) {
+        return Err(Error::Input(format!(
+            "candidate offset {x} deg is outside intrinsics.elevation_offset's range -2..2"
+        )));
+    }
+    if opts.criterion == Criterion::Pitch && (0..src.len()).any(|i| src.gt_cam(i).is_none()) {
+        return Err(Error::Input(format!(
+            "{}: the pitch criterion needs ground truth for every sweep (--criterion ground \
+             needs none)",
+            src.describe()
+        )));
+    }
     let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
     let mut candidates = Vec::with_capacity(opts.candidates.len());
     for &offset in &opts.candidates {
@@ -122,12 +137,6 @@ pub fn calibrate(cfg: &Config, src: &mut dyn SweepSource, opts: &Options) -> Res
         let (spread, columns) = ground_spread(src, &poses, offset, opts, &mut buf)?;
         let metrics = match &run.gt_cam {
             Some(gt) => Some(crate::eval::evaluate(gt, &run.est_cam())?),
-            None if opts.criterion == Criterion::Pitch => {
-                return Err(Error::Input(format!(
-                    "{}: the pitch criterion needs ground truth for every sweep",
-                    src.describe()
-                )));
-            }
             None => None,
         };
         let c = Candidate {

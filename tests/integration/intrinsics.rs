@@ -147,3 +147,62 @@ fn kitti00_real_config_removes_the_pitch_drift() {
     );
     assert!((0.08..0.25).contains(&c.elevation_offset_deg));
 }
+
+/// `houghlo calibrate --json` on a short simulated drive with a 0.2 deg beam error: one
+/// object with both criteria's estimates and a row per candidate; on a drive too short to
+/// see any ground twice (the three kitti-mini sweeps) it fails naming the source.
+#[cfg(feature = "cli")]
+#[test]
+fn calibrate_cli_prints_both_estimates_and_refuses_a_drive_too_short() {
+    use crate::common::{self, failed, houghlo, ok};
+    let dir = tempfile::tempdir().unwrap();
+    let sim_cfg = dir.path().join("err.toml");
+    std::fs::write(&sim_cfg, "[sensor]\nelevation_error_deg = 0.2\n").unwrap();
+    let root = dir.path().join("sim");
+    ok(&houghlo(os![
+        "simulate", "--out", &root, "--seq", "00", "--config", &sim_cfg, "--frames", "60",
+        "--step", "2"
+    ]));
+    let out = ok(&houghlo(os![
+        "calibrate",
+        "--kitti",
+        &root,
+        "--seq",
+        "00",
+        "--from",
+        "0.1",
+        "--to",
+        "0.3",
+        "--by",
+        "0.1",
+        "--every",
+        "3",
+        "--json"
+    ]));
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["criterion"], "pitch", "ground truth present: {v}");
+    assert_eq!(v["candidates"].as_array().unwrap().len(), 3);
+    let pitch = v["pitch_offset_deg"].as_f64().unwrap();
+    let ground = v["ground_offset_deg"].as_f64().unwrap();
+    assert!((pitch - 0.2).abs() < 0.03, "{v}");
+    assert!((ground - 0.2).abs() < 0.06, "{v}");
+    assert_eq!(v["elevation_offset_deg"].as_f64().unwrap(), pitch);
+
+    let Some(data) = common::shared_data() else {
+        return;
+    };
+    let err = failed(&houghlo(os![
+        "calibrate",
+        "--kitti",
+        &data.join("kitti-mini"),
+        "--seq",
+        "00",
+        "--criterion",
+        "ground"
+    ]));
+    assert!(
+        err.contains("no ground column was seen by 4 sweeps"),
+        "{err}"
+    );
+    assert!(err.contains("kitti-mini"), "{err}");
+}
