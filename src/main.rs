@@ -32,8 +32,8 @@ enum Command {
     Simulate(cmd::simulate::Args),
     /// Register two sweeps by Hough voting.
     Register(cmd::register::Args),
-    /// Stream a KITTI sequence or a ROS 2 bag through the odometry; write poses, stats and
-    /// the metric.
+    /// Stream a KITTI sequence, a PCD directory or a ROS 2 bag through the odometry; write
+    /// poses, stats and the metric.
     Replay(cmd::replay::Args),
     /// Estimate the sensor's elevation offset (`intrinsics.elevation_offset`) from a drive,
     /// without ground truth.

@@ -104,8 +104,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if plotted.is_ok() {
         println!("trajectory plot:             {}", png_path.display());
     }
+    // The binary as it was started (`cargo run` puts none on PATH), so the line runs as
+    // printed.
+    let me = std::env::current_exe()
+        .map(|p| p.display().to_string())
+        .unwrap_or_else(|_| "houghlo".into());
     println!(
-        "re-evaluate with: houghlo eval --gt {} --est {}",
+        "re-evaluate with: {me} eval --gt {} --est {}",
         gt_path.display(),
         files.poses.display()
     );
