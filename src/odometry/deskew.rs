@@ -217,9 +217,11 @@ impl Deskewer {
         self
     }
 
-    /// The sweep's points in the frame of its stamp: its first `max_points` points moved
-    /// with `velocity` (twist per second) when `deskew.mode` and the sweep's times call
-    /// for it; else the sweep's own points, untouched. Without a velocity (not measured
+    /// The sweep's points in the frame of its stamp, each first corrected by the sensor's
+    /// intrinsics when it has any ([`with_intrinsics`](Self::with_intrinsics)): its first
+    /// `max_points` points moved with `velocity` (twist per second) when `deskew.mode` and
+    /// the sweep's times call for it; else the sweep's own points (untouched without
+    /// intrinsics). Without a velocity (not measured
     /// yet) the points stay but their times are kept, so the sweep can be deskewed once its
     /// motion is measured ([`correct`](Self::correct)). Allocates nothing.
     pub fn sweep<'s>(
