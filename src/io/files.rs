@@ -3,6 +3,7 @@
 //! and names that become file names (a sequence) cannot leave the directory they go in.
 
 use std::fs::File;
+use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
 
 use crate::error::{Error, Result};
@@ -41,10 +42,29 @@ pub fn open_regular(path: &Path, max_bytes: u64) -> Result<(File, u64)> {
     Ok((f, meta.len()))
 }
 
-/// Reads a text input of at most [`MAX_TEXT_BYTES`] (see [`open_regular`]).
+/// The UTF-8 byte order mark (U+FEFF) some editors write at the start of a text file.
+const BOM: &[u8] = b"\xEF\xBB\xBF";
+
+/// Opens a text input of at most [`MAX_TEXT_BYTES`] (see [`open_regular`]), positioned
+/// past a leading UTF-8 byte order mark: the mark is invisible, so a first line read with
+/// it looks right in an error and is not (`0.0` "is not a number", no `Tr:` line). Every
+/// text reader (times, calib, poses, configs, weights) opens its file here. Returns the
+/// reader and the file's size.
+pub fn open_text(path: &Path) -> Result<(BufReader<File>, u64)> {
+    let (f, len) = open_regular(path, MAX_TEXT_BYTES)?;
+    let mut r = BufReader::new(f);
+    // A regular file fills the buffer with its first 8 KiB: the mark is all there.
+    let head = r.fill_buf().map_err(|e| Error::io(path, e))?;
+    if head.starts_with(BOM) {
+        r.consume(BOM.len());
+    }
+    Ok((r, len))
+}
+
+/// Reads a text input of at most [`MAX_TEXT_BYTES`] (see [`open_text`]: without a leading
+/// byte order mark).
 pub fn read_text(path: &Path) -> Result<String> {
-    use std::io::Read;
-    let (mut f, len) = open_regular(path, MAX_TEXT_BYTES)?;
+    let (mut f, len) = open_text(path)?;
     let mut s = String::with_capacity(len as usize);
     f.read_to_string(&mut s).map_err(|e| Error::io(path, e))?;
     Ok(s)

@@ -4,7 +4,7 @@
 //! Poses are kept as `Matrix4<f64>` because KITTI's `Tr` and ground-truth rotations are not
 //! exactly orthonormal; conversions use the full inverse, as the devkit does.
 
-use std::io::{BufRead, BufReader, BufWriter, Read, Write};
+use std::io::{BufRead, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Matrix4};
@@ -143,9 +143,8 @@ pub fn mat34(vals: &[f64]) -> Matrix4<f64> {
 }
 
 fn open_lines(path: &Path) -> Result<impl Iterator<Item = (usize, Result<String>)> + '_> {
-    let (f, _) = crate::io::files::open_regular(path, crate::io::files::MAX_TEXT_BYTES)?;
-    Ok(BufReader::new(f)
-        .lines()
+    let (f, _) = crate::io::files::open_text(path)?;
+    Ok(f.lines()
         .enumerate()
         .map(move |(i, l)| (i + 1, l.map_err(|e| Error::io(path, e)))))
 }

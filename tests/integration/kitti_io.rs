@@ -549,3 +549,27 @@ fn sequence_names_cannot_leave_their_directories() {
     // Nothing was written anywhere.
     assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
 }
+
+/// A text file saved by an editor that writes a UTF-8 byte order mark (U+FEFF) first reads
+/// as if it had none: times, calib, poses and the config (the mark is invisible, so an
+/// error quoting it would show a line that looks right).
+#[test]
+fn a_leading_byte_order_mark_is_ignored_by_every_text_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let bom = "\u{feff}";
+    let times = dir.path().join("times.txt");
+    std::fs::write(&times, format!("{bom}0.0\n0.1\n")).unwrap();
+    assert_eq!(kitti::read_times(&times).unwrap(), vec![0.0, 0.1]);
+    let calib = dir.path().join("calib.txt");
+    std::fs::write(&calib, format!("{bom}Tr: {GOOD}\n")).unwrap();
+    assert_eq!(kitti::read_calib_tr(&calib).unwrap(), Matrix4::identity());
+    let poses = poses_file(dir.path(), &format!("{bom}{GOOD}\n{GOOD}\n"));
+    assert_eq!(kitti::read_poses(&poses).unwrap().len(), 2);
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(&cfg, format!("{bom}threads = 1\n")).unwrap();
+    assert_eq!(houghlo::Config::from_file(&cfg).unwrap().threads, 1);
+    // Only a leading mark: one inside the file is still an error naming its line.
+    std::fs::write(&times, format!("0.0\n{bom}0.1\n")).unwrap();
+    let (_, line, _) = format_err(kitti::read_times(&times));
+    assert_eq!(line, Some(2));
+}
