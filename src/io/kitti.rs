@@ -249,30 +249,39 @@ pub fn write_poses(path: &Path, poses: &[Matrix4<f64>]) -> Result<()> {
     w.flush().map_err(|e| Error::io(path, e))
 }
 
-/// Reads the `Tr` (velodyne -> cam0) matrix of a `calib.txt`.
+/// Reads the `Tr` (velodyne -> cam0) matrix of a `calib.txt`. Exactly one `Tr:` line: a
+/// second one is an error naming both lines (which one calibrates the sensor is not for
+/// the reader to guess).
 pub fn read_calib_tr(path: &Path) -> Result<Matrix4<f64>> {
+    let mut found: Option<(usize, Matrix4<f64>)> = None;
     for (lineno, line) in open_lines(path)? {
         let line = line?;
-        if let Some(rest) = line.strip_prefix("Tr:") {
-            let tr = mat34(&parse_floats(path, lineno, rest, 12)?);
-            // Every pose conversion inverts Tr; a singular or scaled one would fail or
-            // silently distort the trajectory, and a far one would cancel the poses'
-            // translations to rounding noise.
-            if let Some(why) = pose_problem(&tr) {
-                return Err(Error::format(
-                    path,
-                    Some(lineno),
-                    format!("`Tr:` is not a rigid transform: {why}"),
-                ));
-            }
-            return Ok(tr);
+        let Some(rest) = line.strip_prefix("Tr:") else {
+            continue;
+        };
+        if let Some((first, _)) = found {
+            return Err(Error::format(
+                path,
+                Some(lineno),
+                format!("a second `Tr:` line (the first is line {first}): keep one"),
+            ));
         }
+        let tr = mat34(&parse_floats(path, lineno, rest, 12)?);
+        // Every pose conversion inverts Tr; a singular or scaled one would fail or
+        // silently distort the trajectory, and a far one would cancel the poses'
+        // translations to rounding noise.
+        if let Some(why) = pose_problem(&tr) {
+            return Err(Error::format(
+                path,
+                Some(lineno),
+                format!("`Tr:` is not a rigid transform: {why}"),
+            ));
+        }
+        found = Some((lineno, tr));
     }
-    Err(Error::format(
-        path,
-        None,
-        "no `Tr:` line (velodyne -> cam0 calibration)",
-    ))
+    found
+        .map(|(_, tr)| tr)
+        .ok_or_else(|| Error::format(path, None, "no `Tr:` line (velodyne -> cam0 calibration)"))
 }
 
 /// Writes a minimal `calib.txt` holding `Tr` (and identity-free P0 so readers that expect

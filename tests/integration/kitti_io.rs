@@ -471,6 +471,26 @@ fn times_shorter_than_the_sweeps_is_an_error_naming_both_counts() {
     assert_eq!(ds.stamp_ns(4), 400_000_000);
 }
 
+/// A calib.txt with two `Tr:` lines is ambiguous (which one calibrates the sensor?): an
+/// error naming the file and both lines, not the first taken silently.
+#[test]
+fn a_second_tr_line_is_an_error_naming_both_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("calib.txt");
+    std::fs::write(
+        &p,
+        format!("P0: {GOOD}\nTr: {GOOD}\nP1: {GOOD}\nTr: {GOOD}\n"),
+    )
+    .unwrap();
+    let (path, line, msg) = format_err(kitti::read_calib_tr(&p));
+    assert_eq!(path, p.display().to_string());
+    assert_eq!(line, Some(4), "{msg}");
+    assert!(
+        msg.contains("calib.txt:4") && msg.contains("line 2"),
+        "{msg}"
+    );
+}
+
 /// An io error states its reason once (it used to be repeated by the error chain).
 #[test]
 fn io_error_reason_is_not_repeated() {
