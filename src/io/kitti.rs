@@ -418,10 +418,13 @@ impl Dataset {
         let times_path = seq_dir.join("times.txt");
         let times = if times_path.exists() {
             let t = read_times(&times_path)?;
-            // Sweeps past the last stamp would fall back to a made-up clock.
-            if t.len() < scans.len() {
+            // One stamp a sweep of the whole sequence (whatever window is selected later):
+            // with fewer, sweeps past the last stamp would fall back to a made-up clock;
+            // with more, the stamps belong to other sweeps (another sequence, or sweeps
+            // missing from velodyne/), so which stamp is whose is unknown.
+            if t.len() != scans.len() {
                 return Err(Error::Mismatch(format!(
-                    "{}: {} timestamps for {} sweeps in {}",
+                    "{}: {} timestamps for {} sweeps in {} (one line a sweep)",
                     times_path.display(),
                     t.len(),
                     scans.len(),

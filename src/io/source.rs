@@ -206,9 +206,10 @@ impl PcdSource {
         let times = match &opts.times {
             Some(p) => {
                 let t = kitti::read_times(p)?;
-                if t.len() < n {
+                // One stamp a sweep, as a KITTI sequence's times.txt (`Dataset::open`).
+                if t.len() != n {
                     return Err(Error::Mismatch(format!(
-                        "{}: {} timestamps for {n} sweeps in {}",
+                        "{}: {} timestamps for {n} sweeps in {} (one line a sweep)",
                         p.display(),
                         t.len(),
                         dir.display()

@@ -451,22 +451,38 @@ fn bad_times_name_file_and_line() {
     assert_eq!(kitti::read_times(&p).unwrap(), vec![0.0, 1e10]);
 }
 
-/// A `times.txt` with fewer stamps than sweeps would leave the last sweeps on a made-up
-/// fallback clock: an error naming the file and both counts.
+/// A `times.txt` must have one stamp per sweep of the sequence: fewer would leave the last
+/// sweeps on a made-up fallback clock, more means the stamps belong to other sweeps (a
+/// different sequence, or sweeps missing from `velodyne/`). Either is an error naming the file
+/// and both counts, checked on the whole sequence whatever window is selected.
 #[test]
-fn times_shorter_than_the_sweeps_is_an_error_naming_both_counts() {
+fn times_with_another_count_than_the_sweeps_is_an_error_naming_both_counts() {
     let dir = tempfile::tempdir().unwrap();
     make_dataset(dir.path(), 5, false);
     let times = dir.path().join("sequences/07/times.txt");
-    kitti::write_times(&times, &[0.0, 0.1, 0.2]).unwrap();
-    let e = Dataset::open(dir.path(), "07").unwrap_err();
-    let msg = e.to_string();
-    assert!(
-        msg.contains("times.txt") && msg.contains('3') && msg.contains('5'),
-        "{msg}"
-    );
-    // More stamps than sweeps is fine (a sequence cut short).
-    kitti::write_times(&times, &[0.0, 0.1, 0.2, 0.3, 0.4, 0.5]).unwrap();
+    for stamps in [3, 6] {
+        let t: Vec<f64> = (0..stamps).map(|i| i as f64 * 0.1).collect();
+        kitti::write_times(&times, &t).unwrap();
+        let msg = match Dataset::open(dir.path(), "07") {
+            Err(e @ Error::Mismatch(_)) => e.to_string(),
+            other => panic!("{stamps} stamps: expected a mismatch, got {other:?}"),
+        };
+        assert!(
+            msg.contains(&times.display().to_string())
+                && msg.contains(&format!("{stamps} timestamps for 5 sweeps")),
+            "{msg}"
+        );
+        let window = houghlo::source::Window {
+            start: 0,
+            frames: Some(2),
+            step: 1,
+        };
+        let e = houghlo::source::KittiSource::open(dir.path(), "07", window)
+            .err()
+            .unwrap();
+        assert_eq!(e.to_string(), msg, "a window does not hide it");
+    }
+    kitti::write_times(&times, &[0.0, 0.1, 0.2, 0.3, 0.4]).unwrap();
     let ds = Dataset::open(dir.path(), "07").unwrap();
     assert_eq!(ds.stamp_ns(4), 400_000_000);
 }

@@ -511,13 +511,19 @@ fn a_pcd_source_takes_stamps_ground_truth_and_calibration_and_selects_a_window()
         src.describe()
     );
     assert_eq!(src.points_in(1).unwrap(), 1);
-    // Too few stamps or another number of poses than sweeps: errors naming the file.
+    // Another number of stamps or of poses than sweeps: errors naming the file.
     kitti::write_times(&times, &[0.0, 0.1]).unwrap();
     let e = PcdSource::open(&d, &opts, Window::default())
         .err()
         .unwrap()
         .to_string();
     assert!(e.contains("times.txt: 2 timestamps for 6 sweeps"), "{e}");
+    kitti::write_times(&times, &[0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6]).unwrap();
+    let e = PcdSource::open(&d, &opts, Window::default())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("times.txt: 7 timestamps for 6 sweeps"), "{e}");
     kitti::write_poses(&poses, &gt[..5]).unwrap();
     let opts = PcdOptions {
         times: None,
