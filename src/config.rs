@@ -364,8 +364,9 @@ section! {
         /// Older name of `refine`: `true` = `"gaussian"`, `false` = `"none"` (a file may
         /// give one of the two, or both agreeing).
         smooth: Option<bool> = None,
-        /// Weights of `refine = "learned"` (a file written by `houghlo train-refine`);
-        /// unset: the shipped `configs/refine/learned.toml`, compiled in.
+        /// Weights of `refine = "learned"` (a file written by `houghlo train-refine`; a
+        /// relative path is relative to the config file's folder); unset: the shipped
+        /// `configs/refine/learned.toml`, compiled in.
         refine_weights: Option<PathBuf> = None,
         /// Standard deviation of the smoothing kernel (bins).
         smooth_sigma: f64 = 1.0 => range(0.05, 10),
@@ -499,7 +500,8 @@ section! {
     /// Scan-to-map ICP of the odometry: the sweep against the local map (`[odometry.map]`).
     pub struct MapIcp {
         max_iterations: usize = 20 => range(1, 1e4),
-        /// Association radius (m, at most `odometry.map.voxel_size`).
+        /// Association radius (m); at most `odometry.map.voxel_size` (a larger value is an
+        /// error: the map's voxel bounds the search).
         max_distance: f64 = 1.0 => range(1e-3, 100),
         /// Geman-McClure kernel scale (m).
         kernel: f64 = 0.2 => range(1e-4, 100),
@@ -573,7 +575,8 @@ section! {
         radius: f64 = 100.0 => range(1, 1e4),
         /// Points stored per voxel.
         points_per_voxel: usize = 20 => range(1, 1e4),
-        /// Edge of a voxel (m); also bounds the ICP association radius.
+        /// Edge of a voxel (m); also bounds the ICP association radius (at least
+        /// `icp.map.max_distance`).
         voxel_size: f64 = 1.0 => range(0.01, 100),
         /// A stored point whose normal's neighbourhood is a line (middle / largest
         /// eigenvalue of its covariance below this) is stored without a normal, so
@@ -695,10 +698,41 @@ impl Hough {
 
 impl Config {
     /// Loads and validates a TOML file. Missing keys take the defaults of `configs/kitti.toml`.
+    ///
+    /// A relative path in the file (`hough.refine_weights`) is relative to the file's
+    /// folder, not to the working directory, and must name a readable file: an error names
+    /// the key otherwise.
     pub fn from_file(path: impl AsRef<Path>) -> Result<Config> {
         let path = path.as_ref();
         let text = crate::io::files::read_text(path)?;
-        Self::from_toml(&text, path)
+        let mut cfg = Self::from_toml(&text, path)?;
+        if let Some(w) = &mut cfg.hough.refine_weights {
+            if w.is_relative()
+                && let Some(dir) = path.parent()
+            {
+                *w = dir.join(&*w);
+            }
+            if let Err(e) = crate::io::files::open_regular(w, crate::io::files::MAX_TEXT_BYTES) {
+                return Err(Error::Config {
+                    path: path.to_path_buf(),
+                    key: "hough.refine_weights".into(),
+                    msg: one_line(&format!(
+                        "{e} (a relative path is relative to this file's folder)"
+                    )),
+                });
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// Whether the config file `path` sets the dotted `key` (`threads`, `deskew.mode`);
+    /// false when it cannot be read or parsed. A command line flag that overrides a key
+    /// says so when the file sets it too.
+    pub fn file_sets(path: &Path, key: &str) -> bool {
+        crate::io::files::read_text(path)
+            .ok()
+            .and_then(|t| t.parse::<toml::Table>().ok())
+            .is_some_and(|t| table_sets(&t, key))
     }
 
     /// Parses TOML text; `origin` names the file in errors.
@@ -709,13 +743,22 @@ impl Config {
             let at = line.map(|l| format!(" (line {l})")).unwrap_or_default();
             // The key and the message quote the file's text, which may hold any
             // character (a quoted key with a newline).
+            let key = e.path().to_string();
+            let mut msg = e.inner().message().trim().to_string();
+            if !msg.starts_with("unknown variant")
+                && let Some(values) = enum_values(&key)
+            {
+                msg = format!("{msg}: expected {values}");
+            }
             Error::Config {
                 path: origin.to_path_buf(),
-                key: one_line(&e.path().to_string()),
-                msg: one_line(&format!("{}{at}", e.inner().message().trim())),
+                key: one_line(&key),
+                msg: one_line(&format!("{msg}{at}")),
             }
         })?;
-        cfg.validate(origin)?;
+        // The keys the text sets: a rule between two keys blames the one the user wrote.
+        let given = text.parse::<toml::Table>().ok();
+        cfg.validate_given(origin, given)?;
         Ok(cfg)
     }
 
@@ -734,9 +777,14 @@ impl Config {
     /// Range checks of every key, then the rules that relate keys; the first violation is
     /// returned with its dotted key.
     pub fn validate(&self, origin: &Path) -> Result<()> {
-        let mut v = Validator {
-            origin: origin.to_path_buf(),
-        };
+        self.validate_given(origin, None)
+    }
+
+    /// [`validate`](Self::validate), knowing which keys the file set (`given`): a rule
+    /// between two keys names the one the file set.
+    fn validate_given(&self, origin: &Path, given: Option<toml::Table>) -> Result<()> {
+        let mut v = Validator::new(origin);
+        v.given = given;
         self.check(&mut v, "")?;
         let c = &self.capacity;
         v.check(
@@ -744,10 +792,23 @@ impl Config {
             c.hough_bins.is_power_of_two(),
             "must be a power of two",
         )?;
-        v.check(
-            "preprocess.max_range",
-            self.preprocess.max_range > self.preprocess.min_range,
-            "must be greater than preprocess.min_range",
+        let (lo, hi) = (self.preprocess.min_range, self.preprocess.max_range);
+        v.pair(
+            ("preprocess.max_range", &|| {
+                format!(
+                    "{} must be greater than preprocess.min_range ({})",
+                    hi.show(),
+                    lo.show()
+                )
+            }),
+            ("preprocess.min_range", &|| {
+                format!(
+                    "{} is not less than preprocess.max_range ({})",
+                    lo.show(),
+                    hi.show()
+                )
+            }),
+            hi > lo,
         )?;
         // Every grid over a cropped cloud (voxels, normal and FPFH neighbour grids; the
         // keypoint grid and the prior gate are coarser) stays inside the voxel key range
@@ -760,11 +821,43 @@ impl Config {
             "must be at most 1e6 x the smallest grid cell \
              (preprocess.voxel_size x min(1, features.normal_radius, features.fpfh_radius))",
         )?;
-        v.range(
-            "hough.smooth_candidates",
-            self.hough.smooth_candidates,
-            1.0,
-            c.hough_bins as f64,
+        let (cands, bins) = (self.hough.smooth_candidates, c.hough_bins);
+        v.pair(
+            ("hough.smooth_candidates", &|| {
+                format!(
+                    "{cands} is more than capacity.hough_bins ({bins}), the table the \
+                     candidates are bins of"
+                )
+            }),
+            ("capacity.hough_bins", &|| {
+                format!(
+                    "{bins} is less than hough.smooth_candidates ({cands}), the bins the \
+                     smoothing scores: raise it or lower hough.smooth_candidates"
+                )
+            }),
+            cands <= bins,
+        )?;
+        // Scan-to-map ICP searches a point's neighbours in the map's voxel and the ones it
+        // touches: a radius beyond the voxel would be cut to it.
+        let (radius, voxel) = (self.icp.map.max_distance, self.odometry.map.voxel_size);
+        v.pair(
+            ("icp.map.max_distance", &|| {
+                format!(
+                    "{} is more than odometry.map.voxel_size ({}), which bounds the \
+                     association radius of scan-to-map ICP",
+                    radius.show(),
+                    voxel.show()
+                )
+            }),
+            ("odometry.map.voxel_size", &|| {
+                format!(
+                    "{} is less than icp.map.max_distance ({}), the association radius it \
+                     bounds",
+                    voxel.show(),
+                    radius.show()
+                )
+            }),
+            radius <= voxel,
         )?;
         if let (Some(r), Some(_)) = (self.hough.refine, self.hough.smooth) {
             let legacy = Hough {
@@ -935,9 +1028,87 @@ fn toml_position(text: &str, e: &toml::de::Error) -> (Option<usize>, Option<Stri
 /// Names the file and the dotted key of a failed check.
 pub struct Validator {
     pub origin: PathBuf,
+    /// The keys the file set, when known (see [`Validator::pair`]).
+    given: Option<toml::Table>,
+}
+
+/// Whether `table` holds the dotted `key`.
+fn table_sets(table: &toml::Table, key: &str) -> bool {
+    let mut t = table;
+    let mut parts = key.split('.').peekable();
+    while let Some(part) = parts.next() {
+        match (t.get(part), parts.peek()) {
+            (Some(_), None) => return true,
+            (Some(toml::Value::Table(inner)), Some(_)) => t = inner,
+            _ => return false,
+        }
+    }
+    false
+}
+
+/// The values an enum key takes (`one of `off`, `azimuth`, ...``), `None` when `key` is
+/// not an enum: what serde says of a string that is none of them there.
+fn enum_values(key: &str) -> Option<String> {
+    let mut v = toml::Value::String("\u{1}".into());
+    for part in key.rsplit('.') {
+        let mut t = toml::Table::new();
+        t.insert(part.to_string(), v);
+        v = toml::Value::Table(t);
+    }
+    let e = v.try_into::<Config>().err()?;
+    let m = e.message();
+    // serde: "unknown variant `\u{1}`, expected `a` or `b`" (two), "expected one of `a`,
+    // `b`, `c`" (more).
+    let rest = &m[m.find("unknown variant")?..];
+    let values = rest[rest.find("expected ")? + "expected ".len()..].trim();
+    Some(match values.contains(" or ") {
+        true => format!("one of {}", values.replace(" or ", ", ")),
+        false => values.to_string(),
+    })
 }
 
 impl Validator {
+    pub fn new(origin: &Path) -> Validator {
+        Validator {
+            origin: origin.to_path_buf(),
+            given: None,
+        }
+    }
+
+    /// Whether the file set the dotted `key` (false when not known).
+    fn sets(&self, key: &str) -> bool {
+        self.given.as_ref().is_some_and(|t| table_sets(t, key))
+    }
+
+    /// A rule between two keys (`ok`): when it fails, names the key the file set (`a`
+    /// unless only `b` is set), with the message written from that key's side, and says
+    /// which of the two the file set.
+    fn pair(
+        &mut self,
+        a: (&str, &dyn Fn() -> String),
+        b: (&str, &dyn Fn() -> String),
+        ok: bool,
+    ) -> Result<()> {
+        if ok {
+            return Ok(());
+        }
+        let (key, msg, other) = match (self.sets(a.0), self.sets(b.0)) {
+            (false, true) => (b.0, (b.1)(), Some(a.0)),
+            (true, false) => (a.0, (a.1)(), Some(b.0)),
+            (true, true) => (
+                a.0,
+                format!("{} (both are set in this file)", (a.1)()),
+                None,
+            ),
+            (false, false) => (a.0, (a.1)(), None),
+        };
+        let msg = match other {
+            Some(o) => format!("{msg} ({o} is not set in this file: its default)"),
+            None => msg,
+        };
+        self.check(key, false, &msg)
+    }
+
     pub fn check(&mut self, key: &str, ok: bool, msg: &str) -> Result<()> {
         if ok {
             Ok(())
@@ -1087,6 +1258,136 @@ mod tests {
         assert!(err.to_string().contains("hough.smooth"), "{err}");
         let err = mode("[hough]\nrefine = \"blur\"\n").unwrap_err();
         assert!(err.to_string().contains("hough.refine"), "{err}");
+    }
+
+    #[test]
+    fn a_leading_byte_order_mark_is_ignored() {
+        let cfg = Config::from_toml("\u{feff}threads = 1\n", Path::new("bom.toml")).unwrap();
+        assert_eq!(cfg.threads, 1);
+    }
+
+    #[test]
+    fn the_map_icp_radius_above_the_map_voxel_is_an_error_naming_both_keys() {
+        let err = Config::from_toml("[icp.map]\nmax_distance = 50\n", Path::new("i.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with("i.toml: config key `icp.map.max_distance`: 50 is more than")
+                && err.contains("odometry.map.voxel_size (1)"),
+            "{err}"
+        );
+        let err = Config::from_toml("[odometry.map]\nvoxel_size = 0.5\n", Path::new("i.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.starts_with("i.toml: config key `odometry.map.voxel_size`: 0.5 is less than")
+                && err.contains("icp.map.max_distance (1)"),
+            "{err}"
+        );
+        let both = "[icp.map]\nmax_distance = 0.5\n[odometry.map]\nvoxel_size = 0.5\n";
+        Config::from_toml(both, Path::new("i.toml")).unwrap();
+    }
+
+    #[test]
+    fn a_rule_between_two_keys_blames_the_one_the_file_sets() {
+        let err = |text: &str| {
+            Config::from_toml(text, Path::new("k.toml"))
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err("[capacity]\nhough_bins = 16\n");
+        assert!(
+            e.starts_with("k.toml: config key `capacity.hough_bins`: 16 is less than")
+                && e.contains("hough.smooth_candidates (1024)")
+                && e.contains("hough.smooth_candidates is not set in this file"),
+            "{e}"
+        );
+        let e = err("[hough]\nsmooth_candidates = 100000\n");
+        assert!(
+            e.starts_with("k.toml: config key `hough.smooth_candidates`: 100000 is more than")
+                && e.contains("capacity.hough_bins (65536)")
+                && e.contains("capacity.hough_bins is not set in this file"),
+            "{e}"
+        );
+        let e = err("[capacity]\nhough_bins = 16\n[hough]\nsmooth_candidates = 32\n");
+        assert!(
+            e.contains("config key `hough.smooth_candidates`") && e.contains("both are set"),
+            "{e}"
+        );
+        let e = err("[preprocess]\nmin_range = 200\n");
+        assert!(
+            e.starts_with("k.toml: config key `preprocess.min_range`: 200 is not less than")
+                && e.contains("preprocess.max_range (100)"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn every_enum_key_given_another_type_lists_its_values() {
+        let e = Config::from_toml("[deskew]\nmode = 3\n", Path::new("e.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("config key `deskew.mode`")
+                && e.contains("one of `off`, `azimuth`, `timestamps`, `auto`"),
+            "{e}"
+        );
+        // Every string-valued key of the defaults but the free-text prefix is an enum, and
+        // `hough.refine` (unset by default).
+        let defaults = toml::Table::try_from(Config::default()).unwrap();
+        let mut keys = vec!["hough.refine".to_string()];
+        fn strings(prefix: &str, t: &toml::Table, out: &mut Vec<String>) {
+            for (k, v) in t {
+                let key = join(prefix, k);
+                match v {
+                    toml::Value::Table(t) => strings(&key, t, out),
+                    toml::Value::String(_) if key != "ipc.prefix" => out.push(key),
+                    _ => {}
+                }
+            }
+        }
+        strings("", &defaults, &mut keys);
+        assert!(keys.len() >= 9, "{keys:?}");
+        for key in keys {
+            let (section, leaf) = key.rsplit_once('.').unwrap();
+            for value in ["3", "true", "[1]"] {
+                let text = format!("[{section}]\n{leaf} = {value}\n");
+                let e = Config::from_toml(&text, Path::new("e.toml"))
+                    .unwrap_err()
+                    .to_string();
+                assert!(
+                    e.contains(&format!("`{key}`")) && e.contains("one of `"),
+                    "{text}: {e}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn relative_paths_resolve_against_the_config_files_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let sub = dir.path().join("sub");
+        std::fs::create_dir(&sub).unwrap();
+        let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/refine/learned.toml");
+        std::fs::copy(shipped, sub.join("w.toml")).unwrap();
+        let cfg = sub.join("c.toml");
+        std::fs::write(
+            &cfg,
+            "[hough]\nrefine = \"learned\"\nrefine_weights = \"w.toml\"\n",
+        )
+        .unwrap();
+        let loaded = Config::from_file(&cfg).unwrap();
+        assert_eq!(loaded.hough.refine_weights, Some(sub.join("w.toml")));
+        // A missing file names the key and where it was looked for.
+        std::fs::write(&cfg, "[hough]\nrefine_weights = \"gone.toml\"\n").unwrap();
+        let e = Config::from_file(&cfg).unwrap_err().to_string();
+        assert!(
+            e.starts_with(&format!(
+                "{}: config key `hough.refine_weights`",
+                cfg.display()
+            )) && e.contains(&sub.join("gone.toml").display().to_string()),
+            "{e}"
+        );
     }
 
     #[test]

@@ -305,7 +305,10 @@ impl VoteModes {
         let (h, v) = (&cfg.hough, cfg.preprocess.voxel_size);
         let refine = h.refine_mode();
         let learned = match refine {
-            RefineMode::Learned => crate::registration::learned::load(h.refine_weights.as_deref())?,
+            // A config built in code (not read from a file) is checked here: the error
+            // names the key as well as the file.
+            RefineMode::Learned => crate::registration::learned::load(h.refine_weights.as_deref())
+                .map_err(|e| crate::Error::Input(format!("hough.refine_weights: {e}")))?,
             _ => LearnedScorer::raw_votes(),
         };
         let mode = |rot_bin: f64, trans_bin: f64, min_edge: f64, triplets: usize| HoughParams {

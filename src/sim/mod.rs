@@ -119,9 +119,7 @@ impl SimConfig {
     }
 
     pub fn validate(&self, origin: &Path) -> Result<()> {
-        let mut v = Validator {
-            origin: origin.to_path_buf(),
-        };
+        let mut v = Validator::new(origin);
         self.sensor.validate(&mut v)?;
         self.scene.validate(&mut v)
     }
