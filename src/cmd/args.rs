@@ -2,10 +2,12 @@
 //! name, default and meaning everywhere. A command that needs a more specific help line
 //! overrides it with `#[command(mut_arg(...))]`.
 
-use std::path::PathBuf;
+use std::fmt::Display;
+use std::path::{Path, PathBuf};
 
 use houghlo::Config;
 use houghlo::deskew::DeskewMode;
+use houghlo::hough::RefineMode;
 use houghlo::source::Window;
 
 /// `--config`: the odometry config.
@@ -20,6 +22,55 @@ impl ConfigArg {
     /// The file given with `--config`, or the built-in default.
     pub fn load(&self) -> anyhow::Result<Config> {
         Ok(Config::load(self.config.as_deref())?)
+    }
+
+    /// See [`note_override`].
+    pub fn note_override(&self, flag: &str, value: impl Display, key: &str, was: impl Display) {
+        note_override(self.config.as_deref(), flag, value, key, was);
+    }
+}
+
+/// A flag overrides its config key only when it is given (a flag that is not given leaves
+/// the file's value, or the built-in default). When the config file sets the key too, this
+/// says on stderr which won: `--threads 2 overrides `threads = 1` of FILE`.
+pub fn note_override(
+    config: Option<&Path>,
+    flag: &str,
+    value: impl Display,
+    key: &str,
+    was: impl Display,
+) {
+    if let Some(p) = config
+        && Config::file_sets(p, key)
+    {
+        eprintln!(
+            "{flag} {value} overrides `{key} = {was}` of {}",
+            p.display()
+        );
+    }
+}
+
+/// `cfg` with `--threads` applied when it was given.
+pub fn apply_threads(cfg: &mut Config, threads: Option<usize>, config: &ConfigArg) {
+    if let Some(t) = threads {
+        config.note_override("--threads", t, "threads", cfg.threads);
+        cfg.threads = t;
+    }
+}
+
+/// `cfg` with `--refine` applied when it was given (it replaces `hough.refine` and its
+/// older name `hough.smooth`).
+pub fn apply_refine(cfg: &mut Config, refine: Option<RefineMode>, config: &ConfigArg) {
+    if let Some(m) = refine {
+        let name = |m: RefineMode| format!("{m:?}").to_lowercase();
+        for key in ["hough.refine", "hough.smooth"] {
+            let was = match key {
+                "hough.refine" => format!("{:?}", name(cfg.hough.refine_mode())),
+                _ => format!("{}", cfg.hough.smooth.unwrap_or(true)),
+            };
+            config.note_override("--refine", name(m), key, was);
+        }
+        cfg.hough.set_refine(m);
     }
 }
 
@@ -97,9 +148,11 @@ pub struct DeskewArg {
 }
 
 impl DeskewArg {
-    /// `cfg` with `--deskew` applied.
-    pub fn apply(&self, mut cfg: Config) -> Config {
+    /// `cfg` (loaded from `config`) with `--deskew` applied when it was given.
+    pub fn apply(&self, mut cfg: Config, config: &ConfigArg) -> Config {
         if let Some(m) = self.deskew {
+            let was = format!("{:?}", cfg.deskew.mode.as_str());
+            config.note_override("--deskew", m.as_str(), "deskew.mode", was);
             cfg.deskew.mode = m;
         }
         cfg

@@ -8,7 +8,7 @@ use houghlo::bench::{self, Options, Sweeps};
 use houghlo::sim::ScenePreset;
 use houghlo::source::{KittiSource, SimSource};
 
-use super::args::{ConfigArg, DeskewArg, DistortionArg, JsonArg, WindowArgs};
+use super::args::{ConfigArg, DeskewArg, DistortionArg, JsonArg, WindowArgs, apply_threads};
 
 /// Simulated sweeps when `--frames` is not given.
 const DEFAULT_SIM_FRAMES: usize = 300;
@@ -49,9 +49,10 @@ pub struct Args {
     /// Sweeps pushed before latency and allocations are recorded.
     #[arg(long, default_value_t = 5)]
     pub warmup: usize,
-    /// Threads of the odometry's rayon pool (sets `threads`; verified).
-    #[arg(long, default_value_t = 2)]
-    pub threads: usize,
+    /// Threads of the odometry's rayon pool (verified). Overrides the config's `threads`
+    /// when given; default: the config's (2).
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Sample RSS every this many sweeps.
     #[arg(long, default_value_t = 100)]
     pub rss_every: usize,
@@ -67,7 +68,8 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = a.deskew.apply(a.config.load()?);
+    let mut cfg = a.deskew.apply(a.config.load()?, &a.config);
+    apply_threads(&mut cfg, a.threads, &a.config);
     if a.memory {
         let m = bench::memory(&cfg)?;
         if a.json.json {
@@ -102,7 +104,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         );
     }
     let opts = Options {
-        threads: a.threads,
+        threads: cfg.threads,
         warmup: a.warmup,
         rss_every: a.rss_every,
     };

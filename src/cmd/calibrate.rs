@@ -47,7 +47,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = a.deskew.apply(a.config.load()?);
+    let cfg = a.deskew.apply(a.config.load()?, &a.config);
     if !(a.by > 0.0 && a.to > a.from) {
         anyhow::bail!("--from must be below --to and --by positive");
     }

@@ -54,7 +54,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.ipc {
         return run_ipc(&a);
     }
-    let cfg = a.deskew.apply(a.config.load()?);
+    let cfg = a.deskew.apply(a.config.load()?, &a.config);
     let window = a.window.window(None);
     let spec = super::sim_spec(
         a.trajectory.as_deref(),

@@ -85,6 +85,8 @@ impl IpcArgs {
 fn ipc_config(config: Option<&std::path::Path>, prefix: Option<&str>) -> anyhow::Result<Config> {
     let mut cfg = Config::load(config)?;
     if let Some(p) = prefix {
+        let was = format!("{:?}", cfg.ipc.prefix);
+        super::args::note_override(config, "--prefix", p, "ipc.prefix", was);
         cfg.ipc.prefix = p.to_string();
         cfg.validate(std::path::Path::new("--prefix"))?;
     }

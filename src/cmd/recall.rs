@@ -39,9 +39,10 @@ pub struct Args {
     /// Simulator seed (scene and noise).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Threads of the registration pool (sets `threads`; verified).
-    #[arg(long, default_value_t = 2)]
-    pub threads: usize,
+    /// Threads of the registration pool (verified). Overrides the config's `threads` when
+    /// given; default: the config's (2).
+    #[arg(long)]
+    pub threads: Option<usize>,
     #[command(flatten)]
     pub config: ConfigArg,
     /// How the Hough bins are scored before the peak (sets `hough.refine`).
@@ -60,9 +61,8 @@ pub struct Args {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     let mut cfg = a.config.load()?;
-    if let Some(m) = a.refine {
-        cfg.hough.set_refine(m);
-    }
+    super::args::apply_refine(&mut cfg, a.refine, &a.config);
+    super::args::apply_threads(&mut cfg, a.threads, &a.config);
     let seqs = Sequence::from_dir(&a.trajectories, &a.seqs)?;
     let opts = Options {
         min_dist: a.min_dist,
@@ -71,7 +71,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         preset: a.preset,
         dynamic: a.dynamic,
         seed: a.seed,
-        threads: a.threads,
+        threads: cfg.threads,
         diagnose: a.diagnose,
     };
     let report = recall::run(&cfg, &seqs, &opts, |r| {

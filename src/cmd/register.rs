@@ -94,10 +94,8 @@ fn read_points(path: &Path) -> anyhow::Result<Vec<RawPoint>> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut cfg = args.deskew.apply(args.config.load()?);
-    if let Some(m) = args.refine {
-        cfg.hough.set_refine(m);
-    }
+    let mut cfg = args.deskew.apply(args.config.load()?, &args.config);
+    super::args::apply_refine(&mut cfg, args.refine, &args.config);
     let prior = args
         .prior
         .as_deref()

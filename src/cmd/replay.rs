@@ -57,7 +57,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = a.deskew.apply(a.config.load()?);
+    let cfg = a.deskew.apply(a.config.load()?, &a.config);
     let pcd = PcdOptions {
         gt: a.gt.clone(),
         calib: a.calib.clone(),

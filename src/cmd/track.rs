@@ -40,7 +40,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let cfg = a.deskew.apply(a.ipc.config()?);
+    let cfg = a.deskew.apply(a.ipc.config()?, &a.ipc.config);
     let tr = match &a.calib {
         Some(p) => kitti::read_calib_tr(p)?,
         None => kitti::default_tr(),

@@ -49,21 +49,22 @@ pub struct Args {
     pub learning_rate: f64,
     #[arg(long, default_value_t = 1e-3)]
     pub l2: f64,
-    /// Threads of the registration pool.
-    #[arg(long, default_value_t = 2)]
-    pub threads: usize,
+    /// Threads of the registration pool. Overrides the config's `threads` when given;
+    /// default: the config's (2).
+    #[arg(long)]
+    pub threads: Option<usize>,
     #[command(flatten)]
     pub config: ConfigArg,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    anyhow::ensure!(a.threads >= 1, "--threads must be at least 1");
+    anyhow::ensure!(a.threads != Some(0), "--threads must be at least 1");
     anyhow::ensure!(
         a.min_dists.iter().all(|d| d.is_finite() && *d > 0.0),
         "--min-dists must be positive finite distances"
     );
     let mut cfg = a.config.load()?;
-    cfg.threads = a.threads;
+    super::args::apply_threads(&mut cfg, a.threads, &a.config);
     // The table does not depend on the scoring; raw votes pick the candidates.
     cfg.hough.set_refine(RefineMode::None);
     let opts = TrainOptions {

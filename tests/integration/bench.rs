@@ -209,3 +209,30 @@ fn heap_estimate_follows_the_measurement_and_the_budget_refuses_before_allocatin
         assert_eq!(err.trim().lines().count(), 1, "{err}");
     }
 }
+
+/// `--threads` overrides the config's `threads` only when it is given (its default used to
+/// win over the file), and when both are given the output says which won.
+#[test]
+fn the_config_threads_key_holds_unless_threads_is_given() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cfg = tmp.path().join("one.toml");
+    std::fs::write(&cfg, "threads = 1\n").unwrap();
+    let cfg = cfg.to_str().unwrap();
+    let short = ["--sim", "--frames", "7", "--warmup", "5", "--config", cfg];
+    let v = bench_json(&short);
+    assert_eq!(v["threads"].as_u64(), Some(1), "the config's threads");
+    let out = Command::new(common::houghlo_bin())
+        .arg("bench")
+        .args(short)
+        .args(["--threads", "2", "--json"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["threads"].as_u64(), Some(2), "--threads given");
+    assert!(
+        err.contains("--threads 2 overrides `threads = 1`") && err.contains("one.toml"),
+        "{err}"
+    );
+}
