@@ -68,7 +68,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let files = Files::new(&a.out, "demo", true);
     files.check(&mut paths)?;
     paths.file("--out", &a.out.join("demo.png"))?;
-    let cfg = a.deskew.apply(a.config.load()?);
+    let cfg = a.deskew.apply(a.config.load()?, &a.config);
     let window = a.window.window(None);
     let spec = super::sim_spec(
         a.trajectory.as_deref(),

@@ -83,7 +83,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(p) = &a.plot {
         paths.file("--plot", p)?;
     }
-    let cfg = a.deskew.apply(a.config.load()?);
+    let cfg = a.deskew.apply(a.config.load()?, &a.config);
     let mut src = input.open(a.window.window(None))?;
     if let Some(p) = &a.plot {
         // A plot inside the --out directory a first run creates: its directory exists once

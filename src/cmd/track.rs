@@ -45,7 +45,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .input("--calib", a.calib.as_deref())
             .dir("--out", out, &["poses.txt", "track.json"])?;
     }
-    let cfg = a.deskew.apply(a.ipc.config()?);
+    let cfg = a.deskew.apply(a.ipc.config()?, &a.ipc.config);
     let tr = match &a.calib {
         Some(p) => kitti::read_calib_tr(p)?,
         None => kitti::default_tr(),

@@ -4,7 +4,7 @@
 //! Poses are kept as `Matrix4<f64>` because KITTI's `Tr` and ground-truth rotations are not
 //! exactly orthonormal; conversions use the full inverse, as the devkit does.
 
-use std::io::{BufRead, BufReader, BufWriter, Read, Write};
+use std::io::{BufRead, BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Matrix4};
@@ -143,9 +143,8 @@ pub fn mat34(vals: &[f64]) -> Matrix4<f64> {
 }
 
 fn open_lines(path: &Path) -> Result<impl Iterator<Item = (usize, Result<String>)> + '_> {
-    let (f, _) = crate::io::files::open_regular(path, crate::io::files::MAX_TEXT_BYTES)?;
-    Ok(BufReader::new(f)
-        .lines()
+    let (f, _) = crate::io::files::open_text(path)?;
+    Ok(f.lines()
         .enumerate()
         .map(move |(i, l)| (i + 1, l.map_err(|e| Error::io(path, e)))))
 }
@@ -250,30 +249,39 @@ pub fn write_poses(path: &Path, poses: &[Matrix4<f64>]) -> Result<()> {
     w.flush().map_err(|e| Error::io(path, e))
 }
 
-/// Reads the `Tr` (velodyne -> cam0) matrix of a `calib.txt`.
+/// Reads the `Tr` (velodyne -> cam0) matrix of a `calib.txt`. Exactly one `Tr:` line: a
+/// second one is an error naming both lines (which one calibrates the sensor is not for
+/// the reader to guess).
 pub fn read_calib_tr(path: &Path) -> Result<Matrix4<f64>> {
+    let mut found: Option<(usize, Matrix4<f64>)> = None;
     for (lineno, line) in open_lines(path)? {
         let line = line?;
-        if let Some(rest) = line.strip_prefix("Tr:") {
-            let tr = mat34(&parse_floats(path, lineno, rest, 12)?);
-            // Every pose conversion inverts Tr; a singular or scaled one would fail or
-            // silently distort the trajectory, and a far one would cancel the poses'
-            // translations to rounding noise.
-            if let Some(why) = pose_problem(&tr) {
-                return Err(Error::format(
-                    path,
-                    Some(lineno),
-                    format!("`Tr:` is not a rigid transform: {why}"),
-                ));
-            }
-            return Ok(tr);
+        let Some(rest) = line.strip_prefix("Tr:") else {
+            continue;
+        };
+        if let Some((first, _)) = found {
+            return Err(Error::format(
+                path,
+                Some(lineno),
+                format!("a second `Tr:` line (the first is line {first}): keep one"),
+            ));
         }
+        let tr = mat34(&parse_floats(path, lineno, rest, 12)?);
+        // Every pose conversion inverts Tr; a singular or scaled one would fail or
+        // silently distort the trajectory, and a far one would cancel the poses'
+        // translations to rounding noise.
+        if let Some(why) = pose_problem(&tr) {
+            return Err(Error::format(
+                path,
+                Some(lineno),
+                format!("`Tr:` is not a rigid transform: {why}"),
+            ));
+        }
+        found = Some((lineno, tr));
     }
-    Err(Error::format(
-        path,
-        None,
-        "no `Tr:` line (velodyne -> cam0 calibration)",
-    ))
+    found
+        .map(|(_, tr)| tr)
+        .ok_or_else(|| Error::format(path, None, "no `Tr:` line (velodyne -> cam0 calibration)"))
 }
 
 /// Writes a minimal `calib.txt` holding `Tr` (and identity-free P0 so readers that expect
@@ -410,10 +418,13 @@ impl Dataset {
         let times_path = seq_dir.join("times.txt");
         let times = if times_path.exists() {
             let t = read_times(&times_path)?;
-            // Sweeps past the last stamp would fall back to a made-up clock.
-            if t.len() < scans.len() {
+            // One stamp a sweep of the whole sequence (whatever window is selected later):
+            // with fewer, sweeps past the last stamp would fall back to a made-up clock;
+            // with more, the stamps belong to other sweeps (another sequence, or sweeps
+            // missing from velodyne/), so which stamp is whose is unknown.
+            if t.len() != scans.len() {
                 return Err(Error::Mismatch(format!(
-                    "{}: {} timestamps for {} sweeps in {}",
+                    "{}: {} timestamps for {} sweeps in {} (one line a sweep)",
                     times_path.display(),
                     t.len(),
                     scans.len(),

@@ -451,24 +451,60 @@ fn bad_times_name_file_and_line() {
     assert_eq!(kitti::read_times(&p).unwrap(), vec![0.0, 1e10]);
 }
 
-/// A `times.txt` with fewer stamps than sweeps would leave the last sweeps on a made-up
-/// fallback clock: an error naming the file and both counts.
+/// A `times.txt` must have one stamp per sweep of the sequence: fewer would leave the last
+/// sweeps on a made-up fallback clock, more means the stamps belong to other sweeps (a
+/// different sequence, or sweeps missing from `velodyne/`). Either is an error naming the file
+/// and both counts, checked on the whole sequence whatever window is selected.
 #[test]
-fn times_shorter_than_the_sweeps_is_an_error_naming_both_counts() {
+fn times_with_another_count_than_the_sweeps_is_an_error_naming_both_counts() {
     let dir = tempfile::tempdir().unwrap();
     make_dataset(dir.path(), 5, false);
     let times = dir.path().join("sequences/07/times.txt");
-    kitti::write_times(&times, &[0.0, 0.1, 0.2]).unwrap();
-    let e = Dataset::open(dir.path(), "07").unwrap_err();
-    let msg = e.to_string();
-    assert!(
-        msg.contains("times.txt") && msg.contains('3') && msg.contains('5'),
-        "{msg}"
-    );
-    // More stamps than sweeps is fine (a sequence cut short).
-    kitti::write_times(&times, &[0.0, 0.1, 0.2, 0.3, 0.4, 0.5]).unwrap();
+    for stamps in [3, 6] {
+        let t: Vec<f64> = (0..stamps).map(|i| i as f64 * 0.1).collect();
+        kitti::write_times(&times, &t).unwrap();
+        let msg = match Dataset::open(dir.path(), "07") {
+            Err(e @ Error::Mismatch(_)) => e.to_string(),
+            other => panic!("{stamps} stamps: expected a mismatch, got {other:?}"),
+        };
+        assert!(
+            msg.contains(&times.display().to_string())
+                && msg.contains(&format!("{stamps} timestamps for 5 sweeps")),
+            "{msg}"
+        );
+        let window = houghlo::source::Window {
+            start: 0,
+            frames: Some(2),
+            step: 1,
+        };
+        let e = houghlo::source::KittiSource::open(dir.path(), "07", window)
+            .err()
+            .unwrap();
+        assert_eq!(e.to_string(), msg, "a window does not hide it");
+    }
+    kitti::write_times(&times, &[0.0, 0.1, 0.2, 0.3, 0.4]).unwrap();
     let ds = Dataset::open(dir.path(), "07").unwrap();
     assert_eq!(ds.stamp_ns(4), 400_000_000);
+}
+
+/// A calib.txt with two `Tr:` lines is ambiguous (which one calibrates the sensor?): an
+/// error naming the file and both lines, not the first taken silently.
+#[test]
+fn a_second_tr_line_is_an_error_naming_both_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("calib.txt");
+    std::fs::write(
+        &p,
+        format!("P0: {GOOD}\nTr: {GOOD}\nP1: {GOOD}\nTr: {GOOD}\n"),
+    )
+    .unwrap();
+    let (path, line, msg) = format_err(kitti::read_calib_tr(&p));
+    assert_eq!(path, p.display().to_string());
+    assert_eq!(line, Some(4), "{msg}");
+    assert!(
+        msg.contains("calib.txt:4") && msg.contains("line 2"),
+        "{msg}"
+    );
 }
 
 /// An io error states its reason once (it used to be repeated by the error chain).
@@ -548,4 +584,28 @@ fn sequence_names_cannot_leave_their_directories() {
     }
     // Nothing was written anywhere.
     assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
+}
+
+/// A text file saved by an editor that writes a UTF-8 byte order mark (U+FEFF) first reads
+/// as if it had none: times, calib, poses and the config (the mark is invisible, so an
+/// error quoting it would show a line that looks right).
+#[test]
+fn a_leading_byte_order_mark_is_ignored_by_every_text_reader() {
+    let dir = tempfile::tempdir().unwrap();
+    let bom = "\u{feff}";
+    let times = dir.path().join("times.txt");
+    std::fs::write(&times, format!("{bom}0.0\n0.1\n")).unwrap();
+    assert_eq!(kitti::read_times(&times).unwrap(), vec![0.0, 0.1]);
+    let calib = dir.path().join("calib.txt");
+    std::fs::write(&calib, format!("{bom}Tr: {GOOD}\n")).unwrap();
+    assert_eq!(kitti::read_calib_tr(&calib).unwrap(), Matrix4::identity());
+    let poses = poses_file(dir.path(), &format!("{bom}{GOOD}\n{GOOD}\n"));
+    assert_eq!(kitti::read_poses(&poses).unwrap().len(), 2);
+    let cfg = dir.path().join("c.toml");
+    std::fs::write(&cfg, format!("{bom}threads = 1\n")).unwrap();
+    assert_eq!(houghlo::Config::from_file(&cfg).unwrap().threads, 1);
+    // Only a leading mark: one inside the file is still an error naming its line.
+    std::fs::write(&times, format!("0.0\n{bom}0.1\n")).unwrap();
+    let (_, line, _) = format_err(kitti::read_times(&times));
+    assert_eq!(line, Some(2));
 }
