@@ -39,7 +39,7 @@ pub struct Args {
     #[arg(long)]
     pub calib: Option<PathBuf>,
     /// With `--sim`: scene around the route.
-    #[arg(long, value_enum, default_value_t = ScenePreset::Urban)]
+    #[arg(long, visible_alias = "scene", value_enum, default_value_t = ScenePreset::Urban)]
     pub preset: ScenePreset,
     /// With `--sim`: simulator seed (scene and noise).
     #[arg(long, default_value_t = 0)]

@@ -27,7 +27,7 @@ pub struct Args {
     #[arg(long)]
     pub calib: Option<PathBuf>,
     /// Scene around the route.
-    #[arg(long, value_enum, default_value_t = ScenePreset::Urban)]
+    #[arg(long, visible_alias = "scene", value_enum, default_value_t = ScenePreset::Urban)]
     pub preset: ScenePreset,
     /// Simulator seed (scene and noise).
     #[arg(long, default_value_t = 0)]

@@ -32,7 +32,7 @@ pub struct Args {
     #[arg(long)]
     pub sim: bool,
     /// Scene preset of --sim.
-    #[arg(long, value_enum, requires = "sim")]
+    #[arg(long, visible_alias = "preset", value_enum, requires = "sim")]
     pub scene: Option<ScenePreset>,
     /// Seed of --sim.
     #[arg(long, default_value_t = 0, requires = "sim")]

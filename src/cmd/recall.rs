@@ -31,7 +31,7 @@ pub struct Args {
     #[arg(long)]
     pub frames: Option<usize>,
     /// Scene around the route.
-    #[arg(long, value_enum, default_value_t = ScenePreset::Urban)]
+    #[arg(long, visible_alias = "scene", value_enum, default_value_t = ScenePreset::Urban)]
     pub preset: ScenePreset,
     /// Moving cars in the simulated traffic lane (as `simulate --dynamic`).
     #[arg(long, default_value_t = 0)]

@@ -40,7 +40,7 @@ pub struct Args {
     #[arg(long, value_name = "KIND")]
     pcd_data: Option<houghlo::pcd::Format>,
     /// Scene preset.
-    #[arg(long, value_enum)]
+    #[arg(long, visible_alias = "preset", value_enum)]
     scene: Option<ScenePreset>,
     /// Simulator config TOML ([sensor], [scene] overrides), e.g. configs/sensors/hdl32e.toml.
     #[arg(long)]

@@ -178,3 +178,18 @@ fn poses_out_that_cannot_be_written_fails_before_listening() {
     assert!(last.contains(out) && last.contains("No such file"), "{err}");
     assert!(!err.contains("ready"), "it listened first: {err}");
 }
+
+/// One option, one name: the scene preset is `--preset` and `--scene` on every command that
+/// takes one (a wrong value gets the same list of presets under either name).
+#[test]
+fn the_scene_preset_answers_to_both_names_everywhere() {
+    for cmd in ["demo", "bench", "recall", "simulate", "publish"] {
+        for flag in ["--preset", "--scene"] {
+            let err = fails(&[cmd, flag, "moon"]);
+            assert!(
+                err.contains("invalid value 'moon'") && err.contains("urban"),
+                "{cmd} {flag}: {err}"
+            );
+        }
+    }
+}
