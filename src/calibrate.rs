@@ -256,20 +256,24 @@ fn ground_spread(
             w.z,
         ))
     };
+    // One sweep's ground candidates in the world: (column, height), reused.
+    let mut placed: Vec<((i64, i64), f64)> = Vec::new();
     for (i, pose) in poses.iter().enumerate().step_by(opts.every.max(1)) {
         let Ok(filled) = src.fill(i, buf) else {
             continue; // an unreadable sweep was pushed empty: it has no ground either
         };
+        placed.clear();
+        placed.extend(buf[..filled.kept].iter().filter_map(|p| world(pose, p)));
         lowest.clear();
-        let pts = &buf[..filled.kept];
-        for (key, z) in pts.iter().filter_map(|p| world(pose, p)) {
+        for &(key, z) in &placed {
             let e = lowest.entry(key).or_insert((f64::INFINITY, 0.0, 0));
             e.0 = e.0.min(z);
         }
-        for (key, z) in pts.iter().filter_map(|p| world(pose, p)) {
-            if let Some(e) = lowest.get_mut(&key)
-                && z <= e.0 + GROUND_BAND
-            {
+        for &(key, z) in &placed {
+            let e = lowest
+                .get_mut(&key)
+                .expect("every placed column has its lowest");
+            if z <= e.0 + GROUND_BAND {
                 e.1 += z;
                 e.2 += 1;
             }

@@ -270,8 +270,8 @@ fn draw_side_view(area: &Area, gt: &[Matrix4<f64>], est: &[Matrix4<f64>]) -> Dra
     let (h0, h1) = all().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
         (lo.min(p.1), hi.max(p.1))
     });
-    // At least 2 m of height span, 10 % padding: a flat drive is drawable and its drift of
-    // a few decimetres stays readable.
+    // A floor on the height span and a margin around it: a flat drive is still drawable,
+    // and a drift of decimetres stays readable against it.
     let (hc, hh) = (0.5 * (h0 + h1), (0.5 * (h1 - h0)).max(1.0) * 1.1);
     let mut chart = ChartBuilder::on(&area)
         .margin(MARGIN)

@@ -237,56 +237,53 @@ impl Deskewer {
             .map(|t| &t[..n]);
         let c = &self.cfg;
         let chosen = PointTimes::choose(c.mode, times, n, c.spin, c.period as f32);
-        // Corrected points are read from the stage's buffer from here on.
-        let corrected = self.intrinsics.map(|c| {
-            c.apply_all(&sweep.points[..n], &mut self.out[..n]);
-        });
-        let Some(times) = chosen else {
-            return DeskewedSweep {
-                points: if corrected.is_some() {
-                    &self.out[..n]
-                } else {
-                    sweep.points
-                },
-                times: None,
-                deskewed: Deskewed::No,
-            };
-        };
         // A velocity that moves no point by a millimetre (a sensor at rest, its measured
         // motion only noise) is not worth a pass over the sweep.
-        let Some(velocity) = velocity.filter(|v| self.reach(v) > NEGLIGIBLE) else {
-            let t = match times {
-                PointTimes::Given(t) => t,
-                PointTimes::Azimuth { spin, period } => {
-                    azimuth_times(spin, period, &sweep.points[..n], &mut self.times[..n]);
-                    &self.times[..n]
-                }
-            };
+        let velocity = velocity.filter(|v| self.reach(v) > NEGLIGIBLE);
+        if let (Some(times), Some(velocity)) = (chosen, velocity) {
+            // One pass: each point corrected by the intrinsics, then moved.
+            let (mut out, mut t) = (
+                std::mem::take(&mut self.out),
+                std::mem::take(&mut self.times),
+            );
+            self.apply_timed(
+                velocity,
+                times,
+                &sweep.points[..n],
+                &mut out[..n],
+                &mut t[..n],
+            );
+            (self.out, self.times) = (out, t);
             return DeskewedSweep {
-                points: if corrected.is_some() {
-                    &self.out[..n]
-                } else {
-                    &sweep.points[..n]
-                },
-                times: Some(t),
-                deskewed: Deskewed::No,
+                points: &self.out[..n],
+                times: Some(&self.times[..n]),
+                deskewed: Deskewed::Prior,
             };
+        }
+        // Not moved now; a timed sweep keeps its times for the second pass.
+        let times = chosen.map(|times| match times {
+            PointTimes::Given(t) => t,
+            PointTimes::Azimuth { spin, period } => {
+                azimuth_times(spin, period, &sweep.points[..n], &mut self.times[..n]);
+                &self.times[..n]
+            }
+        });
+        let points = match self.intrinsics {
+            Some(c) => {
+                self.out[..n]
+                    .par_chunks_mut(CHUNK)
+                    .zip(sweep.points[..n].par_chunks(CHUNK))
+                    .for_each(|(o, r)| c.apply_all(r, o));
+                &self.out[..n]
+            }
+            // Untimed: the whole sweep as given (the caller counts what is beyond).
+            None if times.is_none() => sweep.points,
+            None => &sweep.points[..n],
         };
-        let (mut out, mut t) = (
-            std::mem::take(&mut self.out),
-            std::mem::take(&mut self.times),
-        );
-        let raw = if corrected.is_some() {
-            None // in place: the corrected points are already in `out`
-        } else {
-            Some(&sweep.points[..n])
-        };
-        self.apply_timed(velocity, times, raw, &mut out[..n], &mut t[..n]);
-        (self.out, self.times) = (out, t);
         DeskewedSweep {
-            points: &self.out[..n],
-            times: Some(&self.times[..n]),
-            deskewed: Deskewed::Prior,
+            points,
+            times,
+            deskewed: Deskewed::No,
         }
     }
 
@@ -356,42 +353,40 @@ impl Deskewer {
         if t.len() < raw.len() {
             t.resize(raw.len(), 0.0); // only for a caller's sweep above `max_points`
         }
-        self.apply_timed(velocity, times, Some(raw), out, &mut t[..raw.len()]);
+        self.apply_timed(velocity, times, raw, out, &mut t[..raw.len()]);
         self.times = t;
     }
 
-    /// [`apply`](Self::apply), writing each point's time to `tout`; `raw` `None` moves the
-    /// points of `out` in place.
+    /// [`apply`](Self::apply), writing each point's time to `tout`. Each point is corrected
+    /// by the sensor's intrinsics (when it has any) before it is moved.
     fn apply_timed(
         &mut self,
         velocity: &Twist,
         times: PointTimes,
-        raw: Option<&[RawPoint]>,
+        raw: &[RawPoint],
         out: &mut [RawPoint],
         tout: &mut [f32],
     ) {
-        if let Some(raw) = raw {
-            assert_eq!(
-                raw.len(),
-                out.len(),
-                "deskew needs an output point per input"
-            );
-        }
+        assert_eq!(
+            raw.len(),
+            out.len(),
+            "deskew needs an output point per input"
+        );
         self.sample(velocity, times.span());
         let this = &*self;
         out.par_chunks_mut(CHUNK)
             .zip(tout.par_chunks_mut(CHUNK))
+            .zip(raw.par_chunks(CHUNK))
             .enumerate()
-            .for_each(|(c, (o, to))| {
-                if let Some(raw) = raw {
-                    o.copy_from_slice(&raw[c * CHUNK..c * CHUNK + o.len()]);
-                }
+            .for_each(|(c, ((o, to), r))| {
                 match times {
-                    PointTimes::Given(t) => to.copy_from_slice(&t[c * CHUNK..c * CHUNK + o.len()]),
-                    PointTimes::Azimuth { spin, period } => azimuth_times(spin, period, o, to),
+                    PointTimes::Given(t) => to.copy_from_slice(&t[c * CHUNK..c * CHUNK + r.len()]),
+                    // The correction keeps the azimuth: the raw point's time is the same.
+                    PointTimes::Azimuth { spin, period } => azimuth_times(spin, period, r, to),
                 }
-                for (o, &t) in o.iter_mut().zip(to.iter()) {
-                    *o = this.moved(o, t);
+                for ((o, p), &t) in o.iter_mut().zip(r).zip(to.iter()) {
+                    let p = this.intrinsics.map_or(*p, |c| c.apply(p));
+                    *o = this.moved(&p, t);
                 }
             });
     }

@@ -107,3 +107,23 @@ pub fn python() -> Option<PathBuf> {
 pub fn python_publisher() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python/houghlo_publisher.py")
 }
+
+/// Every regular file under `dir` (its path relative to `dir`) with its bytes, sorted: a
+/// snapshot of a written or an untouched tree to compare.
+pub fn files_under(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(dir).unwrap().display().to_string();
+                out.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}

@@ -4,7 +4,7 @@
 //! `.partial` file beside it and renamed on success).
 #![cfg(feature = "cli")]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use crate::common::{self, failed, houghlo, ok};
 
@@ -19,23 +19,9 @@ fn kitti_root(root: &Path, frames: usize) {
     ]));
 }
 
-/// Every regular file under `dir` with its bytes, sorted: a snapshot to compare after a
-/// refused run.
-fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).unwrap() {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push((p.clone(), std::fs::read(&p).unwrap()));
-            }
-        }
-    }
-    out.sort();
-    out
+/// Every file under `dir` with its bytes: a snapshot to compare after a refused run.
+fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    common::files_under(dir)
 }
 
 fn poses_text(n: usize) -> String {
