@@ -442,12 +442,15 @@ fn sim_config_errors_name_file_and_key_and_sensor_files_load() {
         SimConfig::default(),
         "hdl64e.toml must equal the defaults"
     );
-    // The real KITTI unit: the ideal HDL-64E plus its beam error, nothing else.
+    // The real KITTI unit: the ideal HDL-64E plus its errors, nothing else.
     let kitti = SimConfig::from_file(&dir.join("hdl64e-kitti.toml"), None).unwrap();
     assert_eq!(kitti.sensor.elevation_error_deg, 0.18);
+    assert!(kitti.sensor.has_errors() && kitti.sensor.mixed_pixels > 0.0);
     let mut ideal = kitti.clone();
-    ideal.sensor.elevation_error_deg = 0.0;
+    ideal.sensor = ideal.sensor.without_errors();
+    assert!(!ideal.sensor.has_errors());
     ideal.sensor.name = "hdl64e".into();
+    ideal.sensor.unit_seed = 0;
     assert_eq!(ideal, SimConfig::default());
     for (name, beams) in [
         ("hdl32e.toml", 32),
@@ -860,4 +863,167 @@ fn degenerate_in_memory_poses_are_refused() {
         Err(e) => panic!("expected an input error, got {e}"),
         Ok(_) => panic!("accepted"),
     }
+}
+
+/// One compensated sweep of the urban preset, seed 0, with `sensor` changed by `edit`.
+fn sweep_with(edit: impl Fn(&mut houghlo::sim::SensorConfig)) -> Vec<[f32; 4]> {
+    let mut spec = short(ScenePreset::Urban, 1);
+    edit(&mut spec.config.sensor);
+    Simulator::new(&spec).unwrap().sweep(0).points
+}
+
+fn range(p: &[f32; 4]) -> f64 {
+    (p[0] as f64).hypot(p[1] as f64).hypot(p[2] as f64)
+}
+
+#[test]
+fn per_beam_range_and_azimuth_errors_move_each_beam_rigidly() {
+    // The same seed draws the same noise and dropout, so the points pair up one to one.
+    let ideal = sweep_with(|_| {});
+    let biased = sweep_with(|s| s.beam_range_bias_sigma = 0.05);
+    let turned = sweep_with(|s| s.beam_azimuth_sigma_deg = 0.2);
+    assert_eq!(ideal.len(), biased.len());
+    assert_eq!(ideal.len(), turned.len());
+    // Range: every point moves along its ray by its beam's offset: few distinct offsets
+    // (one per beam), spread like the sigma.
+    let mut offsets: Vec<i64> = Vec::new();
+    for (p, q) in ideal.iter().zip(&biased) {
+        let (rp, rq) = (range(p), range(q));
+        let along =
+            (p[0] as f64 * q[0] as f64 + p[1] as f64 * q[1] as f64 + p[2] as f64 * q[2] as f64)
+                / (rp * rq);
+        assert!(along > 1.0 - 1e-9, "a range offset keeps the direction");
+        offsets.push(((rq - rp) * 1e4).round() as i64);
+    }
+    offsets.sort_unstable();
+    offsets.dedup_by(|a, b| (*a - *b).abs() <= 2);
+    assert!(
+        (8..=64).contains(&offsets.len()),
+        "{} offsets",
+        offsets.len()
+    );
+    let spread = offsets
+        .iter()
+        .map(|&o| (o as f64 * 1e-4).powi(2))
+        .sum::<f64>()
+        / offsets.len() as f64;
+    assert!(
+        (0.02..0.1).contains(&spread.sqrt()),
+        "rms offset {}",
+        spread.sqrt()
+    );
+    // Azimuth: range and height kept, each point turned about the vertical axis.
+    let mut turns = Vec::new();
+    for (p, q) in ideal.iter().zip(&turned) {
+        assert!((range(p) - range(q)).abs() < 1e-4 && (p[2] - q[2]).abs() < 1e-4);
+        let d = (q[1] as f64).atan2(q[0] as f64) - (p[1] as f64).atan2(p[0] as f64);
+        let d = (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+        turns.push(d.to_degrees());
+    }
+    let rms = (turns.iter().map(|d| d * d).sum::<f64>() / turns.len() as f64).sqrt();
+    assert!((0.05..0.6).contains(&rms), "rms turn {rms} deg");
+}
+
+#[test]
+fn mixed_pixels_fill_depth_edges_and_nothing_else() {
+    let ideal = sweep_with(|_| {});
+    let mixed = sweep_with(|s| s.mixed_pixels = 1.0);
+    // Surfaces seen: the ideal sweep's points. A mixed pixel lies on none of them, between
+    // the two surfaces of an edge: count the points far (> 0.25 m) from every ideal point.
+    let pts: Vec<[f32; 3]> = ideal.iter().map(|p| [p[0], p[1], p[2]]).collect();
+    let tree: ImmutableKdTree<f32, 3> = ImmutableKdTree::new_from_slice(&pts).unwrap();
+    let k = NonZero::new(1).unwrap();
+    let off_surface = |pts: &[[f32; 4]]| {
+        pts.iter()
+            .filter(|p| {
+                tree.query(&[p[0], p[1], p[2]])
+                    .nearest_n::<SquaredEuclidean<f32>>(k)
+                    .execute()[0]
+                    .distance
+                    > 0.25 * 0.25
+            })
+            .count()
+    };
+    let n = off_surface(&mixed);
+    assert!(n > 200, "{n} mixed pixels off every surface");
+    assert!(
+        n < mixed.len() / 10,
+        "{n} of {}: only edges mix",
+        mixed.len()
+    );
+    assert_eq!(off_surface(&ideal), 0);
+}
+
+#[test]
+fn ego_returns_come_from_the_box_and_move_with_the_sensor() {
+    let ego = houghlo::sim::EgoBox {
+        min: [-2.9, -0.95, -1.25],
+        max: [1.1, 0.95, -0.3],
+    };
+    let inside = |p: &[f32; 4]| {
+        (0..3).all(|k| p[k] as f64 >= ego.min[k] - 0.1 && p[k] as f64 <= ego.max[k] + 0.1)
+    };
+    let mut spec = short(ScenePreset::Urban, 3);
+    spec.config.sensor.min_range = 0.5;
+    let ideal: usize = Simulator::new(&spec)
+        .unwrap()
+        .iter()
+        .map(|s| s.points.iter().filter(|p| inside(p)).count())
+        .sum();
+    assert_eq!(ideal, 0, "no scene point lies inside the car");
+    spec.config.sensor.ego_box = Some(ego);
+    let mut sim = Simulator::new(&spec).unwrap();
+    let counts: Vec<usize> = sim
+        .iter()
+        .map(|s| s.points.iter().filter(|p| inside(p)).count())
+        .collect();
+    // The same rays meet the body in every sweep, wherever the car is.
+    assert!(counts[0] > 1000, "{counts:?}");
+    for c in &counts {
+        assert!(
+            (*c as f64 - counts[0] as f64).abs() < 0.05 * counts[0] as f64,
+            "{counts:?}"
+        );
+    }
+    // A box around the sensor is refused.
+    let mut bad = SimConfig::default();
+    bad.sensor.ego_box = Some(houghlo::sim::EgoBox {
+        min: [-1.0; 3],
+        max: [1.0; 3],
+    });
+    let err = bad.validate(Path::new("s.toml")).unwrap_err().to_string();
+    assert!(err.contains("sensor.ego_box"), "{err}");
+}
+
+#[test]
+fn cli_sensor_errors_none_is_the_ideal_unit() {
+    let kitti_unit =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/sensors/hdl64e-kitti.toml");
+    let run = |dir: &Path, extra: &[&std::ffi::OsStr]| -> serde_json::Value {
+        let out = std::process::Command::new(common::houghlo_bin())
+            .args(["simulate", "--frames", "2", "--json"])
+            .args(extra)
+            .arg("--out")
+            .arg(dir)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let (ideal, real, stripped) = (
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+        tempfile::tempdir().unwrap(),
+    );
+    let cfg = ["--config".as_ref(), kitti_unit.as_os_str()];
+    assert_eq!(run(ideal.path(), &[])["sensor_errors"], false);
+    assert_eq!(run(real.path(), &cfg)["sensor_errors"], true);
+    let none = [cfg[0], cfg[1], "--sensor-errors".as_ref(), "none".as_ref()];
+    assert_eq!(run(stripped.path(), &none)["sensor_errors"], false);
+    assert!(files_of(stripped.path()) == files_of(ideal.path()));
+    assert!(files_of(real.path()) != files_of(ideal.path()));
 }

@@ -22,6 +22,18 @@ pub enum Layout {
     Mcap,
 }
 
+/// Which of the sensor's modelled errors a simulated drive has.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum SensorErrors {
+    /// As the sensor config sets them (the built-in sensors are ideal;
+    /// configs/sensors/hdl64e-kitti.toml models the real KITTI unit).
+    #[default]
+    Config,
+    /// None: the config's sensor without its calibration errors, mixed pixels and ego
+    /// returns (range noise and dropout stay).
+    None,
+}
+
 #[derive(clap::Args)]
 pub struct Args {
     /// Dataset root: writes ROOT/sequences/SEQ/... and ROOT/poses/SEQ.txt (with --format
@@ -45,6 +57,10 @@ pub struct Args {
     /// Simulator config TOML ([sensor], [scene] overrides), e.g. configs/sensors/hdl32e.toml.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The sensor's calibration errors, mixed pixels and ego returns: as the config sets
+    /// them, or none.
+    #[arg(long, value_enum, value_name = "WHICH", default_value_t = SensorErrors::Config)]
+    sensor_errors: SensorErrors,
     /// Seed of the scene and the sweep noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -88,6 +104,10 @@ fn report(
     o.insert(
         "scene".into(),
         serde_json::to_value(sim.config().scene.preset)?,
+    );
+    o.insert(
+        "sensor_errors".into(),
+        sim.config().sensor.has_errors().into(),
     );
     o.insert("frames".into(), frames.into());
     o.insert("points_per_sweep".into(), (points as f64 / n).into());
@@ -139,10 +159,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             }
         }
     }
-    let config = match &a.config {
+    let mut config = match &a.config {
         Some(p) => SimConfig::from_file(p, a.scene)?,
         None => SimConfig::preset(a.scene.unwrap_or(ScenePreset::Urban)),
     };
+    if a.sensor_errors == SensorErrors::None {
+        config.sensor = config.sensor.without_errors();
+    }
     let trajectory = match &a.trajectory {
         Some(path) => TrajectorySource::KittiFile {
             path: path.clone(),

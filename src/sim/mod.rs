@@ -42,7 +42,8 @@ use crate::io::kitti;
 pub use route::TrajectorySource;
 pub use scene::{FamilyCounts, SceneDensity};
 pub use scene::{SceneParams, ScenePreset};
-pub use sensor::SensorConfig;
+use sensor::MIXED_PIXEL_STEP;
+pub use sensor::{EgoBox, SensorConfig};
 pub use shapes::{Material, Prim};
 pub use source::SimSource;
 #[cfg(feature = "mcap")]
@@ -370,28 +371,39 @@ impl Simulator {
         );
         let mut gauss = Gauss::default();
         let (min_r, max_r) = (s.min_range as f32, s.max_range as f32);
-        for (p, &t) in r.depth.iter().enumerate() {
+        let mixed = s.mixed_pixels as f32;
+        for (p, &hit) in r.depth.iter().enumerate() {
+            // The car's body occludes the scene behind it and moves with the sensor.
+            let (t, m) = match r.img.ego.get(p) {
+                Some(&e) if e < hit => (e, Material::CarPaint),
+                _ => (hit, Material::from_u8(r.mat[p])),
+            };
             if !(t >= min_r && t <= max_r) {
                 continue;
             }
-            let m = Material::from_u8(r.mat[p]);
             let u: f32 = rng.random();
             if u < s.dropout as f32 + m.dropout() {
                 continue;
             }
+            let mut t = t;
+            if mixed > 0.0 {
+                // A footprint across a depth edge returns a blend of both surfaces.
+                let next = r.depth[p - p % cols + (p + 1) % cols];
+                if next.is_finite() && (next - t).abs() > MIXED_PIXEL_STEP {
+                    let (u, v): (f32, f32) = (rng.random(), rng.random());
+                    if u < mixed {
+                        t += v * (next - t);
+                    }
+                }
+            }
             let sigma = s.range_noise as f32 + m.extra_noise();
             let tn = t + sigma * gauss.next(&mut rng);
-            let d = r.img.dirs[p];
             // Lambertian falloff with incidence (weak on retroreflective paint), a little
             // range falloff, some noise.
             let k = m.incidence_weight();
             let refl = m.albedo() * ((1.0 - k) + k * r.cos[p]) * (1.0 - 0.2 * t / max_r)
                 + s.reflectance_noise as f32 * gauss.next(&mut rng);
-            let point = [d[0] * tn, d[1] * tn, d[2] * tn, refl.clamp(0.0, 1.0)];
-            out.push(match &r.img.reported[p / cols] {
-                Some(error) => error.apply(&point),
-                None => point,
-            });
+            out.push(r.img.reported[p / cols].report(r.img.dirs[p], tn, refl.clamp(0.0, 1.0)));
             if self.motion_distortion {
                 self.times.push(self.column_times[p % cols] as f32);
             }

@@ -57,8 +57,55 @@ pub struct SensorConfig {
     /// Per-beam calibration error on top of it: Gaussian, this sigma (deg), one draw per
     /// beam from `unit_seed` (one physical unit). 0: none.
     pub beam_elevation_sigma_deg: f64,
+    /// Per-beam azimuth calibration error: Gaussian, this sigma (deg), one draw per beam
+    /// from `unit_seed`. A beam that reads `e` off reports each return turned by `e` about
+    /// the sensor's vertical axis. 0: none.
+    pub beam_azimuth_sigma_deg: f64,
+    /// Per-beam range offset: Gaussian, this sigma (m), one draw per beam from `unit_seed`
+    /// (the residual of the factory's per-laser distance correction). 0: none.
+    pub beam_range_bias_sigma: f64,
+    /// Probability that a return at a depth edge is a mixed pixel: the footprint covers the
+    /// near and the far surface and the reported range lies anywhere between them. An edge
+    /// is a range step of more than [`MIXED_PIXEL_STEP`] to the next column. 0: none.
+    pub mixed_pixels: f64,
+    /// The car's own body as the sensor sees it: rays that meet this box (sensor frame)
+    /// return from it, before the scene, and move with the sensor. Absent: no ego returns.
+    pub ego_box: Option<EgoBox>,
     /// Seed of the per-beam errors: the same seed is the same sensor unit.
     pub unit_seed: u64,
+}
+
+/// A range step (m) between neighbouring columns above which the beam's footprint can
+/// straddle two surfaces (`sensor.mixed_pixels`).
+pub const MIXED_PIXEL_STEP: f32 = 0.3;
+
+/// An axis-aligned box in the sensor frame (x forward, y left, z up), metres.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EgoBox {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+impl EgoBox {
+    /// Distance along the unit ray `d` from the sensor origin to where it enters the box;
+    /// `None` when the ray misses it. The sensor sits outside (above) the body, so the
+    /// entry is the surface it sees.
+    fn entry(&self, d: [f64; 3]) -> Option<f64> {
+        let (mut lo, mut hi) = (0.0f64, f64::INFINITY);
+        for ((&d, &min), &max) in d.iter().zip(&self.min).zip(&self.max) {
+            if d.abs() < 1e-12 {
+                if min > 0.0 || max < 0.0 {
+                    return None;
+                }
+            } else {
+                let (t0, t1) = (min / d, max / d);
+                lo = lo.max(t0.min(t1));
+                hi = hi.min(t0.max(t1));
+            }
+        }
+        (lo <= hi && lo > 0.0).then_some(lo)
+    }
 }
 
 impl Default for SensorConfig {
@@ -88,6 +135,10 @@ impl Default for SensorConfig {
             period: 0.1,
             elevation_error_deg: 0.0,
             beam_elevation_sigma_deg: 0.0,
+            beam_azimuth_sigma_deg: 0.0,
+            beam_range_bias_sigma: 0.0,
+            mixed_pixels: 0.0,
+            ego_box: None,
             unit_seed: 0,
         }
     }
@@ -143,7 +194,51 @@ impl SensorConfig {
             0.0,
             1.0,
         )?;
+        v.range(
+            "sensor.beam_azimuth_sigma_deg",
+            self.beam_azimuth_sigma_deg,
+            0.0,
+            1.0,
+        )?;
+        v.range(
+            "sensor.beam_range_bias_sigma",
+            self.beam_range_bias_sigma,
+            0.0,
+            0.5,
+        )?;
+        v.range("sensor.mixed_pixels", self.mixed_pixels, 0.0, 1.0)?;
+        if let Some(b) = &self.ego_box {
+            for k in 0..3 {
+                v.check(
+                    "sensor.ego_box",
+                    b.min[k].is_finite() && b.max[k].is_finite() && b.min[k] < b.max[k],
+                    "needs finite min < max on every axis",
+                )?;
+            }
+            v.check(
+                "sensor.ego_box",
+                !(0..3).all(|k| b.min[k] <= 0.0 && b.max[k] >= 0.0),
+                "must not contain the sensor (the origin)",
+            )?;
+        }
         Ok(())
+    }
+
+    /// The same sensor without its calibration errors, mixed pixels and ego returns (range
+    /// noise, dropout and reflectance noise stay): the ideal unit, `--sensor-errors none`.
+    pub fn without_errors(mut self) -> SensorConfig {
+        self.elevation_error_deg = 0.0;
+        self.beam_elevation_sigma_deg = 0.0;
+        self.beam_azimuth_sigma_deg = 0.0;
+        self.beam_range_bias_sigma = 0.0;
+        self.mixed_pixels = 0.0;
+        self.ego_box = None;
+        self
+    }
+
+    /// Whether any error of [`SensorConfig::without_errors`] is set.
+    pub fn has_errors(&self) -> bool {
+        *self != self.clone().without_errors()
     }
 
     /// All beam elevations (deg), top to bottom.
@@ -186,8 +281,43 @@ pub struct RangeImage {
     /// Unit direction per pixel `beam * cols + col`.
     pub dirs: Vec<[f32; 3]>,
     /// Per beam, what the sensor's calibration error does to a return before it is
-    /// reported (`None`: an exact beam).
-    pub reported: Vec<Option<ElevationCorrection>>,
+    /// reported.
+    pub reported: Vec<BeamError>,
+    /// Range (m) per pixel at which the ray meets the car's own body (`INFINITY`: it
+    /// does not); empty without `sensor.ego_box`.
+    pub ego: Vec<f32>,
+}
+
+/// One beam's calibration error, as it changes a measured return.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BeamError {
+    /// The elevation error (`None`: exact).
+    pub elevation: Option<ElevationCorrection>,
+    /// cos / sin of the azimuth error (`None`: exact).
+    pub azimuth: Option<[f32; 2]>,
+    /// Added to the measured range (m).
+    pub range_bias: f32,
+}
+
+impl BeamError {
+    /// Whether the beam reports returns exactly as measured.
+    pub fn is_exact(&self) -> bool {
+        *self == BeamError::default()
+    }
+
+    /// The reported point of a return measured at `range` along `dir` (reflectance kept).
+    #[inline]
+    pub fn report(&self, dir: [f32; 3], range: f32, refl: f32) -> [f32; 4] {
+        let t = range + self.range_bias;
+        let mut p = [dir[0] * t, dir[1] * t, dir[2] * t, refl];
+        if let Some(e) = &self.elevation {
+            p = e.apply(&p);
+        }
+        if let Some([c, s]) = self.azimuth {
+            p = [c * p[0] - s * p[1], s * p[0] + c * p[1], p[2], p[3]];
+        }
+        p
+    }
 }
 
 impl RangeImage {
@@ -199,6 +329,7 @@ impl RangeImage {
             elev: Vec::new(),
             dirs: Vec::new(),
             reported: Vec::new(),
+            ego: Vec::new(),
         }
     }
 
@@ -220,6 +351,11 @@ impl RangeImage {
         }
         let mut rng = Pcg64Mcg::seed_from_u64(cfg.unit_seed ^ 0x0B3A_4E11);
         let mut gauss = crate::sim::Gauss::default();
+        // Each error has its own stream, so adding one leaves the others' draws unchanged.
+        let mut az_rng = Pcg64Mcg::seed_from_u64(cfg.unit_seed ^ 0x0A21_7A5E);
+        let mut range_rng = Pcg64Mcg::seed_from_u64(cfg.unit_seed ^ 0x7A46_E0B1);
+        let (mut az_gauss, mut range_gauss) =
+            (crate::sim::Gauss::default(), crate::sim::Gauss::default());
         let reported = elev
             .iter()
             .map(|_| {
@@ -228,16 +364,41 @@ impl RangeImage {
                 } else {
                     0.0
                 };
-                // A beam that reads low by e is reported e below where it measured.
-                ElevationCorrection::new(-(cfg.elevation_error_deg + jitter))
+                let azimuth = (cfg.beam_azimuth_sigma_deg > 0.0).then(|| {
+                    let e = (cfg.beam_azimuth_sigma_deg * az_gauss.next(&mut az_rng) as f64)
+                        .to_radians();
+                    [e.cos() as f32, e.sin() as f32]
+                });
+                let range_bias = if cfg.beam_range_bias_sigma > 0.0 {
+                    cfg.beam_range_bias_sigma as f32 * range_gauss.next(&mut range_rng)
+                } else {
+                    0.0
+                };
+                BeamError {
+                    // A beam that reads low by e is reported e below where it measured.
+                    elevation: ElevationCorrection::new(-(cfg.elevation_error_deg + jitter)),
+                    azimuth,
+                    range_bias,
+                }
             })
             .collect();
+        let ego = match &cfg.ego_box {
+            Some(b) => dirs
+                .iter()
+                .map(|d| {
+                    b.entry(d.map(|v| v as f64))
+                        .map_or(f32::INFINITY, |t| t as f32)
+                })
+                .collect(),
+            None => Vec::new(),
+        };
         RangeImage {
             beams: elev.len(),
             cols,
             elev,
             dirs,
             reported,
+            ego,
         }
     }
 
