@@ -8,6 +8,7 @@ mod common;
 
 mod bench;
 mod deskew;
+mod docs_commands;
 mod eval;
 mod frontend;
 mod highway;
