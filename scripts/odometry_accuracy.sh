@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Long accuracy runs of the odometry (issue 5): simulated sweeps along the real KITTI
+# Long accuracy runs of the odometry: simulated sweeps along the real KITTI
 # ground-truth trajectories 00-07, at step 1 / 5 / 10 (dropped frames), plus the highway
 # preset. Each run is `houghlo demo --json`; one JSON line per run goes to
 # $OUT/accuracy.jsonl, with the sequence, step and preset added.

@@ -63,7 +63,7 @@ impl std::error::Error for TableFull {}
 /// Slots are stored as columns (keys, values, list positions): a probe reads only the keys,
 /// half the bytes of a whole slot, so the Hough table's keys stay in the L2 cache through
 /// the smoothing pass's misses, where whole slots would not (sizes and the measured
-/// vote-stage effect: BENCHMARKS.md, "Architecture (session 4)").
+/// vote-stage effect: BENCHMARKS.md, "Architecture").
 pub struct FixedTable {
     keys: Vec<u64>,
     vals: Vec<u32>,
