@@ -1516,9 +1516,9 @@ fn a_second_tracker_or_publisher_on_one_prefix_is_refused() {
     assert_eq!(c["segments"].as_u64(), Some(1), "{c}");
 }
 
-/// The README's allocation claim at the publisher's default rate (10 Hz), with the tracker
-/// slower than the sensor so that sweeps are skipped and the odometry sees gaps: after the
-/// warm-up, receive -> push -> release allocates nothing.
+/// The allocation claim of docs/ipc.md at the publisher's default rate (10 Hz), with the
+/// tracker slower than the sensor so that sweeps are skipped and the odometry sees gaps:
+/// after the warm-up, receive -> push -> release allocates nothing.
 #[test]
 fn default_rate_with_skipped_sweeps_allocates_nothing_after_warm_up() {
     let tmp = tempfile::tempdir().unwrap();

@@ -1,5 +1,7 @@
-//! The command lines of README.md and docs/*.md parse: every line of a ```sh block that
-//! runs `houghlo ...` or `cargo run --release -- ...` is given to the built binary with
+//! The command lines of README.md, BENCHMARKS.md and docs/*.md parse: every line of a ```sh
+//! block that runs `houghlo ...`, `cargo run --release -- ...` or the built binary
+//! (`target/release/houghlo ...`, `$B ...` where `B=target/release/houghlo`) is given to
+//! the built binary with
 //! `--help` appended. clap reads the subcommand, every flag and every value it checks at
 //! parse time (numbers, ranges, enum names) before it reaches `--help`, so a renamed or
 //! made-up flag, an unknown subcommand or a value out of range fails here; required flags
@@ -18,7 +20,7 @@ struct DocCommand {
 
 fn doc_pages() -> Vec<PathBuf> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let mut pages = vec![root.join("README.md")];
+    let mut pages = vec![root.join("README.md"), root.join("BENCHMARKS.md")];
     let mut docs: Vec<PathBuf> = std::fs::read_dir(root.join("docs"))
         .expect("docs/ is readable")
         .map(|e| e.expect("docs/ entry").path())
@@ -164,17 +166,20 @@ fn commands_of(file: &str, text: &str) -> Vec<DocCommand> {
             .skip_while(|w| w.contains('=') && !w.starts_with('-'))
             .collect::<Vec<_>>()
             .join(" ");
-        let rest = if let Some(r) = line.strip_prefix("houghlo ") {
-            r.to_string()
-        } else if let Some(r) = line.strip_prefix("cargo run --release -- ") {
-            r.to_string()
-        } else {
+        let Some(rest) = [
+            "houghlo ",
+            "cargo run --release -- ",
+            "target/release/houghlo ",
+            "$B ",
+        ]
+        .iter()
+        .find_map(|p| line.strip_prefix(p)) else {
             continue;
         };
         out.push(DocCommand {
             file: file.to_string(),
             line: start,
-            args: optional_groups(shell_words(command_part(&rest))),
+            args: optional_groups(shell_words(command_part(rest))),
         });
     }
     out
@@ -286,8 +291,9 @@ fn docs_command_extraction_reads_quotes_and_cuts_at_pipes() {
         ))),
         ["replay", "--mcap", "d.mcap", "--gt-topic", "/gt", "--json"]
     );
-    let page = "```toml\nhoughlo = 1\n```\n```sh\n# houghlo demo\nRUST_LOG=info houghlo bench --json\n```\n";
+    let page = "```toml\nhoughlo = 1\n```\n```sh\n# houghlo demo\nRUST_LOG=info houghlo bench --json\n$B recall --json\n```\n";
     let cmds = commands_of("t.md", page);
-    assert_eq!(cmds.len(), 1);
+    assert_eq!(cmds.len(), 2);
     assert_eq!(cmds[0].args, ["bench", "--json"]);
+    assert_eq!(cmds[1].args, ["recall", "--json"]);
 }

@@ -304,8 +304,8 @@ fn a_failed_eval_keeps_the_old_plot_and_makes_no_empty_one() {
     assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 10_000);
 }
 
-/// The README's synopsis on a first run: `--plot` inside the `--out` directory that does
-/// not exist yet.
+/// The replay synopsis of docs/inputs.md on a first run: `--plot` inside the `--out`
+/// directory that does not exist yet.
 #[test]
 fn replay_plots_into_the_out_dir_it_creates() {
     let tmp = tempfile::tempdir().unwrap();
