@@ -8,6 +8,7 @@
 //! and files are not checked (`--help` ends the parse first). A synopsis's optional
 //! groups (`[--json]`, `[--gt-topic T | --gt POSES]`) are checked as if given, the first
 //! of their alternatives.
+#![cfg(feature = "cli")]
 
 use std::path::{Path, PathBuf};
 
