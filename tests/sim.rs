@@ -11,7 +11,9 @@ use std::num::NonZero;
 use std::path::Path;
 
 use houghlo::kitti;
-use houghlo::sim::{Material, ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource};
+use houghlo::sim::{
+    Material, SceneParams, ScenePreset, SimConfig, SimSpec, Simulator, TrajectorySource,
+};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
 
@@ -1026,4 +1028,98 @@ fn cli_sensor_errors_none_is_the_ideal_unit() {
     assert_eq!(run(stripped.path(), &none)["sensor_errors"], false);
     assert!(files_of(stripped.path()) == files_of(ideal.path()));
     assert!(files_of(real.path()) != files_of(ideal.path()));
+}
+
+#[test]
+fn scene_variants_are_a_family_of_the_preset() {
+    let highway = ScenePreset::Highway.params();
+    let draws: Vec<_> = (0..24).map(|seed| highway.variant(seed)).collect();
+    // Deterministic per seed, different across seeds.
+    assert_eq!(highway.variant(7), highway.variant(7));
+    assert!(draws.windows(2).all(|w| w[0].0 != w[1].0));
+    for (p, draw) in &draws {
+        let mut v = houghlo::config::Validator::new(Path::new("variant"));
+        p.validate(&mut v).unwrap();
+        // The road stays: layout, corridor, traffic lanes and rails.
+        assert_eq!(p.preset, ScenePreset::Highway);
+        assert_eq!(p.kerb, highway.kerb);
+        assert_eq!(p.corridor_half_width, highway.corridor_half_width);
+        assert_eq!(p.traffic_lanes, highway.traffic_lanes);
+        assert!(p.rails.enabled);
+        assert!(
+            draw.off
+                .iter()
+                .all(|f| !draw.scaled.iter().any(|(g, _)| g == f))
+        );
+    }
+    // Every optional family is dropped by some seed and kept by another.
+    for family in [
+        "lane paint",
+        "delineators",
+        "signs",
+        "gantries",
+        "overpasses",
+        "trees",
+    ] {
+        let off = draws
+            .iter()
+            .filter(|(_, d)| d.off.contains(&family))
+            .count();
+        assert!(
+            off > 0 && off < draws.len(),
+            "{family}: off in {off} of {}",
+            draws.len()
+        );
+    }
+    // A variant without lane paint has none in its scene; one with paint has some.
+    let scene_of = |p: &SceneParams| {
+        let mut spec = short(ScenePreset::Highway, 1);
+        spec.config.scene = p.clone();
+        Simulator::new(&spec).unwrap().scene().density()
+    };
+    let (bare, _) = draws
+        .iter()
+        .find(|(_, d)| d.off.contains(&"lane paint"))
+        .unwrap();
+    let (painted, _) = draws
+        .iter()
+        .find(|(_, d)| {
+            !d.off
+                .iter()
+                .any(|f| f.contains("paint") || f.contains("dashed"))
+        })
+        .unwrap();
+    assert_eq!(scene_of(bare).paint_m_per_100m, 0.0);
+    assert!(scene_of(painted).paint_m_per_100m > 0.0);
+    // The tunnel and the sparse road have no optional families.
+    for preset in [ScenePreset::Tunnel, ScenePreset::Sparse] {
+        let (p, draw) = preset.params().variant(3);
+        assert_eq!(p, preset.params());
+        assert!(draw.off.is_empty() && draw.scaled.is_empty());
+    }
+}
+
+#[test]
+fn cli_variant_reports_what_it_drew() {
+    let run = |extra: &[&str]| -> serde_json::Value {
+        let out = std::process::Command::new(common::houghlo_bin())
+            .args([
+                "simulate", "--scene", "highway", "--bench", "--frames", "1", "--json",
+            ])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    assert!(run(&[])["variant"].is_null());
+    let v = run(&["--variant", "2"]);
+    assert_eq!(v["variant"]["seed"], 2);
+    let (_, draw) = ScenePreset::Highway.params().variant(2);
+    assert_eq!(v["variant"]["off"], serde_json::json!(draw.off));
+    assert_ne!(v["primitives"], run(&[])["primitives"]);
 }

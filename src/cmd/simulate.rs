@@ -64,6 +64,10 @@ pub struct Args {
     /// Seed of the scene and the sweep noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// A variant of the scene preset drawn from this seed: each object family kept or
+    /// switched off and its density scaled (the preset as it is without the flag).
+    #[arg(long, value_name = "SEED")]
+    variant: Option<u64>,
     /// KITTI ground-truth poses file (cam0) to drive; the built-in route when absent.
     #[arg(long)]
     trajectory: Option<PathBuf>,
@@ -130,6 +134,26 @@ fn report(
     Ok(serde_json::to_string(&serde_json::Value::Object(o))?)
 }
 
+/// The `--json` `variant` object: the seed and what it changed (`null` without
+/// `--variant`).
+fn variant_json(v: &Option<(u64, houghlo::sim::VariantDraw)>) -> anyhow::Result<serde_json::Value> {
+    Ok(match v {
+        Some((seed, draw)) => {
+            let mut o = serde_json::Map::new();
+            o.insert("seed".into(), (*seed).into());
+            o.insert("off".into(), serde_json::to_value(&draw.off)?);
+            let scaled: serde_json::Map<String, serde_json::Value> = draw
+                .scaled
+                .iter()
+                .map(|(k, f)| (k.to_string(), (*f).into()))
+                .collect();
+            o.insert("scaled".into(), scaled.into());
+            o.into()
+        }
+        None => serde_json::Value::Null,
+    })
+}
+
 pub fn run(a: Args) -> anyhow::Result<()> {
     anyhow::ensure!(
         a.pcd_data.is_none() || a.format == Layout::Pcd,
@@ -166,6 +190,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.sensor_errors == SensorErrors::None {
         config.sensor = config.sensor.without_errors();
     }
+    let variant = a.variant.map(|seed| {
+        let (scene, draw) = config.scene.variant(seed);
+        config.scene = scene;
+        (seed, draw)
+    });
     let trajectory = match &a.trajectory {
         Some(path) => TrajectorySource::KittiFile {
             path: path.clone(),
@@ -204,6 +233,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         if a.json.json {
             let mut extra = serde_json::Map::new();
             extra.insert("setup_s".into(), setup_s.into());
+            extra.insert("variant".into(), variant_json(&variant)?);
             println!("{}", report(&sim, sim.len(), points, above, s, extra)?);
             return Ok(());
         }
@@ -271,6 +301,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.json.json {
         let mut extra = serde_json::Map::new();
         extra.insert("out".into(), written.display().to_string().into());
+        extra.insert("variant".into(), variant_json(&variant)?);
         let r = report(
             &sim,
             stats.frames,

@@ -41,7 +41,7 @@ use crate::io::kitti;
 
 pub use route::TrajectorySource;
 pub use scene::{FamilyCounts, SceneDensity};
-pub use scene::{SceneParams, ScenePreset};
+pub use scene::{SceneParams, ScenePreset, VariantDraw};
 use sensor::MIXED_PIXEL_STEP;
 pub use sensor::{EgoBox, SensorConfig};
 pub use shapes::{Material, Prim};

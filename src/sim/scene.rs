@@ -586,6 +586,112 @@ impl ScenePreset {
     }
 }
 
+/// What a scene variant changed, family by family (`SceneParams::variant`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct VariantDraw {
+    /// Families switched off.
+    pub off: Vec<&'static str>,
+    /// Density / spacing factors of the families kept (1 = as in the preset).
+    pub scaled: Vec<(&'static str, f64)>,
+}
+
+impl SceneParams {
+    /// A variant of this scene drawn from `seed`: each object family of the preset is kept
+    /// or switched off and its density scaled, so that one preset becomes a family of
+    /// scenes an odometry was not tuned on (for the motorway: rails with dense or sparse
+    /// posts, no lane paint, no delineators, no gantries or overpasses, bare or wooded
+    /// verges). The tunnel and the sparse road have no optional families and stay as they
+    /// are; the road layout, the corridor and the traffic lanes never change.
+    pub fn variant(&self, seed: u64) -> (SceneParams, VariantDraw) {
+        let mut p = self.clone();
+        let mut draw = VariantDraw::default();
+        if matches!(self.preset, ScenePreset::Tunnel | ScenePreset::Sparse) {
+            return (p, draw);
+        }
+        let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x5CE7_E5EE_D000_0001);
+        // Off with probability `off`, else scaled by a factor in [lo, hi]: the factor
+        // multiplies a density, or divides a spacing.
+        fn pick(
+            rng: &mut Pcg64Mcg,
+            draw: &mut VariantDraw,
+            name: &'static str,
+            [off, lo, hi]: [f64; 3],
+        ) -> Option<f64> {
+            let u: f64 = rng.random();
+            let f = lo + (hi - lo) * rng.random::<f64>();
+            if u < off {
+                draw.off.push(name);
+                None
+            } else {
+                draw.scaled.push((name, f));
+                Some(f)
+            }
+        }
+        let spaced = |s: Span, f: Option<f64>| match f {
+            Some(f) if s[1] > 0.0 => [s[0] / f, s[1] / f],
+            _ => [0.0, 0.0],
+        };
+        let dense = |d: f64, f: Option<f64>| f.map_or(0.0, |f| (d * f).min(1.0));
+        if self.buildings.density > 0.0 {
+            let f = pick(&mut rng, &mut draw, "buildings", [0.2, 0.3, 1.3]);
+            p.buildings.density = dense(self.buildings.density, f);
+        }
+        if self.cars.density > 0.0 {
+            let f = pick(&mut rng, &mut draw, "cars", [0.2, 0.3, 1.5]);
+            p.cars.density = dense(self.cars.density, f);
+        }
+        if self.poles.spacing[1] > 0.0 {
+            let f = pick(&mut rng, &mut draw, "poles", [0.2, 0.5, 2.0]);
+            p.poles.spacing = spaced(self.poles.spacing, f);
+        }
+        if self.trees.spacing[1] > 0.0 {
+            let f = pick(&mut rng, &mut draw, "trees", [0.25, 0.3, 1.5]);
+            p.trees.spacing = spaced(self.trees.spacing, f);
+        }
+        if self.hedges.density > 0.0 {
+            let f = pick(&mut rng, &mut draw, "hedges", [0.3, 0.5, 1.5]);
+            p.hedges.density = dense(self.hedges.density, f);
+        }
+        if self.rails.enabled {
+            // Rails stay (a motorway has them); their posts range from dense to a rail
+            // almost without posts.
+            let f = 0.1 + 1.4 * rng.random::<f64>();
+            p.rails.post_spacing = (self.rails.post_spacing / f).clamp(0.5, 50.0);
+            draw.scaled.push(("rail posts", f));
+        }
+        if !self.markings.solid.is_empty() || !self.markings.dashed.is_empty() {
+            if rng.random::<f64>() < 0.35 {
+                p.markings = Markings::default();
+                draw.off.push("lane paint");
+            } else if rng.random::<f64>() < 0.4 {
+                p.markings.dashed.clear();
+                draw.off.push("dashed lines");
+            }
+        }
+        if self.delineators.spacing[1] > 0.0 {
+            let f = pick(&mut rng, &mut draw, "delineators", [0.4, 0.5, 2.0]);
+            p.delineators.spacing = spaced(self.delineators.spacing, f);
+        }
+        if self.signs.spacing[1] > 0.0 {
+            let f = pick(&mut rng, &mut draw, "signs", [0.3, 0.3, 2.0]);
+            p.signs.spacing = spaced(self.signs.spacing, f);
+        }
+        if self.gantries.spacing[1] > 0.0 {
+            let f = pick(&mut rng, &mut draw, "gantries", [0.5, 0.5, 2.0]);
+            p.gantries.spacing = spaced(self.gantries.spacing, f);
+        }
+        if self.overpasses.spacing[1] > 0.0 {
+            let f = pick(&mut rng, &mut draw, "overpasses", [0.5, 0.5, 2.0]);
+            p.overpasses.spacing = spaced(self.overpasses.spacing, f);
+        }
+        if self.bushes.spacing[1] > 0.0 {
+            let f = pick(&mut rng, &mut draw, "bushes", [0.3, 0.3, 1.5]);
+            p.bushes.spacing = spaced(self.bushes.spacing, f);
+        }
+        (p, draw)
+    }
+}
+
 impl SceneParams {
     pub fn validate(&self, v: &mut Validator) -> Result<()> {
         v.range(
