@@ -374,9 +374,9 @@ impl Simulator {
         let mixed = s.mixed_pixels as f32;
         for (p, &hit) in r.depth.iter().enumerate() {
             // The car's body occludes the scene behind it and moves with the sensor.
-            let (t, m) = match r.img.ego.get(p) {
-                Some(&e) if e < hit => (e, Material::CarPaint),
-                _ => (hit, Material::from_u8(r.mat[p])),
+            let (t, m, ego) = match r.img.ego.get(p) {
+                Some(&e) if e < hit => (e, Material::CarPaint, true),
+                _ => (hit, Material::from_u8(r.mat[p]), false),
             };
             if !(t >= min_r && t <= max_r) {
                 continue;
@@ -386,7 +386,7 @@ impl Simulator {
                 continue;
             }
             let mut t = t;
-            if mixed > 0.0 {
+            if mixed > 0.0 && !ego {
                 // A footprint across a depth edge returns a blend of both surfaces.
                 let next = r.depth[p - p % cols + (p + 1) % cols];
                 if next.is_finite() && (next - t).abs() > MIXED_PIXEL_STEP {

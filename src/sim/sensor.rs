@@ -300,11 +300,6 @@ pub struct BeamError {
 }
 
 impl BeamError {
-    /// Whether the beam reports returns exactly as measured.
-    pub fn is_exact(&self) -> bool {
-        *self == BeamError::default()
-    }
-
     /// The reported point of a return measured at `range` along `dir` (reflectance kept).
     #[inline]
     pub fn report(&self, dir: [f32; 3], range: f32, refl: f32) -> [f32; 4] {
