@@ -58,6 +58,7 @@ pub mod pipeline;
 pub mod plot;
 pub mod pool;
 pub mod registration;
+pub mod shutdown;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod sweep;

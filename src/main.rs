@@ -58,6 +58,16 @@ enum Command {
 fn main() -> std::process::ExitCode {
     let cli = parse();
     init_logging(cli.verbose);
+    // The commands that run until stopped end cleanly on the first SIGINT/SIGTERM (see
+    // `cmd::signals`); the others keep the default action (they end at once).
+    if matches!(
+        cli.command,
+        Command::Replay(_) | Command::Publish(_) | Command::Track(_) | Command::Poses(_)
+    ) && let Err(e) = cmd::signals::install()
+    {
+        eprintln!("error: {e:#}");
+        return std::process::ExitCode::FAILURE;
+    }
     let result = match cli.command {
         Command::Eval(a) => cmd::eval::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
@@ -73,7 +83,10 @@ fn main() -> std::process::ExitCode {
         Command::TrainRefine(a) => cmd::train_refine::run(a),
     };
     match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+        Ok(()) => {
+            cmd::signals::finish();
+            std::process::ExitCode::SUCCESS
+        }
         Err(e) => {
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE

@@ -32,6 +32,9 @@ pub struct Run {
     /// the odometry got an empty sweep, so its estimate is the prediction, and the run went
     /// on.
     pub rejected: Vec<bool>,
+    /// The run ended early on a stop request ([`crate::shutdown`]): `estimates` holds the
+    /// sweeps before it (at least the first).
+    pub interrupted: bool,
 }
 
 impl Run {
@@ -55,7 +58,8 @@ impl Run {
 /// estimate as it comes, with whether its sweep was rejected (to write it out, a progress
 /// bar); its error ends the run. A sweep that cannot be read is logged, pushed empty (the
 /// prediction is its pose) and flagged `rejected`: one bad file does not lose the rest;
-/// a source none of whose sweeps can be read is an error.
+/// a source none of whose sweeps can be read is an error. A stop request
+/// ([`crate::shutdown`]) ends the run after the sweep in flight (`Run::interrupted`).
 pub fn run(
     odo: &mut Odometry,
     src: &mut dyn SweepSource,
@@ -71,6 +75,7 @@ pub fn run(
     let (mut truncated, mut cleaned) = (0, 0);
     let mut rejected = Vec::with_capacity(n);
     let mut times = vec![0.0f32; buf.len()];
+    let mut interrupted = false;
     for i in 0..n {
         let read = src
             .fill(i, buf)
@@ -95,6 +100,12 @@ pub fn run(
         on_sweep(i, &est, bad)?;
         estimates.push(est);
         frames.push(src.frame_index(i));
+        // Checked after the sweep: a stop ends the run with the sweep in flight done and
+        // written, and with at least one estimate.
+        if i + 1 < n && crate::shutdown::requested() {
+            interrupted = true;
+            break;
+        }
     }
     if rejected.iter().all(|&r| r) {
         return Err(Error::Input(format!(
@@ -105,10 +116,11 @@ pub fn run(
     Ok(Run {
         estimates,
         frames,
-        gt_cam: (0..n).map(|i| src.gt_cam(i)).collect(),
+        gt_cam: (0..rejected.len()).map(|i| src.gt_cam(i)).collect(),
         tr: src.tr(),
         truncated,
         cleaned,
         rejected,
+        interrupted,
     })
 }

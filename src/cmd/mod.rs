@@ -11,6 +11,7 @@ pub mod publish;
 pub mod recall;
 pub mod register;
 pub mod replay;
+pub mod signals;
 pub mod simulate;
 pub mod track;
 pub mod train_refine;

@@ -103,7 +103,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     eprintln!("poses: ready: listening on `{from}`");
     let mut got = 0u64;
     let mut failure = None;
-    let on_wake = |id: WaitSetAttachmentId<ipc::Service>| {
+    let mut on_wake = |id: WaitSetAttachmentId<ipc::Service>| {
         if id.has_event_from(&guard) {
             let _ = listener.try_wait(|_| {});
             let mut written = Ok(());
@@ -142,7 +142,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         CallbackProgression::Continue
     };
-    let run = waitset.wait_and_process(on_wake);
+    let run = houghlo::ipc::wait_until_stopped(&waitset, &mut on_wake);
     if let Some((_, path)) = &out {
         eprintln!("poses: wrote {got} poses to {}", path.display());
     }

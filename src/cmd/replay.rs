@@ -93,7 +93,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         houghlo::plot::check_writable(p)?;
     }
+    let total = src.len();
     let run = offline::run(&cfg, src.as_mut(), a.seed_motion.seed_motion, &files)?;
+    if run.interrupted {
+        eprintln!(
+            "replay: stopped after {} of {total} sweeps; the outputs hold those",
+            run.estimates.len()
+        );
+    }
     let written = offline::write(&run, &files)?;
     if let Some(p) = &a.plot {
         offline::plot(p, &run, &written, &format!("houghlo replay {stem}"))?;

@@ -20,6 +20,8 @@
 
 use std::time::{Duration, Instant};
 
+use iceoryx2::port::listener::ListenerWaitError;
+
 use super::channel::Endpoints;
 use super::ipc_err;
 use super::messages::*;
@@ -166,7 +168,8 @@ pub fn publish(
             service: ep.names.sweeps.clone(),
         });
         while !ep.tracker_ready() {
-            if ep.node.wait(Duration::from_millis(10)).is_err() {
+            std::thread::sleep(Duration::from_millis(10));
+            if stop_requested(ep) {
                 report.interrupted = true;
                 return Ok(report);
             }
@@ -288,7 +291,7 @@ pub fn publish(
                         }
                         r
                     }
-                    _ => ep.node.wait(Duration::ZERO).is_err(),
+                    _ => stop_requested(ep),
                 },
             };
             if interrupted {
@@ -324,6 +327,23 @@ pub fn publish(
         poses.wait_until(ep, deadline, Some(last), start_wall, &mut report);
     }
     Ok(report)
+}
+
+/// Whether the run should end: a stop request ([`crate::shutdown`]), or iceoryx2's own
+/// SIGINT/SIGTERM flag where its handler saw the signal (then recorded as a request, since
+/// reading iceoryx2's flag clears it).
+fn stop_requested(ep: &Endpoints) -> bool {
+    if crate::shutdown::requested() {
+        return true;
+    }
+    let iceoryx_saw_it = matches!(
+        ep.node.wait(Duration::ZERO),
+        Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+    );
+    if iceoryx_saw_it {
+        crate::shutdown::request();
+    }
+    iceoryx_saw_it
 }
 
 /// The publisher's view of the pose stream (for rate-0 pacing and latency).
@@ -390,12 +410,18 @@ impl PoseTap {
             if seq.is_some() && ep.sweep_subscribers() == 0 {
                 return false;
             }
-            // Wake at the latest every 100 ms to notice signals and a vanished tracker.
-            let step = (deadline - now).min(Duration::from_millis(100));
-            if self.listener.timed_wait(|_| {}, step).is_err() {
-                return true;
+            // Wake at the latest every `shutdown::POLL` to notice a stop request and a
+            // vanished tracker. A wait interrupted by a signal (SIGCONT included) is only an
+            // early wake: the request, not the interruption, ends the run.
+            let step = (deadline - now).min(crate::shutdown::POLL);
+            match self.listener.timed_wait(|_| {}, step) {
+                Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => {
+                    tracing::warn!("pose listener: {e:?}");
+                    return true;
+                }
             }
-            if ep.node.wait(Duration::ZERO).is_err() {
+            if stop_requested(ep) {
                 return true;
             }
         }

@@ -31,3 +31,25 @@ pub use messages::{PoseMsg, Reject, SweepHeader, validate_sweep};
 pub(crate) fn ipc_err(what: impl std::fmt::Display, e: impl std::fmt::Debug) -> crate::Error {
     crate::Error::Ipc(format!("{what}: {e:?}"))
 }
+
+/// Runs `waitset` until its callback stops it or a stop is requested: every wait is bounded
+/// by [`crate::shutdown::POLL`] and the request checked after it. iceoryx2's own
+/// termination signal ends it too (it is then recorded as a request); an interrupted wait
+/// (any signal caught on this thread, SIGCONT included) only goes round again.
+pub fn wait_until_stopped(
+    waitset: &iceoryx2::waitset::WaitSet<iceoryx2::prelude::ipc::Service>,
+    on_wake: &mut dyn FnMut(
+        iceoryx2::waitset::WaitSetAttachmentId<iceoryx2::prelude::ipc::Service>,
+    ) -> iceoryx2::prelude::CallbackProgression,
+) -> crate::Result<()> {
+    use iceoryx2::waitset::WaitSetRunResult;
+    while !crate::shutdown::requested() {
+        match waitset.wait_and_process_once_with_timeout(&mut *on_wake, crate::shutdown::POLL) {
+            Ok(WaitSetRunResult::StopRequest) => break,
+            Ok(WaitSetRunResult::TerminationRequest) => crate::shutdown::request(),
+            Ok(_) => {}
+            Err(e) => return Err(ipc_err("waitset", e)),
+        }
+    }
+    Ok(())
+}

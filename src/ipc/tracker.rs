@@ -379,7 +379,10 @@ impl Tracker {
         }
     }
 
-    /// Serves sweeps on `ep` until `opts.count` poses were published or SIGINT/SIGTERM.
+    /// Serves sweeps on `ep` until `opts.count` poses were published or a stop is requested
+    /// ([`crate::shutdown`]; also iceoryx2's SIGINT/SIGTERM flag, where its handler sees the
+    /// signal): within [`crate::shutdown::POLL`] of the request, or after the sweep in
+    /// flight.
     /// `poses` gets every pose before it is published (e.g. [`Trajectory::push`], so a
     /// pose any listener saw is on disk); its error ends the run, that pose unpublished.
     /// It runs on the service thread: an allocating `poses` shows in `allocs_publish`.
@@ -510,19 +513,21 @@ impl Tracker {
                         c.allocs_publish = c.allocs_publish.map(|t| t + a2.since(&a1).allocs);
                         c.sweeps_allocating += (ours > 0) as u64;
                     }
-                    if opts.count.is_some_and(|n| self.counts.poses >= n) {
+                    // A stop request ends the loop after the sweep in flight was answered.
+                    if opts.count.is_some_and(|n| self.counts.poses >= n)
+                        || crate::shutdown::requested()
+                    {
                         return CallbackProgression::Stop;
                     }
                 }
             }
             CallbackProgression::Continue
         };
-        let run = waitset.wait_and_process(&mut on_wake);
+        let run = super::wait_until_stopped(&waitset, &mut on_wake);
         if let Some(e) = failure {
             return Err(e);
         }
-        run.map_err(|e| ipc_err("waitset", e))?;
-        Ok(())
+        run
     }
 }
 
