@@ -20,3 +20,4 @@ mod outputs;
 mod pcd;
 mod registration;
 mod sensors;
+mod signals;
