@@ -84,6 +84,104 @@ pub fn plain_name<'a>(what: &str, name: &'a str) -> Result<&'a str> {
     Ok(name)
 }
 
+/// The numbers of a file name in order, each a run of digits, or two joined by a `.`
+/// (`1318.05`, a `<sec>.<nsec>` stamp) as (integer part, fraction digits without trailing
+/// zeros), so they compare as the decimal numbers do; with the name's text around them
+/// (each number replaced by `#`). `None` when the name has no digit or a number longer
+/// than a `u128` (not a frame number or a stamp).
+pub fn name_numbers(stem: &str) -> Option<(Vec<(u128, String)>, String)> {
+    let b = stem.as_bytes();
+    let (mut nums, mut text) = (Vec::new(), String::new());
+    let mut i = 0;
+    let digits = |from: usize| from + b[from..].iter().take_while(|c| c.is_ascii_digit()).count();
+    while i < b.len() {
+        if !b[i].is_ascii_digit() {
+            // Multi-byte characters are copied whole: only ASCII digits split the name.
+            let next = stem[i..].chars().next().map_or(1, char::len_utf8);
+            text.push_str(&stem[i..i + next]);
+            i += next;
+            continue;
+        }
+        let end = digits(i);
+        let (int, frac, next) =
+            if end + 1 < b.len() && b[end] == b'.' && b[end + 1].is_ascii_digit() {
+                let fend = digits(end + 1);
+                (&stem[i..end], &stem[end + 1..fend], fend)
+            } else {
+                (&stem[i..end], "", end)
+            };
+        let int = int.trim_start_matches('0');
+        let int = if int.is_empty() { 0 } else { int.parse().ok()? };
+        nums.push((int, frac.trim_end_matches('0').to_string()));
+        text.push('#');
+        i = next;
+    }
+    (!nums.is_empty()).then_some((nums, text))
+}
+
+/// The files of `dir` with extension `ext` (any case), ordered by the numbers in their
+/// names (every number, in order, compared as numbers: `9` before `10`, `run1_5` before
+/// `run2_1`; see [`name_numbers`]). `kind` names them in errors ("PCD sweeps"). Refused,
+/// naming the files: a name without a number; two names with the same numbers (`1.pcd`
+/// and `01.pcd`); names that differ in more than their numbers (`a_1.pcd`, `b_2.pcd`),
+/// since then which comes first is a guess.
+pub fn numbered_files(dir: &Path, ext: &str, kind: &str) -> Result<Vec<std::path::PathBuf>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut files = Vec::new();
+    for entry in rd {
+        let p = entry.map_err(|e| Error::io(dir, e))?.path();
+        if !p.extension().is_some_and(|e| e.eq_ignore_ascii_case(ext)) {
+            continue;
+        }
+        let stem = p
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let Some((nums, text)) = name_numbers(&stem) else {
+            return Err(Error::format(
+                &p,
+                None,
+                format!(
+                    "no number in the file name ({kind} are ordered by the numbers in their names)"
+                ),
+            ));
+        };
+        files.push((nums, text, p));
+    }
+    if files.is_empty() {
+        return Err(Error::format(
+            dir,
+            None,
+            format!("no .{ext} {kind} in this directory"),
+        ));
+    }
+    files.sort();
+    for w in files.windows(2) {
+        if w[0].0 == w[1].0 {
+            return Err(Error::format(
+                &w[1].2,
+                None,
+                format!(
+                    "same number in its name as {} (the order of the {kind} is ambiguous)",
+                    w[0].2.display()
+                ),
+            ));
+        }
+    }
+    if let Some(other) = files.iter().find(|f| f.1 != files[0].1) {
+        return Err(Error::format(
+            &other.2,
+            None,
+            format!(
+                "differs from {} in more than the numbers of its name (the order of the \
+                 {kind} is ambiguous)",
+                files[0].2.display()
+            ),
+        ));
+    }
+    Ok(files.into_iter().map(|(_, _, p)| p).collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

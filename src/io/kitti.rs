@@ -398,22 +398,8 @@ impl Dataset {
         let seq = crate::io::files::plain_name("sequence", seq)?;
         let seq_dir = root.join("sequences").join(seq);
         let velo = seq_dir.join("velodyne");
-        let rd = std::fs::read_dir(&velo).map_err(|e| Error::io(&velo, e))?;
-        let mut scans = Vec::new();
-        for entry in rd {
-            let p = entry.map_err(|e| Error::io(&velo, e))?.path();
-            if p.extension().is_some_and(|e| e == "bin") {
-                scans.push(p);
-            }
-        }
-        scans.sort();
-        if scans.is_empty() {
-            return Err(Error::format(
-                &velo,
-                None,
-                "no .bin sweeps in this directory",
-            ));
-        }
+        // By the number in each name, not its text: `9.bin` before `10.bin`.
+        let scans = crate::io::files::numbered_files(&velo, "bin", "sweeps")?;
         let tr = read_calib_tr(&seq_dir.join("calib.txt"))?;
         let times_path = seq_dir.join("times.txt");
         let times = if times_path.exists() {

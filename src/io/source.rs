@@ -275,49 +275,14 @@ impl PcdSource {
     }
 }
 
-/// The `.pcd` files of `dir` ordered by the number in their names (see [`name_number`]);
-/// a name without one, or two files with the same, is an error naming them.
+/// The `.pcd` files of `dir` ordered by the numbers in their names
+/// ([`crate::files::numbered_files`]).
 fn numbered_pcd_files(dir: &Path) -> Result<Vec<PathBuf>> {
-    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    let mut files = Vec::new();
-    for entry in rd {
-        let p = entry.map_err(|e| Error::io(dir, e))?.path();
-        if !p.extension().is_some_and(|e| e.eq_ignore_ascii_case("pcd")) {
-            continue;
-        }
-        let stem = p
-            .file_stem()
-            .map(|s| s.to_string_lossy())
-            .unwrap_or_default();
-        let Some(key) = name_number(&stem) else {
-            return Err(Error::format(
-                &p,
-                None,
-                "no number in the file name (PCD sweeps are ordered by the number in their names)",
-            ));
-        };
-        files.push((key, p));
-    }
-    if files.is_empty() {
-        return Err(Error::format(dir, None, "no .pcd sweeps in this directory"));
-    }
-    files.sort();
-    for w in files.windows(2) {
-        if w[0].0 == w[1].0 {
-            return Err(Error::format(
-                &w[1].1,
-                None,
-                format!(
-                    "same number in its name as {} (the order of the sweeps is ambiguous)",
-                    w[0].1.display()
-                ),
-            ));
-        }
-    }
-    Ok(files.into_iter().map(|(_, p)| p).collect())
+    crate::io::files::numbered_files(dir, "pcd", "PCD sweeps")
 }
 
-/// The number a sweep's file name is ordered by: the last run of digits of the name, with
+/// The last number of a file name (directories are ordered by all of them:
+/// [`crate::files::numbered_files`]): the last run of digits of the name, with
 /// the digits before it when a `.` joins them (`1318.05` of a `<sec>.<nsec>` stamp, as
 /// `pcl_ros` names them), as (integer part, fraction digits without trailing zeros), which
 /// compares as the decimal number does. `None` when the name has no digit.

@@ -609,3 +609,52 @@ fn a_leading_byte_order_mark_is_ignored_by_every_text_reader() {
     let (_, line, _) = format_err(kitti::read_times(&times));
     assert_eq!(line, Some(2));
 }
+
+/// A sequence whose velodyne files are named `names` (one point each), with calib.
+fn velodyne_named(root: &Path, names: &[&str]) {
+    let seq = root.join("sequences/00");
+    std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+    for (i, n) in names.iter().enumerate() {
+        kitti::write_bin(&seq.join("velodyne").join(n), &[[i as f32, 0.0, 0.0, 0.0]]).unwrap();
+    }
+    kitti::write_calib(&seq.join("calib.txt"), &kitti::default_tr()).unwrap();
+}
+
+#[test]
+fn velodyne_files_are_ordered_by_their_numbers_not_their_text() {
+    let dir = tempfile::tempdir().unwrap();
+    velodyne_named(dir.path(), &["10.bin", "9.bin", "100.bin"]);
+    let ds = Dataset::open(dir.path(), "00").unwrap();
+    let names: Vec<String> = ds
+        .scans
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["9.bin", "10.bin", "100.bin"]);
+}
+
+#[test]
+fn velodyne_names_of_ambiguous_order_are_refused_naming_both() {
+    for (case, names, want) in [
+        ("a", &["1.bin", "01.bin"][..], "same number in its name as"),
+        (
+            "b",
+            &["x_1.bin", "y_2.bin"][..],
+            "in more than the numbers of its name",
+        ),
+        (
+            "c",
+            &["000000.bin", "scan.bin"][..],
+            "no number in the file name",
+        ),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        velodyne_named(dir.path(), names);
+        let e = Dataset::open(dir.path(), "00").unwrap_err().to_string();
+        assert!(e.contains(want), "{case}: {e}");
+        // Both files named where two clash; the one without a number where it lacks one.
+        let named = names.iter().filter(|n| e.contains(*n)).count();
+        let want_named = if case == "c" { 1 } else { 2 };
+        assert!(named >= want_named, "{case}: {e}");
+    }
+}

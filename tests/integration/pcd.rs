@@ -605,6 +605,30 @@ fn a_pcd_source_feeds_per_point_times_and_reports_unreadable_sweeps() {
 }
 
 #[test]
+fn a_pcd_directory_is_ordered_by_every_number_in_the_names() {
+    let dir = tempfile::tempdir().unwrap();
+    // The run number first, then the scan: not by the last number alone.
+    let names = ["run2_0001.pcd", "run1_0005.pcd", "run1_0010.pcd"];
+    pcd_dir(dir.path(), 3, |i| names[i].to_string());
+    let mut src = PcdSource::open(dir.path(), &PcdOptions::default(), Window::default()).unwrap();
+    assert_eq!(
+        (0..3).map(|i| first_x(&mut src, i)).collect::<Vec<_>>(),
+        [1.0, 2.0, 0.0]
+    );
+    // Names that differ in their text: refused, naming both.
+    let d = dir.path().join("mixed");
+    pcd_dir(&d, 2, |i| ["front_1.pcd", "rear_2.pcd"][i].to_string());
+    let e = PcdSource::open(&d, &PcdOptions::default(), Window::default())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("front_1.pcd") && e.contains("rear_2.pcd") && e.contains("ambiguous"),
+        "{e}"
+    );
+}
+
+#[test]
 fn name_numbers_compare_as_decimals() {
     use houghlo::source::name_number;
     assert_eq!(name_number("000123"), Some((123, String::new())));
