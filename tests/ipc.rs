@@ -35,6 +35,8 @@ struct Proc {
     out: Arc<Mutex<Vec<String>>>,
     err: Arc<Mutex<Vec<String>>>,
     status: Option<ExitStatus>,
+    /// [`Proc::terminate`] was called: an exit by SIGTERM is the clean stop.
+    terminated: bool,
 }
 
 impl Proc {
@@ -75,6 +77,7 @@ impl Proc {
             out,
             err,
             status: None,
+            terminated: false,
         }
     }
 
@@ -140,9 +143,12 @@ impl Proc {
     }
 
     fn assert_success(&mut self) {
+        use std::os::unix::process::ExitStatusExt;
         let s = self.wait_exit(TIMEOUT);
+        // After SIGTERM a command finishes its outputs and then ends by that signal.
+        let stopped = self.terminated && s.signal() == Some(15);
         assert!(
-            s.success(),
+            s.success() || stopped,
             "{} failed ({s}); stdout:\n{}\nstderr:\n{}",
             self.name,
             self.stdout().join("\n"),
@@ -150,8 +156,9 @@ impl Proc {
         );
     }
 
-    /// SIGTERM: a graceful stop (the tracker writes its output and exits 0).
+    /// SIGTERM: a graceful stop (the tracker writes its output, then ends by the signal).
     fn terminate(&mut self) {
+        self.terminated = true;
         let _ = Command::new("kill")
             .args(["-TERM", &self.child.id().to_string()])
             .status();
