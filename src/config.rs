@@ -7,7 +7,7 @@
 //! out-of-range values are errors that name the file and the dotted key. Sections follow
 //! the pipeline: `threads`, `[capacity]`, `[intrinsics]`, `[deskew]`, `[preprocess]`, `[features]`, `[matching]`,
 //! `[hough]` (`[hough.global]`, `[hough.prior]`), `[refine]`, `[icp]` (`[icp.pair]`,
-//! `[icp.map]`), `[odometry]` (`[odometry.map]`), `[ipc]`.
+//! `[icp.map]`), `[odometry]` (`[odometry.map]`), `[ipc]`, `[input]`.
 //!
 //! Every capacity of the pipeline lives in `[capacity]`: buffers are sized once from these
 //! numbers when a workspace is built, and never grown afterwards.
@@ -197,6 +197,21 @@ section! {
         icp: Icp = Icp::default() => section,
         odometry: Odometry = Odometry::default() => section,
         ipc: Ipc = Ipc::default() => section,
+        input: InputRules = InputRules::default() => section,
+    }
+}
+
+section! {
+    /// What the sweeps of every source must satisfy (KITTI `times.txt`, PCD `--times`, the
+    /// stamps of an MCAP topic, IPC sweeps): stamps strictly increasing, and gaps bounded.
+    /// A file source that breaks the rule is refused before the run, naming the file and
+    /// line or the message; an IPC sweep that breaks it is answered `rejected`
+    /// (`stamp_not_increasing`, `stamp_gap`), counted, and tracking goes on.
+    pub struct InputRules {
+        /// Longest gap (s) between two consecutive sweeps' stamps; between two frames of a
+        /// window with `--step K`, K times this (and for the tracker, times one plus the
+        /// sweeps skipped between them).
+        max_gap: f64 = 1.0 => range(0.001, 1e6),
     }
 }
 

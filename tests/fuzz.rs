@@ -1131,7 +1131,10 @@ fn check_validation(
                 Reject::TimeCountMismatch { .. } => times_bad,
                 Reject::TimesOverlapPoints { .. } => overlap,
                 Reject::TimesOutsideSample { .. } => outside,
-                Reject::Unreadable => false,
+                // Never a layout verdict: the publisher's flag and the tracker's stamp rule.
+                Reject::Unreadable
+                | Reject::StampNotIncreasing { .. }
+                | Reject::StampGap { .. } => false,
             };
             prop_assert!(why, "{:?} for a sample that does not break that rule", r);
             let s = r.to_string();
@@ -1301,4 +1304,248 @@ fn ipc_case(text: &[u8]) -> (bool, houghlo::ipc::SweepHeader, usize, usize) {
     }
     let ok = houghlo::ipc::validate_sweep(&h, len, max).is_ok();
     (ok, h, len, max)
+}
+
+// ---------------------------------------------------------------------------------------
+// Sequences: the order, repeats and gaps of a recording's sweeps, for each source. One
+// rule (`houghlo::source::check_stamps`, `input.max_gap`): stamps strictly increase and
+// consecutive ones are at most `MAX_GAP` apart; a file source that breaks it is refused
+// naming the first sweep that does (its line or message), the tracker rejects exactly the
+// sweeps that do.
+
+const MAX_GAP: f64 = 1.0;
+/// Cases of each sequence target (each writes a small recording).
+const SEQUENCE_CASES: u32 = 96;
+
+/// Steps between consecutive stamps (s, whole microseconds): mostly a sweep period, and
+/// repeats, steps back and gaps beyond `MAX_GAP`.
+fn stamp_steps() -> impl Strategy<Value = Vec<i64>> {
+    let step = prop_oneof![
+        8 => 50_000i64..150_000,
+        1 => Just(0i64),
+        1 => -500_000i64..-1,
+        1 => 1_000_001i64..5_000_000,
+    ];
+    vec(step, 1..7)
+}
+
+/// Stamps (s) from 10 s on by `steps` (µs).
+fn stamps_of(steps: &[i64]) -> Vec<f64> {
+    let mut t = 10_000_000i64;
+    let mut out = vec![t as f64 * 1e-6];
+    for s in steps {
+        t += s;
+        out.push(t as f64 * 1e-6);
+    }
+    out
+}
+
+/// The first sweep that breaks the rule.
+fn first_fault(steps: &[i64]) -> Option<usize> {
+    steps
+        .iter()
+        .position(|&s| s <= 0 || s as f64 * 1e-6 > MAX_GAP)
+        .map(|i| i + 1)
+}
+
+/// The sweep a source that reads its times file whole names: `read_times` refuses a stamp
+/// that does not increase as it reads the file, before the gaps are checked.
+fn times_file_fault(steps: &[i64]) -> Option<usize> {
+    let back = steps.iter().position(|&s| s <= 0).map(|i| i + 1);
+    back.or(first_fault(steps))
+}
+
+/// A times file with every stamp to the microsecond (`kitti::write_times` keeps 7
+/// significant digits).
+fn write_times_us(path: &Path, stamps: &[f64]) {
+    let text: String = stamps.iter().map(|t| format!("{t:.6}\n")).collect();
+    std::fs::write(path, text).unwrap();
+}
+
+fn tiny_cloud(k: usize) -> Vec<houghlo::RawPoint> {
+    (0..8)
+        .map(|i| [5.0 + i as f32 + k as f32 * 0.1, 1.0, 0.5, 0.1])
+        .collect()
+}
+
+/// Accepted exactly when no sweep breaks the rule (`fault` is `None`); else refused
+/// naming `origin(fault)`.
+fn check_verdict(
+    steps: &[i64],
+    fault: Option<usize>,
+    r: houghlo::Result<()>,
+    origin: impl Fn(usize) -> String,
+) -> Result<(), TestCaseError> {
+    match (fault, r) {
+        (None, Ok(())) => {}
+        (None, Err(e)) => prop_assert!(false, "refused a good sequence {steps:?}: {e}"),
+        (Some(f), Ok(())) => prop_assert!(false, "accepted {steps:?} (fault at {f:?})"),
+        (Some(i), Err(e)) => {
+            let e = e.to_string();
+            let want = origin(i);
+            prop_assert!(e.contains(&want), "{steps:?}: `{e}` does not name `{want}`");
+            prop_assert!(!e.contains('\n'), "{e}");
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn fuzz_sequence_kitti_times() {
+    fuzz(SEQUENCE_CASES, stamp_steps(), |steps| {
+        let stamps = stamps_of(&steps);
+        let dir = tempfile::tempdir().unwrap();
+        let seq = dir.path().join("sequences/00");
+        std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+        for k in 0..stamps.len() {
+            kitti::write_bin(&seq.join(format!("velodyne/{k:06}.bin")), &tiny_cloud(k)).unwrap();
+        }
+        kitti::write_calib(&seq.join("calib.txt"), &kitti::default_tr()).unwrap();
+        let times = seq.join("times.txt");
+        write_times_us(&times, &stamps);
+        let r = houghlo::source::KittiSource::open(dir.path(), "00", Default::default())
+            .and_then(|s| houghlo::source::check_stamps(&s, MAX_GAP));
+        let fault = times_file_fault(&steps);
+        check_verdict(&steps, fault, r, |i| {
+            format!("{}:{}", times.display(), i + 1)
+        })
+    });
+}
+
+/// PCD directories: numbers in the names in any order, some zero-padded, some repeated;
+/// the sweeps come in the order of the numbers, a repeated number is refused naming both
+/// files; then the `--times` of the ordered sweeps follow the stamp rule.
+#[test]
+fn fuzz_sequence_pcd_names_and_times() {
+    let names = vec((0u32..12, 0usize..4), 1..7);
+    fuzz(SEQUENCE_CASES, (names, stamp_steps()), |(names, steps)| {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path().join("pcd");
+        std::fs::create_dir_all(&d).unwrap();
+        let mut written: Vec<(u32, String)> = Vec::new();
+        for (k, &(num, pad)) in names.iter().enumerate() {
+            let name = format!("scan_{num:0pad$}.pcd", pad = pad + 1);
+            if written.iter().any(|w| w.1 == name) {
+                continue;
+            }
+            let p = d.join(&name);
+            houghlo::pcd::write_pcd(&p, &tiny_cloud(k), houghlo::pcd::Format::Binary).unwrap();
+            written.push((num, name));
+        }
+        let opts = houghlo::source::PcdOptions::default();
+        let window = houghlo::source::Window::default();
+        let mut nums: Vec<u32> = written.iter().map(|w| w.0).collect();
+        nums.sort();
+        let repeated = nums.windows(2).any(|w| w[0] == w[1]);
+        let src = houghlo::source::PcdSource::open(&d, &opts, window);
+        if repeated {
+            let e = src.err().map(|e| e.to_string()).unwrap_or_default();
+            prop_assert!(e.contains("same number in its name"), "{written:?}: {e}");
+            return Ok(());
+        }
+        let src = src.map_err(|e| TestCaseError::fail(e.to_string()))?;
+        let order: Vec<String> = src
+            .files
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        let mut want = written.clone();
+        want.sort();
+        let want: Vec<String> = want.into_iter().map(|w| w.1).collect();
+        prop_assert_eq!(order, want);
+        // Stamps for as many sweeps as there are files.
+        let n = written.len();
+        let steps = &steps[..steps.len().min(n - 1)];
+        let stamps = stamps_of(steps);
+        if stamps.len() < n {
+            return Ok(());
+        }
+        let times = dir.path().join("times.txt");
+        write_times_us(&times, &stamps);
+        let opts = houghlo::source::PcdOptions {
+            times: Some(times.clone()),
+            ..Default::default()
+        };
+        let r = houghlo::source::PcdSource::open(&d, &opts, window)
+            .and_then(|s| houghlo::source::check_stamps(&s, MAX_GAP));
+        let fault = times_file_fault(steps);
+        check_verdict(steps, fault, r, |i| {
+            format!("{}:{}", times.display(), i + 1)
+        })
+    });
+}
+
+/// MCAP: the same steps as the sweeps' log times and header stamps, in file order.
+#[cfg(feature = "mcap")]
+#[test]
+fn fuzz_sequence_mcap_stamps() {
+    fuzz(SEQUENCE_CASES, stamp_steps(), |steps| {
+        let stamps = stamps_of(&steps);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("seq.mcap");
+        let mut w = houghlo::rosbag::SweepWriter::create(&path, "lidar").unwrap();
+        for (k, &s) in stamps.iter().enumerate() {
+            let ns = (s * 1e9).round() as u64;
+            w.push(ns, &tiny_cloud(k), None, &Isometry3::identity())
+                .unwrap();
+        }
+        w.finish().unwrap();
+        let opts = houghlo::rosbag::McapOptions::default();
+        let r = houghlo::rosbag::McapSource::open(&path, &opts)
+            .and_then(|s| houghlo::source::check_stamps(&s, MAX_GAP));
+        // A step back shows in the log times (file order) when the bag opens, before the
+        // stamps are checked: the first step back is named if there is one, else the first
+        // repeat or jump.
+        let back = steps.iter().position(|&s| s < 0).map(|i| i + 1);
+        let fault = back.or(first_fault(&steps));
+        check_verdict(&steps, fault, r, |i| format!("/points message {i}"))
+    });
+}
+
+/// The tracker: every sweep of a stream with these steps is answered; exactly those that
+/// break the rule against the segment's reference are rejected (a step back leaves the
+/// reference, a gap moves it), with the reason, and the segment goes on.
+#[cfg(feature = "ipc")]
+#[test]
+fn fuzz_sequence_ipc_stamps() {
+    use houghlo::ipc::messages::{STATUS_REJECTED, SweepHeader};
+    use houghlo::ipc::tracker::Tracker;
+    fuzz(SEQUENCE_CASES, stamp_steps(), |steps| {
+        let stamps = stamps_of(&steps);
+        let cfg = houghlo::Config::default();
+        let mut t = Tracker::new(&cfg).unwrap();
+        let pts: Vec<houghlo::RawPoint> = (0..200)
+            .map(|i| [i as f32 * 0.1 + 5.0, (i % 7) as f32, 0.5, 0.1])
+            .collect();
+        let mut reference: Option<u64> = None;
+        let mut rejected = 0;
+        for (k, &s) in stamps.iter().enumerate() {
+            let ns = (s * 1e9).round() as u64;
+            let h = SweepHeader {
+                seq: k as u64,
+                stamp_ns: ns,
+                point_count: pts.len() as u32,
+                ..Default::default()
+            };
+            let m = t.handle(&h, &pts, false, &mut |_| {}, &mut || {});
+            let want = match reference {
+                Some(r) if ns <= r => Some("stamp_not_increasing"),
+                Some(r) if ns - r > (MAX_GAP * 1e9) as u64 => Some("stamp_gap"),
+                _ => None,
+            };
+            if want != Some("stamp_not_increasing") {
+                reference = Some(ns);
+            }
+            match want {
+                Some(reason) => {
+                    rejected += 1;
+                    prop_assert_eq!(m.status, STATUS_REJECTED, "sweep {} of {:?}", k, steps);
+                    prop_assert_eq!(houghlo::ipc::Reject::name(m.reject), reason);
+                }
+                None => prop_assert!(m.status != STATUS_REJECTED, "sweep {k} of {steps:?}"),
+            }
+            prop_assert_eq!((m.segment, m.rejected_total), (0, rejected));
+        }
+        Ok(())
+    });
 }

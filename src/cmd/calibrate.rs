@@ -57,7 +57,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let input = Input::from_args(&a.rec, PcdOptions::default(), GroundTruth::None)?
         .context("give --kitti DIR --seq XX, --pcd DIR or --mcap FILE")?;
-    let mut src = input.open(a.window.window(None))?;
+    let mut src = input.open(a.window.window(None), cfg.input.max_gap)?;
     let has_gt = (0..src.len()).all(|i| src.gt_cam(i).is_some());
     let criterion = match a.criterion.as_deref() {
         Some("pitch") => Criterion::Pitch,

@@ -103,13 +103,17 @@ impl Input {
         }))
     }
 
-    /// The source over `window`.
-    pub fn open(&self, window: Window) -> anyhow::Result<Box<dyn SweepSource>> {
-        Ok(match self {
+    /// The source over `window`, its stamps checked against `input.max_gap`
+    /// ([`houghlo::source::check_stamps`]: a recording whose stamps go backwards, repeat or
+    /// jump is refused before any work).
+    pub fn open(&self, window: Window, max_gap: f64) -> anyhow::Result<Box<dyn SweepSource>> {
+        let src: Box<dyn SweepSource> = match self {
             Input::Kitti { root, seq } => Box::new(KittiSource::open(root, seq, window)?),
             Input::Pcd { dir, opts } => Box::new(PcdSource::open(dir, opts, window)?),
             Input::Mcap { file, opts } => Box::new(self.open_mcap(file, opts, window)?),
-        })
+        };
+        houghlo::source::check_stamps(src.as_ref(), max_gap)?;
+        Ok(src)
     }
 
     fn open_mcap(

@@ -112,7 +112,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         houghlo::rosbag::GroundTruth::None,
     )?;
     let mut source: Box<dyn SweepSource> = if let Some(input) = input {
-        input.open(window)?
+        input.open(window, cfg.input.max_gap)?
     } else {
         let scene = a.scene.unwrap_or(ScenePreset::Urban);
         let raw = a.distortion.motion_distortion;

@@ -84,7 +84,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         paths.file("--plot", p)?;
     }
     let cfg = a.deskew.apply(a.config.load()?, &a.config);
-    let mut src = input.open(a.window.window(None))?;
+    let mut src = input.open(a.window.window(None), cfg.input.max_gap)?;
     if let Some(p) = &a.plot {
         // A plot inside the --out directory a first run creates: its directory exists once
         // --out does.

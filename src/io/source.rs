@@ -72,6 +72,54 @@ pub trait SweepSource {
     }
     /// What the source reads, for reports ("kitti ROOT seq 00: 3 frames from 0 step 1").
     fn describe(&self) -> String;
+    /// Where frame `i`'s stamp comes from, for errors (`times.txt:12`, `bag.mcap: /points
+    /// message 7`).
+    fn stamp_origin(&self, i: usize) -> String {
+        format!("{}: frame {}", self.describe(), self.frame_index(i))
+    }
+}
+
+/// The stamp rule every source is held to: the window's stamps strictly increase, and two
+/// consecutive frames are at most `max_gap` s apart (`input.max_gap`; K times it when the
+/// frames are K sweeps apart in the recording, a `--step K` window). The error names where
+/// the offending stamp comes from ([`SweepSource::stamp_origin`]) and the one before it.
+pub fn check_stamps(src: &dyn SweepSource, max_gap: f64) -> Result<()> {
+    let max_gap_ns = (max_gap * 1e9).round() as u64;
+    for i in 1..src.len() {
+        let (prev, now) = (src.stamp_ns(i - 1), src.stamp_ns(i));
+        let s = |ns: u64| ns as f64 * 1e-9;
+        if now <= prev {
+            return Err(Error::Input(format!(
+                "{}: stamp {:.9} s is not after the previous sweep's ({:.9} s, {}): sweep \
+                 stamps must strictly increase",
+                src.stamp_origin(i),
+                s(now),
+                s(prev),
+                src.stamp_origin(i - 1)
+            )));
+        }
+        let apart = src
+            .frame_index(i)
+            .saturating_sub(src.frame_index(i - 1))
+            .max(1) as u64;
+        let bound = max_gap_ns.saturating_mul(apart);
+        if now - prev > bound {
+            return Err(Error::Input(format!(
+                "{}: stamp {:.9} s is {:.3} s after the previous sweep's ({}), more than \
+                 input.max_gap = {max_gap} s{}",
+                src.stamp_origin(i),
+                s(now),
+                s(now - prev),
+                src.stamp_origin(i - 1),
+                if apart > 1 {
+                    format!(" x {apart} (the frames' distance in the recording)")
+                } else {
+                    String::new()
+                }
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// What [`SweepSource::fill`] wrote.
@@ -151,6 +199,14 @@ impl SweepSource for KittiSource {
     fn frame_index(&self, i: usize) -> usize {
         self.frames[i]
     }
+    fn stamp_origin(&self, i: usize) -> String {
+        let f = self.frames[i];
+        let seq = self.dataset.root.join("sequences").join(&self.dataset.seq);
+        match self.dataset.times {
+            Some(_) => format!("{}:{}", seq.join("times.txt").display(), f + 1),
+            None => format!("{} (10 Hz, no times.txt)", self.dataset.scans[f].display()),
+        }
+    }
     fn describe(&self) -> String {
         format!(
             "kitti {} seq {}: {} frames from {} step {}",
@@ -191,6 +247,7 @@ pub struct PcdSource {
     pub frames: Vec<usize>,
     window: Window,
     times: Option<Vec<f64>>,
+    times_path: Option<PathBuf>,
     gt: Option<Vec<Matrix4<f64>>>,
     tr: Matrix4<f64>,
     reader: PcdReader,
@@ -260,6 +317,7 @@ impl PcdSource {
             frames,
             window,
             times,
+            times_path: opts.times.clone(),
             gt,
             tr,
             reader: PcdReader::new(),
@@ -362,6 +420,13 @@ impl SweepSource for PcdSource {
     }
     fn frame_index(&self, i: usize) -> usize {
         self.frames[i]
+    }
+    fn stamp_origin(&self, i: usize) -> String {
+        let f = self.frames[i];
+        match &self.times_path {
+            Some(p) => format!("{}:{}", p.display(), f + 1),
+            None => format!("{} (10 Hz, no --times)", self.files[f].display()),
+        }
     }
     fn describe(&self) -> String {
         format!(

@@ -292,6 +292,11 @@ pub enum Reject {
     TimesOutsideSample { at: u32, times: u32, len: usize },
     /// The publisher could not read the sweep ([`SWEEP_UNREADABLE`]).
     Unreadable,
+    /// The stamp is not after the previous sweep's of the segment.
+    StampNotIncreasing { stamp_ns: u64, prev_ns: u64 },
+    /// The stamp is more than `input.max_gap` (times the sweeps skipped before it, plus
+    /// one) after the previous sweep's.
+    StampGap { gap_ns: u64, max_ns: u64 },
 }
 
 impl Reject {
@@ -304,6 +309,8 @@ impl Reject {
             Reject::TimesOverlapPoints { .. } => 4,
             Reject::TimesOutsideSample { .. } => 5,
             Reject::Unreadable => 6,
+            Reject::StampNotIncreasing { .. } => 7,
+            Reject::StampGap { .. } => 8,
         }
     }
 
@@ -317,6 +324,8 @@ impl Reject {
             4 => "times_overlap_points",
             5 => "times_outside_sample",
             6 => "unreadable",
+            7 => "stamp_not_increasing",
+            8 => "stamp_gap",
             _ => "unknown",
         }
     }
@@ -350,6 +359,19 @@ impl std::fmt::Display for Reject {
                 f,
                 "the publisher could not read this sweep (its log names the file); the pose \
                  is the odometry's prediction"
+            ),
+            Reject::StampNotIncreasing { stamp_ns, prev_ns } => write!(
+                f,
+                "stamp {:.9} s is not after the previous sweep's ({:.9} s)",
+                *stamp_ns as f64 * 1e-9,
+                *prev_ns as f64 * 1e-9
+            ),
+            Reject::StampGap { gap_ns, max_ns } => write!(
+                f,
+                "stamp is {:.3} s after the previous sweep's, more than input.max_gap allows \
+                 ({:.3} s)",
+                *gap_ns as f64 * 1e-9,
+                *max_ns as f64 * 1e-9
             ),
         }
     }

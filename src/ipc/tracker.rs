@@ -186,6 +186,10 @@ pub struct Tracker {
     clean: Vec<RawPoint>,
     clean_times: Vec<f32>,
     last_seq: Option<u64>,
+    /// Stamp of the segment's last sweep with a valid stamp (the reference of the next).
+    last_stamp: Option<u64>,
+    /// `input.max_gap` (ns).
+    max_gap_ns: u64,
     last_pose: nalgebra::Isometry3<f64>,
     segment: u64,
     pub counts: TrackCounts,
@@ -199,6 +203,8 @@ impl Tracker {
             clean: Vec::with_capacity(cfg.capacity.max_points),
             clean_times: Vec::with_capacity(cfg.capacity.max_points),
             last_seq: None,
+            last_stamp: None,
+            max_gap_ns: (cfg.input.max_gap * 1e9).round() as u64,
             last_pose: nalgebra::Isometry3::identity(),
             segment: 0,
             counts: TrackCounts::default(),
@@ -236,6 +242,10 @@ impl Tracker {
         }
         self.follow_sequence(h, new_publisher, &mut msg, events);
         match validate_sweep(h, payload.len(), self.max_points) {
+            Ok(_) if let Some(reason) = self.stamp_fault(h, &msg) => {
+                msg.set_pose(&self.last_pose);
+                self.reject(h.seq, reason, &mut msg, events);
+            }
             Err(reason) => {
                 msg.set_pose(&self.last_pose);
                 self.reject(h.seq, reason, &mut msg, events);
@@ -258,6 +268,32 @@ impl Tracker {
         msg.skipped_total = self.counts.skipped;
         msg.rejected_total = self.counts.rejected;
         msg
+    }
+
+    /// The stamp rule of every source (`input.max_gap`, as `check_stamps` holds the file
+    /// sources to): within a segment, a sweep's stamp must be after the previous one's and
+    /// at most `max_gap` (times one plus the sweeps skipped between them) later. A sweep
+    /// that breaks it is rejected; a gap's stamp becomes the reference of the next sweep
+    /// (the stream goes on from there), a stamp that goes back does not.
+    fn stamp_fault(&mut self, h: &SweepHeader, msg: &PoseMsg) -> Option<Reject> {
+        let fault = match self.last_stamp {
+            Some(prev) if h.stamp_ns <= prev => {
+                return Some(Reject::StampNotIncreasing {
+                    stamp_ns: h.stamp_ns,
+                    prev_ns: prev,
+                });
+            }
+            Some(prev) => {
+                let max_ns = self
+                    .max_gap_ns
+                    .saturating_mul(1 + msg.skipped_before as u64);
+                let gap_ns = h.stamp_ns - prev;
+                (gap_ns > max_ns).then_some(Reject::StampGap { gap_ns, max_ns })
+            }
+            None => None,
+        };
+        self.last_stamp = Some(h.stamp_ns);
+        fault
     }
 
     /// Marks `msg` rejected for `reason` and counts it.
@@ -295,6 +331,7 @@ impl Tracker {
             }
             self.counts.segments += 1;
             self.last_pose = nalgebra::Isometry3::identity();
+            self.last_stamp = None;
             msg.flags |= POSE_NEW_SEGMENT;
             events(TrackEvent::NewSegment {
                 segment: self.segment,
@@ -714,6 +751,44 @@ mod tests {
         let m = t.handle(&hdr(4, 200), &pts, false, &mut |_| {}, &mut || {});
         assert_ne!(m.status, STATUS_REJECTED);
         assert_eq!((m.segment, t.counts.accepted, t.counts.rejected), (0, 4, 1));
+    }
+
+    #[test]
+    fn stamps_that_go_back_or_jump_are_rejected_and_the_segment_goes_on() {
+        let mut t = tracker();
+        let pts = cloud(100);
+        let at = |seq, stamp_ns| SweepHeader {
+            stamp_ns,
+            ..hdr(seq, 100)
+        };
+        let mut ev = Vec::new();
+        let mut push = |t: &mut Tracker, h: SweepHeader| {
+            t.handle(&h, &pts, false, &mut |e| ev.push(e), &mut || {})
+        };
+        push(&mut t, at(0, 1_000_000_000));
+        push(&mut t, at(1, 1_100_000_000));
+        // Back, and the same stamp again: rejected, the reference stays.
+        let m = push(&mut t, at(2, 1_050_000_000));
+        assert_eq!(Reject::name(m.reject), "stamp_not_increasing");
+        let m = push(&mut t, at(3, 1_100_000_000));
+        assert_eq!(Reject::name(m.reject), "stamp_not_increasing");
+        let m = push(&mut t, at(4, 1_200_000_000));
+        assert_eq!((m.status != STATUS_REJECTED, m.segment), (true, 0));
+        // A jump of 5 s (input.max_gap = 1 s): rejected; the stream goes on from it.
+        let m = push(&mut t, at(5, 6_200_000_000));
+        assert_eq!(Reject::name(m.reject), "stamp_gap");
+        let m = push(&mut t, at(6, 6_300_000_000));
+        assert_ne!(m.status, STATUS_REJECTED);
+        // Two skipped sweeps allow three gaps.
+        let m = push(&mut t, at(9, 8_800_000_000));
+        assert_ne!(m.status, STATUS_REJECTED, "{}", Reject::name(m.reject));
+        assert_eq!((m.segment, m.rejected_total), (0, 3));
+        assert_eq!((t.counts.rejected, t.counts.accepted), (3, 5));
+        // A new segment starts its own stamps.
+        let mut h = at(10, 100);
+        h.flags = SWEEP_DISCONTINUITY;
+        let m = push(&mut t, h);
+        assert_eq!((m.segment, m.status != STATUS_REJECTED), (1, true));
     }
 
     #[test]

@@ -21,3 +21,4 @@ mod pcd;
 mod registration;
 mod sensors;
 mod signals;
+mod stamps;

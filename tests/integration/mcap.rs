@@ -662,3 +662,101 @@ fn killed_replay_leaves_its_poses_in_the_bag() {
         assert!((a - b).abs().max() < 1e-6, "{a} vs {b}");
     }
 }
+
+/// Five sweeps, each in its own uncompressed chunk (stamps 0.1 s apart); returns the file.
+fn chunked_bag(path: &Path, compression: Option<::mcap::Compression>) -> Vec<u8> {
+    use Datatype::*;
+    let f = [
+        ("x", 0, F32),
+        ("y", 4, F32),
+        ("z", 8, F32),
+        ("intensity", 12, F32),
+    ];
+    let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let mut w = ::mcap::WriteOptions::new()
+        .compression(compression)
+        .chunk_size(Some(1))
+        .create(file)
+        .unwrap();
+    let text = msg::schema(msg::POINT_CLOUD2).unwrap();
+    let sid = w
+        .add_schema(msg::POINT_CLOUD2, "ros2msg", text.as_bytes())
+        .unwrap();
+    let ch = w
+        .add_channel(sid, "/points", "cdr", &BTreeMap::new())
+        .unwrap();
+    for k in 0..5u64 {
+        let mut pts = PTS;
+        pts[0][0] += k as f64;
+        let m = cloud(k * 100_000_000, (1, 4), &f, false, 16, 0, &pts);
+        let h = ::mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: k as u32,
+            log_time: k * 100_000_000,
+            publish_time: k * 100_000_000,
+        };
+        w.write_to_known_channel(&h, &m).unwrap();
+    }
+    w.finish().unwrap();
+    drop(w);
+    std::fs::read(path).unwrap()
+}
+
+/// A chunk whose bytes changed (its CRC no longer matches): its sweep is rejected with the
+/// chunk named, the others read as before, and a replay goes on past it.
+#[test]
+fn a_chunk_failing_its_crc_rejects_its_sweeps_and_the_run_goes_on() {
+    for (name, compression) in [("plain", None), ("zstd", Some(::mcap::Compression::Zstd))] {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(format!("{name}.mcap"));
+        let mut bytes = chunked_bag(&path, compression);
+        let summary = ::mcap::Summary::read(&bytes).unwrap().unwrap();
+        // The chunks holding a sweep each (the writer may put the schema and channel
+        // records in one of their own): the third sweep's.
+        let sweeps: Vec<usize> = (0..summary.chunk_indexes.len())
+            .filter(|&k| !summary.chunk_indexes[k].message_index_offsets.is_empty())
+            .collect();
+        assert_eq!(sweeps.len(), 5, "{name}: one chunk a sweep");
+        let k = sweeps[2];
+        let c = &summary.chunk_indexes[k];
+        let at = c.compressed_data_offset().unwrap() as usize + c.compressed_size as usize / 2;
+        for b in &mut bytes[at..at + 8] {
+            *b ^= 0x5a;
+        }
+        std::fs::write(&path, &bytes).unwrap();
+
+        let mut src = open(&path, None).unwrap();
+        assert_eq!(
+            src.len(),
+            5,
+            "{name}: frame numbers stay those of the recording"
+        );
+        let mut buf = vec![[0.0f32; 4]; 8];
+        for i in [0, 1, 3, 4] {
+            assert_eq!(src.fill(i, &mut buf).unwrap().kept, 4, "{name} {i}");
+            assert_eq!(buf[0][0], 1.5 + i as f32, "{name} {i}");
+        }
+        let e = src.fill(2, &mut buf).unwrap_err().to_string();
+        assert!(
+            e.contains("/points message 2")
+                && e.contains(&format!("chunk {k} "))
+                && e.contains("rejected"),
+            "{name}: {e}"
+        );
+
+        let out = dir.path().join("out");
+        let o = common::houghlo(os!["replay", "--mcap", &path, "--out", &out]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{name}: {stderr}");
+        assert!(stderr.contains(&format!("chunk {k} ")), "{name}: {stderr}");
+        let stats = std::fs::read_to_string(out.join(format!("{name}_stats.csv"))).unwrap();
+        let rejected: Vec<usize> = stats
+            .lines()
+            .skip(1)
+            .enumerate()
+            .filter(|(_, l)| l.contains("rejected"))
+            .map(|(i, _)| i)
+            .collect();
+        assert_eq!(rejected, [2], "{name}: {stats}");
+    }
+}

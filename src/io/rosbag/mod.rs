@@ -29,6 +29,18 @@ pub use write::{OdometryWriter, SweepWriter};
 
 use crate::{Error, Result};
 
+/// A chunk whose CRC check failed ([`Bag::take_bad_chunks`]).
+#[derive(Clone, Debug)]
+pub(crate) struct BadChunk {
+    /// Its position among the file's chunks (0-based, file order).
+    pub index: usize,
+    /// Byte offset of the chunk record.
+    pub offset: u64,
+    pub reason: String,
+    /// Log times of the cloud messages it held.
+    pub log_times: Vec<u64>,
+}
+
 /// The cloud topic read when none is given (and the file has it).
 pub const DEFAULT_TOPIC: &str = "/points";
 
@@ -103,6 +115,100 @@ impl Bag {
         } else {
             format!("not a readable MCAP file: {e}")
         }
+    }
+
+    /// Checks the CRC of every chunk (the `mcap` crate's indexed reader does not): a chunk
+    /// whose data does not decompress or whose CRC differs is taken out of the summary,
+    /// so no reader ever decodes it, and returned with the log times of the messages of
+    /// `channel` it held (from its message index, which lies outside the chunk) and the
+    /// reason. A chunk written without a CRC (0) is taken as it is. One more decompression
+    /// of every chunk when a bag opens is the price of never decoding a corrupt one.
+    pub fn take_bad_chunks(&mut self, channel: Option<u16>) -> Result<Vec<BadChunk>> {
+        let mut bad = Vec::new();
+        let mut data = Vec::new();
+        let indexes = std::mem::take(&mut self.summary.chunk_indexes);
+        let mut kept = Vec::with_capacity(indexes.len());
+        for (k, ci) in indexes.into_iter().enumerate() {
+            match self.chunk_fault(&ci, &mut data)? {
+                None => kept.push(ci),
+                Some(reason) => {
+                    let log_times = match channel.and_then(|c| ci.message_index_offsets.get(&c)) {
+                        Some(&at) => self.message_index(at)?,
+                        None => Vec::new(),
+                    };
+                    bad.push(BadChunk {
+                        index: k,
+                        offset: ci.chunk_start_offset,
+                        reason,
+                        log_times,
+                    });
+                }
+            }
+        }
+        self.summary.chunk_indexes = kept;
+        Ok(bad)
+    }
+
+    /// Why chunk `ci` is corrupt, or `None` when its CRC matches (or it has none).
+    fn chunk_fault(
+        &mut self,
+        ci: &mcap::records::ChunkIndex,
+        buf: &mut Vec<u8>,
+    ) -> Result<Option<String>> {
+        // Chunk record: opcode, length (u64), start, end, uncompressed size (u64 each), CRC.
+        self.read_at(ci.chunk_start_offset, 1 + 8 + 24 + 4, buf)?;
+        if buf[0] != 0x06 {
+            return Ok(Some(format!(
+                "no chunk record at byte {}",
+                ci.chunk_start_offset
+            )));
+        }
+        let crc = u32::from_le_bytes(buf[33..37].try_into().expect("4 bytes"));
+        if crc == 0 {
+            return Ok(None);
+        }
+        let at = ci
+            .compressed_data_offset()
+            .map_err(|e| self.err(e.to_string()))?;
+        self.read_at(at, ci.compressed_size as usize, buf)?;
+        let header = mcap::records::ChunkHeader {
+            message_start_time: ci.message_start_time,
+            message_end_time: ci.message_end_time,
+            uncompressed_size: ci.uncompressed_size,
+            uncompressed_crc: crc,
+            compression: ci.compression.clone(),
+            compressed_size: ci.compressed_size,
+        };
+        // The reader checks the CRC over the decompressed records as it reaches their end.
+        let reader = match mcap::read::ChunkReader::new(header, buf) {
+            Ok(r) => r,
+            Err(e) => return Ok(Some(e.to_string())),
+        };
+        for r in reader {
+            if let Err(e) = r {
+                return Ok(Some(e.to_string()));
+            }
+        }
+        Ok(None)
+    }
+
+    /// The log times of a message index record at `at` (opcode 0x07, length, channel id,
+    /// then (log time, offset) pairs).
+    fn message_index(&mut self, at: u64) -> Result<Vec<u64>> {
+        let mut buf = Vec::new();
+        self.read_at(at, 1 + 8 + 2 + 4, &mut buf)?;
+        if buf[0] != 0x07 {
+            return Err(self.err(format!("no message index record at byte {at}")));
+        }
+        let n = u32::from_le_bytes(buf[11..15].try_into().expect("4 bytes")) as usize;
+        if !n.is_multiple_of(16) || at.saturating_add(15 + n as u64) > self.size {
+            return Err(self.err(format!("the message index at byte {at} is malformed")));
+        }
+        self.read_at(at + 15, n, &mut buf)?;
+        Ok(buf
+            .chunks_exact(16)
+            .map(|e| u64::from_le_bytes(e[..8].try_into().expect("8 bytes")))
+            .collect())
     }
 
     /// An error about this file.

@@ -3,11 +3,12 @@
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
+use mcap::sans_io::indexed_reader::ReadOrder;
 use mcap::sans_io::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
 use nalgebra::{Isometry3, Matrix4};
 
-use super::Bag;
 use super::msg::{self, Cloud, TimeField};
+use super::{BadChunk, Bag};
 use crate::io::kitti;
 use crate::io::source::{Filled, SweepSource, Window};
 use crate::{Error, RawPoint, Result};
@@ -61,8 +62,15 @@ const MAX_GT_GAP_NS: u64 = 500_000_000;
 pub struct McapSource {
     bag: Bag,
     topic: String,
-    /// Log time and header stamp of every message on the topic, in log-time order.
+    /// Log time and header stamp of every message on the topic, in log-time order (a
+    /// message of a bad chunk has its log time as its stamp).
     messages: Vec<(u64, u64)>,
+    /// Per message: the bad chunk ([`BadChunk`], index into `bad_chunks`) that held it.
+    bad: Vec<Option<usize>>,
+    /// Per message: how many readable messages come before it (the position a reader of
+    /// the readable chunks yields it at).
+    rank: Vec<usize>,
+    bad_chunks: Vec<BadChunk>,
     /// Message index of each window frame.
     frames: Vec<usize>,
     window: Window,
@@ -79,8 +87,20 @@ pub struct McapSource {
 
 impl McapSource {
     pub fn open(path: &Path, opts: &McapOptions) -> Result<McapSource> {
-        let bag = Bag::open(path)?;
+        let mut bag = Bag::open(path)?;
         let topic = bag.cloud_topic(opts.topic.as_deref())?;
+        let bad_chunks = bag.take_bad_chunks(bag.channel_id(&topic))?;
+        for b in &bad_chunks {
+            tracing::warn!(
+                "{}: chunk {} (byte {}) fails its check ({}): its {} sweep(s) on {topic} are \
+                 rejected, the run goes on",
+                bag.path.display(),
+                b.index,
+                b.offset,
+                b.reason,
+                b.log_times.len()
+            );
+        }
         let gt_topic = match &opts.gt {
             GroundTruth::Topic(t) => {
                 let schema = bag.schema_of(t).ok_or_else(|| {
@@ -103,6 +123,9 @@ impl McapSource {
         let mut src = McapSource {
             topic,
             messages: Vec::new(),
+            bad: Vec::new(),
+            rank: Vec::new(),
+            bad_chunks,
             frames: Vec::new(),
             window: opts.window,
             gt: None,
@@ -115,6 +138,7 @@ impl McapSource {
             bag,
         };
         let poses = src.index(gt_topic.as_ref())?;
+        src.merge_bad_chunks();
         let n = src.messages.len();
         if n == 0 {
             return Err(src.bag.err(format!("{} has no messages", src.topic)));
@@ -135,8 +159,14 @@ impl McapSource {
             GroundTruth::Topic(t) => Some(src.match_poses(t, &poses)?),
             GroundTruth::Poses(p) => Some(src.file_poses(p)?),
         };
-        // The first frame's layout names the time field (describe() and the deskew warning).
-        let first = src.frames[0];
+        // The first readable frame's layout names the time field (describe() and the
+        // deskew warning).
+        let Some(&first) = src.frames.iter().find(|&&m| src.bad[m].is_none()) else {
+            return Err(src.bag.err(format!(
+                "every selected sweep of {} lies in a chunk that fails its CRC check",
+                src.topic
+            )));
+        };
         src.load(first)?;
         let cloud = src.cloud(first)?;
         let (frame_id, time_field) = (
@@ -156,6 +186,27 @@ impl McapSource {
         Ok(src)
     }
 
+    /// Puts the messages of the bad chunks among the readable ones by log time (each a
+    /// sweep that is rejected when read, so frame numbers stay those of the recording),
+    /// and ranks the readable ones.
+    fn merge_bad_chunks(&mut self) {
+        let mut all: Vec<(u64, u64, Option<usize>)> =
+            self.messages.iter().map(|&(l, s)| (l, s, None)).collect();
+        for (b, chunk) in self.bad_chunks.iter().enumerate() {
+            all.extend(chunk.log_times.iter().map(|&l| (l, l, Some(b))));
+        }
+        // Stable: readable messages keep their order among equal log times.
+        all.sort_by_key(|m| m.0);
+        let mut good = 0;
+        self.rank = Vec::with_capacity(all.len());
+        for m in &all {
+            self.rank.push(good);
+            good += m.2.is_none() as usize;
+        }
+        self.messages = all.iter().map(|m| (m.0, m.1)).collect();
+        self.bad = all.iter().map(|m| m.2).collect();
+    }
+
     /// The cloud topic read.
     pub fn topic(&self) -> &str {
         &self.topic
@@ -171,7 +222,11 @@ impl McapSource {
         let mut topics = vec![self.topic.clone()];
         topics.extend(gt.map(|(t, _)| t.clone()));
         let cloud_ch = self.bag.channel_id(&self.topic);
-        let opts = IndexedReaderOptions::new().include_topics(topics);
+        // In file order: the order the recorder wrote, in which log times must not go
+        // back (checked below), so that it is also the log-time order `load` reads in.
+        let opts = IndexedReaderOptions::new()
+            .include_topics(topics)
+            .with_order(ReadOrder::File);
         let mut reader = IndexedReader::new_with_options(&self.bag.summary, opts)
             .map_err(|e| self.bag.err(e.to_string()))?;
         let mut poses = Vec::new();
@@ -190,6 +245,17 @@ impl McapSource {
                         // A message whose header does not decode keeps its log time as its
                         // stamp; reading it reports why (that sweep is rejected, not the bag).
                         let stamp = msg::header_stamp(data).unwrap_or(header.log_time);
+                        if let Some(&(prev, _)) = self.messages.last()
+                            && header.log_time < prev
+                        {
+                            return Err(bag.err(format!(
+                                "{} message {}: log time {} ns is before the previous \
+                                 message's ({prev} ns): the order of the sweeps is ambiguous",
+                                self.topic,
+                                self.messages.len(),
+                                header.log_time
+                            )));
+                        }
                         self.messages.push((header.log_time, stamp));
                     } else if let Some((t, schema)) = gt {
                         let p = msg::parse_pose(schema, data)
@@ -265,10 +331,20 @@ impl McapSource {
             return Ok(());
         }
         self.loaded = None;
-        if self.reader.as_ref().is_none_or(|r| r.1 != m) {
+        if let Some(b) = self.bad[m] {
+            let c = &self.bad_chunks[b];
+            return Err(self.bag.err(format!(
+                "{} message {m}: it lies in chunk {} (byte {}), which fails its check ({}): \
+                 this sweep is rejected",
+                self.topic, c.index, c.offset, c.reason
+            )));
+        }
+        let rank = self.rank[m];
+        if self.reader.as_ref().is_none_or(|r| r.1 != rank) {
             let log_time = self.messages[m].0;
-            // Messages with the same log time before `m` come out of the reader first.
-            let first = self.messages[..m].partition_point(|x| x.0 < log_time);
+            // Readable messages with the same log time before `m` come out of the reader
+            // first.
+            let first = self.rank[self.messages[..m].partition_point(|x| x.0 < log_time)];
             let opts = IndexedReaderOptions::new()
                 .include_topics([self.topic.clone()])
                 .starting_at(log_time);
@@ -294,7 +370,7 @@ impl McapSource {
                 }
                 IndexedReadEvent::Message { data, .. } => {
                     *next += 1;
-                    if *next == m + 1 {
+                    if *next == rank + 1 {
                         out.clear();
                         out.extend_from_slice(data);
                         break;
@@ -362,6 +438,15 @@ impl SweepSource for McapSource {
     fn frame_id(&self) -> Option<&str> {
         Some(&self.frame_id)
     }
+    fn stamp_origin(&self, i: usize) -> String {
+        let m = self.frames[i];
+        format!(
+            "{}: {} message {m} (log time {} ns)",
+            self.bag.path.display(),
+            self.topic,
+            self.messages[m].0
+        )
+    }
     fn describe(&self) -> String {
         let time = match self.time_field {
             Some(k) => format!("per-point time `{}`", k.name()),
@@ -380,7 +465,7 @@ impl SweepSource for McapSource {
 
 impl Bag {
     /// Reads `length` bytes at `offset` into `buf` (reused).
-    fn read_at(&mut self, offset: u64, length: usize, buf: &mut Vec<u8>) -> Result<()> {
+    pub(super) fn read_at(&mut self, offset: u64, length: usize, buf: &mut Vec<u8>) -> Result<()> {
         if offset.saturating_add(length as u64) > self.size {
             return Err(self.err(format!(
                 "a chunk at byte {offset} of {length} bytes runs past the end ({} bytes): \
