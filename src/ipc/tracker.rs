@@ -5,6 +5,10 @@
 //! Per-sweep rules ([`Tracker::handle`], transport-free so it is unit-tested):
 //! - the header is validated against the sample ([`validate_sweep`]); a malformed sweep is
 //!   not given to the odometry but still answered, with `STATUS_REJECTED` and the reason;
+//! - a sweep whose stamp is not after the segment's previous one, or more than
+//!   `input.max_gap` after it, is not given to the odometry and answered
+//!   `STATUS_REJECTED` (`stamp_not_increasing`, `stamp_gap`): the rule every file source
+//!   is held to when it opens (`crate::io::source::check_stamps`);
 //! - a sweep the publisher could not read (`SWEEP_UNREADABLE`) goes to the odometry empty,
 //!   as in `replay`: answered `STATUS_REJECTED` with the prediction, the segment goes on;
 //! - per-point times (`time_count > 0`) go to the odometry with the points (`Sweep::times`,
