@@ -84,7 +84,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         paths.file("--plot", p)?;
     }
     let cfg = a.deskew.apply(a.config.load()?, &a.config);
-    let mut src = input.open(a.window.window(None))?;
+    let mut src = input.open(a.window.window(None), cfg.input.max_gap)?;
     if let Some(p) = &a.plot {
         // A plot inside the --out directory a first run creates: its directory exists once
         // --out does.
@@ -93,7 +93,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         houghlo::plot::check_writable(p)?;
     }
+    let total = src.len();
     let run = offline::run(&cfg, src.as_mut(), a.seed_motion.seed_motion, &files)?;
+    if run.interrupted {
+        eprintln!(
+            "replay: stopped after {} of {total} sweeps; the outputs hold those",
+            run.estimates.len()
+        );
+    }
     let written = offline::write(&run, &files)?;
     if let Some(p) = &a.plot {
         offline::plot(p, &run, &written, &format!("houghlo replay {stem}"))?;

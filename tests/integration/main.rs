@@ -21,3 +21,5 @@ mod outputs;
 mod pcd;
 mod registration;
 mod sensors;
+mod signals;
+mod stamps;
