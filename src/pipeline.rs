@@ -79,7 +79,18 @@ pub fn run(
     for i in 0..n {
         let read = src
             .fill(i, buf)
-            .and_then(|f| Ok((f, src.fill_times(i, &mut times)?)));
+            .and_then(|f| Ok((f, src.fill_times(i, &mut times)?)))
+            .and_then(
+                |(f, timed)| match timed.and_then(|k| odo.point_time_fault(&times[..k])) {
+                    None => Ok((f, timed)),
+                    Some(t) => Err(Error::Input(format!(
+                        "{}: a per-point time is {t} s from the sweep's stamp, more than \
+                     input.max_gap = {} s (times in other units than the field says?)",
+                        src.stamp_origin(i),
+                        odo.max_point_time()
+                    ))),
+                },
+            );
         let (kept, timed, bad) = match read {
             Ok((filled, timed)) => {
                 truncated += usize::from(filled.truncated > 0);

@@ -1134,7 +1134,8 @@ fn check_validation(
                 // Never a layout verdict: the publisher's flag and the tracker's stamp rule.
                 Reject::Unreadable
                 | Reject::StampNotIncreasing { .. }
-                | Reject::StampGap { .. } => false,
+                | Reject::StampGap { .. }
+                | Reject::PointTimeOutOfRange { .. } => false,
             };
             prop_assert!(why, "{:?} for a sample that does not break that rule", r);
             let s = r.to_string();
@@ -1160,30 +1161,44 @@ fn fuzz_ipc_sample_validation() {
 
 /// The tracker's whole per-sweep path on hostile samples (no shared memory: `handle` takes
 /// the header and payload as they would lie there): every sample is answered, a rejected
-/// one for the reason validation gives, and every pose is finite.
+/// one for the reason validation gives (or its per-point times beyond `input.max_gap`),
+/// and every pose is finite. Each sample is flagged to start a segment, so the stamp rule
+/// between sweeps (`fuzz_sequence_ipc_stamps`) does not decide the verdict.
 #[cfg(feature = "ipc")]
 #[test]
 fn fuzz_ipc_tracker_handles_hostile_samples() {
-    use houghlo::ipc::messages::{STATUS_REJECTED, SWEEP_UNREADABLE};
+    use houghlo::ipc::messages::{STATUS_REJECTED, SWEEP_DISCONTINUITY, SWEEP_UNREADABLE};
     use houghlo::ipc::tracker::Tracker;
     use houghlo::ipc::validate_sweep;
     let mut cfg = houghlo::Config::default();
     cfg.capacity.max_points = 64;
+    let max_gap = cfg.input.max_gap as f32;
     let tracker = std::cell::RefCell::new(Tracker::new(&cfg).unwrap());
     let sample = (header(), vec([coord(), coord(), coord(), coord()], 0..80));
     fuzz(DEFAULT_CASES / 2, sample, |(h, payload)| {
+        let h = houghlo::ipc::SweepHeader {
+            flags: h.flags | SWEEP_DISCONTINUITY,
+            ..h
+        };
         let mut t = tracker.borrow_mut();
         let msg = t.handle(&h, &payload, false, &mut |_| {}, &mut || {});
         let valid = validate_sweep(&h, payload.len(), 64);
-        let rejected = valid.is_err() || h.flags & SWEEP_UNREADABLE != 0;
+        let unreadable = h.flags & SWEEP_UNREADABLE != 0;
+        let far = valid
+            .as_ref()
+            .ok()
+            .and_then(|l| l.times(&payload))
+            .is_some_and(|t| t.iter().any(|v| v.is_finite() && v.abs() > max_gap));
+        let rejected = valid.is_err() || unreadable || far;
         prop_assert_eq!(msg.seq, h.seq);
         prop_assert_eq!(msg.status == STATUS_REJECTED, rejected);
-        prop_assert_eq!(
-            msg.reject,
-            valid
-                .err()
-                .map_or(if rejected { 6 } else { 0 }, |r| r.code())
-        );
+        let want = match &valid {
+            Err(r) => r.code(),
+            Ok(_) if unreadable => 6,
+            Ok(_) if far => 9,
+            Ok(_) => 0,
+        };
+        prop_assert_eq!(msg.reject, want);
         prop_assert!(
             msg.transform.iter().all(|v| v.is_finite()),
             "{:?}",

@@ -297,6 +297,9 @@ pub enum Reject {
     /// The stamp is more than `input.max_gap` (times the sweeps skipped before it, plus
     /// one) after the previous sweep's.
     StampGap { gap_ns: u64, max_ns: u64 },
+    /// A per-point time lies farther from the stamp than `input.max_gap` (both in µs,
+    /// saturated).
+    PointTimeOutOfRange { time_us: i64, max_us: i64 },
 }
 
 impl Reject {
@@ -311,6 +314,7 @@ impl Reject {
             Reject::Unreadable => 6,
             Reject::StampNotIncreasing { .. } => 7,
             Reject::StampGap { .. } => 8,
+            Reject::PointTimeOutOfRange { .. } => 9,
         }
     }
 
@@ -326,6 +330,7 @@ impl Reject {
             6 => "unreadable",
             7 => "stamp_not_increasing",
             8 => "stamp_gap",
+            9 => "point_time_out_of_range",
             _ => "unknown",
         }
     }
@@ -372,6 +377,13 @@ impl std::fmt::Display for Reject {
                  ({:.3} s)",
                 *gap_ns as f64 * 1e-9,
                 *max_ns as f64 * 1e-9
+            ),
+            Reject::PointTimeOutOfRange { time_us, max_us } => write!(
+                f,
+                "a per-point time is {:.6} s from the stamp, more than input.max_gap = {:.6} \
+                 s (times in other units than the header says?)",
+                *time_us as f64 * 1e-6,
+                *max_us as f64 * 1e-6
             ),
         }
     }

@@ -9,6 +9,8 @@
 //!   `input.max_gap` after it, is not given to the odometry and answered
 //!   `STATUS_REJECTED` (`stamp_not_increasing`, `stamp_gap`): the rule every file source
 //!   is held to when it opens (`crate::io::source::check_stamps`);
+//! - a sweep with a per-point time farther from its stamp than `input.max_gap` is
+//!   answered `STATUS_REJECTED` (`point_time_out_of_range`), as `pipeline::run` rejects it;
 //! - a sweep the publisher could not read (`SWEEP_UNREADABLE`) goes to the odometry empty,
 //!   as in `replay`: answered `STATUS_REJECTED` with the prediction, the segment goes on;
 //! - per-point times (`time_count > 0`) go to the odometry with the points (`Sweep::times`,
@@ -265,7 +267,18 @@ impl Tracker {
             }
             Ok(layout) => {
                 let (points, times) = (layout.points(payload), layout.times(payload));
-                self.track(h, points, times, &mut msg, events, hold)
+                match times.and_then(|t| self.odometry.point_time_fault(t)) {
+                    Some(time) => {
+                        msg.set_pose(&self.last_pose);
+                        // `as` saturates: a time of any size gives a valid count.
+                        let reason = Reject::PointTimeOutOfRange {
+                            time_us: (time as f64 * 1e6) as i64,
+                            max_us: (self.odometry.max_point_time() as f64 * 1e6) as i64,
+                        };
+                        self.reject(h.seq, reason, &mut msg, events);
+                    }
+                    None => self.track(h, points, times, &mut msg, events, hold),
+                }
             }
         }
         self.counts.poses += 1;
@@ -793,6 +806,37 @@ mod tests {
         h.flags = SWEEP_DISCONTINUITY;
         let m = push(&mut t, h);
         assert_eq!((m.segment, m.status != STATUS_REJECTED), (1, true));
+    }
+
+    #[test]
+    fn per_point_times_beyond_the_max_gap_are_rejected_and_the_segment_goes_on() {
+        let mut t = tracker();
+        let n = 40;
+        let timed = |seq, scale: f32| {
+            let mut pts = cloud(n);
+            pts.resize(n + time_block_len(n), [0.0; 4]);
+            let times: Vec<f32> = (0..n)
+                .map(|i| (i as f32 / n as f32 - 0.5) * 0.1 * scale)
+                .collect();
+            times_mut(&mut pts, n, n).copy_from_slice(&times);
+            let h = SweepHeader {
+                time_count: n as u32,
+                times_at: n as u32,
+                ..hdr(seq, n as u32)
+            };
+            (h, pts)
+        };
+        let (h, p) = timed(0, 1.0);
+        let m = t.handle(&h, &p, false, &mut |_| {}, &mut || {});
+        assert_ne!(m.status, STATUS_REJECTED);
+        // Nanoseconds in a seconds field.
+        let (h, p) = timed(1, 1e9);
+        let m = t.handle(&h, &p, false, &mut |_| {}, &mut || {});
+        assert_eq!(Reject::name(m.reject), "point_time_out_of_range");
+        let (h, p) = timed(2, 1.0);
+        let m = t.handle(&h, &p, false, &mut |_| {}, &mut || {});
+        assert_ne!(m.status, STATUS_REJECTED);
+        assert_eq!((m.segment, t.counts.rejected, t.counts.timed), (0, 1, 2));
     }
 
     #[test]

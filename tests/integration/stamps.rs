@@ -166,3 +166,45 @@ fn pcd_times_with_a_gap_are_refused_naming_the_line() {
     let e = check_stamps(&src, 1.0).unwrap_err().to_string();
     assert!(e.starts_with(&format!("{}:3: stamp", t.display())), "{e}");
 }
+
+/// Per-point times farther from the stamp than `input.max_gap` (here nanoseconds written
+/// into a seconds field): that sweep is rejected, named, and the run goes on.
+#[test]
+fn a_sweep_with_per_point_times_in_other_units_is_rejected_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("units.mcap");
+    let mut w = SweepWriter::create(&p, "lidar").unwrap();
+    for k in 0..4usize {
+        let pts = points(k);
+        let times: Vec<f32> = (0..pts.len())
+            .map(|i| {
+                let s = -0.05 + 0.1 * i as f32 / pts.len() as f32;
+                if k == 2 { s * 1e9 } else { s }
+            })
+            .collect();
+        let ns = k as u64 * 100_000_000;
+        w.push(ns, &pts, Some(&times), &Isometry3::identity())
+            .unwrap();
+    }
+    w.finish().unwrap();
+    let mut src = McapSource::open(&p, &McapOptions::default()).unwrap();
+    let cfg = houghlo::Config::default();
+    let mut odo = houghlo::Odometry::new(&cfg).unwrap();
+    let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
+    let mut errors = Vec::new();
+    let run = houghlo::pipeline::run(&mut odo, &mut src, &mut buf, &mut |i, _, bad| {
+        if bad {
+            errors.push(i);
+        }
+        Ok(())
+    })
+    .unwrap();
+    assert_eq!(run.rejected, [false, false, true, false]);
+    assert_eq!(errors, [2]);
+    assert_eq!(
+        odo.point_time_fault(&[0.0, -0.05, 0.049]),
+        None,
+        "a sweep's own span is within the bound"
+    );
+    assert_eq!(odo.point_time_fault(&[0.0, 2.5]), Some(2.5));
+}
