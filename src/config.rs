@@ -7,7 +7,7 @@
 //! out-of-range values are errors that name the file and the dotted key. Sections follow
 //! the pipeline: `threads`, `[capacity]`, `[intrinsics]`, `[deskew]`, `[preprocess]`, `[features]`, `[matching]`,
 //! `[hough]` (`[hough.global]`, `[hough.prior]`), `[refine]`, `[icp]` (`[icp.pair]`,
-//! `[icp.map]`), `[odometry]` (`[odometry.map]`), `[ipc]`.
+//! `[icp.map]`), `[odometry]` (`[odometry.map]`), `[ipc]`, `[loop]`.
 //!
 //! Every capacity of the pipeline lives in `[capacity]`: buffers are sized once from these
 //! numbers when a workspace is built, and never grown afterwards.
@@ -197,6 +197,9 @@ section! {
         icp: Icp = Icp::default() => section,
         odometry: Odometry = Odometry::default() => section,
         ipc: Ipc = Ipc::default() => section,
+        /// Loop closure and the pose graph (`houghlo::slam`); checked as `loop.*` by
+        /// [`Config::validate`] (`loop` is a keyword, so the field is `r#loop`).
+        r#loop: Loop = Loop::default(),
     }
 }
 
@@ -596,6 +599,61 @@ section! {
     }
 }
 
+section! {
+    /// Loop closure (`houghlo::slam`): keyframes, Scan Context candidates, verification by
+    /// the global vote and a pose graph. Off by default; `replay --loop-closure` turns it
+    /// on. Its store is sized once from `max_keyframes` x `keyframe_points` (and counted
+    /// in [`Config::heap_estimate`] when on).
+    pub struct Loop {
+        /// Run the back end (`replay --loop-closure` sets it).
+        enabled: bool = false,
+        /// A sweep becomes a keyframe once the sensor moved this far (m) since the last one.
+        keyframe_distance: f64 = 2.0 => range(0.01, 1e4),
+        /// ... or turned this far (deg).
+        keyframe_rotation: f64 = 20.0 => range(0.1, 360),
+        /// Keyframes the store holds. When full, every second keyframe of the older half
+        /// that anchors no loop edge is dropped (its odometry edges merge into one).
+        max_keyframes: usize = 1000 => range(4, 1e6),
+        /// Points of a keyframe's copy of its voxelised sweep (an even stride beyond it):
+        /// what the verifying global vote registers.
+        keyframe_points: usize = 12_000 => range(100, 4e6),
+        /// The most recent keyframes that are never candidates (they overlap the current
+        /// sweep by odometry alone).
+        skip_recent: usize = 25 => range(1, 1e6),
+        /// A candidate's odometry position must lie within `gate_base + gate_per_m * d` (m)
+        /// of the keyframe's, where d is the distance travelled since the last closure.
+        gate_base: f64 = 10.0 => range(0, 1e5),
+        gate_per_m: f64 = 0.05 => range(0, 10),
+        /// Candidates kept by the ring key before the full Scan Context distance.
+        ring_candidates: usize = 10 => range(1, 1000),
+        /// Candidates verified by the global vote (best Scan Context distance first).
+        candidates: usize = 3 => range(1, 100),
+        /// Scan Context distance (mean column cosine distance, 0..1) a candidate must be
+        /// below.
+        max_descriptor_distance: f64 = 0.35 => range(0, 1),
+        /// Evidence a verified closure needs: triplets at the vote's peak ...
+        min_peak_votes: u32 = 20 => range(1, 1e9),
+        /// ... the pair ICP's matched fraction of its source points ...
+        min_icp_inlier_ratio: f64 = 0.6 => range(0, 1),
+        /// ... its RMS residual (m) ...
+        max_icp_residual: f64 = 0.15 => range(1e-4, 100),
+        /// ... its translation observability (weakest / strongest eigenvalue) ...
+        min_observability: f64 = 0.1 => range(0, 1),
+        /// ... and the yaw it found may differ from the descriptor's column shift by at
+        /// most this (deg).
+        max_yaw_disagreement: f64 = 20.0 => range(0, 180),
+        /// Standard deviation of an odometry edge's translation (m per m travelled, at
+        /// least 1 cm) and rotation (deg per m travelled, at least 0.05 deg).
+        odometry_sigma: f64 = 0.02 => range(1e-6, 10),
+        odometry_sigma_rotation: f64 = 0.1 => range(1e-6, 100),
+        /// Standard deviation of a loop edge's translation (m) and rotation (deg).
+        loop_sigma: f64 = 0.05 => range(1e-6, 100),
+        loop_sigma_rotation: f64 = 0.5 => range(1e-6, 100),
+        /// Cauchy kernel scale of the loop edges (in standard deviations).
+        kernel: f64 = 2.0 => range(1e-3, 1e6),
+    }
+}
+
 /// When the odometry runs its Hough vote (`odometry.vote`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -870,6 +928,7 @@ impl Config {
                 "contradicts hough.refine (smooth is its older name: give one of the two)",
             )?;
         }
+        self.r#loop.check(&mut v, "loop")?;
         self.check_heap(&mut v)?;
         let p = &self.ipc.prefix;
         v.check(
@@ -946,6 +1005,23 @@ impl Config {
                 (self.icp.pair.max_points + self.icp.map.max_points) as f64 * 28.0,
             ),
         ];
+        if self.r#loop.enabled {
+            let l = &self.r#loop;
+            // A keyframe's points (12 B each), its descriptor and pose; the verifying
+            // registration workspace (a prepared voxel's costs, its two slots and map).
+            keys.push((
+                "loop.max_keyframes",
+                l.max_keyframes as f64 * (l.keyframe_points as f64 * 12.0 + 5_100.0),
+            ));
+            keys.push((
+                "loop.verification",
+                c.max_voxels as f64 * (3.0 * 1190.0 + 24.0 * pair_ppv)
+                    + c.max_correspondences as f64 * (12.0 + graph * 44.0)
+                    + graph * c.graph_edges as f64 * 6.0
+                    + c.max_triplets as f64 * 24.0
+                    + c.hough_bins as f64 * (16.0 + 36.0 * threads),
+            ));
+        }
         keys.sort_by(|a, b| b.1.total_cmp(&a.1));
         let total = keys.iter().map(|k| k.1).sum::<f64>() + 0.2e6;
         HeapEstimate { keys, total }

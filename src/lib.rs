@@ -60,6 +60,7 @@ pub mod pool;
 pub mod registration;
 #[cfg(feature = "sim")]
 pub mod sim;
+pub mod slam;
 pub mod sweep;
 
 // Preprocessing and the crate's fixed-capacity table (see the crate documentation).

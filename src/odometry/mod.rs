@@ -238,6 +238,8 @@ pub struct Odometry {
     /// Map slot and sweep index of each point the last map insert stored.
     stored: Vec<(u32, u32)>,
     cur: usize,
+    /// The slot the last pushed sweep was prepared into ([`Odometry::last_cloud`]).
+    last: usize,
     /// World pose of the sweep in the target slot (`None` before the first usable sweep).
     target_pose: Option<Isometry3<f64>>,
     /// Recent sweeps in the world frame: the ICP target.
@@ -441,6 +443,7 @@ impl Odometry {
             slots,
             stored: Vec::with_capacity(cfg.capacity.max_voxels),
             cur: 0,
+            last: 0,
             target_pose: None,
             map,
             icp: Icp::new(IcpParams::map(cfg)),
@@ -480,6 +483,13 @@ impl Odometry {
     /// Sweeps pushed since construction or the last [`reset`](Self::reset).
     pub fn sweeps(&self) -> u64 {
         self.sweeps
+    }
+
+    /// The last pushed sweep as the odometry registered it (sensor frame: deskewed,
+    /// cropped, voxelised), valid until the next `push`: what a loop-closure back end
+    /// keeps of a keyframe.
+    pub fn last_cloud(&self) -> &[crate::cloud::Point] {
+        &self.slots[self.last].cloud.points
     }
 
     /// Voxels in the local map.
@@ -533,6 +543,7 @@ impl Odometry {
         c.health.deskew = deskew;
         let c = self.redeskew(&prediction, c, sweep.stamp_ns, &mut stages);
         let delta = self.update_motion(&prediction, &c, sweep.stamp_ns);
+        self.last = self.cur;
         timed(&mut stages.map_ms, || self.update_map(c.status, points));
         self.sweeps += 1;
         PoseEstimate {
