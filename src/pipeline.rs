@@ -62,6 +62,17 @@ pub fn run(
     buf: &mut [RawPoint],
     on_sweep: &mut dyn FnMut(usize, &PoseEstimate, bool) -> Result<()>,
 ) -> Result<Run> {
+    run_with(odo, src, buf, &mut |i, e, bad, _| on_sweep(i, e, bad))
+}
+
+/// [`run`], whose `on_sweep` also sees the odometry after each `push` (its
+/// [`Odometry::last_cloud`]: what a loop-closure back end keeps of a keyframe).
+pub fn run_with(
+    odo: &mut Odometry,
+    src: &mut dyn SweepSource,
+    buf: &mut [RawPoint],
+    on_sweep: &mut dyn FnMut(usize, &PoseEstimate, bool, &Odometry) -> Result<()>,
+) -> Result<Run> {
     if src.is_empty() {
         return Err(Error::Input(format!("{}: no frames", src.describe())));
     }
@@ -92,7 +103,7 @@ pub fn run(
             None => odo.push(&sweep),
         };
         rejected.push(bad);
-        on_sweep(i, &est, bad)?;
+        on_sweep(i, &est, bad, odo)?;
         estimates.push(est);
         frames.push(src.frame_index(i));
     }

@@ -10,6 +10,7 @@ use anyhow::Context;
 use houghlo::odometry::Odometry;
 use houghlo::odometry::record::{self, Report};
 use houghlo::pipeline::{self, Run};
+use houghlo::slam::LoopClosure;
 use houghlo::source::SweepSource;
 use houghlo::{Config, kitti};
 use nalgebra::Matrix4;
@@ -26,6 +27,18 @@ pub fn run(
     seed: bool,
     files: &Files,
 ) -> anyhow::Result<Run> {
+    Ok(run_with_loop(cfg, src, seed, files)?.0)
+}
+
+/// [`run`], with the loop-closure back end of `cfg` (`[loop]`) when `loop.enabled`: each
+/// sweep's odometry pose and voxelised sweep go to it after its `push`, on this thread
+/// (see [`houghlo::slam`]).
+pub fn run_with_loop(
+    cfg: &Config,
+    src: &mut dyn SweepSource,
+    seed: bool,
+    files: &Files,
+) -> anyhow::Result<(Run, Option<LoopClosure>)> {
     let mut out = Outputs::create(files, src.frame_id().unwrap_or("velodyne"))?;
     let tr = src.tr();
     let mut odo = Odometry::new(cfg)?;
@@ -43,8 +56,15 @@ pub fn run(
     let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
     let bar = progress(src.len());
     let frames: Vec<usize> = (0..src.len()).map(|i| src.frame_index(i)).collect();
-    let run = pipeline::run(&mut odo, src, &mut buf, &mut |i, e, rejected| {
+    let mut lc = match cfg.r#loop.enabled {
+        true => Some(LoopClosure::new(cfg)?),
+        false => None,
+    };
+    let run = pipeline::run_with(&mut odo, src, &mut buf, &mut |i, e, rejected, odo| {
         bar.inc(1);
+        if let Some(lc) = &mut lc {
+            lc.observe(i, &e.pose, odo.last_cloud());
+        }
         out.push(frames[i], e, rejected, &tr)
     })?;
     bar.finish_and_clear();
@@ -63,7 +83,7 @@ pub fn run(
             cfg.capacity.max_points
         );
     }
-    Ok(run)
+    Ok((run, lc))
 }
 
 /// Where a run's files go: `dir/<stem>.txt` (estimate), `dir/<stem>_gt.txt` (ground
@@ -75,6 +95,11 @@ pub struct Files {
     pub gt: Option<PathBuf>,
     pub stats: PathBuf,
     pub mcap: Option<PathBuf>,
+    /// With loop closure: the corrected trajectory (`<stem>.txt`; the odometry's, streamed
+    /// as it comes, is then `poses` = `<stem>_odom.txt`) and the closures
+    /// (`<stem>_closures.json`).
+    pub corrected: Option<PathBuf>,
+    pub closures: Option<PathBuf>,
 }
 
 impl Files {
@@ -85,7 +110,19 @@ impl Files {
             gt: with_gt.then(|| dir.join(format!("{stem}_gt.txt"))),
             stats: dir.join(format!("{stem}_stats.csv")),
             mcap: None,
+            corrected: None,
+            closures: None,
         }
+    }
+
+    /// The files of a run with loop closure (see [`Files::corrected`]).
+    pub fn with_loop_closure(mut self, stem: &str) -> Files {
+        self.corrected = Some(std::mem::replace(
+            &mut self.poses,
+            self.dir.join(format!("{stem}_odom.txt")),
+        ));
+        self.closures = Some(self.dir.join(format!("{stem}_closures.json")));
+        self
     }
 }
 
@@ -95,6 +132,8 @@ impl Files {
     pub fn check(&self, paths: &mut super::paths::Paths) -> anyhow::Result<()> {
         let mut names = vec![&self.poses, &self.stats];
         names.extend(&self.gt);
+        names.extend(&self.corrected);
+        names.extend(&self.closures);
         let names: Vec<&Path> = names
             .into_iter()
             .filter_map(|p| p.file_name().map(Path::new))
@@ -263,4 +302,41 @@ pub fn progress(n: usize) -> indicatif::ProgressBar {
     .expect("static template is valid");
     bar.set_style(style);
     bar
+}
+
+/// The loop-corrected run: `run` with each pose moved into the map frame by `lc`; writes
+/// its trajectory (`files.corrected`, cam0) and the closures (`files.closures`: the
+/// accepted closures with their transform and evidence, the refused candidates and the
+/// counts). Returns the corrected run and the `loop` object of `--json` (with the
+/// odometry's own ATE when there is ground truth).
+pub fn write_loop(
+    run: &Run,
+    lc: &LoopClosure,
+    files: &Files,
+) -> anyhow::Result<(Run, serde_json::Value)> {
+    let odom: Vec<_> = run.estimates.iter().map(|e| e.pose).collect();
+    let mut corrected = run.clone();
+    for (e, p) in corrected.estimates.iter_mut().zip(lc.correct_all(&odom)) {
+        e.pose = p;
+    }
+    if let Some(path) = &files.corrected {
+        kitti::write_poses(path, &corrected.est_cam())?;
+    }
+    let odometry = run.report(&run.est_cam())?;
+    let mut v = serde_json::to_value(lc.report())?;
+    let o = v.as_object_mut().expect("a struct serialises to an object");
+    o.insert(
+        "odometry_ate_rmse_m".into(),
+        serde_json::to_value(odometry.metrics.map(|m| m.ate_rmse_m))?,
+    );
+    if let Some(path) = &files.closures {
+        let doc = serde_json::json!({
+            "closures": lc.closures(),
+            "refused": lc.refused(),
+            "loop": &v,
+        });
+        std::fs::write(path, serde_json::to_string_pretty(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok((corrected, v))
 }

@@ -55,6 +55,13 @@ pub struct Args {
     /// Write a trajectory plot (PNG) here.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Close loops (sets `loop.enabled`): keyframes, Scan Context candidates verified by
+    /// the global vote, a pose graph optimised after each closure. `<stem>.txt` is then the
+    /// loop-corrected trajectory (map frame), `<stem>_odom.txt` the odometry's and
+    /// `<stem>_closures.json` the closures with their evidence; the metric is the
+    /// corrected trajectory's.
+    #[arg(long)]
+    pub loop_closure: bool,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -71,7 +78,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let input = Input::from_args(&a.rec, pcd, mcap_gt)?
         .context("give --kitti DIR --seq XX, --pcd DIR or --mcap FILE")?;
     let stem = input.stem();
+    let mut cfg = a.deskew.apply(a.config.load()?, &a.config);
+    if a.loop_closure {
+        cfg.r#loop.enabled = true;
+        // The store and the verifying workspace now count in the heap estimate.
+        cfg.validate(
+            a.config
+                .config
+                .as_deref()
+                .unwrap_or("<built-in defaults>".as_ref()),
+        )?;
+    }
     let mut files = Files::new(&a.out, &stem, false);
+    if cfg.r#loop.enabled {
+        files = files.with_loop_closure(&stem);
+    }
     files.mcap = a.mcap_out.clone();
     let mut paths = Paths::new();
     a.rec.inputs(&mut paths);
@@ -83,7 +104,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(p) = &a.plot {
         paths.file("--plot", p)?;
     }
-    let cfg = a.deskew.apply(a.config.load()?, &a.config);
     let mut src = input.open(a.window.window(None))?;
     if let Some(p) = &a.plot {
         // A plot inside the --out directory a first run creates: its directory exists once
@@ -93,13 +113,24 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
         houghlo::plot::check_writable(p)?;
     }
-    let run = offline::run(&cfg, src.as_mut(), a.seed_motion.seed_motion, &files)?;
+    let (run, lc) = offline::run_with_loop(&cfg, src.as_mut(), a.seed_motion.seed_motion, &files)?;
+    let (run, loop_json) = match &lc {
+        Some(lc) => {
+            let (corrected, v) = offline::write_loop(&run, lc, &files)?;
+            (corrected, Some(v))
+        }
+        None => (run, None),
+    };
     let written = offline::write(&run, &files)?;
     if let Some(p) = &a.plot {
         offline::plot(p, &run, &written, &format!("houghlo replay {stem}"))?;
     }
     if a.json.json {
-        println!("{}", written.report.json()?);
+        let mut v: serde_json::Value = serde_json::from_str(&written.report.json()?)?;
+        if let (Some(o), Some(l)) = (v.as_object_mut(), loop_json) {
+            o.insert("loop".into(), l);
+        }
+        println!("{v}");
     } else {
         print!("{}", written.report.table());
         println!(
@@ -107,6 +138,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             files.poses.display(),
             files.stats.display()
         );
+        if let (Some(l), Some(c), Some(j)) = (&loop_json, &files.corrected, &files.closures) {
+            println!(
+                "loop closure: {} keyframes, {} candidates verified, {} closures accepted; \
+                 odometry ATE {} m (the metric above is the corrected trajectory's)",
+                l["keyframes"],
+                l["candidates"],
+                l["accepted"],
+                l["odometry_ate_rmse_m"]
+                    .as_f64()
+                    .map_or("-".into(), |x| format!("{x:.3}"))
+            );
+            println!("wrote {} and {}", c.display(), j.display());
+        }
         for p in [&a.plot, &a.mcap_out].into_iter().flatten() {
             println!("wrote {}", p.display());
         }
