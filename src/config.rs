@@ -1007,11 +1007,12 @@ impl Config {
         ];
         if self.r#loop.enabled {
             let l = &self.r#loop;
-            // A keyframe's points (12 B each), its descriptor and pose; the verifying
-            // registration workspace (a prepared voxel's costs, its two slots and map).
+            // A keyframe's points (16 B each), its Scan Context (20 x 60 + 20 f32) and
+            // poses; the verifying registration workspace (a prepared voxel's costs, its
+            // two slots and map).
             keys.push((
                 "loop.max_keyframes",
-                l.max_keyframes as f64 * (l.keyframe_points as f64 * 12.0 + 5_100.0),
+                l.max_keyframes as f64 * (l.keyframe_points as f64 * 16.0 + 5_100.0),
             ));
             keys.push((
                 "loop.verification",
@@ -1464,6 +1465,38 @@ mod tests {
             )) && e.contains(&sub.join("gone.toml").display().to_string()),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_loop_section_is_off_by_default_checked_by_dotted_key_and_counted_when_on() {
+        let cfg = Config::default();
+        assert!(!cfg.r#loop.enabled);
+        let e = Config::from_toml("[loop]\nkeyframe_distance = -1.0\n", Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("loop.keyframe_distance"), "{e}");
+        let e = Config::from_toml("[loop]\nkeyframes = 3\n", Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("keyframes"), "{e}");
+        let on = Config::from_toml("[loop]\nenabled = true\n", Path::new("x.toml")).unwrap();
+        let (off, on) = (cfg.heap_estimate(), on.heap_estimate());
+        let store = on
+            .keys
+            .iter()
+            .find(|k| k.0 == "loop.max_keyframes")
+            .unwrap()
+            .1;
+        assert_eq!(store, 1000.0 * (12_000.0 * 16.0 + 5_100.0));
+        assert!(on.total > off.total + store);
+        assert!(!off.keys.iter().any(|k| k.0.starts_with("loop.")));
+        // A budget too small for the store refuses the config, naming the store's key.
+        let text =
+            "[capacity]\nmax_heap_mb = 400\n[loop]\nenabled = true\nmax_keyframes = 100000\n";
+        let e = Config::from_toml(text, Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("loop.max_keyframes"), "{e}");
     }
 
     #[test]

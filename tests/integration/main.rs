@@ -14,6 +14,7 @@ mod frontend;
 mod highway;
 mod intrinsics;
 mod kitti_io;
+mod loop_closure;
 mod mcap;
 mod messages;
 mod odometry;
