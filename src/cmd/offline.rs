@@ -57,7 +57,7 @@ pub fn run_with_loop(
     let bar = progress(src.len());
     let frames: Vec<usize> = (0..src.len()).map(|i| src.frame_index(i)).collect();
     let mut lc = match cfg.r#loop.enabled {
-        true => Some(LoopClosure::new(cfg)?),
+        true => Some(LoopClosure::with_pool(cfg, odo.pool())?),
         false => None,
     };
     let run = pipeline::run_with(&mut odo, src, &mut buf, &mut |i, e, rejected, odo| {

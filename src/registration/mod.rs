@@ -427,6 +427,17 @@ impl Registration {
         })
     }
 
+    /// The workspace of `cfg` on an existing pool (`threads` is then the pool's): a second
+    /// workspace beside the odometry's (loop closure's verification) shares its threads,
+    /// and its calls from inside that pool run inline, allocating nothing.
+    pub fn with_pool(cfg: &Config, pool: Pool) -> Result<Registration> {
+        Ok(Registration {
+            pool,
+            ws: Workspace::new(cfg)?,
+            slots: None,
+        })
+    }
+
     /// A new prepared-sweep slot (allocates; do it at start-up).
     pub fn new_prepared(&self) -> Prepared {
         Prepared {

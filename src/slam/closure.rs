@@ -167,11 +167,15 @@ pub struct Verifier {
 }
 
 impl Verifier {
-    /// Builds the workspace and its two slots (allocates once).
-    pub fn new(cfg: &Config) -> crate::Result<Verifier> {
+    /// Builds the workspace and its two slots (allocates once), on `pool` when given (the
+    /// odometry's: see [`Registration::with_pool`]), else on a pool of its own.
+    pub fn new(cfg: &Config, pool: Option<crate::Pool>) -> crate::Result<Verifier> {
         let mut c = cfg.clone();
         c.refine.icp = true;
-        let mut reg = Registration::new(&c)?;
+        let mut reg = match pool {
+            Some(p) => Registration::with_pool(&c, p)?,
+            None => Registration::new(&c)?,
+        };
         // The slots of `register_raw` are made by its first call: make them now.
         reg.register_raw(&[], &[], None);
         Ok(Verifier {

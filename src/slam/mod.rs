@@ -115,14 +115,26 @@ const MAX_REFUSED: usize = 10_000;
 
 impl LoopClosure {
     /// The back end of `cfg` (`[loop]`): allocates the keyframe store and the verifying
-    /// registration workspace.
+    /// registration workspace, on a thread pool of its own.
     pub fn new(cfg: &Config) -> crate::Result<LoopClosure> {
+        Self::build(cfg, None)
+    }
+
+    /// [`new`](Self::new), verifying on `pool`: the odometry's ([`crate::Odometry::pool`])
+    /// when the back end runs after each `push` on the odometry's thread, so the two
+    /// share the cores and a verification made from inside `push`'s pool allocates
+    /// nothing.
+    pub fn with_pool(cfg: &Config, pool: crate::Pool) -> crate::Result<LoopClosure> {
+        Self::build(cfg, Some(pool))
+    }
+
+    fn build(cfg: &Config, pool: Option<crate::Pool>) -> crate::Result<LoopClosure> {
         let l = &cfg.r#loop;
         Ok(LoopClosure {
             cfg: l.clone(),
             store: KeyframeStore::new(l),
             search: Search::new(l),
-            verifier: Verifier::new(cfg)?,
+            verifier: Verifier::new(cfg, pool)?,
             found: Vec::with_capacity(l.candidates + 1),
             closures: Vec::with_capacity(256),
             refused: Vec::with_capacity(256),
