@@ -21,13 +21,17 @@
 //!
 //! The solver: the normal equations are block sparse (a 6x6 block per node and per edge)
 //! and solved by the sparse Cholesky of `nalgebra-sparse` (`CscCholesky`), from
-//! nalgebra's own project and on the nalgebra the crate already uses. It has no
-//! fill-reducing ordering; keyframes in time order make the odometry chain banded and each
-//! loop edge adds one column of fill from its older node down to its newer one, so the
-//! factor stays `O(nodes x (1 + loops))` blocks. A dense Cholesky (nalgebra) would need
-//! `(6 n)^2` values: 288 MB at 2000 keyframes. faer's sparse Cholesky (with AMD ordering)
-//! is the alternative for graphs with many crossing loops; it is a much larger build for
-//! a 2-core machine, and with a chain in time order the ordering has little to find.
+//! nalgebra's own project and on the nalgebra the crate already uses: one small crate
+//! more. It has no fill-reducing ordering, and the nodes stay in time order: the odometry
+//! chain is banded, and a loop edge `(i, j)` fills block row `j` from column `i` on, so
+//! the fill grows with the closures still "open" at a node. A single loop or a few cost
+//! little (88 keyframes, 16 closures: ~60-130 ms an optimisation, most of it the five
+//! kernel scales' steps); a graph of 1000 keyframes with 50 closures onto one earlier lap
+//! takes ~5 s on 2 shared cores, where an ordering by place (AMD, nested dissection)
+//! would keep the factor thin. A dense Cholesky (nalgebra) would need `(6 n)^2` values:
+//! 288 MB at 2000 keyframes. faer's sparse Cholesky (with AMD ordering, supernodal) is
+//! the step up for long drives with many closures; it is a much larger build for a 2-core
+//! machine, so this first slice measures the simple one.
 
 use std::time::Instant;
 
@@ -317,9 +321,15 @@ mod tests {
     /// The drifted chain: odometry edges with a bias (a fifth of their sigmas: drift the
     /// noise model allows), nodes chained from them.
     fn drifted(truth: &[Pose]) -> PoseGraph {
-        let drift = Pose::from_parts(Translation3::new(0.01, 0.005, 0.0), yaw(0.1));
+        drifted_by(
+            truth,
+            &Pose::from_parts(Translation3::new(0.01, 0.005, 0.0), yaw(0.1)),
+        )
+    }
+
+    fn drifted_by(truth: &[Pose], drift: &Pose) -> PoseGraph {
         let edges: Vec<Edge> = (0..truth.len() - 1)
-            .map(|i| odometry_edge(truth, i, &drift))
+            .map(|i| odometry_edge(truth, i, drift))
             .collect();
         let mut nodes = vec![truth[0]];
         for e in &edges {
@@ -407,5 +417,35 @@ mod tests {
         for (a, b) in g.nodes.iter().zip(&before) {
             assert!(error(a, b) < 1e-6);
         }
+    }
+
+    /// A graph of the default `max_keyframes`: 1000 nodes 2 m apart along a 500 m circle
+    /// driven four times, 50 closures onto the first lap, 10 deg of yaw drift in all.
+    /// Solves to near the truth; its time is printed (the optimisation runs after each
+    /// closure).
+    #[test]
+    fn a_thousand_keyframes_with_fifty_closures() {
+        let mut p = Pose::identity();
+        let truth: Vec<Pose> = (0..1000)
+            .map(|_| {
+                let out = p;
+                p *= Pose::from_parts(Translation3::new(2.0, 0.0, 0.0), yaw(360.0 / 250.0));
+                out
+            })
+            .collect();
+        let drift = Pose::from_parts(Translation3::new(0.002, 0.001, 0.0), yaw(0.01));
+        let mut g = drifted_by(&truth, &drift);
+        for k in 0..50 {
+            let a = 260 + 15 * k;
+            g.edges.push(loop_edge(&truth, a % 250, a));
+        }
+        let before = max_error(&g, &truth);
+        let s = g.optimize(1.0);
+        let after = max_error(&g, &truth);
+        eprintln!(
+            "1000 nodes, 50 closures: {:.0} ms, {} steps, max error {before:.2} -> {after:.3} m",
+            s.time_ms, s.iterations
+        );
+        assert!(!s.failed && after < 0.1 * before, "{before} -> {after}");
     }
 }
