@@ -629,19 +629,17 @@ section! {
         /// Candidates verified by the global vote (best Scan Context distance first).
         candidates: usize = 3 => range(1, 100),
         /// Scan Context distance (mean column cosine distance, 0..1) a candidate must be
-        /// below.
-        max_descriptor_distance: f64 = 0.35 => range(0, 1),
+        /// below (at its best column shift). A lateral offset of a few metres (the other lane of a reverse revisit)
+        /// raises the distance of a true revisit to ~0.45; the verification decides.
+        max_descriptor_distance: f64 = 0.5 => range(0, 1),
         /// Evidence a verified closure needs: triplets at the vote's peak ...
         min_peak_votes: u32 = 20 => range(1, 1e9),
         /// ... the pair ICP's matched fraction of its source points ...
         min_icp_inlier_ratio: f64 = 0.6 => range(0, 1),
         /// ... its RMS residual (m) ...
         max_icp_residual: f64 = 0.15 => range(1e-4, 100),
-        /// ... its translation observability (weakest / strongest eigenvalue) ...
+        /// ... and its translation observability (weakest / strongest eigenvalue).
         min_observability: f64 = 0.1 => range(0, 1),
-        /// ... and the yaw it found may differ from the descriptor's column shift by at
-        /// most this (deg).
-        max_yaw_disagreement: f64 = 20.0 => range(0, 180),
         /// Standard deviation of an odometry edge's translation (m per m travelled, at
         /// least 1 cm) and rotation (deg per m travelled, at least 0.05 deg).
         odometry_sigma: f64 = 0.02 => range(1e-6, 10),

@@ -15,9 +15,13 @@
 //! `min_icp_inlier_ratio` of the source points it used at an RMS residual of at most
 //! `max_icp_residual` m, translation observability (weakest / strongest information
 //! eigenvalue) at least `min_observability` (a corridor or an open road does not fix
-//! where along it), a yaw within `max_yaw_disagreement` deg of the descriptor's column
-//! shift (two independent measurements of the turn), and a relative position within the
-//! gate of the odometry's. A false closure bends the whole map, a missed one costs only
+//! where along it), and a relative position within the gate of the odometry's. The Scan
+//! Context distance at the column shift of the registered yaw is recorded
+//! (`descriptor_distance_at_yaw`) but not required: along a street that looks alike both
+//! ways the best shift of a reverse revisit is often 0, and at the registered ~180 deg
+//! the descriptors of two lanes 6 m apart differ (0.6-0.75 on the simulated out-and-back
+//! drive) although the vote registers the pair; the descriptor is no independent check
+//! of such a pair. A false closure bends the whole map, a missed one costs only
 //! the drift until the next: every threshold is stricter than the odometry's.
 
 use serde::Serialize;
@@ -25,7 +29,7 @@ use serde::Serialize;
 use crate::config::{Config, Loop};
 use crate::geometry::Pose;
 use crate::registration::{Registration, RegistrationReport};
-use crate::slam::descriptor::shift_yaw;
+use crate::slam::descriptor::{ScanContext, yaw_shift};
 use crate::slam::keyframes::KeyframeStore;
 
 /// A candidate: a stored keyframe (position in time order) with its descriptor match.
@@ -115,8 +119,9 @@ pub struct Evidence {
     pub icp_residual: f64,
     pub icp_inlier_ratio: f64,
     pub observability: f64,
-    /// |yaw of the registration - yaw of the descriptor's shift| (deg).
-    pub yaw_disagreement: f64,
+    /// The registration's yaw (deg), and the Scan Context distance at its column shift.
+    pub yaw: f64,
+    pub descriptor_distance_at_yaw: f64,
     /// Distance (m) between the registered relative position and the odometry's, and the
     /// gate it must be within.
     pub odometry_disagreement: f64,
@@ -132,7 +137,6 @@ impl Evidence {
             && self.icp_residual <= cfg.max_icp_residual
             && self.icp_inlier_ratio >= cfg.min_icp_inlier_ratio
             && self.observability >= cfg.min_observability
-            && self.yaw_disagreement <= cfg.max_yaw_disagreement
             && self.odometry_disagreement <= self.gate
     }
 
@@ -148,8 +152,6 @@ impl Evidence {
             "icp inlier ratio"
         } else if self.observability < cfg.min_observability {
             "observability"
-        } else if self.yaw_disagreement > cfg.max_yaw_disagreement {
-            "yaw disagrees with the descriptor"
         } else if self.odometry_disagreement > self.gate {
             "outside the gate"
         } else {
@@ -187,14 +189,14 @@ impl Verifier {
 
     /// Registers `source` (the new keyframe's points) to `target` (the candidate's) with
     /// no prior; returns the transform source -> target and its evidence. `odometry` is
-    /// the same relative pose by the map-frame poses, `shift` the descriptor's column
-    /// shift, `gate` the radius the two must agree within.
+    /// the same relative pose by the map-frame poses, `descriptors` the two Scan
+    /// Contexts (source, target), `gate` the radius the two must agree within.
     pub fn verify(
         &mut self,
         source: &[crate::RawPoint],
         target: &[crate::RawPoint],
         odometry: &Pose,
-        shift: usize,
+        descriptors: (&ScanContext, &ScanContext),
         gate: f64,
     ) -> (Pose, Evidence, RegistrationReport) {
         let r = self.reg.register_raw(source, target, None);
@@ -206,7 +208,7 @@ impl Verifier {
             gate,
             time_ms: r.time_ms.total,
             icp_residual: f64::INFINITY,
-            yaw_disagreement: 180.0,
+            descriptor_distance_at_yaw: 1.0,
             odometry_disagreement: f64::INFINITY,
             ..Evidence::default()
         };
@@ -221,9 +223,9 @@ impl Verifier {
         ev.icp_inlier_ratio = p.inliers as f64 / used.max(1) as f64;
         ev.observability = p.observability;
         let yaw = yaw_of(&g.transform);
-        let diff = (yaw - shift_yaw(shift)).to_degrees();
-        ev.yaw_disagreement = (diff + 180.0).rem_euclid(360.0) - 180.0;
-        ev.yaw_disagreement = ev.yaw_disagreement.abs();
+        ev.yaw = yaw.to_degrees();
+        let (ds, dt) = descriptors;
+        ev.descriptor_distance_at_yaw = ds.distance_at_shift(dt, yaw_shift(yaw)) as f64;
         ev.odometry_disagreement =
             (g.transform.translation.vector - odometry.translation.vector).norm();
         (g.transform, ev, r)

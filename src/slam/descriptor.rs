@@ -86,33 +86,62 @@ impl ScanContext {
     /// `self`'s frame lies in `other`'s turned by [`shift_yaw`]`(shift)` about z (the yaw
     /// of the self -> other transform). No common column gives 1.
     pub fn distance(&self, other: &ScanContext) -> (f32, usize) {
-        let mut norms_a = [0.0f32; SECTORS];
-        let mut norms_b = [0.0f32; SECTORS];
-        for row in 0..RINGS {
-            for j in 0..SECTORS {
-                norms_a[j] += self.grid[row][j] * self.grid[row][j];
-                norms_b[j] += other.grid[row][j] * other.grid[row][j];
-            }
-        }
+        let (na, nb) = (self.column_norms(), other.column_norms());
         let mut best = (1.0f32, 0usize);
         for shift in 0..SECTORS {
-            let (mut sum, mut n) = (0.0f32, 0usize);
-            for (j, &na) in norms_a.iter().enumerate() {
-                let k = (j + shift) % SECTORS;
-                let nb = norms_b[k];
-                if na <= 0.0 || nb <= 0.0 {
-                    continue;
-                }
-                let dot: f32 = (0..RINGS).map(|r| self.grid[r][j] * other.grid[r][k]).sum();
-                sum += 1.0 - dot / (na.sqrt() * nb.sqrt());
-                n += 1;
-            }
-            if n > 0 && sum / (n as f32) < best.0 {
-                best = (sum / n as f32, shift);
+            let d = self.distance_at(other, shift, &na, &nb);
+            if d < best.0 {
+                best = (d, shift);
             }
         }
         best
     }
+
+    /// The distance of [`distance`](Self::distance) at one column shift ([`yaw_shift`]
+    /// gives the shift of a yaw).
+    pub fn distance_at_shift(&self, other: &ScanContext, shift: usize) -> f32 {
+        let (na, nb) = (self.column_norms(), other.column_norms());
+        self.distance_at(other, shift % SECTORS, &na, &nb)
+    }
+
+    /// Each column's norm.
+    fn column_norms(&self) -> [f32; SECTORS] {
+        let mut n = [0.0f32; SECTORS];
+        for row in &self.grid {
+            for (n, v) in n.iter_mut().zip(row) {
+                *n += v * v;
+            }
+        }
+        n.map(f32::sqrt)
+    }
+
+    /// The mean column cosine distance at `shift`, from the columns' norms.
+    fn distance_at(
+        &self,
+        other: &ScanContext,
+        shift: usize,
+        norms_a: &[f32; SECTORS],
+        norms_b: &[f32; SECTORS],
+    ) -> f32 {
+        let (mut sum, mut n) = (0.0f32, 0usize);
+        for (j, &na) in norms_a.iter().enumerate() {
+            let k = (j + shift) % SECTORS;
+            let nb = norms_b[k];
+            if na <= 0.0 || nb <= 0.0 {
+                continue;
+            }
+            let dot: f32 = (0..RINGS).map(|r| self.grid[r][j] * other.grid[r][k]).sum();
+            sum += 1.0 - dot / (na * nb);
+            n += 1;
+        }
+        if n > 0 { sum / n as f32 } else { 1.0 }
+    }
+}
+
+/// The column shift nearest to a yaw (rad) of the self -> other transform.
+pub fn yaw_shift(yaw: f64) -> usize {
+    let s = (yaw.to_degrees() * SECTORS as f64 / 360.0).round() as i64;
+    s.rem_euclid(SECTORS as i64) as usize
 }
 
 /// The yaw (rad, in (-pi, pi]) of a column shift of [`ScanContext::distance`].
@@ -190,6 +219,8 @@ mod tests {
                 "yaw {yaw_deg}: shift {shift} = {found} deg"
             );
             assert!(sa.ring_key_distance(&sb) < 0.2, "yaw {yaw_deg}");
+            let at = sa.distance_at_shift(&sb, yaw_shift((yaw_deg as f64).to_radians()));
+            assert!(at < 0.12, "yaw {yaw_deg}: {at} at the yaw's own shift");
         }
     }
 

@@ -170,9 +170,13 @@ impl LoopClosure {
             let c = self.found[i];
             let (q, k) = (self.store.get(query), self.store.get(c.position));
             let odometry = k.pose.inverse() * q.pose;
-            let (transform, evidence, _) = self
-                .verifier
-                .verify(&q.points, &k.points, &odometry, c.shift, gate);
+            let (transform, evidence, _) = self.verifier.verify(
+                &q.points,
+                &k.points,
+                &odometry,
+                (&q.descriptor, &k.descriptor),
+                gate,
+            );
             self.report.candidates += 1;
             self.report.verification_ms += evidence.time_ms;
             let (from, to, from_sweep, to_sweep) = (q.id, k.id, q.sweep, k.sweep);

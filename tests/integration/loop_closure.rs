@@ -66,6 +66,26 @@ fn s_curve() -> Vec<Pose> {
         .collect()
 }
 
+/// 70 m out along a road, a U-turn of radius 3 m into the other lane (6 m over), and 70
+/// m back: the way back sees the way out turned round (KITTI 08's revisits).
+fn out_and_back() -> Vec<Pose> {
+    let mut p = Pose::identity();
+    let mut out = Vec::new();
+    let arc = std::f64::consts::PI * 3.0;
+    for (len, curvature) in [(70.0, 0.0), (arc, 1.0 / 3.0), (70.0, 0.0)] {
+        let steps = len.round() as usize;
+        let d = len / steps as f64;
+        for _ in 0..steps {
+            out.push(p);
+            p *= houghlo::geometry::se3_exp(&houghlo::geometry::Twist {
+                omega: Vector3::new(0.0, 0.0, curvature * d),
+                v: Vector3::new(d, 0.0, 0.0),
+            });
+        }
+    }
+    out
+}
+
 fn cam0(poses: &[Pose]) -> Vec<Matrix4<f64>> {
     let tr = kitti::default_tr();
     poses
@@ -219,6 +239,20 @@ fn a_drifting_loop_is_closed_and_its_drift_removed() {
     assert!(end_odom > 2.0, "the drift is measurable: {end_odom}");
     assert!(end_lc * 5.0 < end_odom, "end error {end_odom} -> {end_lc}");
     assert!(rms_lc * 4.0 < rms_odom, "RMS error {rms_odom} -> {rms_lc}");
+}
+
+#[test]
+fn a_revisit_in_the_opposite_direction_is_closed() {
+    let poses = out_and_back();
+    let (gt, _, lc) = drive(&poses, &loop_config(), &NO_DRIFT);
+    let report = lc.report();
+    eprintln!("{report:?}");
+    assert!(!lc.closures().is_empty(), "{report:?}");
+    check_closures(&lc, &gt);
+    for c in lc.closures() {
+        let turned = c.transform.rotation.angle().to_degrees();
+        assert!(turned > 150.0, "not a reverse revisit: {turned} deg, {c:?}");
+    }
 }
 
 #[test]
