@@ -34,9 +34,10 @@
 //!
 //! The modules are grouped by concept: [`registration`] (a pair: features, matching, the
 //! Hough vote, ICP and its voxel map, the learned scorer), [`odometry`] (the stream: motion
-//! model, deskew, run records), [`io`] (files, bags and sweep sources) and [`eval`] (the
-//! metric, and above the core the benchmark, the allocation counter, the recall and the
-//! trainer). The paths of the flat layout (`houghlo::kitti`, `houghlo::hough`, ...) are
+//! model, deskew, run records), [`slam`] (loop closure: keyframes, Scan Context, closures
+//! verified by the global vote, the pose graph), [`io`] (files, bags and sweep sources) and
+//! [`eval`] (the metric, and above the core the benchmark, the allocation counter, the
+//! recall and the trainer). The paths of the flat layout (`houghlo::kitti`, `houghlo::hough`, ...) are
 //! re-exports of these.
 //!
 //! Cargo features (see `Cargo.toml`): without any, the crate is the embeddable odometry
