@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use houghlo::deskew::{DeskewMode, Deskewer, PointTimes};
 use houghlo::geometry::{Pose, from_row_major, rotvec, se3_log, to_row_major};
-use houghlo::registration::{Registration, RegistrationReport};
+use houghlo::registration::{Evidence, Registration, RegistrationReport};
 use houghlo::{Config, RawPoint};
 
 use super::args::{ConfigArg, DeskewArg, JsonArg};
@@ -248,79 +248,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     anyhow::ensure!(evidence.enough(), "registration failed: {}", evidence.why());
     Ok(())
-}
-
-/// What backs a registered pair, against the odometry's thresholds
-/// (`odometry.min_peak_votes`, `max_icp_residual`, `min_icp_inlier_ratio`).
-#[derive(serde::Serialize)]
-struct Evidence {
-    peak_triplets: u32,
-    min_peak_votes: u32,
-    /// RMS residual and matched fraction of the ICP polish (`None`: no polish).
-    icp_residual: Option<f64>,
-    max_icp_residual: f64,
-    icp_inlier_ratio: Option<f64>,
-    min_icp_inlier_ratio: f64,
-    /// How well the ICP observes the weakest direction of translation (0..1), against
-    /// `odometry.unobservable_ratio`: below it (a plane, ground and rails) the motion along
-    /// that direction is arbitrary, however well the rest fits.
-    icp_observability: Option<f64>,
-    min_observability: f64,
-}
-
-impl Evidence {
-    fn of(
-        cfg: &Config,
-        r: &RegistrationReport,
-        polish: Option<&houghlo::registration::PolishStats>,
-        source_voxels: usize,
-    ) -> Evidence {
-        let o = &cfg.odometry;
-        // The polish uses an even stride of at most `icp.pair.max_points` source points.
-        let max = cfg.icp.pair.max_points.max(1);
-        let used = source_voxels / source_voxels.div_ceil(max).max(1);
-        Evidence {
-            peak_triplets: r.vote.peak_triplets,
-            min_peak_votes: o.min_peak_votes,
-            icp_residual: polish.map(|p| p.residual),
-            max_icp_residual: o.max_icp_residual,
-            icp_inlier_ratio: polish.map(|p| p.inliers as f64 / used.max(1) as f64),
-            min_icp_inlier_ratio: o.min_icp_inlier_ratio,
-            icp_observability: polish.map(|p| p.observability),
-            min_observability: o.unobservable_ratio,
-        }
-    }
-
-    fn enough(&self) -> bool {
-        self.peak_triplets >= self.min_peak_votes
-            && self
-                .icp_residual
-                .is_none_or(|x| x.is_finite() && x <= self.max_icp_residual)
-            && self
-                .icp_inlier_ratio
-                .is_none_or(|x| x >= self.min_icp_inlier_ratio)
-            && self
-                .icp_observability
-                .is_none_or(|x| x >= self.min_observability)
-    }
-
-    fn why(&self) -> String {
-        format!(
-            "too little evidence: {} triplets at the peak (at least {}), ICP residual {} m (at \
-             most {}), ICP inlier ratio {} (at least {}), translation observability {} (at \
-             least {})",
-            self.peak_triplets,
-            self.min_peak_votes,
-            self.icp_residual.map_or("-".into(), |x| format!("{x:.3}")),
-            self.max_icp_residual,
-            self.icp_inlier_ratio
-                .map_or("-".into(), |x| format!("{x:.2}")),
-            self.min_icp_inlier_ratio,
-            self.icp_observability
-                .map_or("-".into(), |x| format!("{x:.3}")),
-            self.min_observability
-        )
-    }
 }
 
 /// Registers the pair, deskewed first when `deskew.mode` is `azimuth`: with `motion`, or

@@ -289,6 +289,83 @@ impl RegistrationReport {
     }
 }
 
+/// What backs a registered pair, against the odometry's thresholds
+/// (`odometry.min_peak_votes`, `max_icp_residual`, `min_icp_inlier_ratio`).
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Evidence {
+    pub peak_triplets: u32,
+    pub min_peak_votes: u32,
+    /// RMS residual and matched fraction of the ICP polish (`None`: no polish).
+    pub icp_residual: Option<f64>,
+    pub max_icp_residual: f64,
+    pub icp_inlier_ratio: Option<f64>,
+    pub min_icp_inlier_ratio: f64,
+    /// How well the ICP observes the weakest direction of translation (0..1), against
+    /// `odometry.unobservable_ratio`: below it (a plane, ground and rails) the motion along
+    /// that direction is arbitrary, however well the rest fits.
+    pub icp_observability: Option<f64>,
+    pub min_observability: f64,
+}
+
+impl Evidence {
+    /// The evidence of `r` (its polish `polish`, `source_voxels` voxelised source points)
+    /// against `cfg`'s thresholds.
+    pub fn of(
+        cfg: &crate::Config,
+        r: &RegistrationReport,
+        polish: Option<&PolishStats>,
+        source_voxels: usize,
+    ) -> Evidence {
+        let o = &cfg.odometry;
+        // The polish uses an even stride of at most `icp.pair.max_points` source points.
+        let max = cfg.icp.pair.max_points.max(1);
+        let used = source_voxels / source_voxels.div_ceil(max).max(1);
+        Evidence {
+            peak_triplets: r.vote.peak_triplets,
+            min_peak_votes: o.min_peak_votes,
+            icp_residual: polish.map(|p| p.residual),
+            max_icp_residual: o.max_icp_residual,
+            icp_inlier_ratio: polish.map(|p| p.inliers as f64 / used.max(1) as f64),
+            min_icp_inlier_ratio: o.min_icp_inlier_ratio,
+            icp_observability: polish.map(|p| p.observability),
+            min_observability: o.unobservable_ratio,
+        }
+    }
+
+    /// Every threshold is met: the pair counts as registered.
+    pub fn enough(&self) -> bool {
+        self.peak_triplets >= self.min_peak_votes
+            && self
+                .icp_residual
+                .is_none_or(|x| x.is_finite() && x <= self.max_icp_residual)
+            && self
+                .icp_inlier_ratio
+                .is_none_or(|x| x >= self.min_icp_inlier_ratio)
+            && self
+                .icp_observability
+                .is_none_or(|x| x >= self.min_observability)
+    }
+
+    /// Which thresholds were missed, as one sentence.
+    pub fn why(&self) -> String {
+        format!(
+            "too little evidence: {} triplets at the peak (at least {}), ICP residual {} m (at \
+             most {}), ICP inlier ratio {} (at least {}), translation observability {} (at \
+             least {})",
+            self.peak_triplets,
+            self.min_peak_votes,
+            self.icp_residual.map_or("-".into(), |x| format!("{x:.3}")),
+            self.max_icp_residual,
+            self.icp_inlier_ratio
+                .map_or("-".into(), |x| format!("{x:.2}")),
+            self.min_icp_inlier_ratio,
+            self.icp_observability
+                .map_or("-".into(), |x| format!("{x:.3}")),
+            self.min_observability
+        )
+    }
+}
+
 /// The three votes a pair can run, as data: the global vote (no prior), the
 /// prior-centred vote with fine bins, and the coarse prior-centred vote for long predicted
 /// motions (`[hough.global]`, `[hough.prior]`).
