@@ -21,6 +21,8 @@ import houghlo
 
 REPO = Path(__file__).resolve().parents[3]
 KITTI_MINI = REPO.parent / "shared" / "data" / "kitti-mini"
+# 22 real raw (not motion-compensated) sweeps: the deskew's path through the odometry.
+KITTI_RAW = REPO.parent / "shared" / "data" / "kitti-raw-22"
 
 
 def _need(ok, what, env):
@@ -89,6 +91,17 @@ def test_poses_equal_cli_on_kitti_mini(cli, kitti_mini, tmp_path):
     # The same code on the same floats: bit for bit (the CLI writes round-trip decimals).
     assert np.array_equal(py_poses, cli_poses), np.abs(py_poses - cli_poses).max()
     assert py_status == cli_status
+
+
+def test_poses_equal_cli_on_raw_sweeps(cli, tmp_path):
+    _need((KITTI_RAW / "sequences" / "00").is_dir(), str(KITTI_RAW), "HOUGHLO_REQUIRE_DATA")
+    cli_poses, cli_status = replay(cli, KITTI_RAW, tmp_path)
+    py_poses, py_status, _ = python_run(KITTI_RAW)
+    assert py_poses.shape == cli_poses.shape == (22, 4, 4)
+    assert np.array_equal(py_poses, cli_poses), np.abs(py_poses - cli_poses).max()
+    assert py_status == cli_status
+    # About 0.8 m a sweep along a straight street.
+    assert 12.0 < np.linalg.norm(py_poses[-1][:3, 3]) < 22.0
 
 
 def test_poses_equal_cli_on_simulated_sequence(cli, simulated, tmp_path):
@@ -400,3 +413,32 @@ def test_push_releases_the_gil(kitti_mini):
     # Released: a tick in most milliseconds of it.
     busy_ms = {int((x - t0) * 1e3) for x in ticks if t0 <= x <= t1}
     assert len(busy_ms) > 0.3 * est.latency_ms, (len(busy_ms), est.latency_ms)
+
+
+def test_one_odometry_from_two_threads_raises_instead_of_interleaving(kitti_mini):
+    data = sweeps(kitti_mini)
+    odo = houghlo.Odometry({"threads": 1})
+    busy = threading.Event()
+
+    def work():
+        busy.set()
+        for _ in range(3):
+            for p, s in data:
+                odo.push(p, stamp=s)
+            odo.reset()
+
+    t = threading.Thread(target=work)
+    t.start()
+    busy.wait()
+    refused = 0
+    try:
+        while t.is_alive():
+            try:
+                odo.push(data[0][0])
+            except RuntimeError as e:
+                assert "borrow" in str(e).lower()
+                refused += 1
+            time.sleep(0.005)
+    finally:
+        t.join()
+    assert refused > 0
