@@ -181,8 +181,18 @@ fn copy_points<T: numpy::Element + Copy>(
         .cast::<PyArray2<T>>()
         .map_err(|_| bad(arg, "expected a 2-D array"))?;
     let ro = a.try_readonly().map_err(|e| bad(arg, e))?;
+    let cols = a.shape()[1];
+    // A C-contiguous array is read as a slice of rows (no per-element index arithmetic);
+    // `as_slice` also accepts a Fortran-ordered array, whose slice is by columns.
+    if let (true, Ok(flat)) = (a.is_c_contiguous(), ro.as_slice()) {
+        scratch.extend(flat.chunks_exact(cols).map(|r| {
+            let i = if cols == 4 { to_f32(r[3]) } else { 0.0 };
+            [to_f32(r[0]), to_f32(r[1]), to_f32(r[2]), i]
+        }));
+        return Ok(());
+    }
     let v = ro.as_array();
-    let four = v.ncols() == 4;
+    let four = cols == 4;
     scratch.extend(v.rows().into_iter().map(|r| {
         let i = if four { to_f32(r[3]) } else { 0.0 };
         [to_f32(r[0]), to_f32(r[1]), to_f32(r[2]), i]
