@@ -130,7 +130,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let mut v = serde_json::to_value(r.vote)?;
         let o = v.as_object_mut().expect("a struct serialises to an object");
         o.insert("success".into(), reg_ok.is_some().into());
-        o.insert("evidence".into(), serde_json::to_value(&evidence)?);
+        o.insert("evidence".into(), serde_json::to_value(evidence)?);
         o.insert("failure".into(), serde_json::to_value(r.outcome.err())?);
         o.insert("inliers".into(), reg_ok.map_or(0, |g| g.inliers).into());
         o.insert(
