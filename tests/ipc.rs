@@ -174,43 +174,16 @@ impl Drop for Proc {
     }
 }
 
-/// A small street: ground, two walls and poles, seen from a sensor moving 0.5 m per sweep
-/// along x (about 4k points a sweep, so the odometry is quick even in debug builds).
-fn sweep_points(k: usize) -> Vec<RawPoint> {
-    let ox = 0.5 * k as f32;
-    let mut world = Vec::new();
-    for i in -30..60 {
-        for j in -10..=10 {
-            world.push([i as f32, j as f32 * 0.8, -1.7]);
-        }
-        for z in 0..6 {
-            for side in [-8.0f32, 8.0] {
-                world.push([i as f32 + 0.25, side, -1.7 + z as f32 * 0.5]);
-            }
-        }
-    }
-    for p in 0..12 {
-        for z in 0..10 {
-            world.push([
-                -20.0 + p as f32 * 7.0,
-                5.0 - (p % 3) as f32 * 4.0,
-                -1.7 + z as f32 * 0.3,
-            ]);
-        }
-    }
-    world
-        .into_iter()
-        .map(|[x, y, z]| [x - ox, y, z, 0.5])
-        .filter(|p| (p[0] * p[0] + p[1] * p[1]).sqrt() > 3.5)
-        .collect()
-}
-
 /// Writes a KITTI-layout sequence `00` with `n` sweeps, calib and times.
 fn write_sequence(root: &Path, n: usize) {
     let seq = root.join("sequences/00");
     std::fs::create_dir_all(seq.join("velodyne")).unwrap();
     for k in 0..n {
-        kitti::write_bin(&seq.join(format!("velodyne/{k:06}.bin")), &sweep_points(k)).unwrap();
+        kitti::write_bin(
+            &seq.join(format!("velodyne/{k:06}.bin")),
+            &common::street_sweep(k),
+        )
+        .unwrap();
     }
     kitti::write_calib(&seq.join("calib.txt"), &kitti::default_tr()).unwrap();
     let times: Vec<f64> = (0..n).map(|k| k as f64 * 0.1).collect();
@@ -577,7 +550,7 @@ impl CraftedRig {
 fn sample_claiming_more_points_than_it_holds_is_rejected_with_reason() {
     let mut rig = CraftedRig::start("malformed", 3);
     let (publisher, notifier) = (&rig.publisher, &rig.notifier);
-    let pts = sweep_points(0);
+    let pts = common::street_sweep(0);
     let send = |seq: u64, claimed: u32, dirty: bool| {
         let sample = publisher.loan_slice_uninit(pts.len()).unwrap();
         let mut sample = sample.write_from_fn(|i| {
@@ -836,7 +809,7 @@ fn published_times_round_trip_exactly_and_poses_report_the_deskew() {
 fn bad_time_blocks_are_rejected_with_their_reason() {
     let mut rig = CraftedRig::start("bad_times", 4);
     let (publisher, notifier) = (&rig.publisher, &rig.notifier);
-    let pts = sweep_points(0);
+    let pts = common::street_sweep(0);
     let n = pts.len();
     // Sends the points with times -0.05..0.05 s at element `at` of a sample of `len`
     // elements (as much of the block as fits), claiming `count` times.
@@ -1323,7 +1296,7 @@ fn python_publisher_feeds_the_tracker_as_houghlo_publish_does() {
         assert_eq!(field(l, "seq"), k.to_string(), "{l}");
         assert_eq!(field(l, "status"), "ok", "{l}");
         let points: usize = field(l, "points").parse().unwrap();
-        assert_eq!(points, sweep_points(k).len(), "{l}");
+        assert_eq!(points, common::street_sweep(k).len(), "{l}");
         let velo = kitti::cam_to_velo(&est[k], &tr);
         let t: Vec<f64> = l
             .split_whitespace()
@@ -1438,7 +1411,11 @@ for k in range({n}):
     for (k, l) in lines.iter().enumerate() {
         assert_eq!(field(l, "seq"), k.to_string(), "{l}");
         assert_eq!(field(l, "reject"), "0", "{l}");
-        assert_eq!(field(l, "points"), sweep_points(k).len().to_string(), "{l}");
+        assert_eq!(
+            field(l, "points"),
+            common::street_sweep(k).len().to_string(),
+            "{l}"
+        );
     }
     let c = track_counts(&out);
     assert_eq!(

@@ -1002,19 +1002,12 @@ fn cli_sensor_errors_none_is_the_ideal_unit() {
     let kitti_unit =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/sensors/hdl64e-kitti.toml");
     let run = |dir: &Path, extra: &[&std::ffi::OsStr]| -> serde_json::Value {
-        let out = std::process::Command::new(common::houghlo_bin())
-            .args(["simulate", "--frames", "2", "--json"])
-            .args(extra)
-            .arg("--out")
-            .arg(dir)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
+        let mut args: Vec<&std::ffi::OsStr> = ["simulate", "--frames", "2", "--json", "--out"]
+            .map(|a| a.as_ref())
+            .into();
+        args.push(dir.as_os_str());
+        args.extend(extra);
+        serde_json::from_str(&common::ok(&common::houghlo(args))).unwrap()
     };
     let (ideal, real, stripped) = (
         tempfile::tempdir().unwrap(),
@@ -1102,19 +1095,11 @@ fn scene_variants_are_a_family_of_the_preset() {
 #[test]
 fn cli_variant_reports_what_it_drew() {
     let run = |extra: &[&str]| -> serde_json::Value {
-        let out = std::process::Command::new(common::houghlo_bin())
-            .args([
-                "simulate", "--scene", "highway", "--bench", "--frames", "1", "--json",
-            ])
-            .args(extra)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice(&out.stdout).unwrap()
+        let base = [
+            "simulate", "--scene", "highway", "--bench", "--frames", "1", "--json",
+        ];
+        let out = common::houghlo(base.iter().chain(extra));
+        serde_json::from_str(&common::ok(&out)).unwrap()
     };
     assert!(run(&[])["variant"].is_null());
     let v = run(&["--variant", "2"]);

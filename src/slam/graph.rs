@@ -16,8 +16,8 @@
 //! inconsistent with them is the one left far off when the kernel tightens.
 //!
 //! Jacobians are by central differences of the residual (12 evaluations an edge): exact
-//! to rounding for any residual, no hand-derived SE(3) Jacobian to get wrong, and ~5 us an
-//! edge, far below the solve.
+//! to rounding for any residual, no hand-derived SE(3) Jacobian to get wrong, and cheap
+//! beside the solve.
 //!
 //! The solver: the normal equations are block sparse (a 6x6 block per node and per edge)
 //! and solved by the sparse Cholesky of `nalgebra-sparse` (`CscCholesky`), from
@@ -25,13 +25,12 @@
 //! more. It has no fill-reducing ordering, and the nodes stay in time order: the odometry
 //! chain is banded, and a loop edge `(i, j)` fills block row `j` from column `i` on, so
 //! the fill grows with the closures still "open" at a node. A single loop or a few cost
-//! little (88 keyframes, 16 closures: ~60-130 ms an optimisation, most of it the five
-//! kernel scales' steps); a graph of 1000 keyframes with 50 closures onto one earlier lap
-//! takes ~5 s on 2 shared cores, where an ordering by place (AMD, nested dissection)
-//! would keep the factor thin. A dense Cholesky (nalgebra) would need `(6 n)^2` values:
-//! 288 MB at 2000 keyframes. faer's sparse Cholesky (with AMD ordering, supernodal) is
-//! the step up for long drives with many closures; it is a much larger build for a 2-core
-//! machine, so this first slice measures the simple one.
+//! little (most of an optimisation is the kernel scales' steps); many closures onto one
+//! earlier lap fill the factor, where an ordering by place (AMD, nested dissection) would
+//! keep it thin (timings: docs/loop-closure.md). A dense Cholesky (nalgebra) would need
+//! `(6 n)^2` values, quadratic in the keyframes. faer's sparse Cholesky (with AMD
+//! ordering, supernodal) is the step up for long drives with many closures; it is a much
+//! larger build for a 2-core machine, so this first slice measures the simple one.
 
 use std::time::Instant;
 

@@ -127,3 +127,34 @@ pub fn files_under(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
     out.sort();
     out
 }
+
+/// A small street: ground, two walls and poles, seen from a sensor moving 0.5 m per sweep
+/// along x (about 4k points a sweep, so the odometry is quick even in debug builds).
+pub fn street_sweep(k: usize) -> Vec<houghlo::RawPoint> {
+    let ox = 0.5 * k as f32;
+    let mut world = Vec::new();
+    for i in -30..60 {
+        for j in -10..=10 {
+            world.push([i as f32, j as f32 * 0.8, -1.7]);
+        }
+        for z in 0..6 {
+            for side in [-8.0f32, 8.0] {
+                world.push([i as f32 + 0.25, side, -1.7 + z as f32 * 0.5]);
+            }
+        }
+    }
+    for p in 0..12 {
+        for z in 0..10 {
+            world.push([
+                -20.0 + p as f32 * 7.0,
+                5.0 - (p % 3) as f32 * 4.0,
+                -1.7 + z as f32 * 0.3,
+            ]);
+        }
+    }
+    world
+        .into_iter()
+        .map(|[x, y, z]| [x - ox, y, z, 0.5])
+        .filter(|p| (p[0] * p[0] + p[1] * p[1]).sqrt() > 3.5)
+        .collect()
+}

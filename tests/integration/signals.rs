@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use houghlo::{RawPoint, kitti};
+use houghlo::kitti;
 
 use crate::common;
 
@@ -134,28 +134,6 @@ impl Drop for Proc {
     }
 }
 
-/// A small street seen from a sensor moving 0.5 m per sweep (a few thousand points, so
-/// each sweep is quick).
-fn sweep_points(k: usize) -> Vec<RawPoint> {
-    let ox = 0.5 * k as f32;
-    let mut world = Vec::new();
-    for i in -30..60 {
-        for j in -10..=10 {
-            world.push([i as f32, j as f32 * 0.8, -1.7]);
-        }
-        for z in 0..6 {
-            for side in [-8.0f32, 8.0] {
-                world.push([i as f32 + 0.25, side, -1.7 + z as f32 * 0.5]);
-            }
-        }
-    }
-    world
-        .into_iter()
-        .map(|[x, y, z]| [x - ox, y, z, 0.5])
-        .filter(|p| (p[0] * p[0] + p[1] * p[1]).sqrt() > 3.5)
-        .collect()
-}
-
 /// A KITTI-layout sequence 00 of `n` sweeps: 8 distinct files, hard-linked in turn (a long
 /// sequence at little cost), with calib and times.
 fn write_sequence(root: &Path, n: usize) {
@@ -164,7 +142,7 @@ fn write_sequence(root: &Path, n: usize) {
     for k in 0..n {
         let p = seq.join(format!("velodyne/{k:06}.bin"));
         if k < 8 {
-            kitti::write_bin(&p, &sweep_points(k)).unwrap();
+            kitti::write_bin(&p, &common::street_sweep(k)).unwrap();
         } else {
             std::fs::hard_link(seq.join(format!("velodyne/{:06}.bin", k % 8)), &p).unwrap();
         }
