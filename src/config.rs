@@ -213,8 +213,14 @@ section! {
     pub struct InputRules {
         /// Longest gap (s) between two consecutive sweeps' stamps; between two frames of a
         /// window with `--step K`, K times this (and for the tracker, times one plus the
-        /// sweeps skipped between them).
-        max_gap: f64 = 1.0 => range(0.001, 1e6),
+        /// sweeps skipped between them). Generous by default: a recording that drops
+        /// frames (or a dataset that keeps every few) is what the global vote is for; the
+        /// bound is there for clocks that jump and stamps in the wrong units.
+        max_gap: f64 = 10.0 => range(0.001, 1e6),
+        /// Farthest (s) a per-point time may lie from its sweep's stamp. A sweep spans one
+        /// rotation (0.1 s at 10 Hz), so a time beyond this is in other units than its field
+        /// says (nanoseconds read as seconds) or corrupt: such a sweep is rejected.
+        max_point_time: f64 = 1.0 => range(0.001, 1e6),
     }
 }
 

@@ -96,7 +96,7 @@ pub fn run_with(
                     None => Ok((f, timed)),
                     Some(t) => Err(Error::Input(format!(
                         "{}: a per-point time is {t} s from the sweep's stamp, more than \
-                     input.max_gap = {} s (times in other units than the field says?)",
+                     input.max_point_time = {} s (times in other units than the field says?)",
                         src.stamp_origin(i),
                         odo.max_point_time()
                     ))),

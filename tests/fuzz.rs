@@ -1161,7 +1161,7 @@ fn fuzz_ipc_sample_validation() {
 
 /// The tracker's whole per-sweep path on hostile samples (no shared memory: `handle` takes
 /// the header and payload as they would lie there): every sample is answered, a rejected
-/// one for the reason validation gives (or its per-point times beyond `input.max_gap`),
+/// one for the reason validation gives (or its per-point times beyond `input.max_point_time`),
 /// and every pose is finite. Each sample is flagged to start a segment, so the stamp rule
 /// between sweeps (`fuzz_sequence_ipc_stamps`) does not decide the verdict.
 #[cfg(feature = "ipc")]
@@ -1172,7 +1172,7 @@ fn fuzz_ipc_tracker_handles_hostile_samples() {
     use houghlo::ipc::validate_sweep;
     let mut cfg = houghlo::Config::default();
     cfg.capacity.max_points = 64;
-    let max_gap = cfg.input.max_gap as f32;
+    let max_time = cfg.input.max_point_time as f32;
     let tracker = std::cell::RefCell::new(Tracker::new(&cfg).unwrap());
     let sample = (header(), vec([coord(), coord(), coord(), coord()], 0..80));
     fuzz(DEFAULT_CASES / 2, sample, |(h, payload)| {
@@ -1188,7 +1188,7 @@ fn fuzz_ipc_tracker_handles_hostile_samples() {
             .as_ref()
             .ok()
             .and_then(|l| l.times(&payload))
-            .is_some_and(|t| t.iter().any(|v| v.is_finite() && v.abs() > max_gap));
+            .is_some_and(|t| t.iter().any(|v| v.is_finite() && v.abs() > max_time));
         let rejected = valid.is_err() || unreadable || far;
         prop_assert_eq!(msg.seq, h.seq);
         prop_assert_eq!(msg.status == STATUS_REJECTED, rejected);
@@ -1527,7 +1527,8 @@ fn fuzz_sequence_ipc_stamps() {
     use houghlo::ipc::tracker::Tracker;
     fuzz(SEQUENCE_CASES, stamp_steps(), |steps| {
         let stamps = stamps_of(&steps);
-        let cfg = houghlo::Config::default();
+        let mut cfg = houghlo::Config::default();
+        cfg.input.max_gap = MAX_GAP;
         let mut t = Tracker::new(&cfg).unwrap();
         let pts: Vec<houghlo::RawPoint> = (0..200)
             .map(|i| [i as f32 * 0.1 + 5.0, (i % 7) as f32, 0.5, 0.1])

@@ -297,8 +297,8 @@ pub enum Reject {
     /// The stamp is more than `input.max_gap` (times the sweeps skipped before it, plus
     /// one) after the previous sweep's.
     StampGap { gap_ns: u64, max_ns: u64 },
-    /// A per-point time lies farther from the stamp than `input.max_gap` (both in µs,
-    /// saturated).
+    /// A per-point time lies farther from the stamp than `input.max_point_time` (both in
+    /// µs, saturated).
     PointTimeOutOfRange { time_us: i64, max_us: i64 },
 }
 
@@ -380,8 +380,8 @@ impl std::fmt::Display for Reject {
             ),
             Reject::PointTimeOutOfRange { time_us, max_us } => write!(
                 f,
-                "a per-point time is {:.6} s from the stamp, more than input.max_gap = {:.6} \
-                 s (times in other units than the header says?)",
+                "a per-point time is {:.6} s from the stamp, more than input.max_point_time = \
+                 {:.6} s (times in other units than the header says?)",
                 *time_us as f64 * 1e-6,
                 *max_us as f64 * 1e-6
             ),

@@ -9,7 +9,7 @@
 //!   `input.max_gap` after it, is not given to the odometry and answered
 //!   `STATUS_REJECTED` (`stamp_not_increasing`, `stamp_gap`): the rule every file source
 //!   is held to when it opens (`crate::io::source::check_stamps`);
-//! - a sweep with a per-point time farther from its stamp than `input.max_gap` is
+//! - a sweep with a per-point time farther from its stamp than `input.max_point_time` is
 //!   answered `STATUS_REJECTED` (`point_time_out_of_range`), as `pipeline::run` rejects it;
 //! - a sweep the publisher could not read (`SWEEP_UNREADABLE`) goes to the odometry empty,
 //!   as in `replay`: answered `STATUS_REJECTED` with the prediction, the segment goes on;
@@ -772,7 +772,9 @@ mod tests {
 
     #[test]
     fn stamps_that_go_back_or_jump_are_rejected_and_the_segment_goes_on() {
-        let mut t = tracker();
+        let mut cfg = Config::default();
+        cfg.input.max_gap = 1.0;
+        let mut t = Tracker::new(&cfg).unwrap();
         let pts = cloud(100);
         let at = |seq, stamp_ns| SweepHeader {
             stamp_ns,
@@ -809,7 +811,7 @@ mod tests {
     }
 
     #[test]
-    fn per_point_times_beyond_the_max_gap_are_rejected_and_the_segment_goes_on() {
+    fn per_point_times_beyond_the_max_point_time_are_rejected_and_the_segment_goes_on() {
         let mut t = tracker();
         let n = 40;
         let timed = |seq, scale: f32| {

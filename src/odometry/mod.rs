@@ -226,7 +226,7 @@ pub struct PoseEstimate {
 /// See the module documentation.
 pub struct Odometry {
     cfg: crate::config::Odometry,
-    /// `input.max_gap` (s): the farthest a per-point time may lie from its sweep's stamp.
+    /// `input.max_point_time` (s): the farthest a per-point time may lie from its stamp.
     max_point_time: f32,
     deskewer: Deskewer,
     /// The velocity the current sweep was deskewed with (`None`: not deskewed).
@@ -438,7 +438,7 @@ impl Odometry {
         }
         Ok(Odometry {
             cfg: o.clone(),
-            max_point_time: cfg.input.max_gap as f32,
+            max_point_time: cfg.input.max_point_time as f32,
             deskewer: Deskewer::new(&cfg.deskew, cfg.capacity.max_points)
                 .with_intrinsics(&cfg.intrinsics),
             deskewed_with: None,
@@ -523,10 +523,10 @@ impl Odometry {
     }
 
     /// The first per-point time (s from the stamp) farther from the stamp than
-    /// `input.max_gap`: a sweep spans less than the time to the next one, so such a time is
-    /// in other units than its field says (nanoseconds read as seconds) or corrupt. The
-    /// sources' sweeps with one are rejected (`pipeline::run`, the tracker) rather than
-    /// deskewed with times the deskew would clamp.
+    /// `input.max_point_time`: a sweep spans one rotation, so such a time is in other units
+    /// than its field says (nanoseconds read as seconds) or corrupt. The sources' sweeps
+    /// with one are rejected (`pipeline::run`, the tracker) rather than deskewed with times
+    /// the deskew would clamp.
     pub fn point_time_fault(&self, times: &[f32]) -> Option<f32> {
         times
             .iter()
@@ -534,7 +534,7 @@ impl Odometry {
             .find(|t| t.is_finite() && t.abs() > self.max_point_time)
     }
 
-    /// `input.max_gap` (s), the bound of [`Odometry::point_time_fault`].
+    /// `input.max_point_time` (s), the bound of [`Odometry::point_time_fault`].
     pub fn max_point_time(&self) -> f32 {
         self.max_point_time
     }

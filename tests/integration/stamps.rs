@@ -97,16 +97,16 @@ fn mcap_stamps_that_go_back_repeat_or_jump_are_refused_naming_the_message() {
 fn replay_refuses_a_bag_whose_stamps_jump_and_a_config_allows_it() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("jump.mcap");
-    bag(&p, &[0.0, 0.1, 0.2, 2.5, 2.6, 2.7]);
+    bag(&p, &[0.0, 0.1, 0.2, 12.5, 12.6, 12.7]);
     let out = dir.path().join("out");
     let e = failed(&houghlo(os!["replay", "--mcap", &p, "--out", &out]));
     assert!(
-        e.contains("/points message 3") && e.contains("more than input.max_gap = 1 s"),
+        e.contains("/points message 3") && e.contains("more than input.max_gap = 10 s"),
         "{e}"
     );
     assert!(!out.join("jump.txt").exists(), "refused before any output");
     let cfg = dir.path().join("gap.toml");
-    std::fs::write(&cfg, "[input]\nmax_gap = 5.0\n").unwrap();
+    std::fs::write(&cfg, "[input]\nmax_gap = 15.0\n").unwrap();
     ok(&houghlo(os![
         "replay", "--mcap", &p, "--out", &out, "--config", &cfg
     ]));
@@ -123,28 +123,43 @@ fn replay_refuses_a_bag_whose_stamps_jump_and_a_config_allows_it() {
 fn kitti_times_with_a_gap_are_refused_naming_the_line_and_a_step_scales_the_bound() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("kitti");
-    kitti_seq(&root, &[0.0, 0.1, 0.2, 1.7, 1.8]);
+    kitti_seq(&root, &[0.0, 0.1, 0.2, 11.7, 11.8]);
     let src = KittiSource::open(&root, "00", Window::default()).unwrap();
-    let e = check_stamps(&src, 1.0).unwrap_err().to_string();
+    let e = check_stamps(&src, 10.0).unwrap_err().to_string();
     let times = root.join("sequences/00/times.txt");
     assert!(
-        e.starts_with(&format!("{}:4: stamp", times.display())) && e.contains("1.500 s after"),
+        e.starts_with(&format!("{}:4: stamp", times.display())) && e.contains("11.500 s after"),
         "{e}"
     );
-    // Frames 0, 2, 4 of a --step 2 window: 0.2 s, then 1.6 s over two recorded gaps
-    // (bound 2 s), accepted; the recording's own gap is not in the window's way.
+    // Frames 0, 2, 4 of a --step 2 window: 0.2 s, then 11.6 s over two recorded gaps
+    // (bound 20 s), accepted; the recording's own gap is not in the window's way.
     let w = Window {
         step: 2,
         ..Window::default()
     };
     let src = KittiSource::open(&root, "00", w).unwrap();
-    check_stamps(&src, 1.0).unwrap();
-    // And through the command line.
+    check_stamps(&src, 10.0).unwrap();
+    // And through the command line, with the default bound.
     let out = tmp.path().join("out");
     let e = failed(&houghlo(os![
         "replay", "--kitti", &root, "--seq", "00", "--out", &out
     ]));
     assert!(e.contains("times.txt:4"), "{e}");
+}
+
+/// Dropped frames are not a fault: a recording that keeps every few frames, with gaps of
+/// seconds (the real KITTI 00 extract has 1.5 and 2.6 s), replays with the defaults.
+#[test]
+fn a_recording_with_dropped_frames_replays_with_the_default_bound() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("kitti");
+    kitti_seq(&root, &[0.0, 0.2, 1.7, 4.3, 4.6]);
+    let out = tmp.path().join("out");
+    ok(&houghlo(os![
+        "replay", "--kitti", &root, "--seq", "00", "--out", &out
+    ]));
+    let poses = std::fs::read_to_string(out.join("00.txt")).unwrap();
+    assert_eq!(poses.lines().count(), 5);
 }
 
 #[test]
