@@ -75,7 +75,7 @@ pub mod table;
 // callers of the library.
 #[cfg(feature = "mcap")]
 pub use io::rosbag;
-pub use io::{atomic, files, kitti, pcd, pose_writer};
+pub use io::{atomic, files, kitti, lines, pcd, pose_writer};
 pub use odometry::deskew;
 
 /// Where sweeps come from: the sources of [`io::source`], `McapSource` (feature `mcap`) of

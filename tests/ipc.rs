@@ -314,6 +314,39 @@ fn every_sweep_yields_one_pose_in_order() {
     assert_eq!(a, b, "track and replay trajectories differ");
 }
 
+/// `track --out D` started again on the same directory (a service restarted after a crash)
+/// keeps the earlier run's trajectory and writes its own after it, naming the files it wrote
+/// in `track.json`.
+#[test]
+fn a_restarted_tracker_keeps_the_earlier_trajectory_and_continues_the_numbering() {
+    let n = 6;
+    let (tmp, root) = dataset(n);
+    let pre = prefix("restart_out");
+    let out = tmp.path().join("track");
+    publish_track(&pre, &root, &out, n);
+    let first = std::fs::read_to_string(out.join("poses.txt")).unwrap();
+    assert_eq!(first.lines().count(), n);
+    publish_track(&pre, &root, &out, n);
+    assert_eq!(
+        std::fs::read_to_string(out.join("poses.txt")).unwrap(),
+        first,
+        "the first run's poses are kept"
+    );
+    let second = std::fs::read_to_string(out.join("poses_seg1.txt")).unwrap();
+    assert_eq!(second, first, "the same sweeps tracked again");
+    let c = track_counts(&out);
+    let files = c["files"].as_array().unwrap();
+    assert_eq!(files.len(), 1, "{c}");
+    assert!(
+        files[0]["path"]
+            .as_str()
+            .unwrap()
+            .ends_with("poses_seg1.txt"),
+        "{c}"
+    );
+    assert_eq!(files[0]["poses"].as_u64(), Some(n as u64));
+}
+
 #[test]
 fn latest_pose_output_makes_the_whole_path_allocation_free() {
     // `ipc.pose_output = "latest"`: the tracker writes each pose into the blackboard entry

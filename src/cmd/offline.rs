@@ -3,10 +3,10 @@
 //! per-sweep stats CSV, the report and the trajectory plot. The file names are contracts:
 //! `<stem>.txt`, `<stem>_gt.txt`, `<stem>_stats.csv`.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use houghlo::lines::LineFile;
 use houghlo::odometry::Odometry;
 use houghlo::odometry::record::{self, Report};
 use houghlo::pipeline::{self, Run};
@@ -159,8 +159,8 @@ pub fn create_dir(dir: &Path) -> anyhow::Result<()> {
 
 /// The estimate and stats files of a run (and its bag), open from its start.
 struct Outputs {
-    poses: (std::io::BufWriter<std::fs::File>, PathBuf),
-    stats: (std::io::BufWriter<std::fs::File>, PathBuf),
+    poses: LineFile,
+    stats: LineFile,
     mcap: Option<OdometryBag>,
 }
 
@@ -170,28 +170,23 @@ impl Outputs {
     /// fails here, before any work.
     fn create(files: &Files, sensor_frame: &str) -> anyhow::Result<Outputs> {
         create_dir(&files.dir)?;
-        let open = |p: &Path| -> anyhow::Result<_> {
-            let f =
-                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
-            Ok((std::io::BufWriter::new(f), p.to_path_buf()))
-        };
         let mut out = Outputs {
-            poses: open(&files.poses)?,
-            stats: open(&files.stats)?,
+            poses: LineFile::create(&files.poses)?,
+            stats: LineFile::create(&files.stats)?,
             mcap: None,
         };
         if let Some(p) = &files.mcap {
             out.mcap = Some(OdometryBag::create(p, sensor_frame)?);
         }
-        let (w, p) = &mut out.stats;
-        writeln!(w, "{}", record::CSV_HEADER)
-            .with_context(|| format!("writing {}", p.display()))?;
+        out.stats
+            .append(format!("{}\n", record::CSV_HEADER).as_bytes())?;
         Ok(out)
     }
 
-    /// Appends one sweep's pose (cam0), stats row and bag messages, and flushes them. Each
-    /// line is formatted first and written with one `write_all`, then flushed: the files
-    /// only ever receive whole lines, so a failure leaves no torn last line.
+    /// Appends one sweep's pose (cam0), stats row and bag messages. Each line is formatted
+    /// first and written with one unbuffered write; one that fails part-way (a full disk)
+    /// is cut back ([`LineFile`]), so the files end on whole lines after any failure, and
+    /// the error names the file that failed first.
     fn push(
         &mut self,
         frame: usize,
@@ -202,17 +197,11 @@ impl Outputs {
         let cam = kitti::velo_to_cam(&e.pose.to_homogeneous(), tr);
         let mut line = kitti::format_pose(&cam);
         line.push('\n');
-        let (w, p) = &mut self.poses;
-        w.write_all(line.as_bytes())
-            .and_then(|_| w.flush())
-            .map_err(|err| houghlo::Error::io(p.as_path(), err))?;
+        self.poses.append(line.as_bytes())?;
         let mut row = Vec::with_capacity(400);
         record::write_stats_row(&mut row, frame, e, rejected.then_some("rejected"))
-            .map_err(|err| houghlo::Error::io(self.stats.1.as_path(), err))?;
-        let (w, p) = &mut self.stats;
-        w.write_all(&row)
-            .and_then(|_| w.flush())
-            .map_err(|err| houghlo::Error::io(p.as_path(), err))?;
+            .map_err(|err| houghlo::Error::io(self.stats.path(), err))?;
+        self.stats.append(&row)?;
         match &mut self.mcap {
             Some(bag) => bag.push(e),
             None => Ok(()),

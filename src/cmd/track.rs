@@ -21,7 +21,8 @@ pub struct Args {
     pub deskew: DeskewArg,
     /// Output directory: `poses.txt` (first segment, KITTI cam0 format) and
     /// `poses_segN.txt` for later segments, a line per pose as it is tracked; `track.json`
-    /// (counts) on exit.
+    /// (counts, files written) on exit. A directory that holds an earlier run's
+    /// trajectory keeps it: this run's files continue the numbering after it.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// calib.txt whose Tr converts velodyne poses to cam0 (default: KITTI seq 00-02).
@@ -59,7 +60,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             super::offline::create_dir(out)?;
             let json = out.join("track.json");
             houghlo::atomic::check_writable(&json)?;
-            Some((Trajectory::create(out, &tr)?, json))
+            let t = Trajectory::continuing(out, &tr)?;
+            if t.first_file_segment() > 0 {
+                eprintln!(
+                    "track: {} holds an earlier run's trajectory: kept; this run's poses go \
+                     to {} and on",
+                    out.display(),
+                    houghlo::pose_writer::segment_file(out, t.first_file_segment()).display()
+                );
+            }
+            Some((t, json))
         }
         None => None,
     };
@@ -88,8 +98,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             },
         )
     });
-    if let Some((_, json)) = outputs {
-        let text = serde_json::to_string_pretty(&tracker.counts)?;
+    if let Some((t, json)) = outputs {
+        let mut summary = serde_json::to_value(tracker.counts)?;
+        summary["files"] = t
+            .written()
+            .files
+            .iter()
+            .map(|(p, n)| serde_json::json!({ "path": p, "poses": n }))
+            .collect();
+        let text = serde_json::to_string_pretty(&summary)?;
         houghlo::atomic::write(&json, text.as_bytes())
             .with_context(|| format!("writing {}", json.display()))?;
     }

@@ -12,7 +12,6 @@
 //!   sweeps), the producer waits for room: no pose is dropped; the waits are counted
 //!   ([`Producer::stalls`]).
 
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -22,6 +21,7 @@ use nalgebra::{Isometry3, Matrix4};
 
 use crate::error::{Error, Result};
 use crate::io::kitti;
+use crate::io::lines::LineFile;
 
 /// Bytes of one KITTI line at most: 12 values of at most 24 characters (`{:e}` of an
 /// f64), 11 spaces and the newline take 300.
@@ -165,10 +165,15 @@ fn drain(
 pub struct Trajectory {
     dir: PathBuf,
     tr: Matrix4<f64>,
-    /// (path, poses written, writer) per segment seen, in order of first pose.
-    open: Vec<(PathBuf, u64, BufWriter<std::fs::File>)>,
+    /// (path, poses written, file) per segment seen, in order of first pose.
+    open: Vec<(PathBuf, u64, LineFile)>,
     /// Segment and index into `open` of the last pose.
     current: Option<(u64, usize)>,
+    /// File number of the run's segment 0: above every trajectory file of an earlier run in
+    /// `dir` when continuing one (whose files are then never opened again).
+    first: u64,
+    /// Files are created only if absent (continuing a directory: nothing is truncated).
+    create_new: bool,
 }
 
 impl Trajectory {
@@ -180,6 +185,8 @@ impl Trajectory {
             tr: *tr,
             open: Vec::new(),
             current: None,
+            first: 0,
+            create_new: false,
         }
     }
 
@@ -191,15 +198,32 @@ impl Trajectory {
         Ok(t)
     }
 
+    /// As [`Trajectory::create`] in a directory that may hold an earlier run's trajectory
+    /// files: they are kept, and this run's segment `N` goes to the file of segment
+    /// `first + N`, where `first` is one above the highest file there (0 when there is
+    /// none). A restarted tracker thus continues the numbering instead of truncating
+    /// `poses.txt`; every file is created only if absent.
+    pub fn continuing(dir: &Path, tr: &Matrix4<f64>) -> Result<Trajectory> {
+        let mut t = Trajectory::new(dir, tr);
+        t.first = next_free_segment(dir)?;
+        t.create_new = true;
+        t.open_segment(0)?;
+        Ok(t)
+    }
+
+    /// File number of the run's segment 0 (see [`Trajectory::continuing`]).
+    pub fn first_file_segment(&self) -> u64 {
+        self.first
+    }
+
     /// Appends the pose to its segment's file and flushes that file: once this returns,
     /// the line is in the kernel's hands and survives a kill of the process.
     pub fn push(&mut self, rec: &PoseRecord) -> Result<()> {
-        let k = self.append(rec)?;
-        let (path, _, w) = &mut self.open[k];
-        w.flush().map_err(|e| Error::io(path.as_path(), e))
+        self.append(rec).map(|_| ())
     }
 
-    /// Appends the pose to its segment's file (buffered); returns the file's index.
+    /// Appends the pose to its segment's file (one write, see [`LineFile`]); returns the
+    /// file's index.
     fn append(&mut self, rec: &PoseRecord) -> Result<usize> {
         let k = match self.current {
             Some((seg, k)) if seg == rec.segment => k,
@@ -207,9 +231,8 @@ impl Trajectory {
         };
         let (path, n, w) = &mut self.open[k];
         let cam = kitti::velo_to_cam(&rec.pose.to_homogeneous(), &self.tr);
-        // The whole line is formatted on the stack, then handed over in one write: the
-        // buffer takes it whole or flushes what it holds first, so the file only ever
-        // receives complete lines and a failure leaves no torn last line.
+        // The whole line is formatted on the stack, then handed over in one write; a write
+        // that fails part-way (a full disk) is cut back, so the file ends on a whole line.
         let mut line = heapless::String::<LINE>::new();
         kitti::write_pose_fields(&mut line, &cam)
             .and_then(|()| std::fmt::Write::write_char(&mut line, '\n'))
@@ -217,17 +240,14 @@ impl Trajectory {
                 let e = std::io::Error::other("a pose line longer than expected");
                 Error::io(path.as_path(), e)
             })?;
-        w.write_all(line.as_bytes())
-            .map_err(|e| Error::io(path.as_path(), e))?;
+        w.append(line.as_bytes())?;
         *n += 1;
         Ok(k)
     }
 
-    /// Flushes every file.
+    /// Every appended line is in the kernel's hands already (each is one unbuffered
+    /// write); kept for writers that batch.
     pub fn flush(&mut self) -> Result<()> {
-        for (path, _, w) in &mut self.open {
-            w.flush().map_err(|e| Error::io(path.as_path(), e))?;
-        }
         Ok(())
     }
 
@@ -239,18 +259,46 @@ impl Trajectory {
     }
 
     fn open_segment(&mut self, segment: u64) -> Result<usize> {
-        let path = segment_file(&self.dir, segment);
+        let path = segment_file(&self.dir, self.first + segment);
         let k = match self.open.iter().position(|(p, _, _)| *p == path) {
             Some(k) => k,
             None => {
-                let f = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
-                self.open.push((path, 0, BufWriter::new(f)));
+                let f = std::fs::OpenOptions::new()
+                    .write(true)
+                    .create(true)
+                    .truncate(!self.create_new)
+                    .create_new(self.create_new)
+                    .open(&path)
+                    .map_err(|e| Error::io(&path, e))?;
+                let f = LineFile::new(f, &path)?;
+                self.open.push((path, 0, f));
                 self.open.len() - 1
             }
         };
         self.current = Some((segment, k));
         Ok(k)
     }
+}
+
+/// One above the highest segment file (`poses.txt`, `poses_segN.txt`) in `dir`; 0 when it
+/// holds none.
+fn next_free_segment(dir: &Path) -> Result<u64> {
+    let mut next = 0;
+    for entry in std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))? {
+        let name = entry.map_err(|e| Error::io(dir, e))?.file_name();
+        let seg = match name.to_str() {
+            Some("poses.txt") => Some(0),
+            Some(n) => n
+                .strip_prefix("poses_seg")
+                .and_then(|n| n.strip_suffix(".txt"))
+                .and_then(|n| n.parse::<u64>().ok()),
+            None => None,
+        };
+        if let Some(s) = seg {
+            next = next.max(s + 1);
+        }
+    }
+    Ok(next)
 }
 
 #[cfg(test)]
@@ -317,5 +365,46 @@ mod tests {
         assert_eq!(sent, 2 * QUEUE);
         let err = written.unwrap_err().to_string();
         assert!(err.contains("houghlo-writer-test/poses.txt"), "{err}");
+    }
+
+    #[test]
+    fn continuing_a_directory_keeps_an_earlier_run_and_numbers_after_it() {
+        let tr = kitti::default_tr();
+        let dir = tempfile::tempdir().unwrap();
+        let rec = |segment, x| PoseRecord {
+            segment,
+            seq: 0,
+            pose: pose(x),
+        };
+        // An empty directory: the run starts at poses.txt, as `create` does.
+        let mut t = Trajectory::continuing(dir.path(), &tr).unwrap();
+        assert_eq!(t.first_file_segment(), 0);
+        t.push(&rec(0, 1.0)).unwrap();
+        t.push(&rec(0, 2.0)).unwrap();
+        drop(t);
+        let first = std::fs::read_to_string(segment_file(dir.path(), 0)).unwrap();
+        assert_eq!(first.lines().count(), 2);
+        std::fs::write(segment_file(dir.path(), 2), "kept\n").unwrap();
+        // A restart: segment 0 of the new run goes after the highest file (2), its segment
+        // 1 after that; nothing earlier is truncated.
+        let mut t = Trajectory::continuing(dir.path(), &tr).unwrap();
+        assert_eq!(t.first_file_segment(), 3);
+        t.push(&rec(0, 3.0)).unwrap();
+        t.push(&rec(1, 4.0)).unwrap();
+        assert_eq!(
+            t.written().files,
+            vec![
+                (segment_file(dir.path(), 3), 1),
+                (segment_file(dir.path(), 4), 1)
+            ]
+        );
+        assert_eq!(
+            std::fs::read_to_string(segment_file(dir.path(), 0)).unwrap(),
+            first
+        );
+        assert_eq!(
+            std::fs::read_to_string(segment_file(dir.path(), 2)).unwrap(),
+            "kept\n"
+        );
     }
 }

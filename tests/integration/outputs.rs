@@ -362,3 +362,58 @@ fn a_killed_replay_leaves_no_plot_and_no_half_bag_at_the_final_paths() {
     assert!(!odo.exists(), "a killed replay left {}", odo.display());
     assert!(d.join("odo.partial.mcap").is_file());
 }
+
+/// A full disk during `replay`, made by a file size limit (`ulimit -f`, with SIGXFSZ
+/// ignored so a write past it fails with EFBIG, as a write to a full disk fails with
+/// ENOSPC, after writing what fits): the run fails naming the file whose write failed, and
+/// the trajectory and the stats CSV each end on a whole line, with every line complete.
+#[test]
+fn a_full_disk_leaves_whole_lines_and_names_the_file_that_failed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("kitti");
+    kitti_root(&root, 40);
+    let out = tmp.path().join("out");
+    let o = std::process::Command::new("bash")
+        .arg("-c")
+        .arg(r#"trap "" XFSZ; ulimit -f 4; exec "$0" "$@""#)
+        .arg(common::houghlo_bin())
+        .args(os![
+            "replay", "--kitti", &root, "--seq", "00", "--out", &out
+        ])
+        .output()
+        .unwrap();
+    let err = failed(&o);
+    let poses = out.join("00.txt");
+    let stats = out.join("00_stats.csv");
+    // The pose lines are the longer ones: the trajectory reaches the limit first, and the
+    // error names it (not the stats file written after it).
+    assert!(
+        err.contains(&poses.display().to_string()) && err.contains("too large"),
+        "{err}"
+    );
+    assert!(!err.contains("00_stats.csv"), "{err}");
+    let pose_text = std::fs::read_to_string(&poses).unwrap();
+    let stats_text = std::fs::read_to_string(&stats).unwrap();
+    for (path, text) in [(&poses, &pose_text), (&stats, &stats_text)] {
+        assert!(
+            text.ends_with('\n'),
+            "{}: a torn last line ({} bytes)",
+            path.display(),
+            text.len()
+        );
+    }
+    assert!(pose_text.lines().count() < 40, "the limit was reached");
+    for l in pose_text.lines() {
+        let v: Vec<f64> = l.split(' ').map(|x| x.parse().unwrap()).collect();
+        assert_eq!(v.len(), 12, "{l}");
+    }
+    let mut rows = stats_text.lines();
+    let columns = rows.next().unwrap().split(',').count();
+    let mut n = 0;
+    for r in rows {
+        assert_eq!(r.split(',').count(), columns, "{r}");
+        n += 1;
+    }
+    // Each sweep's pose is written before its stats row.
+    assert!(n <= pose_text.lines().count() && n > 0, "{n} rows");
+}

@@ -1,0 +1,83 @@
+//! Files streamed a whole line at a time that end on a whole line after any failure.
+//!
+//! A full disk (or a file size limit) can take part of a `write`: the kernel writes what
+//! fits and fails the rest, which would leave a torn last line (7 of a pose's 12 numbers).
+//! [`LineFile`] writes each line unbuffered and, when a write fails, cuts the file back to
+//! the end of the last line that was written whole before returning the error (shrinking
+//! a file needs no free space). Used for trajectories and stats CSVs, which are streamed
+//! so that a kill keeps every computed line.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+
+/// An output file that only ever holds whole lines (see the module documentation).
+#[derive(Debug)]
+pub struct LineFile {
+    file: File,
+    path: PathBuf,
+    /// Bytes of the lines written whole.
+    len: u64,
+}
+
+impl LineFile {
+    /// Takes over `file`, opened for writing at `path` and empty or ending on a whole line
+    /// (its current length is kept as the last whole line's end).
+    pub fn new(file: File, path: &Path) -> Result<LineFile> {
+        let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        Ok(LineFile {
+            file,
+            path: path.to_path_buf(),
+            len,
+        })
+    }
+
+    /// Creates (or truncates) `path`.
+    pub fn create(path: &Path) -> Result<LineFile> {
+        let file = File::create(path).map_err(|e| Error::io(path, e))?;
+        LineFile::new(file, path)
+    }
+
+    /// Appends `line` (one or more whole lines, each ending in `\n`) with one write. On
+    /// failure the file is cut back to its last whole line and the error names the file;
+    /// the file takes no further write after that.
+    pub fn append(&mut self, line: &[u8]) -> Result<()> {
+        debug_assert!(line.ends_with(b"\n"));
+        match self.file.write_all(line) {
+            Ok(()) => {
+                self.len += line.len() as u64;
+                Ok(())
+            }
+            Err(e) => {
+                // What a partial write left after the last whole line goes; if even that
+                // fails, the error says so beside the write's.
+                let cut = self.file.set_len(self.len);
+                let e = match cut {
+                    Ok(()) => e,
+                    Err(c) => std::io::Error::new(
+                        e.kind(),
+                        format!("{e} (and cutting the torn line failed: {c})"),
+                    ),
+                };
+                Err(Error::io(&self.path, e))
+            }
+        }
+    }
+
+    /// The file's path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Bytes of the whole lines written.
+    pub fn len(&self) -> u64 {
+        self.len
+    }
+
+    /// No line written (and none there when it was opened).
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
