@@ -29,6 +29,18 @@ impl Pool {
     }
 
     /// Runs `f` on a thread of the pool and waits for it (inline when already there).
+    /// A pool whose threads run at the lowest CPU priority ([`lower_priority`]): work that
+    /// must yield to the odometry, as the loop-closure back end's.
+    pub(crate) fn background(threads: usize) -> Result<Pool> {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("houghlo-loop-{i}"))
+            .start_handler(|_| lower_priority())
+            .build()
+            .map(|p| Pool(Arc::new(p)))
+            .map_err(|e| Error::Input(format!("cannot start the thread pool: {e}")))
+    }
+
     pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
         self.0.install(f)
     }
@@ -41,5 +53,21 @@ impl Pool {
     /// Runs `f` once on every thread of the pool (e.g. to check which OS threads they are).
     pub fn broadcast<R: Send>(&self, f: impl Fn() -> R + Sync) -> Vec<R> {
         self.0.broadcast(|_| f())
+    }
+}
+
+/// Lowers the calling thread to the lowest CPU priority (nice 19), so that it runs on what
+/// the odometry's threads leave. Linux keeps the nice value per thread; elsewhere this does
+/// nothing. A failure (a sandbox refusing it) leaves the priority as it was.
+pub(crate) fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: `gettid` takes nothing and cannot fail. `setpriority` takes plain integers
+        // (no pointers: nothing to be valid or aligned) and only changes the scheduling
+        // weight of the thread whose id it is given, this one; its error is ignored.
+        unsafe {
+            let tid = libc::gettid();
+            let _ = libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19);
+        }
     }
 }

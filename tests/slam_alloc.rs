@@ -4,13 +4,13 @@
 //! graph allocates; the candidates here are all refused (an evidence threshold no pair
 //! meets), so the graph never runs.
 //!
-//! Its own test binary: the global allocator counts every allocation of the process (one
-//! test in this file).
+//! On the odometry's thread and on its own ([`Background`]). Its own test binary: the
+//! global allocator counts every allocation of the process (one test in this file).
 #![cfg(feature = "sim")]
 
 use houghlo::odometry::Odometry;
 use houghlo::sim::{ScenePreset, SimSpec, Simulator};
-use houghlo::slam::LoopClosure;
+use houghlo::slam::{Background, Backpressure, LoopClosure};
 use houghlo::{Config, Sweep};
 
 #[global_allocator]
@@ -60,6 +60,35 @@ fn steady_state_keyframes_candidates_and_verification_allocate_nothing() {
     });
     assert!(
         report.keyframes > 10 && report.candidates > 10 && report.accepted == 0,
+        "{report:?}"
+    );
+    assert_eq!(counted.allocs, 0, "{counted:?} allocations; {report:?}");
+
+    // The same on its own thread (`Background`, waited for as `replay` runs it): the
+    // hand-over on the odometry thread and the back end's work on its pool allocate
+    // nothing either, up to the back end's last keyframe.
+    let mut odo = Odometry::new(&cfg).unwrap();
+    let mut bg = Background::spawn(&cfg, Backpressure::Wait).unwrap();
+    let pool = odo.pool();
+    let counted = pool.install(|| {
+        let mut step = |i: usize| {
+            let e = odo.push(&Sweep::new(i as u64, stamps[i], &sweeps[i]));
+            bg.observe(i, &e.pose, odo.last_cloud());
+        };
+        // Longer: each thread's first wait on a channel makes its waiting context once.
+        for i in 0..2 * warm {
+            step(i);
+        }
+        let before = houghlo::alloc::snapshot();
+        for i in 2 * warm..sweeps.len() {
+            step(i);
+        }
+        houghlo::alloc::snapshot().since(&before)
+    });
+    let (lc, handover) = bg.finish().unwrap();
+    let report = lc.report();
+    assert!(
+        report.keyframes > 10 && report.candidates > 10 && handover.keyframes_dropped == 0,
         "{report:?}"
     );
     assert_eq!(counted.allocs, 0, "{counted:?} allocations; {report:?}");

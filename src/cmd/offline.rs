@@ -10,7 +10,7 @@ use houghlo::lines::LineFile;
 use houghlo::odometry::Odometry;
 use houghlo::odometry::record::{self, Report};
 use houghlo::pipeline::{self, Run};
-use houghlo::slam::LoopClosure;
+use houghlo::slam::{Background, Backpressure, LoopClosure};
 use houghlo::source::SweepSource;
 use houghlo::{Config, kitti};
 use nalgebra::Matrix4;
@@ -31,8 +31,8 @@ pub fn run(
 }
 
 /// [`run`], with the loop-closure back end of `cfg` (`[loop]`) when `loop.enabled`: each
-/// sweep's odometry pose and voxelised sweep go to it after its `push`, on this thread
-/// (see [`houghlo::slam`]).
+/// sweep's odometry pose and voxelised sweep go to it after its `push`; it runs on its own
+/// thread ([`houghlo::slam::Background`]).
 pub fn run_with_loop(
     cfg: &Config,
     src: &mut dyn SweepSource,
@@ -56,8 +56,10 @@ pub fn run_with_loop(
     let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
     let bar = progress(src.len());
     let frames: Vec<usize> = (0..src.len()).map(|i| src.frame_index(i)).collect();
+    // The back end on its own thread, waited for when it is behind: every keyframe is
+    // processed in order, as on this thread, while the odometry runs on.
     let mut lc = match cfg.r#loop.enabled {
-        true => Some(LoopClosure::with_pool(cfg, odo.pool())?),
+        true => Some(Background::spawn(cfg, Backpressure::Wait)?),
         false => None,
     };
     let run = pipeline::run_with(&mut odo, src, &mut buf, &mut |i, e, rejected, odo| {
@@ -67,6 +69,7 @@ pub fn run_with_loop(
         }
         out.push(frames[i], e, rejected, &tr)
     })?;
+    let lc = lc.map(|b| b.finish().map(|(lc, _)| lc)).transpose()?;
     bar.finish_and_clear();
     out.finish()?;
     let rejected = run.rejected.iter().filter(|&&r| r).count();

@@ -19,17 +19,21 @@
 //! (`map <- odom`) of the newest keyframe at or before it, so the poses between two
 //! keyframes follow them rigidly.
 //!
-//! The back end runs on the caller's thread when a keyframe is made: `replay
-//! --loop-closure` calls it after each `push`, so a verification (a global vote, ~0.1-0.5
-//! s) or an optimisation delays the next sweep. The keyframe store, the descriptors, the
-//! candidate search and the verifying registration are sized once; the pose graph is
-//! built and solved anew on each accepted closure (its allocations happen then, not per
-//! sweep).
+//! [`LoopClosure`] runs on the caller's thread when a keyframe is made, so a verification
+//! (a global vote) or an optimisation delays the next sweep there. [`Background`] runs it
+//! on a thread of its own at the lowest priority, handed keyframes through a fixed set of
+//! messages (`replay --loop-closure` does so): the odometry thread only copies a keyframe's
+//! points. The keyframe store, the descriptors, the candidate search and the verifying
+//! registration are sized once; the pose graph is built and solved anew on each accepted
+//! closure (its allocations happen then, not per sweep).
 
+mod background;
 pub mod closure;
 pub mod descriptor;
 pub mod graph;
 pub mod keyframes;
+
+pub use background::{Background, Backpressure, Handover};
 
 use serde::Serialize;
 
@@ -90,6 +94,9 @@ pub struct LoopReport {
     pub last_optimisation: Option<Summary>,
     /// Wall time (ms) of the verifying registrations.
     pub verification_ms: f64,
+    /// The odometry thread's side when the back end ran on its own thread
+    /// ([`Background`]); `None` on the caller's thread.
+    pub handover: Option<Handover>,
 }
 
 /// The back end (see the module documentation).
@@ -157,6 +164,21 @@ impl LoopClosure {
         if !self.store.is_due(odom) {
             return None;
         }
+        self.keyframe(sweep, odom, self.travelled, points)
+    }
+
+    /// A keyframe the caller found due (as [`Background`]'s gate does): stores it,
+    /// searches and verifies its candidates, and optimises on a closure. `travelled` is
+    /// the odometry's path length (m) up to it.
+    pub fn keyframe(
+        &mut self,
+        sweep: usize,
+        odom: &Pose,
+        travelled: f64,
+        points: &[Point],
+    ) -> Option<&Closure> {
+        self.travelled = travelled;
+        self.last_odom = Some(*odom);
         let pose = self.correction * odom;
         let query = self
             .store

@@ -193,6 +193,53 @@ fn check_closures(lc: &LoopClosure, gt: &[Pose]) {
     }
 }
 
+/// The back end on its own thread (`Background`, waited for when behind, as `replay
+/// --loop-closure` runs it) gives what it gives on the odometry's thread: the same
+/// closures, transforms and corrected poses, bit for bit, on the drifting loop; the
+/// odometry thread only handed keyframes over.
+#[test]
+fn the_back_end_on_its_own_thread_gives_the_same_closures_and_poses() {
+    use houghlo::slam::{Background, Backpressure};
+    let poses = rounded_rectangle(50.0, 25.0, 40.0);
+    let cfg = loop_config();
+    let mut src = source(&poses);
+    let mut odo = Odometry::new(&cfg).unwrap();
+    let mut here = LoopClosure::new(&cfg).unwrap();
+    let mut there = Background::spawn(&cfg, Backpressure::Wait).unwrap();
+    let mut buf = vec![[0.0f32; 4]; cfg.capacity.max_points];
+    let mut seen: Vec<Pose> = Vec::new();
+    let bend = Pose::from_parts(Translation3::identity(), yaw(0.04f64.to_radians()));
+    pipeline::run_with(&mut odo, &mut src, &mut buf, &mut |i, e, _, odo| {
+        let p = seen.last().map_or(e.pose, |last| last * bend * e.delta);
+        seen.push(p);
+        here.observe(i, &p, odo.last_cloud());
+        there.observe(i, &p, odo.last_cloud());
+        Ok(())
+    })
+    .unwrap();
+    let (there, handover) = there.finish().unwrap();
+    assert!(!here.closures().is_empty(), "{:?}", here.report());
+    let key = |lc: &LoopClosure| {
+        lc.closures()
+            .iter()
+            .map(|c| (c.from, c.to, c.transform.to_homogeneous()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(key(&here), key(&there));
+    assert_eq!(here.correct_all(&seen), there.correct_all(&seen));
+    let (h, t) = (here.report(), there.report());
+    assert_eq!(
+        (h.keyframes_made, h.candidates, h.accepted),
+        (t.keyframes_made, t.candidates, t.accepted)
+    );
+    assert_eq!(handover.keyframes_sent, t.keyframes_made);
+    assert_eq!(
+        (handover.keyframes_dropped, handover.sweeps),
+        (0, seen.len() as u64)
+    );
+    assert!(t.handover.is_some() && h.handover.is_none());
+}
+
 #[test]
 fn a_drifting_loop_is_closed_and_its_drift_removed() {
     let poses = rounded_rectangle(50.0, 25.0, 40.0);
