@@ -48,6 +48,7 @@ pub enum Criterion {
 /// What `calibrate` searches and how it measures.
 #[derive(Clone, Debug)]
 pub struct Options {
+    /// What the search measures: ground consistency or pitch drift.
     pub criterion: Criterion,
     /// Candidate offsets (deg), in increasing order, at least three.
     pub candidates: Vec<f64>,
@@ -57,6 +58,7 @@ pub struct Options {
     pub cell: f64,
     /// Ground returns come from this horizontal range band (m) around the sensor.
     pub min_range: f64,
+    /// Outer edge (m) of the ground's range band.
     pub max_range: f64,
     /// A column counts once at least this many sweeps saw its ground.
     pub min_sweeps: usize,
@@ -79,6 +81,7 @@ impl Default for Options {
 /// One candidate offset and how consistent the ground was with it.
 #[derive(Clone, Debug, Serialize)]
 pub struct Candidate {
+    /// The candidate elevation offset (deg).
     pub offset_deg: f64,
     /// Median over the columns of the standard deviation of their ground heights (m).
     pub ground_spread_m: f64,
@@ -87,7 +90,9 @@ pub struct Candidate {
     /// The KITTI devkit errors and the pitch drift against the ground truth, when the source
     /// has one (`null` otherwise).
     pub t_err_pct: Option<f64>,
+    /// The KITTI devkit rotation error (deg per 100 m), when the source has ground truth.
     pub r_err_deg_per_100m: Option<f64>,
+    /// The pitch drift against the ground truth (deg per 100 m), when the source has one.
     pub pitch_deg_per_100m: Option<f64>,
 }
 
@@ -96,9 +101,11 @@ pub struct Candidate {
 pub struct Calibration {
     /// The estimated `intrinsics.elevation_offset` (deg).
     pub elevation_offset_deg: f64,
+    /// The criterion the estimate comes from.
     pub criterion: Criterion,
     /// Each criterion's estimate (deg); the pitch one only with ground truth.
     pub ground_offset_deg: f64,
+    /// The pitch criterion's estimate (deg), `None` without ground truth.
     pub pitch_offset_deg: Option<f64>,
     /// Every candidate, in search order.
     pub candidates: Vec<Candidate>,

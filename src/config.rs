@@ -34,6 +34,7 @@ pub enum DeskewMode {
 }
 
 impl DeskewMode {
+    /// The mode's name as written in the config file (`off`, `azimuth`, `timestamps`, `auto`).
     pub fn as_str(self) -> &'static str {
         match self {
             DeskewMode::Off => "off",
@@ -147,7 +148,9 @@ macro_rules! check_key {
 /// Numbers a range check accepts: compared as `f64`, shown as given (an integer exactly,
 /// not rounded through `f64` as in `18446744073709552000` for `u64::MAX`).
 pub trait Num: Copy {
+    /// The value as `f64`, the type the bounds are compared in.
     fn as_f64(self) -> f64;
+    /// The value as an error message shows it.
     fn show(self) -> String;
 }
 macro_rules! impl_int {
@@ -186,17 +189,29 @@ section! {
         /// Threads of the odometry's (or a registration workspace's) rayon pool: every
         /// parallel stage (normals, FPFH, matching, voting, ICP) runs on it.
         threads: usize = 2 => range(1, 256),
+        /// The fixed capacities of every preallocated buffer (`[capacity]`).
         capacity: Capacity = Capacity::default() => section,
+        /// The sensor's intrinsic correction (`[intrinsics]`).
         intrinsics: Intrinsics = Intrinsics::default() => section,
+        /// Motion compensation of raw sweeps (`[deskew]`).
         deskew: Deskew = Deskew::default() => section,
+        /// Range crop and voxel grid (`[preprocess]`).
         preprocess: Preprocess = Preprocess::default() => section,
+        /// Normals and FPFH descriptors (`[features]`).
         features: Features = Features::default() => section,
+        /// Feature correspondences (`[matching]`).
         matching: Matching = Matching::default() => section,
+        /// The sparse 6-D Hough vote (`[hough]`).
         hough: Hough = Hough::default() => section,
+        /// The refinement stages after the Hough peak (`[refine]`).
         refine: Refine = Refine::default() => section,
+        /// Point-to-plane ICP of the pair polish and of scan-to-map (`[icp]`).
         icp: Icp = Icp::default() => section,
+        /// Streaming odometry and its local map (`[odometry]`).
         odometry: Odometry = Odometry::default() => section,
+        /// The iceoryx2 transport (`[ipc]`).
         ipc: Ipc = Ipc::default() => section,
+        /// The rules every source's stamps must satisfy (`[input]`).
         input: InputRules = InputRules::default() => section,
         /// Loop closure and the pose graph (`houghlo::slam`); checked as `loop.*` by
         /// [`Config::validate`] (`loop` is a keyword, so the field is `r#loop`).
@@ -407,7 +422,9 @@ section! {
         /// the sensor-fixed artefacts (ground rings matched at the same place in both
         /// sweeps, which vote for the identity). Off by default.
         mutual_triplets: bool = false,
+        /// The bins and draws of the global vote, without a prior (`[hough.global]`).
         global: GlobalVote = GlobalVote::default() => section,
+        /// The bins and draws of the prior-centred vote of the odometry (`[hough.prior]`).
         prior: PriorVote = PriorVote::default() => section,
     }
 }
@@ -472,6 +489,7 @@ section! {
         /// Consensus rounds after the first re-fit: correspondences within
         /// `refit_threshold` (x v) of the current estimate are re-fitted.
         refit_iterations: usize = 3 => range(0, 100),
+        /// Distance (x v) within which a correspondence joins the consensus set of a re-fit round.
         refit_threshold: f64 = 2.0 => range(0.01, 100),
         /// Point-to-plane ICP polish of a pair (`[icp.pair]`) after the re-fit.
         icp: bool = true,
@@ -494,11 +512,14 @@ section! {
     pub struct Icp {
         /// Converged when an update is below both steps (rad, m).
         min_rot_step: f64 = 1e-4 => range(0, 1),
+        /// Translation step (m) below which, together with `min_rot_step`, ICP has converged.
         min_trans_step: f64 = 1e-3 => range(0, 10),
         /// A source point within this distance (m) of where its correspondence was
         /// searched from (in this run) keeps it instead of searching the map again.
         reuse_within: f64 = 0.01 => range(0, 10),
+        /// ICP of a pair (`[icp.pair]`).
         pair: PairIcp = PairIcp::default() => section,
+        /// Scan-to-map ICP of the odometry (`[icp.map]`).
         map: MapIcp = MapIcp::default() => section,
     }
 }
@@ -507,6 +528,7 @@ section! {
     /// ICP of a pair: the source cloud against the target cloud (registration's polish,
     /// the odometry's pairwise rescue).
     pub struct PairIcp {
+        /// Most ICP iterations of a pair.
         max_iterations: usize = 30 => range(1, 1000),
         /// Association radius (m); the target cloud goes into a voxel map of twice this
         /// edge.
@@ -523,6 +545,7 @@ section! {
 section! {
     /// Scan-to-map ICP of the odometry: the sweep against the local map (`[odometry.map]`).
     pub struct MapIcp {
+        /// Most ICP iterations of a sweep against the local map.
         max_iterations: usize = 20 => range(1, 1e4),
         /// Association radius (m); at most `odometry.map.voxel_size` (a larger value is an
         /// error: the map's voxel bounds the search).
@@ -587,6 +610,7 @@ section! {
         doubt_translation: f64 = 0.25 => range(0, 1e3),
         /// With `vote = "on_doubt"`: the same for the rotation (deg).
         doubt_rotation: f64 = 1.0 => range(0, 360),
+        /// The local map, the target of scan-to-map ICP (`[odometry.map]`).
         map: LocalMap = LocalMap::default() => section,
     }
 }
@@ -644,6 +668,7 @@ section! {
         /// A candidate's odometry position must lie within `gate_base + gate_per_m * d` (m)
         /// of the keyframe's, where d is the distance travelled since the last closure.
         gate_base: f64 = 10.0 => range(0, 1e5),
+        /// Growth of the candidate gate per metre travelled since the last closure (m per m).
         gate_per_m: f64 = 0.05 => range(0, 10),
         /// Candidates kept by the ring key before the full Scan Context distance.
         ring_candidates: usize = 10 => range(1, 1000),
@@ -664,9 +689,11 @@ section! {
         /// Standard deviation of an odometry edge's translation (m per m travelled, at
         /// least 1 cm) and rotation (deg per m travelled, at least 0.05 deg).
         odometry_sigma: f64 = 0.02 => range(1e-6, 10),
+        /// Standard deviation of an odometry edge's rotation (deg per m travelled).
         odometry_sigma_rotation: f64 = 0.1 => range(1e-6, 100),
         /// Standard deviation of a loop edge's translation (m) and rotation (deg).
         loop_sigma: f64 = 0.05 => range(1e-6, 100),
+        /// Standard deviation of a loop edge's rotation (deg).
         loop_sigma_rotation: f64 = 0.5 => range(1e-6, 100),
         /// Cauchy kernel scale of the loop edges (in standard deviations).
         kernel: f64 = 2.0 => range(1e-3, 1e6),
@@ -710,9 +737,12 @@ pub enum PoseOutput {
 }
 
 impl PoseOutput {
+    /// Whether poses are published on the `<prefix>/poses` stream (`stream` or `both`).
     pub fn stream(self) -> bool {
         matches!(self, PoseOutput::Stream | PoseOutput::Both)
     }
+    /// Whether the newest pose is kept in the `<prefix>/poses/latest` blackboard entry (`latest` or
+    /// `both`).
     pub fn latest(self) -> bool {
         matches!(self, PoseOutput::Latest | PoseOutput::Both)
     }
@@ -1123,6 +1153,7 @@ fn toml_position(text: &str, e: &toml::de::Error) -> (Option<usize>, Option<Stri
 
 /// Names the file and the dotted key of a failed check.
 pub struct Validator {
+    /// The file the configuration comes from, named in every error.
     pub origin: PathBuf,
     /// The keys the file set, when known (see [`Validator::pair`]).
     given: Option<toml::Table>,
@@ -1164,6 +1195,7 @@ fn enum_values(key: &str) -> Option<String> {
 }
 
 impl Validator {
+    /// A validator whose errors name `origin`, without the set of keys the file set.
     pub fn new(origin: &Path) -> Validator {
         Validator {
             origin: origin.to_path_buf(),
@@ -1205,6 +1237,7 @@ impl Validator {
         self.check(key, false, &msg)
     }
 
+    /// `Ok` when `ok` holds, else a [`Error::Config`] naming `key` with `msg`.
     pub fn check(&mut self, key: &str, ok: bool, msg: &str) -> Result<()> {
         if ok {
             Ok(())
@@ -1217,6 +1250,7 @@ impl Validator {
         }
     }
 
+    /// Checks that `value` is finite and within `[lo, hi]` (inclusive), else an error naming `key`.
     pub fn range(&mut self, key: &str, value: impl Num, lo: f64, hi: f64) -> Result<()> {
         let x = value.as_f64();
         let ok = x.is_finite() && x >= lo && x <= hi;

@@ -274,7 +274,9 @@ pub fn kabsch_svd(s: &Matrix3<f64>) -> Matrix3<f64> {
 /// constant rate: the constant-velocity motion of a sensor during its sweep.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Twist {
+    /// The rotation vector (rad).
     pub omega: Vector3<f64>,
+    /// The translational part (m).
     pub v: Vector3<f64>,
 }
 
@@ -287,6 +289,7 @@ impl Twist {
         }
     }
 
+    /// Whether the twist is exactly zero (no motion).
     pub fn is_zero(&self) -> bool {
         self.omega == Vector3::zeros() && self.v == Vector3::zeros()
     }

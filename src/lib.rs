@@ -45,6 +45,8 @@
 //! the iceoryx2 transport, `mcap` ROS 2 bags ([`rosbag`], `source::McapSource`), `plot` the trajectory PNGs, `cli` (default) all of them and the
 //! `houghlo` binary.
 
+#![warn(missing_docs)]
+
 pub mod calibrate;
 pub mod config;
 pub mod error;

@@ -13,6 +13,7 @@ pub struct Sweep<'a> {
     /// Acquisition time (ns): the moment the sensor faces forward (+x), mid-sweep. The
     /// constant-velocity model scales its prediction by the gap between stamps.
     pub stamp_ns: u64,
+    /// The points ([`RawPoint`]: x, y, z in m, reflectance), in sensor order.
     pub points: &'a [RawPoint],
     /// Per-point time (s) as an offset from `stamp_ns` (negative for the first half of the
     /// turn), one per point; `None` for motion-compensated or untimed sweeps. Times of the

@@ -90,6 +90,7 @@ pub struct SegmentMetric {
     pub t_err_pct: Option<f64>,
     /// Mean rotational error, deg/100 m; `null` when there are 0 segments.
     pub r_err_deg_per_100m: Option<f64>,
+    /// Segments evaluated (pairs of frames a fixed length apart on the ground truth).
     pub segments: usize,
     /// Present (and only present) on the non-standard short variant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -131,10 +132,16 @@ pub struct Rpe {
 /// `sum(h d) / sum(d d)` over all frames.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Drift {
+    /// Pitch drift (deg per 100 m); > 0 the estimate's nose turns up.
     pub pitch_deg_per_100m: Option<f64>,
+    /// Yaw drift (deg per 100 m); > 0 the estimate turns right.
     pub yaw_deg_per_100m: Option<f64>,
+    /// Roll drift (deg per 100 m); > 0 the estimate banks right side down.
     pub roll_deg_per_100m: Option<f64>,
+    /// Scale error of the distance travelled (%); > 0 the estimate travels too far.
     pub scale_pct: Option<f64>,
+    /// Slope of the height error against the distance travelled (m per 100 m); > 0 the estimate
+    /// climbs above the truth.
     pub vertical_m_per_100m: Option<f64>,
 }
 
@@ -200,6 +207,8 @@ impl DriftSums {
         self.rot_sum.sum() + self.gt_len + self.est_len + self.hd_sum + self.dd_sum
     }
 
+    /// The drift these sums give (every field `None` without frame pairs or with a ground-truth
+    /// path of length 0).
     pub fn drift(&self) -> Drift {
         let len = (self.pairs > 0 && self.gt_len > 0.0).then_some(self.gt_len);
         let per_100m = |rad: f64| len.map(|l| rad.to_degrees() / l * 100.0);
@@ -230,6 +239,7 @@ pub struct Metrics {
     /// RMSE of positions after rigid alignment, m (pooled: over all frames, each sequence
     /// aligned on its own).
     pub ate_rmse_m: f64,
+    /// Mean relative pose error between consecutive frames.
     pub rpe: Rpe,
     /// Signed drift per axis (absent in JSON written before it existed: all `null`).
     #[serde(default)]
@@ -240,19 +250,26 @@ pub struct Metrics {
 /// summed, so the result is the devkit's pooled mean (and the RMSE over all frames).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Accumulator {
+    /// Segment error sums of the official KITTI lengths.
     pub kitti: SegmentErrors,
+    /// Segment error sums of the short lengths.
     pub short: SegmentErrors,
+    /// Frames added.
     pub frames: usize,
     /// Sum of squared position residuals after per-sequence alignment, m^2.
     pub ate_sq_sum: f64,
+    /// Sum of per-pair translation errors, m.
     pub rpe_t_sum: f64,
     /// Sum of per-pair rotation errors, rad.
     pub rpe_r_sum: f64,
+    /// Consecutive frame pairs added.
     pub rpe_pairs: usize,
+    /// The sums behind the signed drift.
     pub drift: DriftSums,
 }
 
 impl Accumulator {
+    /// An empty accumulator.
     pub fn new() -> Self {
         Self::default()
     }
@@ -301,6 +318,7 @@ impl Accumulator {
         }
     }
 
+    /// The pooled metrics of every sequence added.
     pub fn metrics(&self) -> Metrics {
         let pairs = (self.rpe_pairs > 0).then_some(self.rpe_pairs as f64);
         Metrics {

@@ -98,13 +98,17 @@ mod simulated {
     /// Which simulated pairs to train on.
     #[derive(Clone, Debug)]
     pub struct TrainOptions {
+        /// The simulated sequences whose routes the pairs are drawn from.
         pub seqs: Vec<Sequence>,
         /// KITTI-protocol pairs at each of these least distances (m).
         pub min_dists: Vec<f64>,
+        /// Pairs drawn per sequence, spread evenly over its protocol pairs.
         pub pairs_per_seq: usize,
+        /// The scene presets each sequence is simulated in.
         pub presets: Vec<ScenePreset>,
         /// Moving cars in the simulated traffic lane.
         pub dynamic: usize,
+        /// Seed of the simulator (scene and sensor noise).
         pub sim_seed: u64,
     }
 

@@ -338,6 +338,7 @@ pub fn read_times(path: &Path) -> Result<Vec<f64>> {
     Ok(t)
 }
 
+/// Writes `times` (s) to `path` in the `times.txt` format: one stamp a line, in exponent notation.
 pub fn write_times(path: &Path, times: &[f64]) -> Result<()> {
     let mut s = String::with_capacity(times.len() * 14);
     for t in times {
@@ -380,7 +381,9 @@ pub fn velo_to_cam(t: &Matrix4<f64>, tr: &Matrix4<f64>) -> Matrix4<f64> {
 /// times.txt}` and, optionally, `ROOT/poses/XX.txt`.
 #[derive(Clone, Debug)]
 pub struct Dataset {
+    /// The dataset root (the directory holding `sequences/` and `poses/`).
     pub root: PathBuf,
+    /// The sequence name (`"00"`).
     pub seq: String,
     /// Velodyne files in frame order.
     pub scans: Vec<PathBuf>,
@@ -393,6 +396,8 @@ pub struct Dataset {
 }
 
 impl Dataset {
+    /// Opens sequence `seq` under `root`: lists its sweeps and reads its calibration, and its
+    /// stamps and ground truth when present (each must have one entry per sweep).
     pub fn open(root: impl AsRef<Path>, seq: &str) -> Result<Dataset> {
         let root = root.as_ref().to_path_buf();
         let seq = crate::io::files::plain_name("sequence", seq)?;
@@ -447,10 +452,12 @@ impl Dataset {
         })
     }
 
+    /// Number of sweeps in the sequence.
     pub fn len(&self) -> usize {
         self.scans.len()
     }
 
+    /// Whether the sequence has no sweeps.
     pub fn is_empty(&self) -> bool {
         self.scans.is_empty()
     }

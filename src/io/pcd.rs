@@ -47,6 +47,7 @@ pub enum Format {
 }
 
 impl Format {
+    /// The kind as written after `DATA` (`ascii`, `binary`, `binary_compressed`).
     pub fn as_str(self) -> &'static str {
         match self {
             Format::Ascii => "ascii",
@@ -197,10 +198,13 @@ struct Slot {
 /// A parsed PCD header.
 #[derive(Clone, Debug, Default)]
 pub struct Header {
+    /// The `WIDTH` of the header (points per row).
     pub width: usize,
+    /// The `HEIGHT` of the header (rows; 1 for an unorganised cloud).
     pub height: usize,
     /// `WIDTH` x `HEIGHT` (= `POINTS`).
     pub points: usize,
+    /// How the body is stored (the `DATA` line).
     pub data: Format,
     /// Bytes of one binary record.
     pub point_bytes: usize,
@@ -239,6 +243,7 @@ pub struct PcdReader {
 }
 
 impl PcdReader {
+    /// A reader with empty scratch buffers.
     pub fn new() -> PcdReader {
         PcdReader::default()
     }

@@ -33,7 +33,9 @@ pub const QUEUE: usize = 256;
 /// One pose handed to the writer.
 #[derive(Clone, Copy, Debug)]
 pub struct PoseRecord {
+    /// The trajectory segment the pose belongs to (0 for `poses.txt`, `N` for `poses_segN.txt`).
     pub segment: u64,
+    /// The sweep's sequence number.
     pub seq: u64,
     /// Velodyne frame of the sweep -> the segment's world frame.
     pub pose: Isometry3<f64>,

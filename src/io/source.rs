@@ -19,8 +19,11 @@ use crate::{Error, RawPoint, Result};
 /// of them (all when `None`). `step` > 1 drops frames, as a slow consumer would.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Window {
+    /// The first frame of the window.
     pub start: usize,
+    /// Most frames in the window, `None` for every frame from `start` on.
     pub frames: Option<usize>,
+    /// Frame stride (1 keeps every frame; 0 counts as 1).
     pub step: usize,
 }
 
@@ -38,6 +41,7 @@ impl Default for Window {
 pub trait SweepSource {
     /// Frames in the selected window.
     fn len(&self) -> usize;
+    /// Whether the window holds no frames.
     fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -135,6 +139,7 @@ pub struct Filled {
 
 /// Frames of a KITTI sequence, each `.bin` read straight into the caller's buffer.
 pub struct KittiSource {
+    /// The KITTI sequence on disk.
     pub dataset: Dataset,
     /// Dataset frame of each window frame.
     pub frames: Vec<usize>,
@@ -240,6 +245,7 @@ pub struct PcdOptions {
 /// and the written trajectory is too (a KITTI sequence converted to PCD replays in cam0
 /// with its `calib.txt`).
 pub struct PcdSource {
+    /// The directory the `.pcd` files are in.
     pub dir: PathBuf,
     /// Every `.pcd` of the directory, in order.
     pub files: Vec<PathBuf>,

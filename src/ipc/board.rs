@@ -122,8 +122,11 @@ impl PoseBoardReader {
 /// Where a pose reader takes poses from, per `ipc.pose_output`: the stream when the
 /// tracker publishes one, else the board.
 pub enum PoseSource {
+    /// The `<prefix>/poses` stream: every pose, queued per subscriber.
     Stream(PoseSubscriber),
+    /// The `<prefix>/poses/latest` blackboard entry: the newest pose only.
     Latest {
+        /// The blackboard's reader, `None` until the tracker has created the board.
         board: Option<PoseBoardReader>,
         /// `pose_sent_ns` of the last pose handed out (each pose has its own).
         last_sent_ns: u64,
@@ -131,6 +134,8 @@ pub enum PoseSource {
 }
 
 impl PoseSource {
+    /// The source `ep`'s `ipc.pose_output` selects: the stream when the tracker publishes one, else
+    /// the board.
     pub fn open(ep: &Endpoints) -> Result<PoseSource> {
         Ok(if ep.pose_output().stream() {
             PoseSource::Stream(ep.pose_subscriber()?)

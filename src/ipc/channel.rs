@@ -31,12 +31,19 @@ use super::ipc_err;
 use super::messages::{PoseMsg, SweepHeader, sweep_slice_len};
 use crate::{Config, RawPoint, Result};
 
+/// The sweep service: point slices with a [`SweepHeader`] each.
 pub type SweepService = publish_subscribe::PortFactory<ipc::Service, [RawPoint], SweepHeader>;
+/// The pose stream service: one [`PoseMsg`] a sample.
 pub type PoseService = publish_subscribe::PortFactory<ipc::Service, PoseMsg, ()>;
+/// An event service (the wake-ups that go with sweeps and poses).
 pub type EventService = event::PortFactory<ipc::Service>;
+/// A publisher of sweeps.
 pub type SweepPublisher = Publisher<ipc::Service, [RawPoint], SweepHeader>;
+/// A subscriber to sweeps.
 pub type SweepSubscriber = Subscriber<ipc::Service, [RawPoint], SweepHeader>;
+/// A publisher of poses.
 pub type PosePublisher = Publisher<ipc::Service, PoseMsg, ()>;
+/// A subscriber to poses.
 pub type PoseSubscriber = Subscriber<ipc::Service, PoseMsg, ()>;
 
 /// Samples the tracker holds at once (it releases each before taking the next).
@@ -45,15 +52,20 @@ const SWEEP_BORROWED: usize = 1;
 /// The four service names under a prefix.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ServiceNames {
+    /// Sweep samples, `<prefix>/sweeps`.
     pub sweeps: String,
+    /// Wake-ups that announce each sweep, `<prefix>/sweeps/event`.
     pub sweep_event: String,
+    /// Pose stream, `<prefix>/poses`.
     pub poses: String,
+    /// Wake-ups that announce each pose, `<prefix>/poses/event`.
     pub pose_event: String,
     /// Blackboard of the newest pose (`ipc.pose_output = "latest"` / `"both"`).
     pub pose_latest: String,
 }
 
 impl ServiceNames {
+    /// The service names under `prefix`.
     pub fn new(prefix: &str) -> ServiceNames {
         ServiceNames {
             sweeps: format!("{prefix}/sweeps"),
@@ -68,11 +80,17 @@ impl ServiceNames {
 /// A node with the four services opened (no ports yet: each process creates the ports of
 /// its role with the methods below).
 pub struct Endpoints {
+    /// The iceoryx2 node the services are opened on.
     pub node: Node<ipc::Service>,
+    /// The services' names.
     pub names: ServiceNames,
+    /// The sweep service.
     pub sweeps: SweepService,
+    /// The sweep event service.
     pub sweep_event: EventService,
+    /// The pose stream service.
     pub poses: PoseService,
+    /// The pose event service.
     pub pose_event: EventService,
     /// Largest sweep (points) = `capacity.max_points`.
     pub max_points: usize,
@@ -155,6 +173,8 @@ impl Endpoints {
         self.cfg.max_pose_subscribers
     }
 
+    /// Creates a sweep publisher sized for `max_points`, with static allocation; a full subscriber
+    /// queue discards data rather than blocking.
     pub fn sweep_publisher(&self) -> Result<SweepPublisher> {
         self.sweeps
             .publisher_builder()
@@ -166,6 +186,7 @@ impl Endpoints {
             .map_err(|e| ipc_err(format!("create publisher on `{}`", self.names.sweeps), e))
     }
 
+    /// Creates a sweep subscriber with `ipc.subscriber_buffer` slots.
     pub fn sweep_subscriber(&self) -> Result<SweepSubscriber> {
         self.sweeps
             .subscriber_builder()
@@ -174,6 +195,7 @@ impl Endpoints {
             .map_err(|e| ipc_err(format!("create subscriber on `{}`", self.names.sweeps), e))
     }
 
+    /// Creates a pose stream publisher; a full subscriber queue discards data rather than blocking.
     pub fn pose_publisher(&self) -> Result<PosePublisher> {
         self.poses
             .publisher_builder()
@@ -183,6 +205,7 @@ impl Endpoints {
             .map_err(|e| ipc_err(format!("create publisher on `{}`", self.names.poses), e))
     }
 
+    /// Creates a pose stream subscriber with `ipc.pose_buffer` slots.
     pub fn pose_subscriber(&self) -> Result<PoseSubscriber> {
         self.poses
             .subscriber_builder()
@@ -191,18 +214,22 @@ impl Endpoints {
             .map_err(|e| ipc_err(format!("create subscriber on `{}`", self.names.poses), e))
     }
 
+    /// Creates a notifier on the sweep event service.
     pub fn sweep_notifier(&self) -> Result<Notifier<ipc::Service>> {
         notifier(&self.sweep_event, &self.names.sweep_event)
     }
 
+    /// Creates a listener on the sweep event service.
     pub fn sweep_listener(&self) -> Result<Listener<ipc::Service>> {
         listener(&self.sweep_event, &self.names.sweep_event)
     }
 
+    /// Creates a notifier on the pose event service.
     pub fn pose_notifier(&self) -> Result<Notifier<ipc::Service>> {
         notifier(&self.pose_event, &self.names.pose_event)
     }
 
+    /// Creates a listener on the pose event service.
     pub fn pose_listener(&self) -> Result<Listener<ipc::Service>> {
         listener(&self.pose_event, &self.names.pose_event)
     }

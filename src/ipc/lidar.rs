@@ -29,6 +29,7 @@ use crate::io::source::SweepSource;
 use crate::{RawPoint, Result};
 
 #[derive(Clone, Debug)]
+/// How [`publish`] paces and labels the sweeps it sends.
 pub struct PublishOptions {
     /// Sweeps per second; 0 = as fast as the tracker keeps up (see module docs).
     pub rate_hz: f64,
@@ -39,6 +40,7 @@ pub struct PublishOptions {
     pub wait_for_subscriber: bool,
     /// Rate 0: longest wait for the previous sweep's pose.
     pub pose_timeout: Duration,
+    /// The sensor id every sweep header carries.
     pub sensor_id: u32,
     /// Stop after this many sweeps in total (with `looping`, across passes).
     pub max_sweeps: Option<u64>,
@@ -60,7 +62,9 @@ impl Default for PublishOptions {
 /// What a publishing run did.
 #[derive(Clone, Debug, Default)]
 pub struct PublishReport {
+    /// Sweeps sent.
     pub sent: u64,
+    /// Passes over the source begun (more than one with `looping`).
     pub passes: u64,
     /// Sweeps with more points than `capacity.max_points` (truncated).
     pub truncated: u64,
@@ -90,23 +94,38 @@ pub struct PublishReport {
 }
 
 #[derive(Clone, Debug, PartialEq)]
+/// What a publishing run reports as it goes (its `Display` is the log line).
 pub enum PublishEvent {
+    /// Waiting for a sweep subscriber before the first sweep.
     WaitingForSubscriber {
+        /// The sweep service's name.
         service: String,
     },
+    /// Publishing begins.
     Ready {
+        /// Shared memory per publisher (bytes).
         shm_bytes: usize,
     },
+    /// A sweep holds more points than `capacity.max_points`; the excess is cut off.
     Truncated {
+        /// The sweep's sequence number.
         seq: u64,
+        /// The points the source gives.
         points: usize,
     },
+    /// The previous sweep's pose is late; the next sweep goes anyway.
     PoseTimeout {
+        /// The sequence number of the sweep whose pose is missing.
         seq: u64,
     },
+    /// The source's per-point times do not pair with its points; the sweep goes without
+    /// times.
     TimesDropped {
+        /// The sweep's sequence number.
         seq: u64,
+        /// Per-point times the source gives.
         times: usize,
+        /// Points the sweep holds.
         points: usize,
     },
 }

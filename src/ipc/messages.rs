@@ -85,6 +85,7 @@ pub struct SweepHeader {
     /// Payload element where the time block starts (4 times per element), at or after
     /// `point_count`; ignored when `time_count` is 0.
     pub times_at: u32,
+    /// Unused, written as 0: pads the header to a multiple of its alignment.
     pub reserved: u32,
 }
 
@@ -141,8 +142,11 @@ pub struct PoseMsg {
     pub transform: [f64; 16],
     /// Time in `Odometry::push` (ms).
     pub odometry_ms: f32,
+    /// Votes in the winning Hough bin ([`Health::peak_votes`](crate::Health::peak_votes)).
     pub peak_votes: u32,
+    /// Peak votes over second peak votes ([`Health::peak_ratio`](crate::Health::peak_ratio)).
     pub peak_ratio: f32,
+    /// Correspondences re-fitted from the peak.
     pub inliers: u32,
     /// RMS point-to-plane residual of the final ICP (m).
     pub icp_residual: f32,
@@ -267,6 +271,7 @@ impl PoseMsg {
         Deskewed::from_code(self.deskew)
     }
 
+    /// Writes `pose` into `transform` (row-major 4x4 homogeneous).
     pub fn set_pose(&mut self, pose: &Isometry3<f64>) {
         let m = pose.to_homogeneous();
         for r in 0..4 {
@@ -281,25 +286,67 @@ impl PoseMsg {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Reject {
     /// `point_count` exceeds `capacity.max_points`.
-    CountAboveMax { count: u32, max: usize },
+    CountAboveMax {
+        /// The sweep's `point_count`.
+        count: u32,
+        /// `capacity.max_points`.
+        max: usize,
+    },
     /// `point_count` exceeds the number of points the sample actually holds.
-    CountAboveLen { count: u32, len: usize },
+    CountAboveLen {
+        /// The sweep's `point_count`.
+        count: u32,
+        /// Points the sample holds.
+        len: usize,
+    },
     /// `time_count` is neither 0 nor `point_count`.
-    TimeCountMismatch { times: u32, points: u32 },
+    TimeCountMismatch {
+        /// The sweep's `time_count`.
+        times: u32,
+        /// The sweep's `point_count`.
+        points: u32,
+    },
     /// The time block starts inside the points.
-    TimesOverlapPoints { at: u32, points: u32 },
+    TimesOverlapPoints {
+        /// The sweep's `times_at`.
+        at: u32,
+        /// The sweep's `point_count`.
+        points: u32,
+    },
     /// The time block ends beyond the sample.
-    TimesOutsideSample { at: u32, times: u32, len: usize },
+    TimesOutsideSample {
+        /// The sweep's `times_at`.
+        at: u32,
+        /// The sweep's `time_count`.
+        times: u32,
+        /// Payload elements the sample holds.
+        len: usize,
+    },
     /// The publisher could not read the sweep ([`SWEEP_UNREADABLE`]).
     Unreadable,
     /// The stamp is not after the previous sweep's of the segment.
-    StampNotIncreasing { stamp_ns: u64, prev_ns: u64 },
+    StampNotIncreasing {
+        /// The sweep's stamp (ns).
+        stamp_ns: u64,
+        /// The previous sweep's stamp (ns).
+        prev_ns: u64,
+    },
     /// The stamp is more than `input.max_gap` (times the sweeps skipped before it, plus
     /// one) after the previous sweep's.
-    StampGap { gap_ns: u64, max_ns: u64 },
+    StampGap {
+        /// The gap to the previous sweep's stamp (ns).
+        gap_ns: u64,
+        /// The largest gap allowed (ns).
+        max_ns: u64,
+    },
     /// A per-point time lies farther from the stamp than `input.max_point_time` (both in
     /// µs, saturated).
-    PointTimeOutOfRange { time_us: i64, max_us: i64 },
+    PointTimeOutOfRange {
+        /// The farthest per-point time from the stamp (µs).
+        time_us: i64,
+        /// `input.max_point_time` (µs).
+        max_us: i64,
+    },
 }
 
 impl Reject {

@@ -54,34 +54,50 @@ use crate::{Config, RawPoint, Result, Sweep};
 pub enum TrackEvent {
     /// Ports are up; sweeps are awaited.
     Ready {
+        /// The service prefix the tracker listens under.
         prefix: String,
     },
     /// A new segment begins with sweep `seq`.
     NewSegment {
+        /// The segment's number (0-based).
         segment: u64,
+        /// The sequence number of the segment's first sweep.
         seq: u64,
+        /// The sweep comes from a publisher other than the previous sweep's.
         new_publisher: bool,
     },
     /// Sweeps skipped right before `seq` (the tracker was slower than the sensor).
     Skipped {
+        /// The sequence number of the sweep after the gap.
         seq: u64,
+        /// Sweeps skipped.
         count: u64,
     },
+    /// A received sweep is not given to the odometry; its pose message says `rejected`.
     Rejected {
+        /// The sweep's sequence number.
         seq: u64,
+        /// Why it is rejected.
         reason: Reject,
     },
+    /// Non-finite points are dropped from a sweep before the odometry sees it.
     Cleaned {
+        /// The sweep's sequence number.
         seq: u64,
+        /// Points dropped.
         points: u32,
     },
     /// The number of sweep publishers dropped; this tracker reaped `reaped` dead nodes (any
     /// process creating a node also reaps dead ones, so 0 does not prove a clean exit).
     PublisherGone {
+        /// Sweep publishers still connected.
         remaining: usize,
+        /// Dead nodes this tracker reaped.
         reaped: u64,
     },
+    /// A sweep publisher connected.
     PublisherJoined {
+        /// Sweep publishers connected.
         publishers: usize,
     },
 }
@@ -139,23 +155,32 @@ impl std::fmt::Display for TrackEvent {
 /// Totals over a tracker's life.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct TrackCounts {
+    /// Poses published.
     pub poses: u64,
     /// Heap allocations after the warm-up sweeps (`None` without the counting allocator):
     /// receive -> validate -> push -> release (ours), and the pose publish (iceoryx2 0.10's
     /// `loan` boxes one 48-byte shared state per sample, freed by `send`: one per sweep).
     pub allocs_receive_push: Option<u64>,
+    /// Heap allocations of the pose publish after the warm-up sweeps (`None` without the counting
+    /// allocator).
     pub allocs_publish: Option<u64>,
     /// Sweeps after warm-up whose receive -> push allocated at all.
     pub sweeps_allocating: u64,
+    /// Sweeps given to the odometry.
     pub accepted: u64,
     /// Accepted sweeps that came with per-point times.
     pub timed: u64,
     /// Accepted sweeps the odometry deskewed (with the motion prior or the measured one).
     pub deskewed: u64,
+    /// Sweeps the tracker never saw (gaps in `seq` within a segment).
     pub skipped: u64,
+    /// Sweeps rejected ([`Reject`]).
     pub rejected: u64,
+    /// Non-finite points dropped from accepted sweeps.
     pub cleaned_points: u64,
+    /// Track segments begun.
     pub segments: u64,
+    /// Sweep publishers that left or died.
     pub publishers_lost: u64,
 }
 
@@ -198,10 +223,13 @@ pub struct Tracker {
     max_gap_ns: u64,
     last_pose: nalgebra::Isometry3<f64>,
     segment: u64,
+    /// Totals over the tracker's life.
     pub counts: TrackCounts,
 }
 
 impl Tracker {
+    /// A tracker with the odometry of `cfg` and buffers for `capacity.max_points` points; errors
+    /// when `cfg` is invalid.
     pub fn new(cfg: &Config) -> Result<Tracker> {
         Ok(Tracker {
             odometry: Odometry::new(cfg)?,

@@ -87,6 +87,7 @@ pub enum Deskewed {
 }
 
 impl Deskewed {
+    /// The state as written in reports (`no`, `prior`, `measured`).
     pub fn as_str(self) -> &'static str {
         match self {
             Deskewed::No => "no",
@@ -100,6 +101,7 @@ impl Deskewed {
         self as u8
     }
 
+    /// The state of an IPC code (an unknown code reads as not deskewed).
     pub fn from_code(c: u8) -> Deskewed {
         match c {
             1 => Deskewed::Prior,
@@ -115,7 +117,12 @@ pub enum PointTimes<'a> {
     /// Offsets from the stamp (s), one per point.
     Given(&'a [f32]),
     /// From the azimuth, with the sensor's spin and period.
-    Azimuth { spin: Spin, period: f32 },
+    Azimuth {
+        /// The sensor's spin direction.
+        spin: Spin,
+        /// The sensor's rotation period (s).
+        period: f32,
+    },
 }
 
 impl<'a> PointTimes<'a> {
@@ -194,10 +201,12 @@ pub struct DeskewedSweep<'s> {
     /// The time of each point, when the sweep is timed (deskewed now, or to be deskewed
     /// once its motion is measured).
     pub times: Option<&'s [f32]>,
+    /// Whether the sweep is deskewed, and with which motion.
     pub deskewed: Deskewed,
 }
 
 impl Deskewer {
+    /// A deskewer for `cfg` whose buffers hold `max_points` points, allocated once.
     pub fn new(cfg: &crate::config::Deskew, max_points: usize) -> Deskewer {
         Deskewer {
             cfg: cfg.clone(),

@@ -59,6 +59,7 @@ use motion::ConstantVelocity;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
+/// How a sweep's pose is obtained, from measured to predicted.
 pub enum Status {
     /// Prior-centred vote and ICP agree and are healthy.
     Ok,
@@ -74,6 +75,8 @@ pub enum Status {
 }
 
 impl Status {
+    /// The status as written in reports and on the wire (`ok`, `recovered`, `degenerate`,
+    /// `fallback`).
     pub fn as_str(self) -> &'static str {
         match self {
             Status::Ok => "ok",
@@ -132,6 +135,7 @@ pub enum WeakSource {
 }
 
 impl WeakSource {
+    /// The source as written in reports (`none`, `vote`, `prior`).
     pub fn as_str(self) -> &'static str {
         match self {
             WeakSource::None => "none",
@@ -171,25 +175,35 @@ pub struct StageTimes {
     /// Prepare's steps: crop and voxel grid, normals (the keypoints'; the map's are in
     /// `map_ms`), keypoints, SPFH, FPFH.
     pub voxel_ms: f64,
+    /// Normals of the keypoints (ms).
     pub normals_ms: f64,
+    /// Keypoint selection (ms).
     pub keypoints_ms: f64,
+    /// SPFH histograms (ms).
     pub spfh_ms: f64,
+    /// FPFH descriptors from the SPFH (ms).
     pub fpfh_ms: f64,
     /// The votes' steps: feature matching, triplet voting with the peak, re-fit.
     pub matching_ms: f64,
+    /// Triplet voting and the peak (ms).
     pub voting_ms: f64,
+    /// Re-fit from the peak (ms).
     pub refit_ms: f64,
     /// Scan-to-map and pairwise ICP runs, their Gauss-Newton iterations, the iterations
     /// that searched the map and the source points searched (a point near where its
     /// correspondence was found reuses it).
     pub icp_runs: u32,
+    /// Gauss-Newton iterations of those ICP runs.
     pub icp_iterations: u32,
+    /// ICP iterations that searched for correspondences.
     pub icp_searches: u32,
+    /// Source points those iterations searched for.
     pub icp_searched_points: u32,
     /// The sweep's size in work (its voxelised points are [`Health::points`]): keypoints
     /// (0 when not described: a tracked sweep) and the most correspondences a vote of it
     /// matched.
     pub keypoints: u32,
+    /// The most correspondences a vote of this sweep matched.
     pub correspondences: u32,
 }
 
@@ -209,17 +223,24 @@ impl StageTimes {
 }
 
 #[derive(Clone, Copy, Debug)]
+/// What [`Odometry::push`] returns for one sweep: its pose, its motion, how the pose is
+/// obtained and what it costs.
 pub struct PoseEstimate {
+    /// The sweep's sequence number ([`Sweep::seq`]).
     pub seq: u64,
+    /// The sweep's stamp (ns, [`Sweep::stamp_ns`]).
     pub stamp_ns: u64,
     /// Pose of this sweep in the world (= first sweep) frame, velodyne convention.
     pub pose: Isometry3<f64>,
     /// Motion from the previous sweep: maps points of this sweep into the previous one.
     pub delta: Isometry3<f64>,
+    /// How the pose is obtained.
     pub status: Status,
+    /// The evidence behind the estimate.
     pub health: Health,
     /// Time spent in `push` (ms).
     pub latency_ms: f64,
+    /// Time and work per stage of `push`.
     pub stages: StageTimes,
 }
 
@@ -414,6 +435,8 @@ impl Candidate {
 }
 
 impl Odometry {
+    /// An odometry for `cfg`: validates it and sizes every buffer once; errors when `cfg` is
+    /// invalid.
     pub fn new(cfg: &Config) -> Result<Odometry> {
         cfg.validate(std::path::Path::new("<odometry config>"))?;
         let o = &cfg.odometry;

@@ -101,6 +101,7 @@ impl ConstantVelocity {
         self.update(predicted, stamp_ns);
     }
 
+    /// The last accepted per-sweep motion (identity before any).
     pub fn velocity(&self) -> &Isometry3<f64> {
         &self.delta
     }
@@ -124,6 +125,7 @@ impl ConstantVelocity {
         Some(se3_log(&self.delta).scaled(1.0 / dt))
     }
 
+    /// Forgets the velocity and the stamps, as before the first sweep.
     pub fn reset(&mut self) {
         *self = ConstantVelocity::default();
     }

@@ -13,9 +13,13 @@ use crate::eval::metric::{self as eval, Metrics};
 /// Latency percentiles (ms), nearest-rank.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct Percentiles {
+    /// Median (ms).
     pub p50: f64,
+    /// 95th percentile (ms).
     pub p95: f64,
+    /// 99th percentile (ms).
     pub p99: f64,
+    /// Largest value (ms).
     pub max: f64,
 }
 
@@ -40,13 +44,18 @@ impl Percentiles {
 /// Sweeps per status.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct StatusCounts {
+    /// Sweeps with [`Status::Ok`].
     pub ok: usize,
+    /// Sweeps with [`Status::Recovered`].
     pub recovered: usize,
+    /// Sweeps with [`Status::Degenerate`].
     pub degenerate: usize,
+    /// Sweeps with [`Status::Fallback`].
     pub fallback: usize,
 }
 
 impl StatusCounts {
+    /// Counts the statuses of `estimates`.
     pub fn of(estimates: &[PoseEstimate]) -> StatusCounts {
         let mut c = StatusCounts::default();
         for e in estimates {
@@ -135,9 +144,13 @@ pub fn write_stats_row(
 /// of `push` and the status counts.
 #[derive(Clone, Debug)]
 pub struct Report {
+    /// The `eval` metrics, `None` without ground truth.
     pub metrics: Option<Metrics>,
+    /// Latency percentiles of `push` (ms).
     pub latency_ms: Percentiles,
+    /// Sweeps per status.
     pub status_counts: StatusCounts,
+    /// Sweeps the run pushed.
     pub sweeps: usize,
 }
 

@@ -29,7 +29,9 @@ pub const SHIPPED: &str = include_str!("../../configs/refine/learned.toml");
 pub struct WeightsFile {
     /// Inputs per bin (must be [`LEARNED_FEATURES`]).
     pub features: usize,
+    /// One weight per input of a bin's score.
     pub weights: Vec<f64>,
+    /// How the weights were made.
     pub training: TrainingRecord,
 }
 
@@ -37,25 +39,38 @@ pub struct WeightsFile {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainingRecord {
+    /// The `houghlo train-refine` command line that made the file.
     pub command: String,
+    /// The simulated sequences the pairs are drawn from.
     pub seqs: Vec<String>,
+    /// The least distances (m) of the KITTI-protocol pairs.
     pub min_dists: Vec<f64>,
+    /// Pairs drawn per sequence.
     pub pairs_per_seq: usize,
+    /// The scene presets of the simulated sequences.
     pub presets: Vec<String>,
+    /// Moving cars in the simulated traffic lane.
     pub dynamic: usize,
     /// Simulator seed (scene and noise) of the training pairs.
     pub sim_seed: u64,
+    /// Training epochs.
     pub epochs: usize,
+    /// The optimiser's step size.
     pub learning_rate: f64,
+    /// L2 regularisation weight.
     pub l2: f64,
     /// Pairs voted, those whose candidates held the truth (the ones trained on), samples.
     pub pairs: usize,
+    /// Pairs whose candidates held the truth (the ones trained on).
     pub pairs_with_truth: usize,
+    /// Training samples (candidate bins) of those pairs.
     pub samples: usize,
     /// Final mean loss, and the fraction of the pairs with the truth among the candidates
     /// whose top bin is the truth, by raw votes and by the learned score.
     pub loss: f64,
+    /// Fraction of the pairs with the truth whose top bin by raw votes is the truth (0..1).
     pub top1_raw_votes: f64,
+    /// The same fraction by the learned score (0..1).
     pub top1_learned: f64,
 }
 
@@ -87,12 +102,14 @@ impl WeightsFile {
         Ok(w)
     }
 
+    /// The scorer these weights define.
     pub fn scorer(&self) -> LearnedScorer {
         let mut weights = [0.0; LEARNED_FEATURES];
         weights.copy_from_slice(&self.weights);
         LearnedScorer { weights }
     }
 
+    /// The file as TOML, under a comment header that says what it holds.
     pub fn to_toml(&self) -> Result<String> {
         let body = toml::to_string(self).map_err(|e| Error::Input(format!("TOML: {e}")))?;
         Ok(format!(

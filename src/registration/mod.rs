@@ -63,8 +63,11 @@ pub const MIN_POINTS: usize = 10;
 
 /// A sweep prepared for registration (reusable storage, sized from the config).
 pub struct Prepared {
+    /// The cropped, voxelised cloud (and its normals' neighbourhood storage).
     pub cloud: Cloud,
+    /// The keypoints and their FPFH descriptors.
     pub features: FeatureSet,
+    /// What preprocessing kept and dropped.
     pub stats: PreprocessStats,
     /// Time spent preparing (ms).
     pub prepare_ms: f64,
@@ -168,13 +171,19 @@ pub struct PrepareTimes {
 pub struct StageTimes {
     /// Preparing the source / target inside this call (0 when prepared beforehand).
     pub prepare_source: f64,
+    /// Preparing the target inside this call (0 when prepared beforehand).
     pub prepare_target: f64,
+    /// Feature matching.
     pub matching: f64,
+    /// Triplet voting and the peak.
     pub voting: f64,
+    /// Re-fit from the peak.
     pub refit: f64,
+    /// ICP polish of the winning peak.
     pub icp: f64,
     /// Re-fit and polish of a global vote's other distinct peaks (`refine.hypotheses`).
     pub verify: f64,
+    /// The whole call.
     pub total: f64,
 }
 
@@ -204,33 +213,44 @@ impl Serialize for Failure {
 pub struct VoteStats {
     /// Raw votes in the peak bin, and of the second peak.
     pub votes: u32,
+    /// Raw votes in the second peak bin.
     pub second_votes: u32,
     /// Smoothed scores of the peak and the second peak, and their ratio (>= 1, infinite
     /// when there is no second peak, below 1 when verification chose a lower peak).
     pub peak_score: f64,
+    /// Smoothed score of the second peak.
     pub second_score: f64,
+    /// Peak score over second peak score.
     pub peak_ratio: f64,
     /// Triplets that voted within `hough.inlier_radius` of the peak: its evidence.
     pub peak_triplets: u32,
+    /// Feature correspondences the vote drew from.
     pub correspondences: usize,
+    /// Correspondences dropped for want of room in the list (the least reliable first).
     pub correspondences_dropped: usize,
+    /// Triplets drawn.
     pub triplets_tested: u32,
+    /// Triplets that passed the tuple test (the votes cast).
     pub triplets_passed: u32,
     /// Votes dropped because a table was full, and votes outside the key range.
     pub dropped_votes: u32,
+    /// Votes outside the key range of the table.
     pub out_of_range_votes: u32,
     /// Passing triplets not voted because the vote records (`capacity.max_triplets`) were
     /// full.
     pub unrecorded_votes: u32,
+    /// Occupied bins after merging.
     pub bins: u32,
     /// With `sampler = "graph"`: neighbours stored in the compatibility graph (twice its
     /// edges), and compatible neighbours dropped because `capacity.graph_edges` was full.
     pub graph_edges: u32,
+    /// Compatible neighbours dropped for want of room in `capacity.graph_edges`.
     pub graph_dropped: u32,
     /// Distinct peaks of a global vote verified (`refine.hypotheses`; 0 with a prior),
     /// and which won (0: the peak). When another won, the peak fields above describe it
     /// and the second ones the top peak, so `peak_ratio` is below 1.
     pub hypotheses: u32,
+    /// Which verified peak won (0: the top peak).
     pub hypothesis: u32,
 }
 
@@ -239,8 +259,11 @@ pub struct VoteStats {
 pub struct PolishStats {
     /// RMS residual (m), matched points, iterations.
     pub residual: f64,
+    /// Source points matched at the polished pose.
     pub inliers: usize,
+    /// ICP iterations run.
     pub iterations: usize,
+    /// Whether the ICP converged before its iteration limit.
     pub converged: bool,
     /// [`crate::registration::icp::IcpResult::translation_observability`] at the polished pose: near 0
     /// when the geometry leaves a direction of translation free.
@@ -258,6 +281,7 @@ pub struct Registered {
     pub transform: Pose,
     /// The intermediate estimates, for the ablation: the peak's bin centre and the re-fit.
     pub bin_centre: Pose,
+    /// The re-fit of the peak's correspondences.
     pub refit: Pose,
     /// Correspondences within `refine.refit_threshold x v` of the re-fitted transform.
     pub inliers: usize,
@@ -272,8 +296,11 @@ pub struct Registered {
 /// Outcome of registering one pair, with the vote's statistics and the stage times.
 #[derive(Clone, Copy, Debug)]
 pub struct RegistrationReport {
+    /// The registered pair, or why it could not be registered.
     pub outcome: std::result::Result<Registered, Failure>,
+    /// What the vote saw.
     pub vote: VoteStats,
+    /// Wall time per stage (ms).
     pub time_ms: StageTimes,
 }
 
@@ -293,17 +320,23 @@ impl RegistrationReport {
 /// (`odometry.min_peak_votes`, `max_icp_residual`, `min_icp_inlier_ratio`).
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct Evidence {
+    /// Triplets that voted near the peak.
     pub peak_triplets: u32,
+    /// The least `peak_triplets` the odometry accepts.
     pub min_peak_votes: u32,
     /// RMS residual and matched fraction of the ICP polish (`None`: no polish).
     pub icp_residual: Option<f64>,
+    /// The largest RMS residual (m) the odometry accepts.
     pub max_icp_residual: f64,
+    /// Matched fraction of the polish's source points, `None` without a polish.
     pub icp_inlier_ratio: Option<f64>,
+    /// The least matched fraction the odometry accepts.
     pub min_icp_inlier_ratio: f64,
     /// How well the ICP observes the weakest direction of translation (0..1), against
     /// `odometry.unobservable_ratio`: below it (a plane, ground and rails) the motion along
     /// that direction is arbitrary, however well the rest fits.
     pub icp_observability: Option<f64>,
+    /// The least observability the odometry accepts (`odometry.unobservable_ratio`).
     pub min_observability: f64,
 }
 

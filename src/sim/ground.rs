@@ -124,6 +124,7 @@ impl Ground {
         (h, gx, gy)
     }
 
+    /// Ground height (m) at (x, y), clamped to the grid's border outside it.
     pub fn height(&self, x: f64, y: f64) -> f64 {
         self.height_grad(x, y).0
     }

@@ -59,7 +59,9 @@ const SCENE_MARGIN: f64 = 150.0;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
+    /// The simulated LiDAR (`[sensor]`).
     pub sensor: SensorConfig,
+    /// The generated scene (`[scene]`).
     pub scene: SceneParams,
 }
 
@@ -86,6 +88,7 @@ impl SimConfig {
         Self::from_toml(&text, path, preset)
     }
 
+    /// As [`SimConfig::from_file`], from the TOML `text`; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &Path, preset: Option<ScenePreset>) -> Result<SimConfig> {
         // Keys and messages quote the file's text, which may hold any character; toml's
         // `Display` draws a multi-line excerpt, its `message` is the one line.
@@ -119,6 +122,7 @@ impl SimConfig {
         Ok(cfg)
     }
 
+    /// Checks the sensor and scene values; errors name `origin` and the dotted key.
     pub fn validate(&self, origin: &Path) -> Result<()> {
         let mut v = Validator::new(origin);
         self.sensor.validate(&mut v)?;
@@ -141,7 +145,9 @@ fn merge(base: &mut toml::Table, over: toml::Table) {
 /// Everything that defines a simulated sequence.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimSpec {
+    /// The sensor and scene.
     pub config: SimConfig,
+    /// The route the sensor drives.
     pub trajectory: TrajectorySource,
     /// Seeds the scene and every sweep's noise.
     pub seed: u64,
@@ -231,16 +237,21 @@ pub struct Simulator {
 /// allocation-free path is [`Simulator::sweep_into`]).
 #[derive(Clone, Debug)]
 pub struct SimSweep {
+    /// The frame's index in the simulated sequence.
     pub index: usize,
+    /// The sweep's stamp (ns).
     pub stamp_ns: u64,
     /// Sensor pose relative to the first frame (velodyne frame, T_0 = I).
     pub pose: Isometry3<f64>,
+    /// The sweep's points in the sensor frame (x, y, z in m, reflectance).
     pub points: Vec<RawPoint>,
     /// Per-point times (s from the stamp); empty without motion distortion.
     pub times: Vec<f32>,
 }
 
 impl Simulator {
+    /// Loads the route and generates the scene of `spec`; errors when its config is invalid or its
+    /// trajectory cannot be read.
     pub fn new(spec: &SimSpec) -> Result<Simulator> {
         spec.config.validate(Path::new("<simulator config>"))?;
         let route = route::Route::load(
@@ -291,6 +302,7 @@ impl Simulator {
         self.route.poses.len()
     }
 
+    /// Whether the sequence has no frames.
     pub fn is_empty(&self) -> bool {
         self.route.poses.is_empty()
     }
@@ -300,10 +312,12 @@ impl Simulator {
         self.config.sensor.max_points()
     }
 
+    /// The simulator's sensor and scene configuration.
     pub fn config(&self) -> &SimConfig {
         &self.config
     }
 
+    /// The generated scene.
     pub fn scene(&self) -> &scene::Scene {
         &self.scene
     }

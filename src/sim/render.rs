@@ -114,6 +114,7 @@ impl Rays for Moving<'_> {
 
 /// Reusable per-sweep buffers (sized once, from the sensor).
 pub struct Renderer {
+    /// The range image the sensor's rays come from.
     pub img: RangeImage,
     /// Range per pixel (`INFINITY` = no return).
     pub depth: Vec<f32>,
@@ -130,6 +131,7 @@ pub struct Renderer {
 }
 
 impl Renderer {
+    /// A renderer for the rays of `img`, its per-pixel buffers allocated once.
     pub fn new(img: RangeImage) -> Renderer {
         let n = img.dirs.len();
         Renderer {

@@ -21,12 +21,16 @@ pub enum TrajectorySource {
     /// A KITTI poses file (cam0 convention); `calib` is a `calib.txt` with the `Tr` to use
     /// (the seq 00-02 `Tr` when `None`).
     KittiFile {
+        /// The poses file.
         path: PathBuf,
+        /// The `calib.txt` whose `Tr` converts the poses, `None` for the seq 00-02 `Tr`.
         calib: Option<PathBuf>,
     },
     /// cam0 poses already in memory, with their `Tr`.
     Cam0 {
+        /// The cam0 poses, in frame order.
         poses: Vec<Matrix4<f64>>,
+        /// velodyne -> cam0.
         tr: Matrix4<f64>,
     },
 }

@@ -42,13 +42,17 @@ pub type Span = [f64; 2];
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// Buildings on lots along the building line.
 pub struct Buildings {
     /// Probability that a lot holds a building (else an open gap of lot length).
     pub density: f64,
     /// Distance from the path to the facade (m); near values are more likely.
     pub setback: Span,
+    /// Building length along the road (m).
     pub length: Span,
+    /// Building depth away from the road (m).
     pub depth: Span,
+    /// Building height (m).
     pub height: Span,
     /// Gap between neighbouring buildings (m).
     pub gap: Span,
@@ -62,6 +66,7 @@ pub struct Buildings {
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// Cars parked along the kerb.
 pub struct Cars {
     /// Probability that a parking slot is taken.
     pub density: f64,
@@ -73,16 +78,21 @@ pub struct Cars {
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// Poles beyond the kerb, some carrying a sign or a lamp arm.
 pub struct Poles {
     /// Distance between poles along the road (m); `[0, 0]` disables them.
     pub spacing: Span,
+    /// Pole height (m).
     pub height: Span,
+    /// Probability that a pole carries a sign.
     pub sign_prob: f64,
+    /// Probability that a pole taller than the corridor carries a lamp arm.
     pub lamp_prob: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// Trees beyond the kerb: a trunk under a crown of overlapping ellipsoids.
 pub struct Trees {
     /// Distance between tree slots (m); `[0, 0]` disables them.
     pub spacing: Span,
@@ -96,17 +106,21 @@ pub struct Trees {
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// Hedges and garden walls along the path.
 pub struct Hedges {
     /// Probability that a stretch of hedge / garden wall is present.
     pub density: f64,
     /// Distance from the path (m).
     pub offset: Span,
+    /// Hedge or wall height (m).
     pub height: Span,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// Guard rails on posts, each side of the path.
 pub struct Rails {
+    /// Whether the scene has guard rails.
     pub enabled: bool,
     /// Distance from the path (m), each side.
     pub offset: f64,
@@ -134,6 +148,7 @@ pub struct Markings {
     pub width: Span,
     /// Length of a dash and of the gap after it (m).
     pub dash: f64,
+    /// Length of the gap after a dash (m).
     pub gap: f64,
 }
 
@@ -157,6 +172,7 @@ pub struct Delineators {
     pub spacing: Span,
     /// Distance beyond the kerb (m).
     pub offset: Span,
+    /// Post height (m).
     pub height: Span,
 }
 
@@ -180,6 +196,7 @@ pub struct Signs {
     pub offset: Span,
     /// Board width (across the road) and height (m).
     pub width: Span,
+    /// Board height (m).
     pub height: Span,
     /// Height of the board's bottom edge above the ground (m).
     pub clearance: Span,
@@ -290,7 +307,9 @@ pub struct Lane {
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// A tunnel around the whole path: two walls and a ceiling.
 pub struct Tunnel {
+    /// Whether the path runs in a tunnel.
     pub enabled: bool,
     /// Distance from the path to each wall (m).
     pub half_width: f64,
@@ -302,6 +321,7 @@ pub struct Tunnel {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SceneParams {
+    /// The preset these values come from.
     pub preset: ScenePreset,
     /// No object comes closer to the path than this (m), up to `corridor_height`.
     pub corridor_half_width: f64,
@@ -318,28 +338,42 @@ pub struct SceneParams {
     /// `traffic_lane` is unused).
     #[serde(default)]
     pub traffic_lanes: Vec<Lane>,
+    /// Buildings along the building line.
     pub buildings: Buildings,
+    /// Parked cars.
     pub cars: Cars,
+    /// Poles.
     pub poles: Poles,
+    /// Trees.
     pub trees: Trees,
+    /// Hedges and garden walls.
     pub hedges: Hedges,
+    /// Guard rails.
     pub rails: Rails,
+    /// The tunnel.
     pub tunnel: Tunnel,
     #[serde(default)]
+    /// Road markings.
     pub markings: Markings,
     #[serde(default)]
+    /// Delineator posts.
     pub delineators: Delineators,
     #[serde(default)]
+    /// Roadside signs.
     pub signs: Signs,
     #[serde(default)]
+    /// Sign gantries across the road.
     pub gantries: Gantries,
     #[serde(default)]
+    /// Bridges over the road.
     pub overpasses: Overpasses,
     #[serde(default)]
+    /// Verge bushes.
     pub bushes: Bushes,
 }
 
 impl ScenePreset {
+    /// The scene values of this preset.
     pub fn params(self) -> SceneParams {
         let urban = SceneParams {
             preset: self,
@@ -693,6 +727,7 @@ impl SceneParams {
 }
 
 impl SceneParams {
+    /// Checks every `scene.*` key; errors name the dotted key.
     pub fn validate(&self, v: &mut Validator) -> Result<()> {
         v.range(
             "scene.corridor_half_width",
@@ -903,6 +938,8 @@ pub struct PathFrame {
 }
 
 impl PathFrame {
+    /// Resamples `path` (sensor positions) at every metre of arc, with road heights `mount_height`
+    /// (m) below the sensor; a path shorter than that becomes a short straight street.
     pub fn new(path: &[[f64; 3]], mount_height: f64) -> PathFrame {
         let mut pts: Vec<[f64; 3]> = Vec::new();
         if let Some(p) = path.first() {
@@ -947,10 +984,12 @@ impl PathFrame {
         (self.pts.len() - 1) as f64
     }
 
+    /// Whether the path has fewer than two samples.
     pub fn is_empty(&self) -> bool {
         self.pts.len() < 2
     }
 
+    /// The samples: (x, y, road z) per metre of arc (m).
     pub fn points(&self) -> &[[f64; 3]] {
         &self.pts
     }
@@ -1024,6 +1063,7 @@ pub struct Grid {
 }
 
 impl Grid {
+    /// Bins the item `centers` (m) in square cells of edge `cell` (m).
     pub fn new(centers: &[[f64; 2]], cell: f64) -> Grid {
         let (mut xmin, mut ymin, mut xmax, mut ymax) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
         if let Some(c) = centers.first() {
@@ -1099,22 +1139,32 @@ pub struct MovingCar {
     pub lane: f64,
     /// Signed speed along the path (m/s).
     pub speed: f64,
+    /// Car length (m).
     pub length: f64,
+    /// Car width (m).
     pub width: f64,
+    /// Car height (m).
     pub height: f64,
 }
 
 /// How many objects of each family a scene holds (objects, not primitives).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct FamilyCounts {
+    /// Poles.
     pub poles: usize,
+    /// Guard-rail posts.
     pub rail_posts: usize,
+    /// Delineator posts.
     pub delineators: usize,
     /// Roadside boards, signs on poles and gantry panels.
     pub signs: usize,
+    /// Sign gantries.
     pub gantries: usize,
+    /// Overpasses.
     pub overpasses: usize,
+    /// Trees.
     pub trees: usize,
+    /// Bushes.
     pub bushes: usize,
     /// Length of paint laid (m, summed over the lines).
     pub paint_m: usize,
@@ -1127,15 +1177,23 @@ pub struct SceneDensity {
     pub road_m: f64,
     /// Poles, guard-rail posts and delineators (vertical line features).
     pub vertical_per_100m: f64,
+    /// Poles per 100 m.
     pub poles_per_100m: f64,
+    /// Guard-rail posts per 100 m.
     pub rail_posts_per_100m: f64,
+    /// Delineator posts per 100 m.
     pub delineators_per_100m: f64,
+    /// Signs per 100 m.
     pub signs_per_100m: f64,
+    /// Gantries per 100 m.
     pub gantries_per_100m: f64,
+    /// Overpasses per 100 m.
     pub overpasses_per_100m: f64,
     /// Trees and bushes.
     pub vegetation_per_100m: f64,
+    /// Trees per 100 m.
     pub trees_per_100m: f64,
+    /// Bushes per 100 m.
     pub bushes_per_100m: f64,
     /// Metres of lane marking per 100 m of road.
     pub paint_m_per_100m: f64,
@@ -1145,10 +1203,15 @@ pub struct SceneDensity {
 
 /// The static scene, its index, the ground and the moving cars.
 pub struct Scene {
+    /// The values the scene is generated from.
     pub params: SceneParams,
+    /// The static primitives.
     pub prims: Vec<Prim>,
+    /// The ground's height field.
     pub ground: Ground,
+    /// The driven path, resampled by arc length.
     pub path: PathFrame,
+    /// The moving cars (`--dynamic`).
     pub cars: Vec<MovingCar>,
     /// Objects per family.
     pub counts: FamilyCounts,

@@ -19,13 +19,18 @@ use crate::odometry::intrinsics::ElevationCorrection;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BeamBlock {
+    /// Beams in the block.
     pub beams: usize,
+    /// Elevation of the block's top beam (deg).
     pub top_deg: f64,
+    /// Elevation of the block's bottom beam (deg).
     pub bottom_deg: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
+/// The simulated LiDAR: its beams, firings, range, noise and calibration errors (`[sensor]` of a
+/// simulator TOML).
 pub struct SensorConfig {
     /// Free-form name, for logs.
     pub name: String,
@@ -83,7 +88,9 @@ pub const MIXED_PIXEL_STEP: f32 = 0.3;
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EgoBox {
+    /// The box's lower corner (m).
     pub min: [f64; 3],
+    /// The box's upper corner (m).
     pub max: [f64; 3],
 }
 
@@ -145,6 +152,7 @@ impl Default for SensorConfig {
 }
 
 impl SensorConfig {
+    /// Checks every `sensor.*` key; errors name the dotted key.
     pub fn validate(&self, v: &mut Validator) -> Result<()> {
         v.check(
             "sensor.blocks",
@@ -274,7 +282,9 @@ impl SensorConfig {
 /// Precomputed ray directions of the range image (beam-major), in the sensor frame
 /// (x forward, y left, z up). Column `c` looks at azimuth `2 pi c / steps`.
 pub struct RangeImage {
+    /// Rows of the image (beams).
     pub beams: usize,
+    /// Columns of the image (azimuth steps).
     pub cols: usize,
     /// Beam elevations (rad), sorted top to bottom.
     pub elev: Vec<f32>,
@@ -328,6 +338,7 @@ impl RangeImage {
         }
     }
 
+    /// The ray directions and per-beam errors of the sensor `cfg`.
     pub fn new(cfg: &SensorConfig) -> RangeImage {
         let mut elev: Vec<f32> = cfg
             .elevations_deg()

@@ -12,15 +12,25 @@
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u8)]
 pub enum Material {
+    /// Road surface.
     Asphalt = 0,
+    /// Building walls.
     Facade = 1,
+    /// Windows (and the backs of window recesses).
     Glass = 2,
+    /// Car bodies.
     CarPaint = 3,
+    /// Bare metal (poles, rails).
     Metal = 4,
+    /// Tree crowns, hedges and bushes.
     Foliage = 5,
+    /// Tree trunks.
     Bark = 6,
+    /// Sign faces (retroreflective).
     Sign = 7,
+    /// Concrete structures.
     Concrete = 8,
+    /// Car tyres.
     Tyre = 9,
     /// Road marking paint.
     Paint = 10,
@@ -69,6 +79,7 @@ impl Material {
             _ => 0.0,
         }
     }
+    /// The material of a `Material as u8` code (an unknown code reads as [`Material::Tyre`]).
     pub fn from_u8(v: u8) -> Material {
         match v {
             0 => Material::Asphalt,
@@ -91,20 +102,30 @@ impl Material {
 /// `z in [v0 + m pv, v0 + m pv + hv]` and is `depth` deep; its back is glass.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Windows {
+    /// Local x (m) of the first column's left edge.
     pub u0: f32,
+    /// Column pitch along x (m).
     pub pu: f32,
+    /// Window width (m).
     pub wu: f32,
+    /// Window columns.
     pub cols: u16,
+    /// Local z (m) of the first row's bottom edge.
     pub v0: f32,
+    /// Row pitch along z (m).
     pub pv: f32,
+    /// Window height (m).
     pub hv: f32,
+    /// Window rows.
     pub rows: u16,
+    /// Depth of the recess (m).
     pub depth: f32,
     /// Per-building hash salt: some windows are missing (bricked up, open doors).
     pub salt: u32,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
+/// The form of a primitive, in its local frame (centre at the origin, x along the primitive, z up).
 pub enum Shape {
     /// Box with half extents `half`.
     Cuboid,
@@ -119,6 +140,7 @@ pub enum Shape {
 /// One upright primitive in world coordinates.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Prim {
+    /// The primitive's form.
     pub shape: Shape,
     /// Centre (world, metres).
     pub center: [f64; 3],
@@ -127,18 +149,24 @@ pub struct Prim {
     /// Half extents of the local bounding box (box half sizes, cylinder r r h/2,
     /// ellipsoid semi-axes).
     pub half: [f32; 3],
+    /// What the surface is made of.
     pub material: Material,
 }
 
 /// A ray hit: distance along the (unit) ray, |cos| of the incidence angle, material.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Hit {
+    /// Distance along the ray (m).
     pub t: f32,
+    /// |cos| of the incidence angle.
     pub cos: f32,
+    /// The material hit.
     pub material: Material,
 }
 
 impl Prim {
+    /// A box centred at `center` (m, world), turned by `yaw` (rad) about z, with half extents
+    /// `half` (m).
     pub fn cuboid(center: [f64; 3], yaw: f64, half: [f64; 3], material: Material) -> Prim {
         Prim {
             shape: Shape::Cuboid,

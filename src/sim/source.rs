@@ -11,6 +11,7 @@ use crate::{RawPoint, Result};
 /// driver or the KITTI source does not need (its cost: BENCHMARKS.md, "Figures moved
 /// out of code comments").
 pub struct SimSource {
+    /// The simulator the sweeps are rendered by.
     pub sim: Simulator,
     buf: Vec<RawPoint>,
     rendered: Option<usize>,

@@ -10,8 +10,11 @@ use crate::io::kitti;
 /// What [`write_sequence`] produced.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct WriteStats {
+    /// Sweeps written.
     pub frames: usize,
+    /// Points written over all sweeps.
     pub points: usize,
+    /// Wall time of the run (s), set by the caller.
     pub seconds: f64,
 }
 

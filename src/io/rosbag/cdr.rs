@@ -71,18 +71,23 @@ impl<'a> Reader<'a> {
         Ok(b)
     }
 
+    /// Reads a `uint8`; `what` names the field in the error when the message ends early.
     pub fn u8(&mut self, what: &str) -> CdrResult<u8> {
         Ok(self.take(1, what)?[0])
     }
+    /// Reads a `bool` (one byte, any value but 0 is true).
     pub fn bool(&mut self, what: &str) -> CdrResult<bool> {
         Ok(self.u8(what)? != 0)
     }
+    /// Reads an aligned `uint32` in the message's byte order.
     pub fn u32(&mut self, what: &str) -> CdrResult<u32> {
         Ok(u32::from_ne_bytes(self.fixed(what)?))
     }
+    /// Reads an aligned `int32` in the message's byte order.
     pub fn i32(&mut self, what: &str) -> CdrResult<i32> {
         Ok(i32::from_ne_bytes(self.fixed(what)?))
     }
+    /// Reads an aligned `float64` in the message's byte order.
     pub fn f64(&mut self, what: &str) -> CdrResult<f64> {
         Ok(f64::from_ne_bytes(self.fixed(what)?))
     }
@@ -142,21 +147,27 @@ impl<'b> Writer<'b> {
             .extend_from_slice(if self.big_endian { &be } else { &le });
     }
 
+    /// Writes a `uint8`.
     pub fn u8(&mut self, v: u8) {
         self.buf.push(v);
     }
+    /// Writes a `bool` as one byte (0 or 1).
     pub fn bool(&mut self, v: bool) {
         self.buf.push(u8::from(v));
     }
+    /// Writes an aligned `uint32`.
     pub fn u32(&mut self, v: u32) {
         self.put(v.to_le_bytes(), v.to_be_bytes());
     }
+    /// Writes an aligned `int32`.
     pub fn i32(&mut self, v: i32) {
         self.put(v.to_le_bytes(), v.to_be_bytes());
     }
+    /// Writes an aligned `float64`.
     pub fn f64(&mut self, v: f64) {
         self.put(v.to_le_bytes(), v.to_be_bytes());
     }
+    /// Writes a string: its length counting the NUL, its bytes, the NUL.
     pub fn string(&mut self, s: &str) {
         self.u32(s.len() as u32 + 1);
         self.buf.extend_from_slice(s.as_bytes());

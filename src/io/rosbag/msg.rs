@@ -7,25 +7,38 @@ use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use super::cdr::{self, CdrResult};
 use crate::RawPoint;
 
+/// The schema name of a point cloud message.
 pub const POINT_CLOUD2: &str = "sensor_msgs/msg/PointCloud2";
+/// The schema name of a stamped pose message.
 pub const POSE_STAMPED: &str = "geometry_msgs/msg/PoseStamped";
+/// The schema name of an odometry message.
 pub const ODOMETRY: &str = "nav_msgs/msg/Odometry";
+/// The schema name of a transform (tf) message.
 pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
 
 /// `sensor_msgs/PointField` datatypes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Datatype {
+    /// `INT8`.
     I8 = 1,
+    /// `UINT8`.
     U8 = 2,
+    /// `INT16`.
     I16 = 3,
+    /// `UINT16`.
     U16 = 4,
+    /// `INT32`.
     I32 = 5,
+    /// `UINT32`.
     U32 = 6,
+    /// `FLOAT32`.
     F32 = 7,
+    /// `FLOAT64`.
     F64 = 8,
 }
 
 impl Datatype {
+    /// The datatype of a `PointField.datatype` code, `None` for an unknown code.
     pub fn from_code(c: u8) -> Option<Datatype> {
         use Datatype::*;
         Some(match c {
@@ -40,6 +53,7 @@ impl Datatype {
             _ => return None,
         })
     }
+    /// Bytes of one value of this type.
     pub fn size(self) -> usize {
         use Datatype::*;
         match self {
@@ -54,7 +68,9 @@ impl Datatype {
 /// One field of a point: where it lies in the point and its type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Field {
+    /// Byte offset of the field within a point's record.
     pub offset: usize,
+    /// The field's value type.
     pub datatype: Datatype,
 }
 
@@ -79,6 +95,7 @@ impl TimeField {
         ("timestamp", TimeField::AbsoluteSeconds),
         ("offset_time", TimeField::OffsetNanos),
     ];
+    /// The field name a driver gives this kind of time.
     pub fn name(self) -> &'static str {
         Self::NAMES
             .iter()
@@ -91,25 +108,38 @@ impl TimeField {
 /// The fields houghlo uses, resolved from a cloud's `PointField` list.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Layout {
+    /// The `x` coordinate (m).
     pub x: Field,
+    /// The `y` coordinate (m).
     pub y: Field,
+    /// The `z` coordinate (m).
     pub z: Field,
     /// `intensity`, else `reflectivity`; 0 when neither is there.
     pub intensity: Option<Field>,
+    /// The per-point time field and what it holds, `None` when the cloud has none.
     pub time: Option<(Field, TimeField)>,
 }
 
 /// A decoded `PointCloud2` header and layout; the point data borrowed in place.
 #[derive(Clone, Copy, Debug)]
 pub struct Cloud<'a> {
+    /// The header stamp (ns since the epoch).
     pub stamp_ns: u64,
+    /// The header's frame id.
     pub frame_id: &'a str,
+    /// Rows of the cloud (1 for an unorganised cloud).
     pub height: usize,
+    /// Points per row.
     pub width: usize,
+    /// Where the fields houghlo uses lie in a point.
     pub layout: Layout,
+    /// Whether the point data is big-endian.
     pub big_endian: bool,
+    /// Bytes of one point's record.
     pub point_step: usize,
+    /// Bytes of one row.
     pub row_step: usize,
+    /// The point data, borrowed from the message.
     pub data: &'a [u8],
 }
 
@@ -258,6 +288,7 @@ impl<'a> Cloud<'a> {
     pub fn len(&self) -> usize {
         self.width * self.height
     }
+    /// Whether the cloud has no points.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }

@@ -16,6 +16,7 @@ use crate::{Error, RawPoint, Result};
 /// Where ground truth comes from.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum GroundTruth {
+    /// No ground truth.
     None,
     /// A `PoseStamped` or `Odometry` topic of the same file, matched to sweeps by stamp.
     Topic(String),
@@ -28,7 +29,9 @@ pub enum GroundTruth {
 pub struct McapOptions {
     /// The `PointCloud2` topic; `None`: `/points`, else the file's only `PointCloud2` topic.
     pub topic: Option<String>,
+    /// Where the ground truth comes from.
     pub gt: GroundTruth,
+    /// The frames of the topic to read.
     pub window: Window,
 }
 
@@ -86,6 +89,7 @@ pub struct McapSource {
 }
 
 impl McapSource {
+    /// Opens the bag at `path` and indexes its cloud topic and, when asked, its ground truth.
     pub fn open(path: &Path, opts: &McapOptions) -> Result<McapSource> {
         let mut bag = Bag::open(path)?;
         let topic = bag.cloud_topic(opts.topic.as_deref())?;

@@ -225,6 +225,7 @@ impl SweepWriter {
         o.write(self.gt, stamp_ns)
     }
 
+    /// Writes the summary, closes the file and renames it onto its path.
     pub fn finish(self) -> Result<()> {
         self.out.finish()
     }
