@@ -41,6 +41,7 @@ impl Pool {
             .map_err(|e| Error::Input(format!("cannot start the thread pool: {e}")))
     }
 
+    /// Runs `f` on one of the pool's threads (parallel work inside it stays in the pool).
     pub fn install<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
         self.0.install(f)
     }

@@ -52,8 +52,9 @@ pub struct Handover {
     pub keyframes_sent: u64,
     /// Due keyframes skipped because the back end was busy (`Backpressure::Drop`).
     pub keyframes_dropped: u64,
-    /// Time (ms) spent in `observe`: in all, and the longest single call.
+    /// Time (ms) spent in `observe`, in all.
     pub total_ms: f64,
+    /// The longest single call (ms).
     pub max_ms: f64,
 }
 

@@ -35,10 +35,15 @@ use crate::slam::keyframes::KeyframeStore;
 /// A candidate: a stored keyframe (position in time order) with its descriptor match.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct Candidate {
+    /// Position of the keyframe in the store's time order.
     pub position: usize,
+    /// The keyframe's id.
     pub id: u64,
+    /// Distance between the two ring keys (rotation-invariant, the first filter).
     pub ring_distance: f32,
+    /// Scan Context distance at the best column shift.
     pub distance: f32,
+    /// The column shift (sectors) at which the Scan Contexts match best (the yaw between them).
     pub shift: usize,
 }
 
@@ -50,6 +55,7 @@ pub struct Search {
 }
 
 impl Search {
+    /// The search of `cfg` (`[loop]`), its buffers sized once.
     pub fn new(cfg: &Loop) -> Search {
         Search {
             cfg: cfg.clone(),
@@ -114,18 +120,26 @@ fn keep_best<T: Copy>(v: &mut Vec<T>, x: T, n: usize, key: impl Fn(&T) -> f32) {
 pub struct Evidence {
     /// The global vote registered the pair (no failure).
     pub registered: bool,
+    /// Triplets voting in the global vote's winning bin.
     pub peak_triplets: u32,
+    /// The peak's smoothed score over the second peak's (capped at 1e6).
     pub peak_ratio: f64,
+    /// RMS residual (m) of the ICP polish's matched points.
     pub icp_residual: f64,
+    /// Fraction of the source points the ICP matched.
     pub icp_inlier_ratio: f64,
+    /// Translation observability of the ICP polish: the weakest over the strongest
+    /// eigenvalue of its translation information (0 to 1).
     pub observability: f64,
-    /// The registration's yaw (deg), and the Scan Context distance at its column shift.
+    /// The registration's yaw (deg).
     pub yaw: f64,
+    /// Scan Context distance at the column shift of the registered yaw.
     pub descriptor_distance_at_yaw: f64,
-    /// Distance (m) between the registered relative position and the odometry's, and the
-    /// gate it must be within.
+    /// Distance (m) between the registered relative position and the odometry's.
     pub odometry_disagreement: f64,
+    /// The gate (m) the disagreement must be within.
     pub gate: f64,
+    /// Wall time (ms) of the verification.
     pub time_ms: f64,
 }
 
@@ -231,6 +245,7 @@ impl Verifier {
         (g.transform, ev, r)
     }
 
+    /// The `[loop]` settings it verifies against.
     pub fn config(&self) -> &Loop {
         &self.cfg
     }

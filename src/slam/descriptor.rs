@@ -31,7 +31,10 @@ const OCCUPIED: f32 = 1e-3;
 /// A sweep's Scan Context: the polar grid (ring-major) and its ring key.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ScanContext {
+    /// Polar grid: the highest point (z raised by a fixed offset) in each ring (range band)
+    /// and sector; empty cells are 0.
     pub grid: [[f32; SECTORS]; RINGS],
+    /// Fraction of each ring's sectors that are occupied: invariant to the sensor's yaw.
     pub ring_key: [f32; RINGS],
 }
 

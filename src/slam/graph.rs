@@ -43,12 +43,15 @@ use crate::geometry::{Pose, Twist, se3_exp, se3_log};
 /// A relative-pose measurement between nodes `from` and `to`.
 #[derive(Clone, Copy, Debug)]
 pub struct Edge {
+    /// The node the measurement starts at.
     pub from: usize,
+    /// The node it ends at.
     pub to: usize,
     /// `T_from^-1 T_to` as measured.
     pub measured: Pose,
-    /// Standard deviation of the translation (m) and of the rotation (rad).
+    /// Standard deviation of the translation (m).
     pub sigma_t: f64,
+    /// Standard deviation of the rotation (rad).
     pub sigma_r: f64,
     /// Under the Cauchy kernel (a loop edge) or plain least squares (odometry).
     pub robust: bool,
@@ -57,7 +60,9 @@ pub struct Edge {
 /// Nodes and edges (see the module documentation).
 #[derive(Clone, Debug, Default)]
 pub struct PoseGraph {
+    /// Node poses (world frame), in keyframe order.
     pub nodes: Vec<Pose>,
+    /// Relative-pose measurements between the nodes.
     pub edges: Vec<Edge>,
 }
 
@@ -66,9 +71,11 @@ pub struct PoseGraph {
 pub struct Summary {
     /// LM steps accepted, over all kernel scales.
     pub iterations: usize,
-    /// Cost (at the final kernel scale) before and after.
+    /// Cost (at the final kernel scale) before the optimisation.
     pub initial_cost: f64,
+    /// Cost (at the final kernel scale) after it.
     pub final_cost: f64,
+    /// Wall time (ms) of the optimisation.
     pub time_ms: f64,
     /// Each edge's final kernel weight (1 for odometry edges): a loop edge near 0 was
     /// rejected by the kernel.

@@ -38,6 +38,7 @@ pub struct Keyframe {
     pub travelled: f64,
     /// The sweep's voxelised points (sensor frame), reflectance 0.
     pub points: Vec<RawPoint>,
+    /// The sweep's Scan Context, computed from all of its points.
     pub descriptor: ScanContext,
     /// A loop edge ends here: thinning keeps it.
     pub anchored: bool,
@@ -53,8 +54,9 @@ pub struct KeyframeStore {
     rotation: f64,
     points: usize,
     next_id: u64,
-    /// Keyframes dropped by thinning, and refused.
+    /// Keyframes dropped by thinning.
     pub thinned: usize,
+    /// Keyframes refused because the store was full and could not be thinned.
     pub refused: usize,
 }
 
@@ -85,14 +87,17 @@ impl KeyframeStore {
         }
     }
 
+    /// Keyframes stored.
     pub fn len(&self) -> usize {
         self.order.len()
     }
 
+    /// No keyframe stored.
     pub fn is_empty(&self) -> bool {
         self.order.is_empty()
     }
 
+    /// Slots allocated (`loop.max_keyframes`).
     pub fn capacity(&self) -> usize {
         self.slots.len()
     }
@@ -107,10 +112,12 @@ impl KeyframeStore {
         &self.slots[self.order[i]]
     }
 
+    /// The `i`-th keyframe in time order, to change.
     pub fn get_mut(&mut self, i: usize) -> &mut Keyframe {
         &mut self.slots[self.order[i]]
     }
 
+    /// The newest keyframe.
     pub fn last(&self) -> Option<&Keyframe> {
         self.order.last().map(|&s| &self.slots[s])
     }

@@ -48,15 +48,20 @@ use keyframes::KeyframeStore;
 /// An accepted closure: the new keyframe `from` seen again at the older `to`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Closure {
+    /// Id of the new keyframe.
     pub from: u64,
+    /// Id of the older keyframe it was seen again at.
     pub to: u64,
-    /// Their sweeps in the stream.
+    /// Sweep of the new keyframe in the stream.
     pub from_sweep: usize,
+    /// Sweep of the older keyframe.
     pub to_sweep: usize,
     /// `from` -> `to` (maps points of `from`'s sweep into `to`'s frame), row-major 4x4.
     #[serde(serialize_with = "row_major")]
     pub transform: Pose,
+    /// The search's match of the two.
     pub candidate: Candidate,
+    /// What backs the closure.
     pub evidence: Evidence,
     /// The loop edge's kernel weight after the last optimisation (near 0: the graph
     /// rejected it).
@@ -70,27 +75,40 @@ fn row_major<S: serde::Serializer>(p: &Pose, s: S) -> std::result::Result<S::Ok,
 /// A verified candidate that was refused, and why.
 #[derive(Clone, Debug, Serialize)]
 pub struct Refused {
+    /// Id of the new keyframe.
     pub from: u64,
+    /// Id of the candidate.
     pub to: u64,
+    /// The first threshold the evidence failed.
     pub reason: &'static str,
+    /// The search's match.
     pub candidate: Candidate,
+    /// The evidence measured.
     pub evidence: Evidence,
 }
 
 /// What the back end did (the `loop` object of `replay --json`).
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct LoopReport {
+    /// Keyframes stored at the end.
     pub keyframes: usize,
+    /// Keyframes made over the run.
     pub keyframes_made: u64,
+    /// Keyframes dropped by thinning a full store.
     pub thinned: usize,
+    /// Keyframes refused by a full store that could not be thinned.
     pub refused_keyframes: usize,
-    /// Candidates verified by the global vote, accepted and refused.
+    /// Candidates verified by the global vote.
     pub candidates: usize,
+    /// Candidates accepted as closures.
     pub accepted: usize,
+    /// Candidates refused.
     pub rejected: usize,
+    /// Pose-graph optimisations run (one per accepted closure).
     pub optimisations: usize,
-    /// Wall time (ms) of every optimisation, and of the last.
+    /// Wall time (ms) of every optimisation together.
     pub optimisation_ms: f64,
+    /// The last optimisation's summary (its weights left out).
     pub last_optimisation: Option<Summary>,
     /// Wall time (ms) of the verifying registrations.
     pub verification_ms: f64,
@@ -341,14 +359,17 @@ impl LoopClosure {
         out
     }
 
+    /// The accepted closures, in the order they were found.
     pub fn closures(&self) -> &[Closure] {
         &self.closures
     }
 
+    /// The refused candidates (the first 10 000), with their reasons.
     pub fn refused(&self) -> &[Refused] {
         &self.refused
     }
 
+    /// The keyframe store.
     pub fn keyframes(&self) -> &KeyframeStore {
         &self.store
     }
