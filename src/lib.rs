@@ -115,3 +115,9 @@ pub use pool::Pool;
 pub use registration::{Failure, Registered, Registration, RegistrationReport};
 pub use source::{KittiSource, PcdSource, SweepSource, Window};
 pub use sweep::{RawPoint, Sweep};
+
+/// The README's and the library page's Rust snippets, compiled as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+#[doc = include_str!("../docs/library.md")]
+pub struct ReadmeSnippets;

@@ -81,7 +81,18 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         threads: cfg.threads,
         diagnose: a.diagnose,
     };
+    // The pairs are drawn sequence by sequence, so their number is not known up front: a
+    // counter with the rate and the last pair (hidden when stderr is not a terminal).
+    let bar = indicatif::ProgressBar::no_length();
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} {pos} pairs registered  {per_sec}  {msg}",
+        )
+        .expect("static template is valid"),
+    );
     let report = recall::run(&cfg, &seqs, &opts, |r| {
+        bar.inc(1);
+        bar.set_message(format!("last: {} {} -> {}", r.seq, r.source, r.target));
         tracing::info!(
             seq = %r.seq,
             source = r.source,
@@ -93,6 +104,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             "pair"
         );
     })?;
+    bar.finish_and_clear();
     if let Some(path) = &a.csv {
         write_csv(path, &report).with_context(|| format!("writing {}", path.display()))?;
     }
