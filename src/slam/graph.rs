@@ -22,15 +22,14 @@
 //! The solver: the normal equations are block sparse (a 6x6 block per node and per edge)
 //! and solved by the sparse Cholesky of `nalgebra-sparse` (`CscCholesky`), from
 //! nalgebra's own project and on the nalgebra the crate already uses: one small crate
-//! more. It has no fill-reducing ordering, and the nodes stay in time order: the odometry
-//! chain is banded, and a loop edge `(i, j)` fills block row `j` from column `i` on, so
-//! the fill grows with the closures still "open" at a node. A single loop or a few cost
-//! little (most of an optimisation is the kernel scales' steps); many closures onto one
-//! earlier lap fill the factor, where an ordering by place (AMD, nested dissection) would
-//! keep it thin (timings: docs/loop-closure.md). A dense Cholesky (nalgebra) would need
-//! `(6 n)^2` values, quadratic in the keyframes. faer's sparse Cholesky (with AMD
-//! ordering, supernodal) is the step up for long drives with many closures; it is a much
-//! larger build for a 2-core machine, so this first slice measures the simple one.
+//! more. It has no fill-reducing ordering of its own, and in time order a loop edge
+//! `(i, j)` fills block row `j` from column `i` on: many closures onto one earlier lap
+//! fill the factor. The blocks are therefore ordered by reverse Cuthill-McKee over the
+//! graph (`block_order`), which interleaves the laps of a revisit and keeps the factor
+//! banded (timings: docs/loop-closure.md). A dense Cholesky (nalgebra) would need
+//! `(6 n)^2` values, quadratic in the keyframes. faer's sparse Cholesky (AMD ordering,
+//! supernodal) is the step up if graphs outgrow this; it is a much larger build for a
+//! 2-core machine.
 
 use std::time::Instant;
 
@@ -133,12 +132,13 @@ impl PoseGraph {
             return summary;
         }
         let start = self.nodes.clone();
+        let order = block_order(n, &self.edges);
         for scale in SCHEDULE {
             let c = kernel * scale;
             let mut lambda = 1e-4;
             let mut cost = self.cost(&self.nodes, c);
             for _ in 0..STEPS {
-                let Some((h, g)) = self.normal_equations(c) else {
+                let Some((h, g)) = self.normal_equations(c, &order) else {
                     break;
                 };
                 let mut improved = false;
@@ -149,7 +149,7 @@ impl PoseGraph {
                         summary.time_ms = t0.elapsed().as_secs_f64() * 1e3;
                         return summary;
                     };
-                    let moved: Vec<Pose> = (0..n).map(|i| self.step(i, &delta)).collect();
+                    let moved: Vec<Pose> = (0..n).map(|i| self.step(i, &delta, &order)).collect();
                     let new_cost = self.cost(&moved, c);
                     if new_cost.is_finite() && new_cost <= cost {
                         let gain = (cost - new_cost) / cost.max(1e-300);
@@ -187,12 +187,13 @@ impl PoseGraph {
         summary
     }
 
-    /// Node `i` moved by its block of `delta` (node 0 is fixed and has none).
-    fn step(&self, i: usize, delta: &DVector<f64>) -> Pose {
+    /// Node `i` moved by its block of `delta` (block `order[i]`; node 0 is fixed and has
+    /// none).
+    fn step(&self, i: usize, delta: &DVector<f64>, order: &[usize]) -> Pose {
         if i == 0 {
             return self.nodes[0];
         }
-        let d = delta.fixed_rows::<6>(6 * (i - 1));
+        let d = delta.fixed_rows::<6>(6 * order[i]);
         let tw = Twist {
             omega: nalgebra::Vector3::new(d[0], d[1], d[2]),
             v: nalgebra::Vector3::new(d[3], d[4], d[5]),
@@ -201,8 +202,8 @@ impl PoseGraph {
     }
 
     /// `H = sum w J^T J` (lower and upper, CSC) and `g = sum w J^T r` over the free nodes,
-    /// with the kernel weights at scale `c`.
-    fn normal_equations(&self, c: f64) -> Option<(CscMatrix<f64>, DVector<f64>)> {
+    /// with the kernel weights at scale `c`; free node `i`'s block is `order[i]`.
+    fn normal_equations(&self, c: f64, order: &[usize]) -> Option<(CscMatrix<f64>, DVector<f64>)> {
         let dim = 6 * (self.nodes.len() - 1);
         let mut coo = CooMatrix::new(dim, dim);
         let mut g = DVector::zeros(dim);
@@ -234,14 +235,14 @@ impl PoseGraph {
                     continue;
                 }
                 let gi = ji.transpose() * r * w;
-                g.rows_mut(6 * (i - 1), 6).add_assign(&gi);
+                g.rows_mut(6 * order[i], 6).add_assign(&gi);
                 for &(j, jj) in &blocks {
                     if j == 0 {
                         continue;
                     }
                     let hij = ji.transpose() * jj * w;
                     for (row, col) in (0..6).flat_map(|r| (0..6).map(move |c| (r, c))) {
-                        coo.push(6 * (i - 1) + row, 6 * (j - 1) + col, hij[(row, col)]);
+                        coo.push(6 * order[i] + row, 6 * order[j] + col, hij[(row, col)]);
                     }
                 }
             }
@@ -254,6 +255,56 @@ impl PoseGraph {
 }
 
 use std::ops::AddAssign;
+
+/// The block of each free node (1..n) in the normal equations: reverse Cuthill-McKee over
+/// the graph of the free nodes, so that a node's neighbours get nearby blocks. In time
+/// order a loop edge `(i, j)` fills every block row between `i` and `j`; interleaving the
+/// two laps of a revisit keeps the factor banded. Node 0 (fixed) has no block (entry 0
+/// unused).
+fn block_order(n: usize, edges: &[Edge]) -> Vec<usize> {
+    let mut adjacent: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for e in edges {
+        if e.from != 0 && e.to != 0 && e.from != e.to {
+            adjacent[e.from].push(e.to);
+            adjacent[e.to].push(e.from);
+        }
+    }
+    for a in &mut adjacent {
+        a.sort_unstable();
+        a.dedup();
+    }
+    let mut visited = vec![false; n];
+    visited[0] = true;
+    let mut sequence = Vec::with_capacity(n - 1);
+    let mut queue = std::collections::VecDeque::new();
+    while sequence.len() < n - 1 {
+        // Each component from its node of least degree (the chain's oldest end, first).
+        let start = (1..n)
+            .filter(|&i| !visited[i])
+            .min_by_key(|&i| (adjacent[i].len(), i))
+            .expect("an unvisited node remains");
+        visited[start] = true;
+        queue.push_back(start);
+        while let Some(i) = queue.pop_front() {
+            sequence.push(i);
+            let mut next: Vec<usize> = adjacent[i]
+                .iter()
+                .copied()
+                .filter(|&j| !visited[j])
+                .collect();
+            next.sort_by_key(|&j| (adjacent[j].len(), j));
+            for j in next {
+                visited[j] = true;
+                queue.push_back(j);
+            }
+        }
+    }
+    let mut order = vec![0; n];
+    for (block, &i) in sequence.iter().rev().enumerate() {
+        order[i] = block;
+    }
+    order
+}
 
 /// `(H + lambda diag(H)) delta = -g` by sparse Cholesky; `None` when it is not positive
 /// definite (a node no edge connects to node 0).
