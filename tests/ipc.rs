@@ -1627,12 +1627,30 @@ impl TrackerLife {
         complete_lines(&self.heard).len()
     }
 
-    /// `kill -9` of the tracker, then the check: its trajectory files (segment order) hold
-    /// every pose the listener received, in order, each a whole finite KITTI line.
-    /// Returns the poses checked.
-    fn kill_and_check(&mut self) -> usize {
-        self.track.child.kill().unwrap();
-        self.track.wait_exit(TIMEOUT);
+    /// `kill -9` of the tracker, or (`term`) SIGTERM then SIGCONT as systemd and GNU
+    /// timeout stop a service, then the check: its trajectory files (segment order) hold
+    /// every pose the listener received, in order, each a whole finite KITTI line; after
+    /// SIGTERM the tracker exits by that signal and its `track.json` counts exactly the
+    /// poses on disk. Returns the poses checked.
+    fn kill_and_check(&mut self, term: bool) -> usize {
+        if term {
+            let pid = self.track.child.id() as libc::pid_t;
+            for sig in [libc::SIGTERM, libc::SIGCONT] {
+                // SAFETY: `kill` has no memory effects in this process; the pid is this
+                // test's child, not yet waited for (so not reused).
+                assert_eq!(unsafe { libc::kill(pid, sig) }, 0, "kill({pid}, {sig})");
+            }
+            let st = self.track.wait_exit(TIMEOUT);
+            use std::os::unix::process::ExitStatusExt;
+            assert!(
+                st.signal() == Some(libc::SIGTERM) || st.code() == Some(143),
+                "track after SIGTERM: {st}; stderr:\n{}",
+                self.track.stderr()
+            );
+        } else {
+            self.track.child.kill().unwrap();
+            self.track.wait_exit(TIMEOUT);
+        }
         // What the listener receives from now on was published before the kill.
         std::thread::sleep(Duration::from_millis(300));
         self.listener.terminate();
@@ -1681,6 +1699,10 @@ impl TrackerLife {
             );
             k += 1;
         }
+        if term {
+            let c = track_counts(&self.out);
+            assert_eq!(c["poses"].as_u64(), Some(on_disk.len() as u64), "{c}");
+        }
         heard.len()
     }
 }
@@ -1714,9 +1736,10 @@ fn soak_publisher(pre: &str, root: &Path, rng: &mut SoakRng, life: usize) -> Pro
 }
 
 /// Soak: about `sweeps` sweeps published over IPC while the publisher and the tracker are
-/// `kill -9`ed `kills` times at seeded random points (after a random number of poses, plus
-/// a random delay inside a sweep) and restarted; after each tracker kill its trajectory on
-/// disk must hold every pose the `houghlo poses` listener received from it. Prints the
+/// stopped `kills` times at seeded random points (after a random number of poses, plus a
+/// random delay inside a sweep) and restarted: the publisher by `kill -9`, the tracker by
+/// `kill -9` or SIGTERM + SIGCONT (seeded); after each tracker stop its trajectory on disk
+/// must hold every pose the `houghlo poses` listener received from it. Prints the
 /// numbers for TESTING.md.
 fn soak(sweeps: usize, kills: usize, seed: u64) {
     let t0 = Instant::now();
@@ -1773,11 +1796,14 @@ fn soak(sweeps: usize, kills: usize, seed: u64) {
         // The last kill (no entry) is the tracker's.
         if victims.get(kill).copied().unwrap_or(true) {
             tracker_kills += 1;
-            let heard = tracker.kill_and_check();
+            let term = rng.next().is_multiple_of(2);
+            let heard = tracker.kill_and_check(term);
             heard_before += heard;
             checked += heard;
             eprintln!(
-                "soak: kill {kill}: tracker, {heard} poses checked ({checked} in all, {:.0} s)",
+                "soak: kill {kill}: tracker ({}), {heard} poses checked ({checked} in all, \
+                 {:.0} s)",
+                if term { "SIGTERM" } else { "kill -9" },
                 t0.elapsed().as_secs_f64()
             );
             if !last {
@@ -1813,7 +1839,7 @@ fn soak_seed() -> u64 {
 
 /// The CI soak: a few hundred sweeps, 4 kills.
 #[test]
-fn soak_kill9_of_publisher_and_tracker_loses_no_published_pose() {
+fn soak_stops_of_publisher_and_tracker_lose_no_published_pose() {
     soak(400, 4, soak_seed());
 }
 
