@@ -20,6 +20,8 @@ pub struct LineFile {
     path: PathBuf,
     /// Bytes of the lines written whole.
     len: u64,
+    /// A write failed: the file was cut back and takes no more (its offset is past the cut).
+    failed: bool,
 }
 
 impl LineFile {
@@ -31,6 +33,7 @@ impl LineFile {
             file,
             path: path.to_path_buf(),
             len,
+            failed: false,
         })
     }
 
@@ -45,12 +48,17 @@ impl LineFile {
     /// the file takes no further write after that.
     pub fn append(&mut self, line: &[u8]) -> Result<()> {
         debug_assert!(line.ends_with(b"\n"));
+        if self.failed {
+            let e = std::io::Error::other("an earlier write to this file failed");
+            return Err(Error::io(&self.path, e));
+        }
         match self.file.write_all(line) {
             Ok(()) => {
                 self.len += line.len() as u64;
                 Ok(())
             }
             Err(e) => {
+                self.failed = true;
                 // What a partial write left after the last whole line goes; if even that
                 // fails, the error says so beside the write's.
                 let cut = self.file.set_len(self.len);
