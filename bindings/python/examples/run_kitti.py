@@ -29,7 +29,9 @@ def main():
     gt = seq.gt
     if gt is not None:
         m = houghlo.eval_kitti(gt, est_cam)
-        print(f"ATE {m['ate_rmse_m']:.3f} m, KITTI t_err {m['kitti']['t_err_pct']} %")
+        t = m["kitti"]["t_err_pct"]
+        t = "n/a (no 100 m segment)" if t is None else f"{t:.3f} %"
+        print(f"ATE {m['ate_rmse_m']:.3f} m, KITTI t_err {t}")
     if a.plot:
         try:
             import matplotlib
