@@ -20,9 +20,15 @@ pub const THREAD_PREFIX: &str = "houghlo-reg-";
 
 impl Pool {
     pub(crate) fn new(threads: usize) -> Result<Pool> {
-        rayon::ThreadPoolBuilder::new()
+        Pool::build(
+            rayon::ThreadPoolBuilder::new().thread_name(|i| format!("{THREAD_PREFIX}{i}")),
+            threads,
+        )
+    }
+
+    fn build(builder: rayon::ThreadPoolBuilder, threads: usize) -> Result<Pool> {
+        builder
             .num_threads(threads)
-            .thread_name(|i| format!("{THREAD_PREFIX}{i}"))
             .build()
             .map(|p| Pool(Arc::new(p)))
             .map_err(|e| Error::Input(format!("cannot start the thread pool: {e}")))
@@ -32,13 +38,10 @@ impl Pool {
     /// A pool whose threads run at the lowest CPU priority ([`lower_priority`]): work that
     /// must yield to the odometry, as the loop-closure back end's.
     pub(crate) fn background(threads: usize) -> Result<Pool> {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
+        let builder = rayon::ThreadPoolBuilder::new()
             .thread_name(|i| format!("houghlo-loop-{i}"))
-            .start_handler(|_| lower_priority())
-            .build()
-            .map(|p| Pool(Arc::new(p)))
-            .map_err(|e| Error::Input(format!("cannot start the thread pool: {e}")))
+            .start_handler(|_| lower_priority());
+        Pool::build(builder, threads)
     }
 
     /// Runs `f` on one of the pool's threads (parallel work inside it stays in the pool).

@@ -45,18 +45,11 @@ fn steady_state_keyframes_candidates_and_verification_allocate_nothing() {
     let warm = 6;
     let pool = odo.pool();
     let (counted, report) = pool.install(|| {
-        let mut step = |i: usize| {
+        let counted = allocations(warm, sweeps.len(), |i| {
             let e = odo.push(&Sweep::new(i as u64, stamps[i], &sweeps[i]));
             lc.observe(i, &e.pose, odo.last_cloud());
-        };
-        for i in 0..warm {
-            step(i);
-        }
-        let before = houghlo::alloc::snapshot();
-        for i in warm..sweeps.len() {
-            step(i);
-        }
-        (houghlo::alloc::snapshot().since(&before), lc.report())
+        });
+        (counted, lc.report())
     });
     assert!(
         report.keyframes > 10 && report.candidates > 10 && report.accepted == 0,
@@ -70,20 +63,12 @@ fn steady_state_keyframes_candidates_and_verification_allocate_nothing() {
     let mut odo = Odometry::new(&cfg).unwrap();
     let mut bg = Background::spawn(&cfg, Backpressure::Wait).unwrap();
     let pool = odo.pool();
+    // A longer warm-up: each thread's first wait on a channel makes its waiting context.
     let counted = pool.install(|| {
-        let mut step = |i: usize| {
+        allocations(2 * warm, sweeps.len(), |i| {
             let e = odo.push(&Sweep::new(i as u64, stamps[i], &sweeps[i]));
             bg.observe(i, &e.pose, odo.last_cloud());
-        };
-        // Longer: each thread's first wait on a channel makes its waiting context once.
-        for i in 0..2 * warm {
-            step(i);
-        }
-        let before = houghlo::alloc::snapshot();
-        for i in 2 * warm..sweeps.len() {
-            step(i);
-        }
-        houghlo::alloc::snapshot().since(&before)
+        })
     });
     let (lc, handover) = bg.finish().unwrap();
     let report = lc.report();
@@ -92,4 +77,16 @@ fn steady_state_keyframes_candidates_and_verification_allocate_nothing() {
         "{report:?}"
     );
     assert_eq!(counted.allocs, 0, "{counted:?} allocations; {report:?}");
+}
+
+/// Runs `step` on sweeps `0..n` and counts the process's allocations from sweep `warm` on.
+fn allocations(warm: usize, n: usize, mut step: impl FnMut(usize)) -> houghlo::alloc::Counts {
+    for i in 0..warm {
+        step(i);
+    }
+    let before = houghlo::alloc::snapshot();
+    for i in warm..n {
+        step(i);
+    }
+    houghlo::alloc::snapshot().since(&before)
 }

@@ -164,6 +164,8 @@ pub fn create_dir(dir: &Path) -> anyhow::Result<()> {
 struct Outputs {
     poses: LineFile,
     stats: LineFile,
+    /// One stats row, reused from sweep to sweep.
+    row: Vec<u8>,
     mcap: Option<OdometryBag>,
 }
 
@@ -176,6 +178,7 @@ impl Outputs {
         let mut out = Outputs {
             poses: LineFile::create(&files.poses)?,
             stats: LineFile::create(&files.stats)?,
+            row: Vec::with_capacity(400),
             mcap: None,
         };
         if let Some(p) = &files.mcap {
@@ -197,14 +200,12 @@ impl Outputs {
         rejected: bool,
         tr: &Matrix4<f64>,
     ) -> houghlo::Result<()> {
-        let cam = kitti::velo_to_cam(&e.pose.to_homogeneous(), tr);
-        let mut line = kitti::format_pose(&cam);
-        line.push('\n');
-        self.poses.append(line.as_bytes())?;
-        let mut row = Vec::with_capacity(400);
-        record::write_stats_row(&mut row, frame, e, rejected.then_some("rejected"))
+        self.poses
+            .append_pose(&kitti::velo_to_cam(&e.pose.to_homogeneous(), tr))?;
+        self.row.clear();
+        record::write_stats_row(&mut self.row, frame, e, rejected.then_some("rejected"))
             .map_err(|err| houghlo::Error::io(self.stats.path(), err))?;
-        self.stats.append(&row)?;
+        self.stats.append(&self.row)?;
         match &mut self.mcap {
             Some(bag) => bag.push(e),
             None => Ok(()),

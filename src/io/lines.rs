@@ -11,7 +11,14 @@ use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use nalgebra::Matrix4;
+
 use crate::error::{Error, Result};
+use crate::io::kitti;
+
+/// Bytes of one KITTI pose line at most: 12 values of at most 24 characters (`{:e}` of an
+/// f64), 11 spaces and the newline take 300.
+const POSE_LINE: usize = 384;
 
 /// An output file that only ever holds whole lines (see the module documentation).
 #[derive(Debug)]
@@ -74,18 +81,21 @@ impl LineFile {
         }
     }
 
+    /// Appends `m` as a KITTI pose line, formatted on the stack (no allocation) and
+    /// written as [`append`](Self::append) writes.
+    pub fn append_pose(&mut self, m: &Matrix4<f64>) -> Result<()> {
+        let mut line = heapless::String::<POSE_LINE>::new();
+        kitti::write_pose_fields(&mut line, m)
+            .and_then(|()| std::fmt::Write::write_char(&mut line, '\n'))
+            .map_err(|_| {
+                let e = std::io::Error::other("a pose line longer than expected");
+                Error::io(&self.path, e)
+            })?;
+        self.append(line.as_bytes())
+    }
+
     /// The file's path.
     pub fn path(&self) -> &Path {
         &self.path
-    }
-
-    /// Bytes of the whole lines written.
-    pub fn len(&self) -> u64 {
-        self.len
-    }
-
-    /// No line written (and none there when it was opened).
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
     }
 }

@@ -2,7 +2,7 @@
 //! one KITTI line (cam0 frame, via `Tr`) per pose, in order ([`Trajectory`]).
 //!
 //! Two ways to write them:
-//! - [`Trajectory::push`] on the calling thread, flushed per pose (`houghlo track`: a pose
+//! - [`Trajectory::push`] on the calling thread, a write per pose (`houghlo track`: a pose
 //!   is on disk before it is published, so whatever a listener saw survives a kill);
 //! - [`write_in_background`]: the odometry thread hands each pose to a writer thread
 //!   through a lock-free single-producer single-consumer queue (`heapless::spsc`, capacity
@@ -22,10 +22,6 @@ use nalgebra::{Isometry3, Matrix4};
 use crate::error::{Error, Result};
 use crate::io::kitti;
 use crate::io::lines::LineFile;
-
-/// Bytes of one KITTI line at most: 12 values of at most 24 characters (`{:e}` of an
-/// f64), 11 spaces and the newline take 300.
-const LINE: usize = 384;
 
 /// Poses the queue holds: at 10 Hz, 25 s of sweeps before the producer has to wait.
 pub const QUEUE: usize = 256;
@@ -124,7 +120,7 @@ pub fn write_in_background<R: Send>(
     })
 }
 
-/// The writer thread: dequeue, append, flush when the queue runs dry.
+/// The writer thread: dequeue and append (each line one write), then wait for more.
 fn drain(
     mut rx: spsc::Consumer<'_, PoseRecord>,
     dir: &Path,
@@ -138,15 +134,10 @@ fn drain(
         let finished = done.load(Ordering::Acquire);
         while let Some(rec) = rx.dequeue() {
             if failed.is_none()
-                && let Err(e) = files.append(&rec)
+                && let Err(e) = files.push(&rec)
             {
                 failed = Some(e);
             }
-        }
-        if failed.is_none()
-            && let Err(e) = files.flush()
-        {
-            failed = Some(e);
         }
         if finished {
             break;
@@ -167,8 +158,8 @@ fn drain(
 pub struct Trajectory {
     dir: PathBuf,
     tr: Matrix4<f64>,
-    /// (path, poses written, file) per segment seen, in order of first pose.
-    open: Vec<(PathBuf, u64, LineFile)>,
+    /// (poses written, file) per segment seen, in order of first pose.
+    open: Vec<(u64, LineFile)>,
     /// Segment and index into `open` of the last pose.
     current: Option<(u64, usize)>,
     /// File number of the run's segment 0: above every trajectory file of an earlier run in
@@ -218,51 +209,35 @@ impl Trajectory {
         self.first
     }
 
-    /// Appends the pose to its segment's file and flushes that file: once this returns,
-    /// the line is in the kernel's hands and survives a kill of the process.
+    /// Appends the pose to its segment's file in one unbuffered write ([`LineFile`]): once
+    /// this returns, the line is in the kernel's hands and survives a kill of the process.
     pub fn push(&mut self, rec: &PoseRecord) -> Result<()> {
-        self.append(rec).map(|_| ())
-    }
-
-    /// Appends the pose to its segment's file (one write, see [`LineFile`]); returns the
-    /// file's index.
-    fn append(&mut self, rec: &PoseRecord) -> Result<usize> {
         let k = match self.current {
             Some((seg, k)) if seg == rec.segment => k,
             _ => self.open_segment(rec.segment)?,
         };
-        let (path, n, w) = &mut self.open[k];
-        let cam = kitti::velo_to_cam(&rec.pose.to_homogeneous(), &self.tr);
-        // The whole line is formatted on the stack, then handed over in one write; a write
-        // that fails part-way (a full disk) is cut back, so the file ends on a whole line.
-        let mut line = heapless::String::<LINE>::new();
-        kitti::write_pose_fields(&mut line, &cam)
-            .and_then(|()| std::fmt::Write::write_char(&mut line, '\n'))
-            .map_err(|_| {
-                let e = std::io::Error::other("a pose line longer than expected");
-                Error::io(path.as_path(), e)
-            })?;
-        w.append(line.as_bytes())?;
+        let (n, w) = &mut self.open[k];
+        // One write of a line formatted on the stack; a write that fails part-way (a full
+        // disk) is cut back, so the file ends on a whole line.
+        w.append_pose(&kitti::velo_to_cam(&rec.pose.to_homogeneous(), &self.tr))?;
         *n += 1;
-        Ok(k)
-    }
-
-    /// Every appended line is in the kernel's hands already (each is one unbuffered
-    /// write); kept for writers that batch.
-    pub fn flush(&mut self) -> Result<()> {
         Ok(())
     }
 
     /// The files so far, in segment order, with their pose counts.
     pub fn written(&self) -> Written {
         Written {
-            files: self.open.iter().map(|(p, n, _)| (p.clone(), *n)).collect(),
+            files: self
+                .open
+                .iter()
+                .map(|(n, f)| (f.path().to_path_buf(), *n))
+                .collect(),
         }
     }
 
     fn open_segment(&mut self, segment: u64) -> Result<usize> {
         let path = segment_file(&self.dir, self.first + segment);
-        let k = match self.open.iter().position(|(p, _, _)| *p == path) {
+        let k = match self.open.iter().position(|(_, f)| f.path() == path) {
             Some(k) => k,
             None => {
                 let f = std::fs::OpenOptions::new()
@@ -273,7 +248,7 @@ impl Trajectory {
                     .open(&path)
                     .map_err(|e| Error::io(&path, e))?;
                 let f = LineFile::new(f, &path)?;
-                self.open.push((path, 0, f));
+                self.open.push((0, f));
                 self.open.len() - 1
             }
         };

@@ -24,6 +24,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::LoopClosure;
+use super::keyframes::Spacing;
 use crate::cloud::Point;
 use crate::config::Config;
 use crate::geometry::Pose;
@@ -73,8 +74,7 @@ pub struct Background {
     worker: Option<JoinHandle<LoopClosure>>,
     policy: Backpressure,
     capacity: usize,
-    distance: f64,
-    rotation: f64,
+    spacing: Spacing,
     last_odom: Option<Pose>,
     last_keyframe: Option<Pose>,
     travelled: f64,
@@ -124,8 +124,7 @@ impl Background {
             worker: Some(worker),
             policy,
             capacity,
-            distance: l.keyframe_distance,
-            rotation: l.keyframe_rotation.to_radians(),
+            spacing: Spacing::new(l),
             last_odom: None,
             last_keyframe: None,
             travelled: 0.0,
@@ -143,11 +142,7 @@ impl Background {
         }
         self.last_odom = Some(*odom);
         self.handover.sweeps += 1;
-        let due = self.last_keyframe.is_none_or(|k| {
-            let d = k.inverse() * odom;
-            d.translation.vector.norm() >= self.distance || d.rotation.angle() >= self.rotation
-        });
-        if due {
+        if self.spacing.is_due(self.last_keyframe.as_ref(), odom) {
             let message = match self.policy {
                 Backpressure::Wait => self.free.recv().ok(),
                 Backpressure::Drop => self.free.try_recv().ok(),

@@ -44,14 +44,41 @@ pub struct Keyframe {
     pub anchored: bool,
 }
 
+/// When a sweep is a keyframe: `loop.keyframe_distance` m or `loop.keyframe_rotation`
+/// deg from the last one (the store's, or the last handed to [`super::Background`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Spacing {
+    distance: f64,
+    /// Radians.
+    rotation: f64,
+}
+
+impl Spacing {
+    /// The spacing of `cfg` (`[loop]`).
+    pub fn new(cfg: &Loop) -> Spacing {
+        Spacing {
+            distance: cfg.keyframe_distance,
+            rotation: cfg.keyframe_rotation.to_radians(),
+        }
+    }
+
+    /// Whether odometry pose `odom` is a keyframe after the keyframe at `last` (always,
+    /// with none before it).
+    pub fn is_due(&self, last: Option<&Pose>, odom: &Pose) -> bool {
+        last.is_none_or(|last| {
+            let d = last.inverse() * odom;
+            d.translation.vector.norm() >= self.distance || d.rotation.angle() >= self.rotation
+        })
+    }
+}
+
 /// The keyframe store (see the module documentation).
 pub struct KeyframeStore {
     slots: Vec<Keyframe>,
     /// Slot indices in time order.
     order: Vec<usize>,
     free: Vec<usize>,
-    distance: f64,
-    rotation: f64,
+    spacing: Spacing,
     points: usize,
     next_id: u64,
     /// Keyframes dropped by thinning.
@@ -78,8 +105,7 @@ impl KeyframeStore {
             slots: (0..n).map(slot).collect(),
             order: Vec::with_capacity(n),
             free: (0..n).rev().collect(),
-            distance: cfg.keyframe_distance,
-            rotation: cfg.keyframe_rotation.to_radians(),
+            spacing: Spacing::new(cfg),
             points: cfg.keyframe_points,
             next_id: 0,
             thinned: 0,
@@ -133,11 +159,7 @@ impl KeyframeStore {
     /// Whether a sweep at odometry pose `odom` is a keyframe: the first, or far enough
     /// (distance or rotation) from the last.
     pub fn is_due(&self, odom: &Pose) -> bool {
-        let Some(last) = self.last() else {
-            return true;
-        };
-        let d = last.odom.inverse() * odom;
-        d.translation.vector.norm() >= self.distance || d.rotation.angle() >= self.rotation
+        self.spacing.is_due(self.last().map(|k| &k.odom), odom)
     }
 
     /// Stores a keyframe: `points` (sensor frame) copied with an even stride down to the
